@@ -1,0 +1,53 @@
+"""JAX <-> torch through DLPack, without copies when both sides sit on the same device.
+
+``to_torch`` and ``to_jax`` take an array or any pytree of arrays. Both directions are stream-safe on the
+GPU: the consumer hands its stream to the producer's ``__dlpack__``, which orders the hand-over after the
+producer's pending work (torch inserts an event wait for JAX; JAX waits for the torch stream's work), so no
+host synchronisation or copy through host memory happens.
+
+Caveats that follow from sharing memory: a torch tensor obtained from a JAX array aliases an immutable
+JAX buffer, so write to it only if no JAX value is used afterwards; a JAX array obtained from torch must
+not be donated to a jitted function while torch still uses the tensor. Non-contiguous torch tensors are
+made contiguous first (one copy, unavoidable since XLA buffers are dense row-major).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import torch
+
+PyTree = Any
+
+
+def _array_to_torch(x: Any) -> torch.Tensor:
+    if isinstance(x, torch.Tensor):
+        return x
+    if not isinstance(x, jax.Array):
+        x = jnp.asarray(x)
+    return torch.from_dlpack(x)
+
+
+def _tensor_to_jax(t: Any) -> jax.Array:
+    if isinstance(t, jax.Array):
+        return t
+    if not isinstance(t, torch.Tensor):
+        t = torch.as_tensor(t)
+    if t.requires_grad:
+        t = t.detach()
+    if not t.is_contiguous():
+        t = t.contiguous()
+    return jax.dlpack.from_dlpack(t)
+
+
+def to_torch(tree: PyTree) -> PyTree:
+    """Every JAX array leaf of ``tree`` as a torch tensor on the same device, sharing its memory."""
+    return jax.tree_util.tree_map(_array_to_torch, tree)
+
+
+def to_jax(tree: PyTree) -> PyTree:
+    """Every torch tensor leaf of ``tree`` as a JAX array on the same device, sharing its memory
+    (after a copy only for non-contiguous tensors)."""
+    return jax.tree_util.tree_map(_tensor_to_jax, tree, is_leaf=lambda x: isinstance(x, torch.Tensor))

@@ -1,0 +1,113 @@
+"""The batched environment interface: a State pytree, the Env protocol, and branching helpers.
+
+Every environment is a set of pure functions over a batch of states. A batch is a ``State`` whose leaves
+all share a leading axis of length ``num``; nothing in an env holds mutable Python state, so ``reset``,
+``step`` and ``observe`` can be jitted, vmapped and scanned freely. ChronoGEM branches a batch with
+``replicate`` and resamples it with ``take``; both work on any env's State because they only touch the
+leading axis of every leaf.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Protocol, runtime_checkable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+PyTree = Any
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class State:
+    """A batch of environment states.
+
+    Every leaf has a leading axis of length ``num`` (the batch).
+    """
+
+    physics: PyTree
+    """Everything needed to continue the simulation from here: a dict of arrays, env-specific
+    (the maze: ``pos`` (num, 2); the bodies: ``qpos`` (num, nq), ``qvel`` (num, nv),
+    ``qacc_warmstart`` (num, nv))."""
+
+    obs: jax.Array
+    """The observation of each state, (num, obs_dim), kept consistent with ``physics`` by reset/step."""
+
+    @property
+    def num(self) -> int:
+        """The batch size."""
+        return self.obs.shape[0]
+
+
+@runtime_checkable
+class Env(Protocol):
+    """What every registered environment provides. All array methods are batched and jittable."""
+
+    name: str
+    obs_dim: int
+    action_dim: int
+    action_low: np.ndarray  # (action_dim,)
+    action_high: np.ndarray  # (action_dim,)
+    body_names: tuple[str, ...]
+
+    def reset(self, key: jax.Array, num: int) -> State:
+        """``num`` states drawn from the reset distribution with ``key``."""
+        ...
+
+    def step(self, state: State, action: jax.Array) -> State:
+        """Advance each state by one control step; ``action`` is (num, action_dim) and is clipped to
+        the action bounds. Action scaling and action repeat happen here. Never terminates."""
+        ...
+
+    def observe(self, state: State) -> jax.Array:
+        """(num, obs_dim) observations."""
+        ...
+
+    def root_xy(self, state: State) -> jax.Array:
+        """(num, 2) ground-plane position of the root (the maze: the point itself)."""
+        ...
+
+    def torso_height(self, state: State) -> jax.Array:
+        """(num,) height of the torso above the floor (the maze: zero, it is flat)."""
+        ...
+
+
+def replicate(state: PyTree, k: int) -> PyTree:
+    """Each state ``k`` times, copies adjacent: row ``i * k + j`` is copy ``j`` of state ``i``."""
+    if k < 1:
+        raise ValueError(f"replicate needs k >= 1, got {k}")
+    return jax.tree_util.tree_map(lambda x: jnp.repeat(x, k, axis=0), state)
+
+
+def take(state: PyTree, idx: jax.Array) -> PyTree:
+    """The states at integer indices ``idx`` (shape (m,)), in that order, repeats allowed."""
+    return jax.tree_util.tree_map(lambda x: jnp.take(x, idx, axis=0), state)
+
+
+def uniform_actions(env: Env, key: jax.Array, num: int) -> jax.Array:
+    """(num, action_dim) actions drawn uniformly inside the env's action bounds."""
+    low = jnp.asarray(env.action_low, jnp.float32)
+    high = jnp.asarray(env.action_high, jnp.float32)
+    return jax.random.uniform(key, (num, env.action_dim), jnp.float32, low, high)
+
+
+def clip_actions(env: Env, action: jax.Array) -> jax.Array:
+    """Actions clipped to the env's bounds, with a shape check that fails at trace time."""
+    if action.ndim != 2 or action.shape[1] != env.action_dim:
+        raise ValueError(
+            f"{env.name}: actions must have shape (num, {env.action_dim}), got {tuple(action.shape)}"
+        )
+    return jnp.clip(action, env.action_low, env.action_high)
+
+
+def rollout(env: Env, state: State, actions: jax.Array) -> tuple[State, jax.Array]:
+    """Step through ``actions`` (T, num, action_dim); returns the final state and the (T, num, obs_dim)
+    observations after each step. Jittable; one compiled body whatever T."""
+
+    def body(s: State, a: jax.Array) -> tuple[State, jax.Array]:
+        s = env.step(s, a)
+        return s, s.obs
+
+    return jax.lax.scan(body, state, actions)

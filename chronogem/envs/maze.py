@@ -1,0 +1,167 @@
+"""The 2-D continuous maze of the paper: a point in [-100, 100]^2 moved by (dx, dy) in [-1, 1]^2.
+
+Walls are axis-aligned rectangles. A move goes along the straight segment from the current point to
+the proposed one and stops just short of the first wall it would enter, so no move ever crosses a wall
+(the outer border is four more walls). The default layout follows the paper's figure: a large start
+room on the right, a narrow corridor into a second room at the bottom left, and a second narrow
+corridor up into the top-left room.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from chronogem.envs.core import State, clip_actions
+
+Rect = tuple[float, float, float, float]  # (x_min, y_min, x_max, y_max)
+
+HALF_SIZE = 100.0
+# The border as four slabs outside the square, so the border is handled like any other wall.
+_BORDER: tuple[Rect, ...] = (
+    (-2 * HALF_SIZE, -2 * HALF_SIZE, -HALF_SIZE, 2 * HALF_SIZE),
+    (HALF_SIZE, -2 * HALF_SIZE, 2 * HALF_SIZE, 2 * HALF_SIZE),
+    (-2 * HALF_SIZE, -2 * HALF_SIZE, 2 * HALF_SIZE, -HALF_SIZE),
+    (-2 * HALF_SIZE, HALF_SIZE, 2 * HALF_SIZE, 2 * HALF_SIZE),
+)
+
+# Default layout. Start room: x in [10, 100], y in [-100, 100]. A 20-thick wall at x in [-10, 10] with
+# corridor 1 (2 wide, 20 long) at y in [-90, -88] leads to room 2: x in [-100, -10], y in [-100, -5].
+# A 10-thick wall at y in [-5, 5] with corridor 2 (2 wide, 10 long) at x in [-92, -90] leads to the
+# top-left room: x in [-100, -10], y in [5, 100].
+DEFAULT_WALLS: tuple[Rect, ...] = (
+    (-10.0, -100.0, 10.0, -90.0),
+    (-10.0, -88.0, 10.0, 100.0),
+    (-100.0, -5.0, -92.0, 5.0),
+    (-90.0, -5.0, -10.0, 5.0),
+)
+DEFAULT_ROOMS: tuple[tuple[str, Rect], ...] = (
+    ("start", (10.0, -100.0, 100.0, 100.0)),
+    ("second", (-100.0, -100.0, -10.0, -5.0)),
+    ("top_left", (-100.0, 5.0, -10.0, 100.0)),
+)
+DEFAULT_START = (50.0, 0.0)
+
+# How far short of a wall a blocked move stops. Much larger than float32 rounding at |x| = 100
+# (about 8e-6), so the stopped point is strictly outside the wall.
+_BACKOFF = 1e-3
+
+
+@dataclasses.dataclass(frozen=True)
+class MazeConfig:
+    """Layout and reset distribution of the maze."""
+
+    walls: tuple[Rect, ...] = DEFAULT_WALLS
+    """Axis-aligned wall rectangles (x_min, y_min, x_max, y_max), inside [-100, 100]^2."""
+
+    rooms: tuple[tuple[str, Rect], ...] = DEFAULT_ROOMS
+    """Named regions used by metrics and tests (which room a point is in); may be empty."""
+
+    start: tuple[float, float] = DEFAULT_START
+    """The reset point; it must lie in free space."""
+
+    start_noise: float = 0.0
+    """Half-width of the uniform noise added to the start point at reset (0: every state starts at
+    ``start``)."""
+
+
+def _segment_entry(p: jax.Array, d: jax.Array, lo: jax.Array, hi: jax.Array) -> jax.Array:
+    """For segments p + t d, t in [0, 1] (p, d: (num, 2)) and open boxes (lo, hi: (walls, 2)), the t at
+    which each segment enters each box, +inf when it never does. Shape (num, walls)."""
+    p = p[:, None, :]
+    d = d[:, None, :]
+    moving = d != 0.0
+    safe_d = jnp.where(moving, d, 1.0)
+    t0 = (lo - p) / safe_d
+    t1 = (hi - p) / safe_d
+    t_near = jnp.where(moving, jnp.minimum(t0, t1), -jnp.inf)
+    t_far = jnp.where(moving, jnp.maximum(t0, t1), jnp.inf)
+    # A coordinate that does not move must already lie strictly inside the slab on that axis.
+    inside_static = (p > lo) & (p < hi)
+    blocked_static = (~moving) & (~inside_static)
+    t_enter = jnp.max(t_near, axis=-1)
+    t_exit = jnp.min(t_far, axis=-1)
+    hits = (t_enter < t_exit) & (t_exit > 0.0) & (t_enter <= 1.0) & ~jnp.any(blocked_static, -1)
+    return jnp.where(hits, jnp.maximum(t_enter, 0.0), jnp.inf)
+
+
+class Maze:
+    """The batched 2-D maze environment (see module docstring)."""
+
+    name = "maze"
+    obs_dim = 2
+    action_dim = 2
+    body_names = ("point",)
+
+    def __init__(self, config: MazeConfig = MazeConfig()):
+        walls = tuple(tuple(float(v) for v in w) for w in config.walls)
+        for w in walls:
+            if len(w) != 4 or not (w[0] < w[2] and w[1] < w[3]):
+                raise ValueError(f"maze: a wall must be (x_min, y_min, x_max, y_max) with min < max, got {w}")
+        self.config = config
+        self.walls = np.asarray(walls + _BORDER, np.float32).reshape(-1, 4)
+        self.action_low = -np.ones(2, np.float32)
+        self.action_high = np.ones(2, np.float32)
+        start = np.asarray(config.start, np.float32)
+        if self.in_wall(start[None])[0]:
+            raise ValueError(f"maze: the start point {config.start} lies inside a wall or outside the square")
+
+    def in_wall(self, pos: np.ndarray | jax.Array) -> jax.Array:
+        """(num,) whether each point (num, 2) lies inside a wall (closed rectangles) or outside the square."""
+        pos = jnp.asarray(pos)[:, None, :]
+        lo, hi = self.walls[None, :, :2], self.walls[None, :, 2:]
+        return jnp.any(jnp.all((pos >= lo) & (pos <= hi), axis=-1), axis=-1)
+
+    def room_index(self, pos: np.ndarray | jax.Array) -> jax.Array:
+        """(num,) index into ``config.rooms`` of the room holding each point, -1 for none (a corridor)."""
+        if not self.config.rooms:
+            return -jnp.ones(jnp.shape(pos)[0], jnp.int32)
+        rects = jnp.asarray([r for _, r in self.config.rooms], jnp.float32)
+        pos = jnp.asarray(pos)[:, None, :]
+        inside = jnp.all((pos >= rects[None, :, :2]) & (pos <= rects[None, :, 2:]), axis=-1)
+        return jnp.where(jnp.any(inside, -1), jnp.argmax(inside, -1), -1).astype(jnp.int32)
+
+    def reset(self, key: jax.Array, num: int) -> State:
+        start = jnp.broadcast_to(jnp.asarray(self.config.start, jnp.float32), (num, 2))
+        if self.config.start_noise > 0.0:
+            noise = self.config.start_noise
+            start = start + jax.random.uniform(key, (num, 2), jnp.float32, -noise, noise)
+            # A noisy start must not land in a wall: points that would are put back on the start point.
+            start = jnp.where(self.in_wall(start)[:, None], jnp.asarray(self.config.start, jnp.float32), start)
+        return State(physics={"pos": start}, obs=start)
+
+    def move(self, pos: jax.Array, delta: jax.Array) -> jax.Array:
+        """Move points (num, 2) by ``delta`` (num, 2) along the straight segment, stopping short of the
+        first wall entered."""
+        walls = jnp.asarray(self.walls)
+        t_hit = jnp.min(_segment_entry(pos, delta, walls[:, :2], walls[:, 2:]), axis=-1)
+        length = jnp.linalg.norm(delta, axis=-1)
+        backoff = _BACKOFF / jnp.maximum(length, 1e-12)
+        t = jnp.where(jnp.isinf(t_hit), 1.0, jnp.clip(t_hit - backoff, 0.0, 1.0))
+        return pos + t[:, None] * delta
+
+    def step(self, state: State, action: jax.Array) -> State:
+        action = clip_actions(self, action)
+        pos = self.move(state.physics["pos"], action)
+        return State(physics={"pos": pos}, obs=pos)
+
+    def observe(self, state: State) -> jax.Array:
+        return state.obs
+
+    def root_xy(self, state: State) -> jax.Array:
+        return state.physics["pos"]
+
+    def torso_height(self, state: State) -> jax.Array:
+        return jnp.zeros(state.num, jnp.float32)
+
+    def free_cell_mask(self, cell: float = 2.0) -> np.ndarray:
+        """(cells, cells) boolean mask over a grid of ``cell``-sized squares covering [-100, 100]^2, true
+        where the cell's centre is free space (the grid the coverage metrics count on)."""
+        n = int(round(2 * HALF_SIZE / cell))
+        centres = -HALF_SIZE + cell * (np.arange(n) + 0.5)
+        xx, yy = np.meshgrid(centres, centres, indexing="ij")
+        pts = np.stack([xx.ravel(), yy.ravel()], -1).astype(np.float32)
+        return ~np.asarray(self.in_wall(pts)).reshape(n, n)

@@ -1,0 +1,53 @@
+"""Shared fixtures: one env object and one compiled reset/step per env name for the whole session, and
+JAX's persistent compilation cache in pytest's own cache folder, because MJX compiles for tens of
+seconds per model on a small CPU."""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Callable
+
+import jax
+import pytest
+
+import chronogem  # noqa: F401  (sets JAX's memory behaviour before any JAX computation)
+from chronogem import envs
+
+NUM = 4  # batch size of the env contract tests: small, but more than one so batching is exercised
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    cache_dir = config.cache.mkdir("jax-compilation-cache") if config.cache else None
+    if cache_dir is not None:
+        jax.config.update("jax_compilation_cache_dir", str(cache_dir))
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+
+
+@dataclasses.dataclass
+class CompiledEnv:
+    env: envs.Env
+    reset: Callable  # key -> State with NUM states
+    step: Callable  # (State, action) -> State
+
+
+_COMPILED: dict[str, CompiledEnv] = {}
+
+
+def compiled_env(name: str) -> CompiledEnv:
+    """The session's env ``name`` with its jitted reset (batch NUM) and step."""
+    if name not in _COMPILED:
+        env = envs.make(name)
+        _COMPILED[name] = CompiledEnv(
+            env=env, reset=jax.jit(lambda key, e=env: e.reset(key, NUM)), step=jax.jit(env.step)
+        )
+    return _COMPILED[name]
+
+
+@pytest.fixture(params=envs.NAMES)
+def any_env(request: pytest.FixtureRequest) -> CompiledEnv:
+    return compiled_env(request.param)
+
+
+@pytest.fixture(params=[n for n in envs.NAMES if n != "maze"])
+def body(request: pytest.FixtureRequest) -> CompiledEnv:
+    return compiled_env(request.param)

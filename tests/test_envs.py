@@ -1,0 +1,152 @@
+"""Contract tests over the env registry, plus MJX-vs-MuJoCo-C agreement for the bodies."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from conftest import NUM, CompiledEnv, compiled_env
+
+from chronogem import envs
+from chronogem.envs.core import State
+
+
+def _actions(env: envs.Env, key: jax.Array, steps: int) -> np.ndarray:
+    return np.asarray(
+        jax.random.uniform(key, (steps, NUM, env.action_dim), jnp.float32, env.action_low, env.action_high)
+    )
+
+
+def test_unknown_env_and_override_are_clear_errors() -> None:
+    with pytest.raises(ValueError, match="unknown env 'pong'.*maze.*hopper.*humanoid"):
+        envs.make("pong")
+    with pytest.raises(TypeError, match="unknown override.*'wals'.*walls"):
+        envs.make("maze", wals=())
+    with pytest.raises(TypeError, match="unknown override.*'gravity'"):
+        envs.make("hopper", gravity=0.0)
+    with pytest.raises(ValueError, match="integrator must be one of"):
+        envs.make("hopper", integrator="leapfrog")
+
+
+def test_shapes_and_declared_sizes(any_env: CompiledEnv) -> None:
+    env = any_env.env
+    assert isinstance(env, envs.Env)
+    s = any_env.reset(jax.random.key(0))
+    assert s.obs.shape == (NUM, env.obs_dim) and s.num == NUM
+    assert all(leaf.shape[0] == NUM for leaf in jax.tree_util.tree_leaves(s))
+    assert env.action_low.shape == env.action_high.shape == (env.action_dim,)
+    assert np.all(env.action_low < env.action_high)
+    if env.name != "maze":
+        assert env.obs_dim == 3 * len(env.body_names)
+    s1 = any_env.step(s, _actions(env, jax.random.key(1), 1)[0])
+    assert s1.obs.shape == (NUM, env.obs_dim)
+    np.testing.assert_array_equal(env.observe(s1), s1.obs)
+    assert env.root_xy(s1).shape == (NUM, 2) and env.torso_height(s1).shape == (NUM,)
+    with pytest.raises(ValueError, match="actions must have shape"):
+        env.step(s, jnp.zeros((NUM, env.action_dim + 1)))
+
+
+def test_no_nan_and_never_terminates(any_env: CompiledEnv) -> None:
+    """50 random steps stay finite and keep moving: no episode end, no frozen (terminated) state."""
+    env = any_env.env
+    s = any_env.reset(jax.random.key(2))
+    assert not hasattr(s, "done")
+    for t, a in enumerate(_actions(env, jax.random.key(3), 50)):
+        s_next = any_env.step(s, a)
+        if t >= 40:  # late in the run, bodies have fallen: they must still respond to actions
+            assert not np.array_equal(np.asarray(s_next.obs), np.asarray(s.obs))
+        s = s_next
+    assert all(np.isfinite(np.asarray(leaf)).all() for leaf in jax.tree_util.tree_leaves(s))
+
+
+def test_deterministic_for_a_key(any_env: CompiledEnv) -> None:
+    env = any_env.env
+    a = _actions(env, jax.random.key(5), 1)[0]
+    s1 = any_env.step(any_env.reset(jax.random.key(4)), a)
+    s2 = any_env.step(any_env.reset(jax.random.key(4)), a)
+    for x, y in zip(jax.tree_util.tree_leaves(s1), jax.tree_util.tree_leaves(s2)):
+        np.testing.assert_array_equal(x, y)
+    if env.name != "maze":  # the bodies draw reset noise: another key, another start
+        other = any_env.reset(jax.random.key(6))
+        assert not np.array_equal(np.asarray(other.obs), np.asarray(any_env.reset(jax.random.key(4)).obs))
+
+
+def test_out_of_bound_actions_are_clipped(any_env: CompiledEnv) -> None:
+    env = any_env.env
+    s = any_env.reset(jax.random.key(7))
+    wild = 5.0 * _actions(env, jax.random.key(8), 1)[0] / np.maximum(env.action_high, 1e-6)
+    clipped = np.clip(wild, env.action_low, env.action_high)
+    np.testing.assert_array_equal(any_env.step(s, wild).obs, any_env.step(s, clipped).obs)
+
+
+def test_replicate_and_take() -> None:
+    phys = {"a": jnp.arange(3.0)[:, None] * jnp.ones((3, 2)), "b": jnp.arange(3)}
+    s = State(physics=phys, obs=jnp.arange(6.0).reshape(3, 2))
+    r = envs.replicate(s, 4)
+    assert r.num == 12
+    np.testing.assert_array_equal(r.physics["b"], np.repeat(np.arange(3), 4))  # copies adjacent
+    np.testing.assert_array_equal(r.obs[4:8], np.tile(s.obs[1], (4, 1)))
+    idx = jnp.array([2, 2, 0])
+    t = envs.take(s, idx)
+    np.testing.assert_array_equal(t.physics["b"], [2, 2, 0])
+    np.testing.assert_array_equal(t.obs, np.asarray(s.obs)[[2, 2, 0]])
+    # Branch then pick one copy of each parent: the original batch again.
+    back = envs.take(r, jnp.arange(3) * 4 + 1)
+    for x, y in zip(jax.tree_util.tree_leaves(back), jax.tree_util.tree_leaves(s)):
+        np.testing.assert_array_equal(x, y)
+    with pytest.raises(ValueError):
+        envs.replicate(s, 0)
+
+
+def test_replicate_take_work_on_body_states_under_jit() -> None:
+    ce = compiled_env("hopper")
+    s = ce.reset(jax.random.key(9))
+    branched = jax.jit(lambda st: envs.take(envs.replicate(st, 3), jnp.arange(NUM) * 3))(s)
+    for x, y in zip(jax.tree_util.tree_leaves(branched), jax.tree_util.tree_leaves(s)):
+        np.testing.assert_array_equal(x, y)
+
+
+def test_bodies_stand_on_the_floor(body: CompiledEnv) -> None:
+    """Dropping self-collision must keep floor contact: no body sinks through the ground."""
+    env = body.env
+    s = body.reset(jax.random.key(10))
+    for a in _actions(env, jax.random.key(11), 50):
+        s = body.step(s, a)
+    z = np.asarray(s.obs).reshape(NUM, -1, 3)[..., 2]
+    assert z.min() > -0.05, f"{env.name}: a body sank to z={z.min():.3f}"
+
+
+def test_mjx_matches_mujoco_c_over_two_steps(body: CompiledEnv) -> None:
+    """Same model, same state, same actions: MJX (float32) and MuJoCo C (float64) agree on every body
+    position within 1e-4 after two steps (each of them many physics steps, through first contacts).
+    A modelling difference between the engines (a pyramidal cone on ant: 1.5e-2) fails this."""
+    from chronogem.envs.locomotion import mujoco_rollout
+
+    env = body.env
+    s = body.reset(jax.random.key(12))
+    acts = _actions(env, jax.random.key(13), 2)
+    mjx_state = s
+    for a in acts:
+        mjx_state = body.step(mjx_state, a)
+    ref = mujoco_rollout(env, s.physics, acts)
+    err = np.abs(np.asarray(mjx_state.obs) - ref).max()
+    assert err < 1e-4, f"{env.name}: MJX and MuJoCo C differ by {err:.2e}"
+
+
+def test_mjx_matches_mujoco_c_over_twenty_steps_in_float64() -> None:
+    """20 hopper steps (480 physics steps with contacts) in float64: MJX reproduces MuJoCo C to 1e-6
+    (measured 1.5e-7),
+    so the tuned options compute the same physics in both engines. (In float32 the two drift apart
+    chaotically over 20 steps; benchmarks/mujoco_agreement.py records by how much for every body.)"""
+    from chronogem.envs.locomotion import mujoco_rollout
+
+    with jax.enable_x64(True):
+        env = envs.make("hopper")  # built inside x64 mode, so the model's arrays are float64 too
+        s = env.reset(jax.random.key(14), NUM)
+        s = jax.tree_util.tree_map(lambda x: x.astype(jnp.float64), s)
+        acts = _actions(env, jax.random.key(15), 20).astype(np.float64)
+        final, _ = jax.jit(lambda st, a: envs.rollout(env, st, a))(s, acts)
+        assert final.obs.dtype == jnp.float64
+        err = np.abs(np.asarray(final.obs) - mujoco_rollout(env, s.physics, acts)).max()
+    assert err < 1e-6, f"hopper float64: MJX and MuJoCo C differ by {err:.2e}"
