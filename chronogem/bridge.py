@@ -8,7 +8,8 @@ host synchronisation or copy through host memory happens.
 Caveats that follow from sharing memory: a torch tensor obtained from a JAX array aliases an immutable
 JAX buffer, so write to it only if no JAX value is used afterwards; a JAX array obtained from torch must
 not be donated to a jitted function while torch still uses the tensor. Non-contiguous torch tensors are
-made contiguous first (one copy, unavoidable since XLA buffers are dense row-major).
+made contiguous first (one copy, unavoidable since XLA buffers are dense row-major), and 64-bit tensors
+are narrowed to 32 bits by JAX unless ``jax_enable_x64`` is on (a copy too).
 """
 
 from __future__ import annotations

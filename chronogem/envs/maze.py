@@ -165,3 +165,18 @@ class Maze:
         xx, yy = np.meshgrid(centres, centres, indexing="ij")
         pts = np.stack([xx.ravel(), yy.ravel()], -1).astype(np.float32)
         return ~np.asarray(self.in_wall(pts)).reshape(n, n)
+
+
+def random_walk_room_fractions(env: Maze, key: jax.Array, num: int, steps: int) -> dict[str, float]:
+    """Fraction of ``num`` uniform random walkers of ``steps`` steps that end in each named room (and in
+    no room, under "corridor")."""
+
+    def body(pos: jax.Array, k: jax.Array) -> tuple[jax.Array, None]:
+        return env.move(pos, jax.random.uniform(k, pos.shape, jnp.float32, -1.0, 1.0)), None
+
+    start = env.reset(key, num).physics["pos"]
+    final, _ = jax.jit(lambda p, ks: jax.lax.scan(body, p, ks))(start, jax.random.split(key, steps))
+    rooms = np.asarray(env.room_index(final))
+    out = {name: float(np.mean(rooms == i)) for i, (name, _) in enumerate(env.config.rooms)}
+    out["corridor"] = float(np.mean(rooms == -1))
+    return out

@@ -1,0 +1,52 @@
+"""Helpers shared by the benchmark scripts: device description, timing, and result files."""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import tempfile
+import time
+from typing import Any, Callable
+
+
+def device_name() -> str:
+    """A human-readable name of the accelerator JAX runs on (or the CPU)."""
+    import jax
+
+    dev = jax.devices()[0]
+    if dev.platform == "cpu":
+        return f"CPU ({platform.processor() or platform.machine()}, {os.cpu_count()} cores)"
+    return f"{dev.device_kind} ({dev.platform})"
+
+
+def timed(fn: Callable[[], Any], sync: Callable[[Any], Any]) -> tuple[Any, float]:
+    """Run ``fn`` once and wait for its result with ``sync``; returns (result, seconds)."""
+    t0 = time.perf_counter()
+    out = fn()
+    sync(out)
+    return out, time.perf_counter() - t0
+
+
+def write_atomic(path: str, text: str) -> None:
+    """Write ``text`` to ``path`` through a temporary file and a rename, so a crash leaves no half file."""
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=os.path.dirname(os.path.abspath(path)), suffix=".tmp")
+    with os.fdopen(fd, "w") as f:
+        f.write(text)
+    os.replace(tmp, path)
+
+
+def write_json(path: str, payload: dict) -> None:
+    write_atomic(path, json.dumps(payload, indent=2, sort_keys=True) + "\n")
+
+
+def markdown_table(header: list[str], rows: list[list[Any]]) -> str:
+    def fmt(v: Any) -> str:
+        if isinstance(v, float):
+            return f"{v:.3g}"
+        return str(v)
+
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(fmt(v) for v in r) + " |" for r in rows]
+    return "\n".join(lines) + "\n"

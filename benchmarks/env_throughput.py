@@ -1,0 +1,243 @@
+"""Env steps per second for each body and batch size, raw and with a JAX<->torch bridge round trip per
+step, plus the share of each physics option in the speed-up over the assets as shipped.
+
+    python benchmarks/env_throughput.py --out benchmarks/results            # everything (GPU)
+    python benchmarks/env_throughput.py --bodies hopper --log2-batches 8 10 --no-ablation   # CPU smoke
+
+Everything is compiled first (ahead of time, in a thread pool, since XLA compiles one model per thread),
+then timed one configuration at a time with ``block_until_ready``; warm-up never counts. The raw loop
+calls the compiled step on a fixed action batch; the bridge loop calls the same compiled step, but each
+step hands the observations to torch and takes the actions back from torch (a torch op that depends on
+the observations), so the ratio of the two is the bridge's cost. Results go to ``OUT/env_throughput_TAG.json``
+and ``.md`` with the device name.
+"""
+
+from __future__ import annotations
+
+import argparse
+import concurrent.futures
+import dataclasses
+import math
+import os
+import sys
+import time
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+# Ablation variants, cumulative: each adds one option to the previous one. The last is the default.
+ABLATION: tuple[tuple[str, dict], ...] = (
+    ("as shipped", dict(integrator=None, solver=None, iterations=None, ls_iterations=None,
+                        eulerdamp=None, self_collision=None, cone=None)),
+    ("+ Euler", dict(integrator="euler", solver=None, iterations=None, ls_iterations=None,
+                     eulerdamp=None, self_collision=None, cone=None)),
+    ("+ Newton 1 it / 4 ls", dict(integrator="euler", solver="newton", iterations=1, ls_iterations=4,
+                                   eulerdamp=None, self_collision=None, cone=None)),
+    ("+ eulerdamp off", dict(integrator="euler", solver="newton", iterations=1, ls_iterations=4,
+                             eulerdamp=False, self_collision=None, cone=None)),
+    ("+ no self-collision", dict(integrator="euler", solver="newton", iterations=1, ls_iterations=4,
+                                 eulerdamp=False, self_collision=False, cone=None)),
+    ("default (+ body's cone)", {}),
+)
+BODIES = ("hopper", "walker2d", "halfcheetah", "ant", "humanoid")
+
+
+@dataclasses.dataclass(frozen=True)
+class Job:
+    body: str
+    variant: str
+    num: int
+    overrides: tuple[tuple[str, object], ...]
+
+
+def _is_oom(err: BaseException) -> bool:
+    text = str(err)
+    return "RESOURCE_EXHAUSTED" in text or "out of memory" in text.lower()
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--bodies", nargs="+", default=list(BODIES), help="bodies to measure")
+    p.add_argument("--log2-batches", nargs="+", type=int, default=[10, 12, 14, 16, 17, 18, 19],
+                   help="batch sizes (as powers of two) of the main table, with the default options")
+    p.add_argument("--ablation-log2-batch", type=int, default=14,
+                   help="batch size (power of two) of the option ablation")
+    p.add_argument("--no-ablation", action="store_true", help="skip the option ablation")
+    p.add_argument("--no-bridge", action="store_true", help="skip the bridge round-trip loop")
+    p.add_argument("--target-seconds", type=float, default=1.0, help="timed seconds per measurement")
+    p.add_argument("--compile-threads", type=int, default=max(1, (os.cpu_count() or 2) - 1))
+    p.add_argument("--xla-triton-gemm", action="store_true",
+                   help="set XLA_FLAGS=--xla_gpu_triton_gemm_any=true before JAX starts")
+    p.add_argument("--out", default="benchmarks/results", help="folder for the JSON and markdown results")
+    p.add_argument("--tag", default=None, help="file-name suffix (default: cpu or gpu)")
+    args = p.parse_args()
+
+    if args.xla_triton_gemm:
+        os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_gpu_triton_gemm_any=true").strip()
+
+    import jax
+    import jax.numpy as jnp
+    import torch
+
+    import chronogem  # noqa: F401
+    from benchmarks.common import device_name, markdown_table, write_atomic, write_json
+    from chronogem import bridge, envs
+
+    platform = jax.devices()[0].platform
+    tag = args.tag or ("gpu" if platform == "gpu" else "cpu")
+    torch_device = "cuda" if platform == "gpu" and torch.cuda.is_available() else "cpu"
+    dev = device_name()
+    print(f"device: {dev}; torch on {torch_device}", flush=True)
+
+    jobs: list[Job] = [Job(b, "default", 2**k, ()) for b in args.bodies for k in args.log2_batches]
+    if not args.no_ablation:
+        if args.ablation_log2_batch not in args.log2_batches:
+            jobs += [Job(b, "default", 2**args.ablation_log2_batch, ()) for b in args.bodies]
+        jobs += [Job(b, label, 2**args.ablation_log2_batch, tuple(sorted(ov.items())))
+                 for b in args.bodies for label, ov in ABLATION if ov]
+
+    env_cache: dict[tuple, envs.Env] = {}
+
+    def get_env(job: Job) -> envs.Env:
+        key = (job.body, job.overrides)
+        if key not in env_cache:
+            env_cache[key] = envs.make(job.body, **dict(job.overrides))
+        return env_cache[key]
+
+    for job in jobs:  # building envs (MuJoCo compile + put_model) is quick; do it on the main thread
+        get_env(job)
+
+    def compile_job(job: Job):
+        env = get_env(job)
+        t0 = time.perf_counter()
+        state_spec = jax.eval_shape(lambda k: env.reset(k, job.num), jax.random.key(0))
+        act_spec = jax.ShapeDtypeStruct((job.num, env.action_dim), jnp.float32)
+        compiled = jax.jit(env.step).lower(state_spec, act_spec).compile()
+        return compiled, time.perf_counter() - t0
+
+    # Compiles run in the background, in job order; each job is timed as soon as its own compile is
+    # done, so results stream out (and a killed run keeps them). Compile threads compete with the timed
+    # loop for host CPU, which can only slow the smallest batches, where dispatch matters.
+    pool = concurrent.futures.ThreadPoolExecutor(args.compile_threads)
+    futures = {job: pool.submit(compile_job, job) for job in jobs}
+
+    def compiled_or_error(job: Job):
+        try:
+            return futures[job].result()
+        except Exception as err:  # a batch too large to compile is recorded, not fatal
+            return err
+
+    base_states = {}
+
+    def initial_state(env: envs.Env, body_key: tuple, num: int):
+        if body_key not in base_states:
+            base_states[body_key] = jax.jit(lambda k: env.reset(k, 1024))(jax.random.key(0))
+        return envs.take(base_states[body_key], jnp.arange(num) % 1024)
+
+    rows = []
+    results_path = os.path.join(args.out, f"env_throughput_{tag}")
+    skip_from: dict[tuple, int] = {}
+    for job in jobs:
+        env = get_env(job)
+        body_key = (job.body, job.overrides)
+        record = {"body": job.body, "variant": job.variant, "batch": job.num,
+                  "physics_steps_per_env_step": env.n_substeps}
+        comp = compiled_or_error(job)
+        if isinstance(comp, BaseException) or job.num >= skip_from.get(body_key, math.inf):
+            record["error"] = "out of memory" if isinstance(comp, BaseException) and _is_oom(comp) else (
+                repr(comp)[:300] if isinstance(comp, BaseException) else "skipped after a smaller batch failed")
+            rows.append(record)
+            print(job.body, job.variant, job.num, record["error"], flush=True)
+            continue
+        step, compile_s = comp
+        record["compile_s"] = compile_s
+        try:
+            state = initial_state(env, body_key, job.num)
+            action = envs.uniform_actions(env, jax.random.key(1), job.num)
+            for _ in range(2):  # warm-up
+                state = step(state, action)
+            jax.block_until_ready(state)
+            t0 = time.perf_counter()
+            state = step(state, action)
+            jax.block_until_ready(state)
+            n = int(min(500, max(3, args.target_seconds / max(time.perf_counter() - t0, 1e-6))))
+            t0 = time.perf_counter()
+            for _ in range(n):
+                state = step(state, action)
+            jax.block_until_ready(state)
+            raw = time.perf_counter() - t0
+            record["raw_env_steps_per_s"] = job.num * n / raw
+            record["raw_physics_steps_per_s"] = record["raw_env_steps_per_s"] * env.n_substeps
+            if not args.no_bridge and job.variant == "default":
+                action_t = bridge.to_torch(action).clone().to(torch_device)
+                for _ in range(2):
+                    obs_t = bridge.to_torch(state.obs)
+                    state = step(state, bridge.to_jax(action_t + 0.0 * obs_t[:, :1]))
+                jax.block_until_ready(state)
+                t0 = time.perf_counter()
+                for _ in range(n):
+                    obs_t = bridge.to_torch(state.obs)
+                    state = step(state, bridge.to_jax(action_t + 0.0 * obs_t[:, :1]))
+                jax.block_until_ready(state)
+                bridged = time.perf_counter() - t0
+                record["bridge_env_steps_per_s"] = job.num * n / bridged
+                record["bridge_over_raw_time"] = bridged / raw
+            record["timed_steps"] = n
+        except Exception as err:
+            if not _is_oom(err):
+                raise
+            record["error"] = "out of memory"
+            skip_from[body_key] = job.num
+        rows.append(record)
+        print({k: (f"{v:.4g}" if isinstance(v, float) else v) for k, v in record.items()}, flush=True)
+        payload = {"device": dev, "tag": tag, "xla_flags": os.environ.get("XLA_FLAGS", ""),
+                   "ablation_batch": None if args.no_ablation else 2**args.ablation_log2_batch,
+                   "jax": jax.__version__, "results": rows}
+        write_json(results_path + ".json", payload)
+        del state
+
+    pool.shutdown()
+    write_atomic(results_path + ".md", render_markdown(payload, markdown_table))
+    print(open(results_path + ".md").read())
+
+
+def render_markdown(payload: dict, markdown_table) -> str:
+    rows = payload["results"]
+    out = [f"# Env throughput ({payload['tag']})\n", f"Device: **{payload['device']}**, jax {payload['jax']}"
+           + (f", XLA_FLAGS=`{payload['xla_flags']}`" if payload["xla_flags"] else "") + ".\n",
+           "Env steps per second after compilation (one env step = action repeat x frame skip physics steps);"
+           " the bridge loop hands observations to torch and actions back every step.\n"]
+    table = []
+    for r in rows:
+        if r["variant"] != "default":
+            continue
+        table.append([r["body"], f"2^{int(math.log2(r['batch']))}", r.get("physics_steps_per_env_step"),
+                      r.get("raw_env_steps_per_s", r.get("error", "")), r.get("raw_physics_steps_per_s", ""),
+                      r.get("bridge_env_steps_per_s", ""), r.get("bridge_over_raw_time", ""),
+                      r.get("compile_s", "")])
+    out.append(markdown_table(["body", "batch", "physics steps / env step", "env steps/s", "physics steps/s",
+                               "env steps/s with bridge", "bridge time / raw time", "compile s"], table))
+    ablation = [r for r in rows if r["batch"] == payload["ablation_batch"]]
+    if payload["ablation_batch"]:
+        out.append("\n## Share of each option in the speed-up (cumulative, one batch size)\n")
+        order = [label for label, _ in ABLATION]
+        table = []
+        for body in dict.fromkeys(r["body"] for r in ablation):
+            by_variant = {("default (+ body's cone)" if r["variant"] == "default" else r["variant"]): r
+                          for r in ablation if r["body"] == body}
+            speeds = [by_variant.get(v, {}).get("raw_physics_steps_per_s") for v in order]
+            if not speeds[0] or not speeds[-1]:
+                continue
+            total = math.log(speeds[-1] / speeds[0])
+            prev = speeds[0]
+            for label, s in zip(order, speeds):
+                share = "" if (s is None or prev is None or label == order[0] or total == 0) else math.log(s / prev) / total
+                table.append([body, label, f"2^{int(math.log2(payload['ablation_batch']))}",
+                              s if s else "", (s / speeds[0]) if s else "", share])
+                prev = s
+        out.append(markdown_table(["body", "variant", "batch", "physics steps/s", "speed-up over shipped",
+                                   "share of log speed-up"], table))
+    return "\n".join(out)
+
+
+if __name__ == "__main__":
+    main()
