@@ -1,0 +1,206 @@
+"""The shared base of every density model: standardisation, log_prob/sample, one fit routine, save/load.
+
+A model sees standardised inputs ``z = (x - loc) / scale``; ``loc`` and ``scale`` are buffers (saved with
+the model) taken from the data the model is fitted on. ``log_prob`` adds the Jacobian of that affine map, so
+it is a density over the raw inputs. ChronoGEM's population spreads step after step (the maze: from a point
+to the whole maze), so ``fit`` refreshes the statistics by default at every call; the networks then adapt
+over the same epoch, warm-started from the previous step.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import tempfile
+from typing import Any, Iterator
+
+import torch
+from torch import nn
+
+# The smallest scale used for standardisation, relative to the largest coordinate scale: a coordinate
+# that never moves (hopper's y) must not blow up to infinity when divided by its zero spread.
+_MIN_RELATIVE_SCALE = 1e-3
+_MIN_ABSOLUTE_SCALE = 1e-6
+
+
+class DensityModel(nn.Module):
+    """Base class. Subclasses implement ``_log_prob(z)`` (and ``_sample(n)``) on standardised inputs."""
+
+    name: str = ""
+    config: Any
+
+    def __init__(self, dim: int, config: Any):
+        super().__init__()
+        if dim < 1:
+            raise ValueError(f"{self.name}: dim must be >= 1, got {dim}")
+        self.dim = dim
+        self.config = config
+        self.register_buffer("loc", torch.zeros(dim))
+        self.register_buffer("scale", torch.ones(dim))
+
+    # -- standardisation ----------------------------------------------------------------------------
+    @torch.no_grad()
+    def set_standardization(self, data: torch.Tensor) -> None:
+        """Take ``loc``/``scale`` from ``data`` (n, dim): per-coordinate mean and standard deviation, the
+        deviation floored so constant coordinates stay finite."""
+        data = self._check(data)
+        data = data.to(self.loc.dtype)
+        loc = data.mean(0)
+        std = data.std(0) if data.shape[0] > 1 else torch.ones_like(loc)
+        floor = torch.clamp(std.max() * _MIN_RELATIVE_SCALE, min=_MIN_ABSOLUTE_SCALE)
+        self.loc.copy_(loc)
+        self.scale.copy_(torch.maximum(std, floor))
+
+    def standardize(self, x: torch.Tensor) -> torch.Tensor:
+        return (x - self.loc) / self.scale
+
+    # -- the interface --------------------------------------------------------------------------------
+    def log_prob(self, x: torch.Tensor) -> torch.Tensor:
+        """(batch,) log-density of the raw inputs x (batch, dim)."""
+        x = self._check(x)
+        return self._log_prob(self.standardize(x)) - torch.log(self.scale).sum()
+
+    @torch.no_grad()
+    def sample(self, n: int) -> torch.Tensor:
+        """(n, dim) samples in raw coordinates."""
+        return self._sample(n) * self.scale + self.loc
+
+    def _log_prob(self, z: torch.Tensor) -> torch.Tensor:
+        raise NotImplementedError
+
+    def _sample(self, n: int) -> torch.Tensor:
+        raise NotImplementedError(f"{self.name} cannot sample")
+
+    def _check(self, x: torch.Tensor) -> torch.Tensor:
+        if x.ndim != 2 or x.shape[1] != self.dim:
+            raise ValueError(f"{self.name}: expected inputs of shape (batch, {self.dim}), got {tuple(x.shape)}")
+        return x
+
+    def num_parameters(self) -> int:
+        return sum(p.numel() for p in self.parameters())
+
+
+# -- training -------------------------------------------------------------------------------------------
+@dataclasses.dataclass
+class FitResult:
+    """What ``fit`` returns: the optimiser (pass it back in to warm-start) and the per-step losses."""
+
+    optimizer: torch.optim.Optimizer
+    losses: torch.Tensor  # (steps,) mean negative log-likelihood of each minibatch, on the model's device
+
+
+def make_optimizer(model: DensityModel, lr: float | None = None) -> torch.optim.Optimizer:
+    """Adam at ``lr`` (default: the model config's ``lr``)."""
+    return torch.optim.Adam(model.parameters(), lr=model.config.lr if lr is None else lr)
+
+
+def fit_step(model: DensityModel, optimizer: torch.optim.Optimizer, batch: torch.Tensor) -> torch.Tensor:
+    """One maximum-likelihood step on ``batch`` (b, dim); returns the minibatch loss (a 0-d tensor, no sync)."""
+    optimizer.zero_grad(set_to_none=True)
+    loss = -model.log_prob(batch).mean()
+    loss.backward()
+    optimizer.step()
+    return loss.detach()
+
+
+def minibatches(data: torch.Tensor, batch_size: int, generator: torch.Generator | None) -> Iterator[torch.Tensor]:
+    """Shuffled minibatches of ``data`` covering it once; the last, shorter one is dropped unless it is the
+    only one (so every step has the same shape, which compiled steps need)."""
+    n = data.shape[0]
+    perm = torch.randperm(n, device=data.device, generator=generator)
+    steps = max(1, n // batch_size)
+    for i in range(steps):
+        yield data[perm[i * batch_size : (i + 1) * batch_size]]
+
+
+def fit(
+    model: DensityModel,
+    data: torch.Tensor,
+    *,
+    epochs: int = 1,
+    batch_size: int | None = None,
+    lr: float | None = None,
+    optimizer: torch.optim.Optimizer | None = None,
+    standardize: bool = True,
+    generator: torch.Generator | None = None,
+    step_fn: Any = None,
+) -> FitResult:
+    """Maximum-likelihood training of ``model`` on ``data`` (n, dim) for ``epochs`` passes.
+
+    ``batch_size`` and ``lr`` default to the model config's values. Pass the returned optimiser back in to
+    warm-start (ChronoGEM trains one epoch per step, the same model and optimiser throughout).
+    ``standardize`` refreshes loc/scale from ``data`` first. ``step_fn`` replaces ``fit_step`` (for
+    instance a compiled version of it) and must have the same signature."""
+    data = model._check(data).to(model.loc.device, model.loc.dtype)
+    if not torch.isfinite(data).all():
+        raise ValueError(f"{model.name}: the data to fit holds NaN or inf")
+    if standardize:
+        model.set_standardization(data)
+    if optimizer is None:
+        optimizer = make_optimizer(model, lr)
+    elif lr is not None:
+        for group in optimizer.param_groups:
+            group["lr"] = lr
+    batch_size = batch_size or model.config.batch_size
+    step = step_fn or fit_step
+    model.train()
+    losses = [step(model, optimizer, batch) for _ in range(epochs) for batch in minibatches(data, batch_size, generator)]
+    model.eval()
+    return FitResult(optimizer=optimizer, losses=torch.stack(losses))
+
+
+@torch.no_grad()
+def log_prob_batched(model: DensityModel, x: torch.Tensor, batch_size: int = 2**16) -> torch.Tensor:
+    """``model.log_prob`` over many points in chunks (bounded memory); (n,)."""
+    return torch.cat([model.log_prob(x[i : i + batch_size]) for i in range(0, x.shape[0], batch_size)])
+
+
+def cross_entropy(model: DensityModel, x: torch.Tensor, batch_size: int = 2**16) -> float:
+    """-mean log_prob over ``x`` in nats: an upper bound of the entropy of the distribution x came from."""
+    return float(-log_prob_batched(model, x, batch_size).mean())
+
+
+# -- persistence ----------------------------------------------------------------------------------------
+def save(model: DensityModel, path: str) -> None:
+    """Write the model (name, dim, config, weights, standardisation) to ``path`` atomically."""
+    payload = {
+        "format": "chronogem.density/1",
+        "name": model.name,
+        "dim": model.dim,
+        "config": dataclasses.asdict(model.config),
+        "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()},
+    }
+    directory = os.path.dirname(os.path.abspath(path))
+    os.makedirs(directory, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=directory, suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            torch.save(payload, f)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+        raise
+
+
+def load(path: str, map_location: str | torch.device = "cpu") -> DensityModel:
+    """A model written by ``save``; a missing, corrupt or foreign file is a clear error."""
+    from chronogem.density.registry import make
+
+    try:
+        payload = torch.load(path, map_location=map_location, weights_only=True)
+    except FileNotFoundError:
+        raise
+    except Exception as err:
+        raise ValueError(f"{path}: not a readable density-model file ({type(err).__name__}: {err})") from err
+    if not isinstance(payload, dict) or payload.get("format") != "chronogem.density/1":
+        raise ValueError(f"{path}: not a chronogem density-model file")
+    model = make(payload["name"], payload["dim"], **payload["config"])
+    model.load_state_dict(payload["state_dict"])
+    return model.to(map_location).eval()
+
+
+def gaussian_log_prob(z: torch.Tensor) -> torch.Tensor:
+    """Standard normal log-density summed over the last axis."""
+    return -0.5 * (z**2).sum(-1) - 0.5 * z.shape[-1] * math.log(2 * math.pi)

@@ -1,0 +1,154 @@
+"""Density models: one contract over the registry, and closed-form checks."""
+
+from __future__ import annotations
+
+import math
+import os
+
+import pytest
+import torch
+
+from chronogem import density
+
+# Small configurations so the contract runs in seconds on a CPU.
+SMALL = {
+    "gaussian": {},
+    "mixture": {"num_mixtures": 4},
+    "rnade": {"num_mixtures": 3, "hidden_features": 16},
+    "made": {"num_mixtures": 3, "hidden_features": 16},
+    "realnvp": {"num_layers": 2, "hidden_features": 16},
+    "maf": {"num_layers": 2, "hidden_features": 16},
+    "nsf": {"num_layers": 2, "hidden_features": 16},
+}
+DIM = 3
+
+
+def _data(n: int = 512, seed: int = 0) -> torch.Tensor:
+    g = torch.Generator().manual_seed(seed)
+    return torch.randn(n, DIM, generator=g) * torch.tensor([1.0, 10.0, 0.1]) + torch.tensor([0.0, 50.0, -3.0])
+
+
+def test_registry_is_complete_and_small_configs_cover_it() -> None:
+    assert set(density.NAMES) == {"gaussian", "mixture", "rnade", "made", "realnvp", "maf", "nsf"}
+    assert set(SMALL) == set(density.NAMES)
+
+
+@pytest.fixture(params=list(SMALL) + ["nsf-zuko"])
+def model(request: pytest.FixtureRequest) -> density.DensityModel:
+    torch.manual_seed(0)
+    if request.param == "nsf-zuko":
+        return density.make("nsf", DIM, backend="zuko", **SMALL["nsf"])
+    return density.make(request.param, DIM, **SMALL[request.param])
+
+
+def test_contract(model: density.DensityModel, tmp_path) -> None:
+    x = _data()
+    result = density.fit(model, x, epochs=2, batch_size=128, lr=1e-3)
+    assert result.losses.shape == (2 * (512 // 128),) and torch.isfinite(result.losses).all()
+    # standardisation comes from the data and lives with the model
+    torch.testing.assert_close(model.loc, x.mean(0))
+    lp = model.log_prob(x[:7])
+    assert lp.shape == (7,) and torch.isfinite(lp).all()
+
+    model.train()
+    model.zero_grad()
+    (-model.log_prob(x[:64]).mean()).backward()
+    model.eval()
+    for name, p in model.named_parameters():
+        assert p.grad is not None and torch.isfinite(p.grad).all(), name
+        assert p.grad.abs().sum() > 0, f"{model.name}: no gradient reaches {name}"
+
+    s = model.sample(11)
+    assert s.shape == (11, DIM) and torch.isfinite(s).all()
+
+    far = model.log_prob(torch.tensor([[1e4, -1e4, 1e4], [0.0, 1e5, 0.0]]))
+    assert torch.isfinite(far).all() and (far < lp.min()).all()
+
+    path = os.path.join(tmp_path, "m.pt")
+    density.save(model, path)
+    back = density.load(path)
+    assert type(back) is type(model) and back.config == model.config
+    torch.testing.assert_close(back.log_prob(x[:7]), model.log_prob(x[:7]))
+    with pytest.raises(ValueError, match=r"shape \(batch, 3\)"):
+        model.log_prob(torch.zeros(4, DIM + 1))
+
+
+def test_unknown_names_and_corrupt_files(tmp_path) -> None:
+    with pytest.raises(ValueError, match="unknown density model 'kde'.*gaussian.*nsf"):
+        density.make("kde", 2)
+    with pytest.raises(TypeError, match="unknown hyperparameter.*'layers'.*num_layers"):
+        density.make("nsf", 2, layers=3)
+    with pytest.raises(ValueError, match="backend"):
+        density.make("nsf", 2, backend="jax")
+    bad = os.path.join(tmp_path, "bad.pt")
+    with open(bad, "wb") as f:
+        f.write(b"not a checkpoint")
+    with pytest.raises(ValueError, match="not a readable density-model file"):
+        density.load(bad)
+    foreign = os.path.join(tmp_path, "foreign.pt")
+    torch.save({"weights": torch.zeros(2)}, foreign)
+    with pytest.raises(ValueError, match="not a chronogem density-model file"):
+        density.load(foreign)
+    with pytest.raises(ValueError, match="NaN"):
+        density.fit(density.make("gaussian", 2), torch.tensor([[0.0, float("nan")], [1.0, 2.0]]))
+
+
+def test_constant_coordinates_stay_finite() -> None:
+    x = _data()
+    x[:, 1] = 7.0  # hopper's y never moves
+    m = density.make("nsf", DIM, **SMALL["nsf"])
+    density.fit(m, x, epochs=1, batch_size=128)
+    assert torch.isfinite(m.log_prob(x)).all()
+
+
+def test_gaussian_cross_entropy_matches_the_true_entropy() -> None:
+    g = torch.Generator().manual_seed(1)
+    a = torch.tensor([[1.0, 0.0, 0.0], [0.8, 0.5, 0.0], [-0.3, 0.2, 2.0]])
+    cov = a @ a.T
+    sample = lambda n: torch.randn(n, 3, generator=g) @ a.T + torch.tensor([3.0, -1.0, 0.5])  # noqa: E731
+    train, test = sample(20000), sample(20000)
+    true_entropy = 0.5 * torch.logdet(2 * math.pi * math.e * cov).item()
+    m = density.make("gaussian", 3)
+    opt = None
+    for _ in range(15):
+        opt = density.fit(m, train, batch_size=512, lr=2e-2, optimizer=opt).optimizer
+    assert abs(density.cross_entropy(m, test) - true_entropy) < 0.05
+
+
+@pytest.mark.parametrize("dim", [2, 3, 6])
+def test_nsf_on_a_uniform_box_approaches_log_volume(dim: int) -> None:
+    """Cross-entropy of a fitted NSF on held-out uniform samples is an upper bound of the entropy
+    log(volume): it must come within 0.3 nats, and not fall below it beyond estimation noise."""
+    torch.manual_seed(dim)
+    lo = torch.linspace(-1.0, 0.5, dim)
+    hi = lo + torch.linspace(1.0, 3.0, dim)
+    log_volume = torch.log(hi - lo).sum().item()
+    train = lo + (hi - lo) * torch.rand(8000, dim)
+    test = lo + (hi - lo) * torch.rand(8000, dim)
+    m = density.make("nsf", dim, hidden_features=32, num_layers=3, tail_bound=3.0)
+    opt = None
+    for _ in range(25):
+        opt = density.fit(m, train, batch_size=1024, lr=1e-2, optimizer=opt).optimizer
+    ce = density.cross_entropy(m, test)
+    noise = 3 * density.log_prob_batched(m, test).std().item() / math.sqrt(test.shape[0])
+    assert log_volume - noise <= ce < log_volume + 0.3, (ce, log_volume)
+
+
+def test_flexible_models_beat_a_gaussian_on_separated_clusters() -> None:
+    g = torch.Generator().manual_seed(2)
+    centres = torch.tensor([[-6.0, -6.0], [6.0, -6.0], [0.0, 7.0]])
+    def sample(n: int) -> torch.Tensor:
+        return centres[torch.randint(3, (n,), generator=g)] + 0.5 * torch.randn(n, 2, generator=g)
+    train, test = sample(6000), sample(4000)
+    scores = {}
+    for name, hp, lr in [("gaussian", {}, 2e-2), ("mixture", {"num_mixtures": 6}, 2e-2),
+                         ("maf", {"num_layers": 3, "hidden_features": 32}, 3e-3),
+                         ("nsf", {"num_layers": 3, "hidden_features": 32}, 3e-3)]:
+        torch.manual_seed(0)
+        m = density.make(name, 2, **hp)
+        opt = None
+        for _ in range(10):
+            opt = density.fit(m, train, batch_size=512, lr=lr, optimizer=opt).optimizer
+        scores[name] = density.cross_entropy(m, test)
+    for name in ("mixture", "maf", "nsf"):
+        assert scores[name] < scores["gaussian"] - 0.5, scores
