@@ -62,6 +62,7 @@ def main() -> None:
     p.add_argument("--ablation-log2-batch", type=int, default=14,
                    help="batch size (power of two) of the option ablation")
     p.add_argument("--no-ablation", action="store_true", help="skip the option ablation")
+    p.add_argument("--ablation-bodies", nargs="+", default=None, help="bodies of the ablation (default: --bodies)")
     p.add_argument("--no-bridge", action="store_true", help="skip the bridge round-trip loop")
     p.add_argument("--target-seconds", type=float, default=1.0, help="timed seconds per measurement")
     p.add_argument("--compile-threads", type=int, default=max(1, (os.cpu_count() or 2) - 1))
@@ -90,10 +91,11 @@ def main() -> None:
 
     jobs: list[Job] = [Job(b, "default", 2**k, ()) for b in args.bodies for k in args.log2_batches]
     if not args.no_ablation:
+        ablation_bodies = args.ablation_bodies or args.bodies
         if args.ablation_log2_batch not in args.log2_batches:
-            jobs += [Job(b, "default", 2**args.ablation_log2_batch, ()) for b in args.bodies]
+            jobs += [Job(b, "default", 2**args.ablation_log2_batch, ()) for b in ablation_bodies]
         jobs += [Job(b, label, 2**args.ablation_log2_batch, tuple(sorted(ov.items())))
-                 for b in args.bodies for label, ov in ABLATION if ov]
+                 for b in ablation_bodies for label, ov in ABLATION if ov]
 
     env_cache: dict[tuple, envs.Env] = {}
 

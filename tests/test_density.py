@@ -152,3 +152,21 @@ def test_flexible_models_beat_a_gaussian_on_separated_clusters() -> None:
         scores[name] = density.cross_entropy(m, test)
     for name in ("mixture", "maf", "nsf"):
         assert scores[name] < scores["gaussian"] - 0.5, scores
+
+
+def test_masked_fit_ignores_masked_rows() -> None:
+    """Rows masked out (NaN, or far outliers) change neither the standardisation nor the fit."""
+    x = _data(256)
+    junk = torch.full((64, DIM), float("nan"))
+    junk[::2] = 1e9
+    both = torch.cat([x, junk])
+    mask = torch.cat([torch.ones(256, dtype=torch.bool), torch.zeros(64, dtype=torch.bool)])
+    a = density.make("gaussian", DIM)
+    b = density.make("gaussian", DIM)
+    g1, g2 = torch.Generator().manual_seed(0), torch.Generator().manual_seed(0)
+    density.fit(a, x, batch_size=256, generator=g1)
+    density.fit(b, both, mask=mask, batch_size=320, generator=g2)
+    torch.testing.assert_close(a.loc, b.loc)
+    torch.testing.assert_close(a.scale, b.scale)
+    assert torch.isfinite(b.log_prob(x)).all()
+    torch.testing.assert_close(a.log_prob(x), b.log_prob(x), atol=1e-4, rtol=1e-4)

@@ -41,13 +41,17 @@ class DensityModel(nn.Module):
 
     # -- standardisation ----------------------------------------------------------------------------
     @torch.no_grad()
-    def set_standardization(self, data: torch.Tensor) -> None:
-        """Take ``loc``/``scale`` from ``data`` (n, dim): per-coordinate mean and standard deviation, the
-        deviation floored so constant coordinates stay finite."""
-        data = self._check(data)
-        data = data.to(self.loc.dtype)
-        loc = data.mean(0)
-        std = data.std(0) if data.shape[0] > 1 else torch.ones_like(loc)
+    def set_standardization(self, data: torch.Tensor, mask: torch.Tensor | None = None) -> None:
+        """Take ``loc``/``scale`` from ``data`` (n, dim), or from its rows where ``mask`` (n,) is true:
+        per-coordinate mean and standard deviation, the deviation floored so constant coordinates stay
+        finite. No host synchronisation."""
+        data = self._check(data).to(self.loc.dtype)
+        w = torch.ones(data.shape[0], device=data.device, dtype=data.dtype) if mask is None else mask.to(data.dtype)
+        data = torch.where(w[:, None] > 0, data, torch.zeros_like(data))  # masked rows may hold NaN
+        count = w.sum().clamp(min=1.0)
+        loc = (w[:, None] * data).sum(0) / count
+        var = (w[:, None] * (data - loc) ** 2).sum(0) / (count - 1.0).clamp(min=1.0)
+        std = torch.where(count > 1, var.sqrt(), torch.ones_like(var))
         floor = torch.clamp(std.max() * _MIN_RELATIVE_SCALE, min=_MIN_ABSOLUTE_SCALE)
         self.loc.copy_(loc)
         self.scale.copy_(torch.maximum(std, floor))
@@ -95,29 +99,37 @@ def make_optimizer(model: DensityModel, lr: float | None = None) -> torch.optim.
     return torch.optim.Adam(model.parameters(), lr=model.config.lr if lr is None else lr)
 
 
-def fit_step(model: DensityModel, optimizer: torch.optim.Optimizer, batch: torch.Tensor) -> torch.Tensor:
-    """One maximum-likelihood step on ``batch`` (b, dim); returns the minibatch loss (a 0-d tensor, no sync)."""
+def fit_step(
+    model: DensityModel, optimizer: torch.optim.Optimizer, batch: torch.Tensor, mask: torch.Tensor | None = None
+) -> torch.Tensor:
+    """One maximum-likelihood step on ``batch`` (b, dim), counting only rows where ``mask`` (b,) is true
+    if given (masked rows may hold anything, NaN included). Returns the minibatch loss, a 0-d tensor (no
+    host sync)."""
     optimizer.zero_grad(set_to_none=True)
-    loss = -model.log_prob(batch).mean()
+    if mask is None:
+        loss = -model.log_prob(batch).mean()
+    else:
+        safe = torch.where(mask[:, None], batch, model.loc.expand_as(batch))
+        loss = -(model.log_prob(safe) * mask).sum() / mask.sum().clamp(min=1)
     loss.backward()
     optimizer.step()
     return loss.detach()
 
 
-def minibatches(data: torch.Tensor, batch_size: int, generator: torch.Generator | None) -> Iterator[torch.Tensor]:
-    """Shuffled minibatches of ``data`` covering it once; the last, shorter one is dropped unless it is the
-    only one (so every step has the same shape, which compiled steps need)."""
-    n = data.shape[0]
-    perm = torch.randperm(n, device=data.device, generator=generator)
+def minibatches(n: int, batch_size: int, device: torch.device, generator: torch.Generator | None) -> Iterator[torch.Tensor]:
+    """Index tensors of shuffled minibatches covering ``n`` rows once; the last, shorter one is dropped
+    unless it is the only one (so every step has the same shape, which compiled steps need)."""
+    perm = torch.randperm(n, device=device, generator=generator)
     steps = max(1, n // batch_size)
     for i in range(steps):
-        yield data[perm[i * batch_size : (i + 1) * batch_size]]
+        yield perm[i * batch_size : (i + 1) * batch_size]
 
 
 def fit(
     model: DensityModel,
     data: torch.Tensor,
     *,
+    mask: torch.Tensor | None = None,
     epochs: int = 1,
     batch_size: int | None = None,
     lr: float | None = None,
@@ -128,15 +140,19 @@ def fit(
 ) -> FitResult:
     """Maximum-likelihood training of ``model`` on ``data`` (n, dim) for ``epochs`` passes.
 
-    ``batch_size`` and ``lr`` default to the model config's values. Pass the returned optimiser back in to
-    warm-start (ChronoGEM trains one epoch per step, the same model and optimiser throughout).
-    ``standardize`` refreshes loc/scale from ``data`` first. ``step_fn`` replaces ``fit_step`` (for
-    instance a compiled version of it) and must have the same signature."""
+    ``mask`` (n,) keeps only some rows (ChronoGEM drops diverged states this way without a host sync;
+    masked rows may hold NaN). Without a mask, data holding NaN or inf is an error. ``batch_size`` and
+    ``lr`` default to the model config's values. Pass the returned optimiser back in to warm-start
+    (ChronoGEM trains one epoch per step, the same model and optimiser throughout). ``standardize``
+    refreshes loc/scale from the data first. ``step_fn`` replaces ``fit_step`` (for instance a compiled
+    version of it) and must have the same signature."""
     data = model._check(data).to(model.loc.device, model.loc.dtype)
-    if not torch.isfinite(data).all():
+    if mask is None and not torch.isfinite(data).all():
         raise ValueError(f"{model.name}: the data to fit holds NaN or inf")
+    if mask is not None:
+        mask = mask.to(model.loc.device, torch.bool)
     if standardize:
-        model.set_standardization(data)
+        model.set_standardization(data, mask)
     if optimizer is None:
         optimizer = make_optimizer(model, lr)
     elif lr is not None:
@@ -145,7 +161,10 @@ def fit(
     batch_size = batch_size or model.config.batch_size
     step = step_fn or fit_step
     model.train()
-    losses = [step(model, optimizer, batch) for _ in range(epochs) for batch in minibatches(data, batch_size, generator)]
+    losses = []
+    for _ in range(epochs):
+        for idx in minibatches(data.shape[0], batch_size, data.device, generator):
+            losses.append(step(model, optimizer, data[idx], None if mask is None else mask[idx]))
     model.eval()
     return FitResult(optimizer=optimizer, losses=torch.stack(losses))
 

@@ -1,0 +1,117 @@
+"""How ChronoGEM's settings decide whether the maze population spreads through the corridors: the share of
+the population in each room over time, for several variants, side by side.
+
+    python benchmarks/maze_explorer_study.py --out benchmarks/results                    # all variants
+    python benchmarks/maze_explorer_study.py --variants paper systematic+cap3 --horizon 400
+
+Each variant is a set of ExplorerConfig overrides on a common CPU-sized base (N = 4096, K = 4, a small
+NSF). Writes maze_explorer_study.json/.md (room shares at checkpoints, final ESS, seconds) and a PNG of
+room shares over time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+BASE = dict(num_states=4096, branching=4, density_hparams=(("hidden_features", 64), ("num_layers", 4)),
+            lr=1e-3, batch_size=2048)
+VARIANTS = {
+    "paper": {},
+    "systematic": dict(resampling="systematic"),
+    "cap3": dict(max_log_weight_ratio=3.0),
+    "systematic+cap3": dict(resampling="systematic", max_log_weight_ratio=3.0),
+    "systematic+cap3+4epochs": dict(resampling="systematic", max_log_weight_ratio=3.0, fit_epochs=4),
+    "systematic+temp0.5": dict(resampling="systematic", temperature=0.5),
+}
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--variants", nargs="+", default=list(VARIANTS))
+    p.add_argument("--horizon", type=int, default=600)
+    p.add_argument("--every", type=int, default=25, help="record room shares every this many steps")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--tag", default="cpu")
+    p.add_argument("--out", default="benchmarks/results")
+    args = p.parse_args()
+
+    import numpy as np
+
+    import chronogem  # noqa: F401
+    from benchmarks.common import device_name, markdown_table, write_atomic, write_json
+    from chronogem import envs
+    from chronogem.explorer import Explorer, ExplorerConfig
+
+    env = envs.make("maze")
+    rooms = [n for n, _ in env.config.rooms]
+    path = os.path.join(args.out, f"maze_explorer_study_{args.tag}")
+    results = {}
+    for name in args.variants:
+        cfg = ExplorerConfig(**{**BASE, **VARIANTS[name], "horizon": args.horizon, "seed": args.seed})
+        shares, ess = {}, []
+
+        def on_step(t, state, shares=shares):
+            if t % args.every == 0 or t == args.horizon:
+                idx = np.asarray(env.room_index(state.obs))
+                shares[t] = [float(np.mean(idx == i)) for i in range(len(rooms))]
+
+        t0 = time.perf_counter()
+        res = Explorer(env, cfg).run(progress=True, log=lambda s: ess.append(s.ess), on_step=on_step)
+        results[name] = {"overrides": {k: v for k, v in VARIANTS[name].items()}, "shares": shares,
+                         "ess_last": ess[-1], "ess_median": float(np.median(ess)),
+                         "seconds": time.perf_counter() - t0}
+        print(name, shares[args.horizon], f"ess median {np.median(ess):.0f}", flush=True)
+        write_json(path + ".json", {"device": device_name(), "base": {k: str(v) for k, v in BASE.items()},
+                                    "horizon": args.horizon, "seed": args.seed, "rooms": rooms, "results": results})
+
+    checkpoints = [t for t in (100, 200, 300, 400, 600, 800, 1000) if t <= args.horizon] + (
+        [args.horizon] if args.horizon not in (100, 200, 300, 400, 600, 800, 1000) else [])
+    rows = []
+    for name, r in results.items():
+        for t in checkpoints:
+            rows.append([name, t] + r["shares"][t] + [r["ess_median"], r["seconds"]])
+    free = env.free_cell_mask(1.0)
+    uniform = [float(_room_area(env, i)) / float(free.sum()) for i in range(len(rooms))]
+    md = (f"# ChronoGEM on the maze: share of the population in each room\n\nDevice: {device_name()}. "
+          f"Base: {BASE}; seed {args.seed}. A uniform spread over the free space gives "
+          + ", ".join(f"{n} {u:.2f}" for n, u in zip(rooms, uniform)) + ".\n\n"
+          + markdown_table(["variant", "step"] + rooms + ["median ESS of the N*K weights", "seconds"], rows))
+    write_atomic(path + ".md", md)
+    _plot(path + ".png", results, rooms, uniform)
+    print(md)
+
+
+def _room_area(env, i: int) -> float:
+    x0, y0, x1, y1 = env.config.rooms[i][1]
+    return (x1 - x0) * (y1 - y0)
+
+
+def _plot(path: str, results: dict, rooms: list[str], uniform: list[float]) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(rooms), figsize=(4 * len(rooms), 3.2), sharey=True)
+    for ax, j, room in zip(axes, range(len(rooms)), rooms):
+        for name, r in results.items():
+            ts = sorted(r["shares"])
+            ax.plot(ts, [r["shares"][t][j] for t in ts], label=name)
+        ax.axhline(uniform[j], color="k", ls=":", lw=1)
+        ax.set_title(f"room: {room}")
+        ax.set_xlabel("ChronoGEM step")
+    axes[0].set_ylabel("share of the N states")
+    axes[-1].legend(fontsize=7)
+    fig.tight_layout()
+    tmp = path + ".tmp.png"
+    fig.savefig(tmp, dpi=110)
+    os.replace(tmp, path)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,188 @@
+"""`chronogem ...`: the command line.
+
+    chronogem explore [--env maze] [--num-states N] [--branching K] [--horizon T] [--seed S] [--out DIR] ...
+
+Every field of ``ExplorerConfig`` is an option; its docstring is the option's help. Defaults depend on the
+env: the maze gets a CPU-sized run, humanoid the paper's N = 2^15, K = 64 and torso prior, the other bodies
+the paper's N = 2^17, K = 4, T = 128 with NSF at paper size.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ast
+import dataclasses
+import inspect
+import json
+import os
+import sys
+import textwrap
+import time
+from typing import Any
+
+# Per-env defaults on top of ExplorerConfig's (which are the paper's for the bodies).
+ENV_DEFAULTS: dict[str, dict[str, Any]] = {
+    # CPU-sized: see benchmarks/results/maze_explorer_study_*.md for why these settings.
+    "maze": dict(num_states=4096, branching=4, horizon=1000, resampling="systematic", max_log_weight_ratio=3.0,
+                 density_hparams=(("hidden_features", 64), ("num_layers", 4)), lr=1e-3, batch_size=2048),
+    "humanoid": dict(num_states=2**15, branching=64),
+}
+ENV_PRIORS: dict[str, float] = {"humanoid": 0.8}  # minimum torso height (the paper's humanoid prior)
+
+
+def field_docs(cls: type) -> dict[str, str]:
+    """The docstring written under each field of a dataclass (the string literal after the annotation)."""
+    tree = ast.parse(textwrap.dedent(inspect.getsource(cls)))
+    body = tree.body[0].body  # type: ignore[attr-defined]
+    docs = {}
+    for node, nxt in zip(body, body[1:]):
+        if isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name):
+            if isinstance(nxt, ast.Expr) and isinstance(nxt.value, ast.Constant) and isinstance(nxt.value.value, str):
+                docs[node.target.id] = " ".join(nxt.value.value.split())
+    return docs
+
+
+def _parse_pairs(text: str) -> tuple[tuple[str, Any], ...]:
+    """'hidden_features=64,num_layers=4' -> (("hidden_features", 64), ("num_layers", 4))."""
+    out = []
+    for item in filter(None, (s.strip() for s in text.split(","))):
+        if "=" not in item:
+            raise argparse.ArgumentTypeError(f"expected name=value, got {item!r}")
+        k, v = item.split("=", 1)
+        try:
+            val: Any = json.loads(v)
+        except json.JSONDecodeError:
+            val = v
+        out.append((k.strip(), val))
+    return tuple(out)
+
+
+def _add_config_options(parser: argparse.ArgumentParser, cls: type) -> None:
+    docs = field_docs(cls)
+    for f in dataclasses.fields(cls):
+        flag = "--" + f.name.replace("_", "-")
+        help_text = docs.get(f.name, "") + " (default: per env, else %s)" % (f.default,)
+        help_text = help_text.replace("%", "%%")
+        if f.name == "density_hparams":
+            parser.add_argument(flag, type=_parse_pairs, default=None, metavar="NAME=VALUE,...", help=help_text)
+        elif f.name == "max_log_weight_ratio":
+            parser.add_argument(flag, type=lambda s: None if s.lower() == "none" else float(s), default=None,
+                                help=help_text)
+        elif f.name == "resampling":
+            parser.add_argument(flag, choices=["multinomial", "systematic"], default=None, help=help_text)
+        else:
+            parser.add_argument(flag, type=type(f.default), default=None, help=help_text)
+
+
+def explore_config(env_name: str, args: argparse.Namespace):
+    from chronogem.explorer import ExplorerConfig
+
+    values = dict(ENV_DEFAULTS.get(env_name, {}))
+    for f in dataclasses.fields(ExplorerConfig):
+        v = getattr(args, f.name, None)
+        if v is not None:
+            values[f.name] = v
+    return ExplorerConfig(**values)
+
+
+def cmd_explore(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    import chronogem  # noqa: F401  (JAX memory setting before JAX starts)
+    from chronogem import envs
+    from chronogem.explorer import Explorer, save_result, torso_above
+    from chronogem.plots import maze_heatmap, sky_view
+
+    if args.env not in envs.NAMES:
+        print(f"error: unknown env {args.env!r}; valid names: {', '.join(envs.NAMES)}", file=sys.stderr)
+        return 2
+    overrides = dict(_parse_pairs(args.env_overrides)) if args.env_overrides else {}
+    config = explore_config(args.env, args)
+    from chronogem import density
+
+    if config.density not in density.NAMES:
+        print(f"error: unknown density model {config.density!r}; valid: {', '.join(density.NAMES)}", file=sys.stderr)
+        return 2
+    env = envs.make(args.env, **overrides)
+    min_torso = args.min_torso_height if args.min_torso_height is not None else ENV_PRIORS.get(args.env)
+    prior = torso_above(min_torso) if min_torso is not None and min_torso > -1e9 else None
+    os.makedirs(args.out, exist_ok=True)
+    log_path = os.path.join(args.out, "log.jsonl")
+    print(f"ChronoGEM on {args.env}: N={config.num_states} K={config.branching} T={config.horizon} "
+          f"density={config.density}{dict(config.density_hparams)} resampling={config.resampling}"
+          + (f" prior: torso > {min_torso}" if prior else ""), flush=True)
+    explorer = Explorer(env, config, prior=prior, device=args.device)
+    t0 = time.perf_counter()
+    with open(log_path + ".tmp", "w") as log_file:
+        def log(s):
+            line = dataclasses.asdict(s)
+            line["entropy_estimate"] = -s.mean_log_prob
+            log_file.write(json.dumps(line) + "\n")
+            if args.log_every and (s.step % args.log_every == 0 or s.step == config.horizon):
+                print(f"step {s.step:5d}  mean log-density {s.mean_log_prob:8.3f}  entropy {-s.mean_log_prob:8.3f}  "
+                      f"ESS {s.ess:9.0f}  max w {s.max_weight:.2e}  diverged {s.invalid}  rejected {s.rejected}  "
+                      f"sim {s.sim_s:.3f}s fit {s.fit_s:.3f}s score {s.score_s:.3f}s resample {s.resample_s:.3f}s",
+                      flush=True)
+
+        result = explorer.run(progress=not args.no_progress, log=log)
+    os.replace(log_path + ".tmp", log_path)
+    wall = time.perf_counter() - t0
+    data_path = os.path.join(args.out, "goals.npz")
+    save_result(data_path, args.env, result, config, env_overrides=overrides,
+                with_ancestry=not args.no_ancestry, extra={"wall_s": wall, "min_torso_height": min_torso})
+    xy = np.asarray(env.root_xy(result.states))
+    title = f"ChronoGEM {args.env}: N={config.num_states} K={config.branching} T={config.horizon}"
+    picture = os.path.join(args.out, "heatmap.png")
+    if args.env == "maze":
+        maze_heatmap(picture, xy, env.walls, title)
+    else:
+        sky_view(picture, xy, title)
+    totals = {k: sum(getattr(s, k) for s in result.stats) for k in ("sim_s", "fit_s", "score_s", "resample_s")}
+    summary = {"env": args.env, "interactions": result.interactions, "wall_s": wall,
+               "entropy_estimate_last": -result.stats[-1].mean_log_prob,
+               "diverged_total": sum(s.invalid for s in result.stats), **totals}
+    if args.env == "maze":
+        rooms = np.asarray(env.room_index(result.states.obs))
+        summary["room_shares"] = {n: float(np.mean(rooms == i)) for i, (n, _) in enumerate(env.config.rooms)}
+    with open(os.path.join(args.out, "summary.json.tmp"), "w") as f:
+        json.dump(summary, f, indent=2)
+    os.replace(os.path.join(args.out, "summary.json.tmp"), os.path.join(args.out, "summary.json"))
+    print(json.dumps(summary, indent=2))
+    print(f"wrote {data_path}, {picture}, {log_path}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from chronogem.envs import NAMES
+    from chronogem.explorer import ExplorerConfig
+
+    parser = argparse.ArgumentParser(prog="chronogem", description="ChronoGEM: uniform exploration by "
+                                     "inverse-density resampling.")
+    sub = parser.add_subparsers(dest="command", required=True)
+    ex = sub.add_parser("explore", help="run ChronoGEM and write a goal dataset and a heatmap",
+                        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    ex.add_argument("--env", default="maze", help=f"environment, one of: {', '.join(NAMES)}")
+    ex.add_argument("--env-overrides", default="", metavar="NAME=VALUE,...",
+                    help="overrides passed to chronogem.envs.make (e.g. iterations=4)")
+    ex.add_argument("--out", default="runs/explore", help="output folder: goals.npz, heatmap.png, log.jsonl")
+    ex.add_argument("--device", default=None, help="torch device of the density model (default: the GPU if "
+                    "JAX runs on one, else the CPU)")
+    ex.add_argument("--min-torso-height", type=float, default=None,
+                    help="prior: zero weight for candidates whose torso is at or below this height "
+                    "(default: 0.8 for humanoid, none otherwise; -1e10 disables)")
+    ex.add_argument("--log-every", type=int, default=50, help="print a log line every this many steps (0: never)")
+    ex.add_argument("--no-progress", action="store_true", help="no progress bar")
+    ex.add_argument("--no-ancestry", action="store_true", help="do not store the trajectories' ancestry")
+    _add_config_options(ex, ExplorerConfig)
+    ex.set_defaults(func=cmd_explore)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    return args.func(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,155 @@
+"""Goal datasets on disk: the states an explorer ends with, everything needed to replay or render them,
+and where they came from.
+
+Format (``.npz``, an uncompressed zip of numpy arrays, readable without this library):
+
+- ``obs`` (N, obs_dim) float32: the final observations (the goals);
+- ``physics/<name>`` (N, ...): the full physics state of each goal (the maze: ``pos``; the bodies: ``qpos``,
+  ``qvel``, ``qacc_warmstart``), so a goal can be rendered or simulated from;
+- optionally the ancestry, to rebuild each goal's trajectory: ``ancestry/initial/<name>`` and
+  ``ancestry/initial_obs`` (the N initial states), ``ancestry/parents`` (T, N) int32 and
+  ``ancestry/actions`` (T, N, action_dim) (see ``chronogem.explorer.Ancestry``);
+- ``meta``: a JSON string with ``format`` ("chronogem.goals/1"), ``env``, ``env_overrides``, ``method``,
+  ``config``, ``seed``, ``interactions``, ``versions`` (library versions) and free-form ``extra``.
+
+Files are written to a temporary name in the same folder and renamed, so an interrupted write never
+leaves a partial dataset under the final name.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import tempfile
+import zipfile
+from typing import Any
+
+import numpy as np
+import torch
+
+FORMAT = "chronogem.goals/1"
+
+
+@dataclasses.dataclass
+class GoalSet:
+    """A loaded dataset: torch tensors and the metadata."""
+
+    obs: torch.Tensor  # (N, obs_dim)
+    physics: dict[str, torch.Tensor]  # each (N, ...)
+    meta: dict[str, Any]
+    ancestry: dict[str, Any] | None = None  # "initial" (dict), "initial_obs", "parents", "actions" as tensors
+
+    def __len__(self) -> int:
+        return self.obs.shape[0]
+
+    @property
+    def env(self) -> str:
+        return self.meta["env"]
+
+    def subset(self, idx: torch.Tensor) -> "GoalSet":
+        """The goals at ``idx`` (ancestry dropped: it indexes the whole population)."""
+        return GoalSet(self.obs[idx], {k: v[idx] for k, v in self.physics.items()}, dict(self.meta), None)
+
+
+def library_versions() -> dict[str, str]:
+    import importlib.metadata as md
+
+    out = {}
+    for name in ("chronogem", "torch", "jax", "jaxlib", "mujoco", "mujoco-mjx", "nflows", "numpy", "gymnasium"):
+        try:
+            out[name] = md.version(name)
+        except md.PackageNotFoundError:
+            pass
+    return out
+
+
+def save_goals(
+    path: str,
+    *,
+    env: str,
+    obs: Any,
+    physics: dict[str, Any],
+    method: str,
+    config: dict[str, Any],
+    seed: int,
+    interactions: int,
+    env_overrides: dict[str, Any] | None = None,
+    ancestry: dict[str, Any] | None = None,
+    extra: dict[str, Any] | None = None,
+) -> None:
+    """Write a goal dataset atomically (see the module docstring for the layout). Array arguments may be
+    numpy, JAX or torch arrays."""
+    obs = np.asarray(obs, np.float32)
+    if obs.ndim != 2:
+        raise ValueError(f"obs must be (N, obs_dim), got shape {obs.shape}")
+    arrays: dict[str, np.ndarray] = {"obs": obs}
+    for k, v in physics.items():
+        v = np.asarray(v)
+        if v.shape[0] != obs.shape[0]:
+            raise ValueError(f"physics/{k} has {v.shape[0]} rows for {obs.shape[0]} goals")
+        arrays[f"physics/{k}"] = v
+    if ancestry is not None:
+        for k, v in ancestry["initial"].items():
+            arrays[f"ancestry/initial/{k}"] = np.asarray(v)
+        arrays["ancestry/initial_obs"] = np.asarray(ancestry["initial_obs"], np.float32)
+        arrays["ancestry/parents"] = np.asarray(ancestry["parents"], np.int32)
+        arrays["ancestry/actions"] = np.asarray(ancestry["actions"], np.float32)
+    meta = {
+        "format": FORMAT, "env": env, "env_overrides": env_overrides or {}, "method": method,
+        "config": config, "seed": seed, "interactions": int(interactions), "num_goals": int(obs.shape[0]),
+        "versions": library_versions(), "extra": extra or {},
+    }
+    arrays["meta"] = np.asarray(json.dumps(meta, default=str))
+    directory = os.path.dirname(os.path.abspath(path)) or "."
+    os.makedirs(directory, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=directory, prefix=".goals-", suffix=".npz")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            np.savez(f, **arrays)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+        raise
+
+
+def load_goals(path: str, env: str | None = None, device: str | torch.device = "cpu",
+               with_ancestry: bool = False) -> GoalSet:
+    """Read a dataset written by ``save_goals``. ``env``, if given, must match the dataset's env. A
+    missing, corrupt, foreign or mismatched file is a clear error."""
+    if not os.path.exists(path):
+        raise FileNotFoundError(f"goal dataset {path!r} does not exist")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            files = set(z.files)
+            if "meta" not in files or "obs" not in files:
+                raise ValueError(f"{path}: not a chronogem goal dataset (no meta/obs arrays)")
+            meta = json.loads(str(z["meta"]))
+            arrays = {k: z[k] for k in files if k != "meta"}
+    except (zipfile.BadZipFile, OSError, EOFError, json.JSONDecodeError, KeyError) as err:
+        raise ValueError(f"{path}: corrupt or unreadable goal dataset ({type(err).__name__}: {err})") from err
+    if meta.get("format") != FORMAT:
+        raise ValueError(f"{path}: unknown goal-dataset format {meta.get('format')!r} (expected {FORMAT})")
+    if env is not None and meta.get("env") != env:
+        raise ValueError(f"{path}: this goal dataset is for env {meta.get('env')!r}, not {env!r}")
+    t = lambda a: torch.as_tensor(a, device=device)  # noqa: E731
+    physics = {k[len("physics/"):]: t(v) for k, v in arrays.items() if k.startswith("physics/")}
+    ancestry = None
+    if with_ancestry and "ancestry/parents" in arrays:
+        ancestry = {
+            "initial": {k[len("ancestry/initial/"):]: t(v) for k, v in arrays.items() if k.startswith("ancestry/initial/")},
+            "initial_obs": t(arrays["ancestry/initial_obs"]),
+            "parents": t(arrays["ancestry/parents"]),
+            "actions": t(arrays["ancestry/actions"]),
+        }
+    return GoalSet(t(arrays["obs"]), physics, meta, ancestry)
+
+
+def split(goals: GoalSet, num_train: int = 4096, num_eval: int = 128, seed: int = 0) -> tuple[GoalSet, GoalSet]:
+    """Disjoint random train and evaluation goal sets (the paper: 4096 / 128)."""
+    n = len(goals)
+    if num_train + num_eval > n:
+        raise ValueError(f"cannot split {n} goals into {num_train} train + {num_eval} eval")
+    perm = torch.randperm(n, generator=torch.Generator().manual_seed(seed)).to(goals.obs.device)
+    return goals.subset(perm[:num_train]), goals.subset(perm[num_train : num_train + num_eval])

@@ -1,0 +1,310 @@
+"""ChronoGEM (Algorithm 1 of the paper): N states; at each of T steps branch K uniform actions from each,
+fit a density model on the N*K next observations, and keep N of them drawn with probability proportional
+to 1/density. After T steps the N states approximate a uniform sample of what is reachable in T steps.
+
+Simulation, branching and resampling stay on the device in JAX; only observations go to torch (the
+density model) and only the N survivor indices come back, both through ``chronogem.bridge``. The jitted
+step is compiled once (its shapes never change) and reused for all T steps.
+
+Resampling weights are computed in log space, ``log w = -temperature * log_prob``, optionally bounded
+(``max_log_weight_ratio``). A candidate whose physics holds NaN/inf or whose observation leaves
+``max_abs_obs`` gets zero weight (an inverse-density resampler would otherwise love such outliers), is
+counted, is never fitted on and never survives; so is a candidate that the optional prior rejects.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from typing import Callable, Literal
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import torch
+
+from chronogem import bridge, density
+from chronogem.envs import Env, State, replicate, take, uniform_actions
+
+Prior = Callable[[Env, State], jax.Array]  # (env, candidate states) -> (num,) bool, true = allowed
+
+
+@dataclasses.dataclass(frozen=True)
+class ExplorerConfig:
+    """ChronoGEM's settings. The defaults are the paper's for the bodies (on a GPU)."""
+
+    num_states: int = 2**17
+    """N: states kept after each step."""
+
+    branching: int = 4
+    """K: uniform random actions tried from each state per step."""
+
+    horizon: int = 128
+    """T: steps."""
+
+    density: str = "nsf"
+    """Density model name (chronogem.density.NAMES)."""
+
+    density_hparams: tuple[tuple[str, object], ...] = (("hidden_features", 512), ("num_layers", 8))
+    """Hyperparameters of the density model, as (name, value) pairs."""
+
+    lr: float = 3e-5
+    """Learning rate of the density model (Adam, the same optimiser throughout the run)."""
+
+    batch_size: int = 2**11
+    """Minibatch size of the density fit."""
+
+    fit_epochs: int = 1
+    """Passes over the N*K candidates per step (the paper: 1), warm-started from the previous step."""
+
+    resampling: Literal["multinomial", "systematic"] = "multinomial"
+    """"multinomial" (the paper: N independent draws) or "systematic" (one uniform offset, N evenly
+    spaced points on the weights' CDF: the same expected counts with much less variance)."""
+
+    temperature: float = 1.0
+    """Resample with probability proportional to density^-temperature (1: the paper's 1/density)."""
+
+    max_log_weight_ratio: float | None = None
+    """If set, log-weights are clipped to at most this far above their median: bounds how much one
+    under-estimated region can take over the population. None: the paper's unbounded weights."""
+
+    max_abs_obs: float = 1e3
+    """A candidate with any |observation| above this is treated as diverged physics."""
+
+    score_chunk: int = 2**16
+    """States scored per log_prob call (bounds memory)."""
+
+    seed: int = 0
+    """Seed of the JAX key (reset, actions, resampling offsets) and of torch (model init, minibatches)."""
+
+
+@dataclasses.dataclass
+class StepStats:
+    """What one ChronoGEM step reports."""
+
+    step: int
+    mean_log_prob: float  # over valid candidates; -mean_log_prob is the entropy estimate
+    ess: float  # effective sample size of the normalised weights, (sum w)^2 / sum w^2
+    max_weight: float  # largest normalised weight
+    invalid: int  # candidates with diverged physics (NaN/inf or out of bounds)
+    rejected: int  # candidates the prior rejected
+    sim_s: float
+    fit_s: float
+    score_s: float
+    resample_s: float
+
+
+@dataclasses.dataclass
+class Ancestry:
+    """Enough to rebuild the full trajectory of every final state.
+
+    ``parents[t][j]`` is the index, among the states kept after step t-1 (the initial states for t = 0),
+    of the state that final-step-t survivor j was branched from; ``actions[t][j]`` the action taken."""
+
+    initial: State  # the N initial states
+    parents: list[jax.Array]  # T arrays (N,) int32
+    actions: list[jax.Array]  # T arrays (N, action_dim)
+
+    def lineage(self, i: int) -> np.ndarray:
+        """(T + 1,) indices of final state ``i``'s ancestors: entry 0 indexes ``initial``, entry t the
+        survivors of step t (so entry T is ``i``)."""
+        parents = [np.asarray(p) for p in self.parents]
+        path = [i]
+        for p in reversed(parents):
+            path.append(int(p[path[-1]]))
+        return np.asarray(path[::-1])
+
+    def trajectory_actions(self, i: int) -> np.ndarray:
+        """(T, action_dim) actions that lead from the initial state ``lineage(i)[0]`` to final state i."""
+        path = self.lineage(i)
+        return np.stack([np.asarray(a)[path[t + 1]] for t, a in enumerate(self.actions)])
+
+
+@dataclasses.dataclass
+class ExploreResult:
+    states: State  # the N final states
+    ancestry: Ancestry
+    stats: list[StepStats]
+    interactions: int  # environment steps actually taken: K * N * T
+
+
+def log_weights(log_prob: torch.Tensor, allowed: torch.Tensor, config: ExplorerConfig) -> torch.Tensor:
+    """(n,) unnormalised log resampling weights: -temperature * log_prob, bounded if asked, -inf where not
+    allowed."""
+    logw = -config.temperature * log_prob
+    logw = torch.where(allowed, logw, torch.full_like(logw, -math.inf))
+    if config.max_log_weight_ratio is not None:
+        finite = torch.where(allowed, logw, torch.full_like(logw, math.nan))
+        median = torch.nanmedian(finite)
+        logw = torch.minimum(logw, median + config.max_log_weight_ratio)
+    return logw
+
+
+def resample(logw: torch.Tensor, num: int, method: str, generator: torch.Generator | None = None) -> torch.Tensor:
+    """``num`` indices drawn with probability proportional to exp(logw) (with replacement)."""
+    probs = torch.softmax(logw, dim=0)
+    if method == "multinomial":
+        return torch.multinomial(probs, num, replacement=True, generator=generator)
+    if method == "systematic":
+        u = torch.rand((), device=logw.device, generator=generator)
+        points = (torch.arange(num, device=logw.device, dtype=probs.dtype) + u) / num
+        cdf = torch.cumsum(probs, 0)
+        cdf = cdf / cdf[-1]
+        return torch.searchsorted(cdf, points).clamp(max=logw.shape[0] - 1)
+    raise ValueError(f"resampling must be 'multinomial' or 'systematic', got {method!r}")
+
+
+def _valid(state: State, max_abs_obs: float) -> jax.Array:
+    """(num,) true where every physics leaf is finite and the observation stays inside the bounds."""
+    ok = jnp.all(jnp.isfinite(state.obs), axis=1) & jnp.all(jnp.abs(state.obs) <= max_abs_obs, axis=1)
+    for leaf in jax.tree_util.tree_leaves(state.physics):
+        if jnp.issubdtype(leaf.dtype, jnp.floating):
+            ok &= jnp.all(jnp.isfinite(leaf.reshape(leaf.shape[0], -1)), axis=1)
+    return ok
+
+
+class Explorer:
+    """Runs ChronoGEM on one env. Build once, call ``run()``; the density model and its optimiser live on
+    the explorer, so a run warm-starts them step after step."""
+
+    def __init__(self, env: Env, config: ExplorerConfig, prior: Prior | None = None, device: str | None = None):
+        if config.num_states < 1 or config.branching < 1 or config.horizon < 1:
+            raise ValueError("num_states, branching and horizon must all be >= 1")
+        if config.resampling not in ("multinomial", "systematic"):
+            raise ValueError(f"resampling must be 'multinomial' or 'systematic', got {config.resampling!r}")
+        self.env = env
+        self.config = config
+        self.prior = prior
+        platform = jax.devices()[0].platform
+        self.device = torch.device(device or ("cuda" if platform == "gpu" and torch.cuda.is_available() else "cpu"))
+        torch.manual_seed(config.seed)
+        self.generator = torch.Generator(device=self.device).manual_seed(config.seed)
+        self.model = density.make(config.density, env.obs_dim, **dict(config.density_hparams),
+                                  lr=config.lr, batch_size=config.batch_size).to(self.device)
+        self.optimizer = density.make_optimizer(self.model)
+        n, k = config.num_states, config.branching
+
+        def branch(state: State, key: jax.Array):
+            candidates = replicate(state, k)
+            actions = uniform_actions(env, key, n * k)
+            nxt = env.step(candidates, actions)
+            valid = _valid(nxt, config.max_abs_obs)
+            allowed = valid if prior is None else valid & prior(env, nxt)
+            return nxt, actions, valid, allowed
+
+        self._branch = jax.jit(branch)
+        self._take = jax.jit(lambda st, acts, idx: (take(st, idx), acts[idx], (idx // k).astype(jnp.int32)))
+        self._reset = jax.jit(lambda key: env.reset(key, n))
+
+    def _sync(self) -> None:
+        if self.device.type == "cuda":
+            torch.cuda.synchronize(self.device)
+
+    def run(
+        self,
+        progress: bool = True,
+        log: Callable[[StepStats], None] | None = None,
+        on_step: Callable[[int, State], None] | None = None,
+    ) -> ExploreResult:
+        """Run the T steps. ``log`` receives each step's statistics, ``on_step`` each step's survivors
+        (step number, State); both run on the host after the step."""
+        from tqdm import tqdm
+
+        cfg = self.config
+        key = jax.random.key(cfg.seed)
+        key, key_reset = jax.random.split(key)
+        state = self._reset(key_reset)
+        ancestry = Ancestry(initial=state, parents=[], actions=[])
+        stats: list[StepStats] = []
+        interactions = 0
+        bar = tqdm(range(cfg.horizon), desc=f"ChronoGEM {self.env.name}", disable=not progress)
+        for t in bar:
+            key, key_act = jax.random.split(key)
+            t0 = time.perf_counter()
+            candidates, actions, valid, allowed = self._branch(state, key_act)
+            obs_t, valid_t, allowed_t = bridge.to_torch((candidates.obs, valid, allowed))
+            jax.block_until_ready(candidates.obs)
+            interactions += candidates.num
+            t1 = time.perf_counter()
+            density.fit(self.model, obs_t, mask=valid_t, epochs=cfg.fit_epochs, optimizer=self.optimizer,
+                        generator=self.generator)
+            self._sync()
+            t2 = time.perf_counter()
+            with torch.no_grad():
+                safe = torch.where(valid_t[:, None], obs_t, self.model.loc.expand_as(obs_t))
+                log_prob = density.log_prob_batched(self.model, safe, cfg.score_chunk)
+            self._sync()
+            t3 = time.perf_counter()
+            logw = log_weights(log_prob, allowed_t, cfg)
+            idx_t = resample(logw, cfg.num_states, cfg.resampling, self.generator)
+            state, kept_actions, parents = self._take(candidates, actions, bridge.to_jax(idx_t.to(torch.int32)))
+            jax.block_until_ready(state.obs)
+            t4 = time.perf_counter()
+            ancestry.parents.append(parents)
+            ancestry.actions.append(kept_actions)
+
+            # One small host transfer per step, for the log line (and the all-excluded check).
+            w = torch.softmax(logw, 0)
+            vf = valid_t.float()
+            summary = torch.stack([
+                (log_prob * vf).sum() / vf.sum().clamp(min=1), 1.0 / (w**2).sum(), w.max(),
+                (~valid_t).sum().float(), (valid_t & ~allowed_t).sum().float(), allowed_t.sum().float(),
+            ]).tolist()
+            if summary[5] == 0:
+                raise RuntimeError(
+                    f"ChronoGEM step {t + 1}: every one of the {candidates.num} candidates was excluded "
+                    f"({int(summary[3])} diverged, {int(summary[4])} rejected by the prior); nothing to resample")
+            s = StepStats(t + 1, summary[0], summary[1], summary[2], int(summary[3]), int(summary[4]),
+                          t1 - t0, t2 - t1, t3 - t2, t4 - t3)
+            stats.append(s)
+            bar.set_postfix(H=f"{-s.mean_log_prob:.2f}", ess=f"{s.ess:.0f}", bad=s.invalid)
+            if log is not None:
+                log(s)
+            if on_step is not None:
+                on_step(t + 1, state)
+        return ExploreResult(states=state, ancestry=ancestry, stats=stats, interactions=interactions)
+
+
+def torso_above(height: float) -> Prior:
+    """A prior keeping only states whose torso is above ``height`` (the paper's humanoid uses 0.8)."""
+
+    def prior(env: Env, state: State) -> jax.Array:
+        return env.torso_height(state) > height
+
+    return prior
+
+
+def replay(env: Env, result: ExploreResult, i: int) -> State:
+    """Re-simulate final state ``i`` from its initial state with its recorded actions (one state)."""
+    anc = result.ancestry
+    start = take(anc.initial, jnp.asarray([anc.lineage(i)[0]]))
+    acts = anc.trajectory_actions(i)
+    step = jax.jit(env.step)
+    s = start
+    for a in acts:
+        s = step(s, jnp.asarray(a)[None])
+    return s
+
+
+def save_result(path: str, env_name: str, result: ExploreResult, config: ExplorerConfig,
+                env_overrides: dict | None = None, with_ancestry: bool = True, extra: dict | None = None) -> None:
+    """Write a run's final states (and its ancestry) as a goal dataset (chronogem.dataset)."""
+    from chronogem.dataset import save_goals
+
+    anc = result.ancestry
+    ancestry = None
+    if with_ancestry:
+        ancestry = {
+            "initial": {k: np.asarray(v) for k, v in anc.initial.physics.items()},
+            "initial_obs": np.asarray(anc.initial.obs),
+            "parents": np.stack([np.asarray(p) for p in anc.parents]),
+            "actions": np.stack([np.asarray(a) for a in anc.actions]),
+        }
+    save_goals(
+        path, env=env_name, obs=np.asarray(result.states.obs),
+        physics={k: np.asarray(v) for k, v in result.states.physics.items()},
+        method="chronogem", config=dataclasses.asdict(config), seed=config.seed,
+        interactions=result.interactions, env_overrides=env_overrides, ancestry=ancestry,
+        extra={"stats": [dataclasses.asdict(s) for s in result.stats], **(extra or {})},
+    )
