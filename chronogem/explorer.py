@@ -214,7 +214,9 @@ class Explorer:
         cfg = self.config
         key = jax.random.key(cfg.seed)
         key, key_reset = jax.random.split(key)
-        state = self._reset(key_reset)
+        # Committed to the device, like every later state (they come from indices handed over by DLPack,
+        # which are committed), so the jitted step sees one signature and compiles once.
+        state = jax.device_put(self._reset(key_reset), jax.devices()[0])
         ancestry = Ancestry(initial=state, parents=[], actions=[])
         stats: list[StepStats] = []
         interactions = 0
@@ -237,13 +239,6 @@ class Explorer:
             self._sync()
             t3 = time.perf_counter()
             logw = log_weights(log_prob, allowed_t, cfg)
-            idx_t = resample(logw, cfg.num_states, cfg.resampling, self.generator)
-            state, kept_actions, parents = self._take(candidates, actions, bridge.to_jax(idx_t.to(torch.int32)))
-            jax.block_until_ready(state.obs)
-            t4 = time.perf_counter()
-            ancestry.parents.append(parents)
-            ancestry.actions.append(kept_actions)
-
             # One small host transfer per step, for the log line (and the all-excluded check).
             w = torch.softmax(logw, 0)
             vf = valid_t.float()
@@ -255,6 +250,13 @@ class Explorer:
                 raise RuntimeError(
                     f"ChronoGEM step {t + 1}: every one of the {candidates.num} candidates was excluded "
                     f"({int(summary[3])} diverged, {int(summary[4])} rejected by the prior); nothing to resample")
+            idx_t = resample(logw, cfg.num_states, cfg.resampling, self.generator)
+            state, kept_actions, parents = self._take(candidates, actions, bridge.to_jax(idx_t.to(torch.int32)))
+            jax.block_until_ready(state.obs)
+            t4 = time.perf_counter()
+            ancestry.parents.append(parents)
+            ancestry.actions.append(kept_actions)
+
             s = StepStats(t + 1, summary[0], summary[1], summary[2], int(summary[3]), int(summary[4]),
                           t1 - t0, t2 - t1, t3 - t2, t4 - t3)
             stats.append(s)

@@ -1,0 +1,171 @@
+"""ChronoGEM: the resampling theorem, the explorer's bookkeeping, priors, diverged physics, ancestry."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import torch
+from scipy import stats
+
+from chronogem import density, envs
+from chronogem.envs.core import State
+from chronogem.explorer import Explorer, ExplorerConfig, log_weights, replay, resample, torso_above
+
+TINY = dict(density_hparams=(("hidden_features", 16), ("num_layers", 2)), lr=1e-3, batch_size=256)
+
+
+def _triangular_samples(n: int, g: torch.Generator) -> torch.Tensor:
+    """Samples of f(x, y) = 4xy on [0, 1]^2 (each coordinate has density 2x: sqrt of a uniform)."""
+    return torch.sqrt(torch.rand(n, 2, generator=g))
+
+
+def _chi_square_uniform(x: torch.Tensor, bins: int = 10) -> tuple[float, float]:
+    h, _, _ = np.histogram2d(x[:, 0].numpy(), x[:, 1].numpy(), bins=bins, range=[[0, 1], [0, 1]])
+    return stats.chisquare(h.ravel())
+
+
+@pytest.mark.parametrize("method", ["multinomial", "systematic"])
+def test_exact_inverse_density_resampling_is_uniform(method: str) -> None:
+    """The appendix's theorem: resampling f-distributed points with weights 1/f gives uniform points."""
+    g = torch.Generator().manual_seed(0)
+    x = _triangular_samples(400_000, g)
+    log_f = torch.log(4 * x[:, 0] * x[:, 1])
+    cfg = ExplorerConfig()
+    idx = resample(log_weights(log_f, torch.ones(len(x), dtype=torch.bool), cfg), 20_000, method, g)
+    chi2, p = _chi_square_uniform(x[idx])
+    assert p > 1e-3, f"chi2={chi2:.1f}, p={p:.2e}"
+    # and without reweighting the same test rejects uniformity outright
+    assert _chi_square_uniform(x[:20_000])[1] < 1e-10
+
+
+def test_fitted_density_resampling_is_close_to_uniform() -> None:
+    g = torch.Generator().manual_seed(1)
+    torch.manual_seed(1)
+    x = _triangular_samples(100_000, g)
+    model = density.make("nsf", 2, hidden_features=32, num_layers=3, tail_bound=3.0)
+    opt = None
+    for _ in range(8):
+        opt = density.fit(model, x, batch_size=2048, lr=5e-3, optimizer=opt, generator=g).optimizer
+    with torch.no_grad():
+        log_f = density.log_prob_batched(model, x)
+    idx = resample(-log_f, 20_000, "systematic", g)
+    chi2, _ = _chi_square_uniform(x[idx])
+    raw, _ = _chi_square_uniform(x[:20_000])
+    print(f"chi-square over 100 cells: fitted NSF {chi2:.0f}, no reweighting {raw:.0f} (dof 99)")
+    assert chi2 < 6 * 99 and chi2 < raw / 20  # measured: 438 against 15587
+
+
+def test_systematic_resampling_counts_are_within_one_of_expected() -> None:
+    g = torch.Generator().manual_seed(2)
+    logw = torch.randn(50, generator=g)
+    idx = resample(logw, 1000, "systematic", g)
+    counts = torch.bincount(idx, minlength=50).float()
+    expected = torch.softmax(logw, 0) * 1000
+    assert (counts - expected).abs().max() <= 1.0 + 1e-4
+
+
+def test_weight_bounds_and_exclusions() -> None:
+    lp = torch.tensor([0.0, -1.0, -20.0, -3.0])
+    allowed = torch.tensor([True, True, True, False])
+    lw = log_weights(lp, allowed, dataclasses.replace(ExplorerConfig(), max_log_weight_ratio=2.0))
+    assert lw[3] == -np.inf
+    assert lw[2] <= torch.median(torch.tensor([0.0, 1.0, 20.0])) + 2.0 + 1e-6
+    idx = resample(lw, 500, "multinomial", torch.Generator().manual_seed(0))
+    assert not (idx == 3).any()
+
+
+@pytest.fixture(scope="module")
+def maze_run():
+    env = envs.make("maze")
+    cfg = ExplorerConfig(num_states=64, branching=3, horizon=12, seed=3, **TINY)
+    ex = Explorer(env, cfg)
+    return env, cfg, ex, ex.run(progress=False)
+
+
+def test_interactions_shapes_and_no_recompilation(maze_run) -> None:
+    env, cfg, ex, res = maze_run
+    assert res.interactions == cfg.branching * cfg.num_states * cfg.horizon
+    assert res.states.obs.shape == (cfg.num_states, 2)
+    assert len(res.stats) == cfg.horizon and len(res.ancestry.parents) == cfg.horizon
+    assert ex._branch._cache_size() == 1 and ex._take._cache_size() == 1
+    assert all(np.isfinite(s.mean_log_prob) and 0 < s.ess <= cfg.num_states * cfg.branching for s in res.stats)
+
+
+def test_ancestry_replays_to_the_final_state(maze_run) -> None:
+    env, cfg, _, res = maze_run
+    for i in (0, 17, cfg.num_states - 1):
+        lineage = res.ancestry.lineage(i)
+        assert len(lineage) == cfg.horizon + 1 and lineage[-1] == i
+        np.testing.assert_allclose(np.asarray(replay(env, res, i).obs[0]), np.asarray(res.states.obs[i]), atol=1e-5)
+
+
+def test_ancestry_replays_on_a_body() -> None:
+    from conftest import compiled_env
+
+    env = compiled_env("hopper").env
+    cfg = ExplorerConfig(num_states=8, branching=2, horizon=4, seed=0, **TINY)
+    res = Explorer(env, cfg).run(progress=False)
+    for i in (0, 5):
+        got = np.asarray(replay(env, res, i).obs[0])
+        np.testing.assert_allclose(got, np.asarray(res.states.obs[i]), atol=1e-4)
+
+
+class _Diverging:
+    """The maze, except that any move ending right of x = 52 blows up to NaN (a stand-in for diverged
+    physics); states left of x = 48 are flagged by the test prior."""
+
+    def __init__(self):
+        self.inner = envs.make("maze")
+        for name in ("name", "obs_dim", "action_dim", "action_low", "action_high", "body_names"):
+            setattr(self, name, getattr(self.inner, name))
+
+    def reset(self, key, num):
+        return self.inner.reset(key, num)
+
+    def step(self, state, action):
+        s = self.inner.step(state, action)
+        bad = s.obs[:, :1] > 50.5
+        pos = jnp.where(bad, jnp.nan, s.physics["pos"])
+        return State(physics={"pos": pos}, obs=pos)
+
+    def observe(self, state):
+        return state.obs
+
+    def root_xy(self, state):
+        return state.obs
+
+    def torso_height(self, state):
+        return state.obs[:, 0] - 49.5  # "torso above 0" <=> x > 49.5
+
+
+def test_diverged_candidates_get_zero_weight_and_are_counted() -> None:
+    env = _Diverging()
+    cfg = ExplorerConfig(num_states=128, branching=4, horizon=6, seed=1, **TINY)
+    res = Explorer(env, cfg).run(progress=False)
+    assert sum(s.invalid for s in res.stats) > 0
+    obs = np.asarray(res.states.obs)
+    assert np.isfinite(obs).all() and (obs[:, 0] <= 50.5).all()
+
+
+def test_prior_keeps_only_allowed_states_and_all_excluded_is_an_error() -> None:
+    env = _Diverging()
+    cfg = ExplorerConfig(num_states=128, branching=4, horizon=5, seed=2, **TINY)
+    res = Explorer(env, cfg, prior=torso_above(0.0)).run(progress=False)
+    assert sum(s.rejected for s in res.stats) > 0
+    assert (np.asarray(res.states.obs)[:, 0] > 49.5).all()
+    with pytest.raises(RuntimeError, match="every one of the 512 candidates was excluded"):
+        Explorer(env, cfg, prior=torso_above(100.0)).run(progress=False)
+
+
+def test_bad_config_is_a_clear_error() -> None:
+    env = envs.make("maze")
+    with pytest.raises(ValueError, match="resampling"):
+        Explorer(env, ExplorerConfig(resampling="stratified", **TINY))
+    with pytest.raises(ValueError, match=">= 1"):
+        Explorer(env, ExplorerConfig(num_states=0, **TINY))
+    with pytest.raises(ValueError, match="unknown density model"):
+        Explorer(env, ExplorerConfig(density="kde"))
