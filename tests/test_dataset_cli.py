@@ -1,0 +1,99 @@
+"""Goal datasets on disk and the `chronogem explore` command."""
+
+from __future__ import annotations
+
+import json
+import os
+
+import numpy as np
+import pytest
+import torch
+
+from chronogem import dataset
+from chronogem.cli import field_docs, main
+from chronogem.explorer import ExplorerConfig
+
+
+def _write(path: str, env: str = "maze", n: int = 300) -> None:
+    rng = np.random.default_rng(0)
+    obs = rng.normal(size=(n, 2)).astype(np.float32)
+    dataset.save_goals(path, env=env, obs=obs, physics={"pos": obs}, method="test", config={"a": 1}, seed=4,
+                       interactions=1234, env_overrides={"start_noise": 0.5},
+                       ancestry={"initial": {"pos": obs}, "initial_obs": obs,
+                                 "parents": np.zeros((3, n), np.int32), "actions": np.zeros((3, n, 2))})
+
+
+def test_round_trip(tmp_path) -> None:
+    path = os.path.join(tmp_path, "goals.npz")
+    _write(path)
+    g = dataset.load_goals(path, env="maze", with_ancestry=True)
+    assert isinstance(g.obs, torch.Tensor) and g.obs.shape == (300, 2) and len(g) == 300
+    torch.testing.assert_close(g.physics["pos"], g.obs)
+    assert g.meta["env"] == "maze" and g.meta["seed"] == 4 and g.meta["interactions"] == 1234
+    assert g.meta["env_overrides"] == {"start_noise": 0.5} and "torch" in g.meta["versions"]
+    assert g.ancestry["parents"].shape == (3, 300)
+    train, ev = dataset.split(g, num_train=200, num_eval=50, seed=1)
+    assert len(train) == 200 and len(ev) == 50
+    both = torch.cat([train.obs, ev.obs])
+    assert torch.unique(both, dim=0).shape[0] == 250  # disjoint
+    with pytest.raises(ValueError, match="cannot split"):
+        dataset.split(g, num_train=300, num_eval=1)
+
+
+def test_wrong_env_corrupt_and_missing_files_are_clear_errors(tmp_path) -> None:
+    path = os.path.join(tmp_path, "goals.npz")
+    _write(path, env="hopper")
+    with pytest.raises(ValueError, match="for env 'hopper', not 'maze'"):
+        dataset.load_goals(path, env="maze")
+    with open(path, "r+b") as f:  # truncate the zip: a crash of some other writer
+        f.truncate(os.path.getsize(path) // 2)
+    with pytest.raises(ValueError, match="corrupt or unreadable"):
+        dataset.load_goals(path)
+    with pytest.raises(FileNotFoundError):
+        dataset.load_goals(os.path.join(tmp_path, "nope.npz"))
+    other = os.path.join(tmp_path, "other.npz")
+    np.savez(other, x=np.zeros(3))
+    with pytest.raises(ValueError, match="not a chronogem goal dataset"):
+        dataset.load_goals(other)
+
+
+def test_interrupted_write_leaves_no_dataset(tmp_path, monkeypatch) -> None:
+    path = os.path.join(tmp_path, "goals.npz")
+
+    def boom(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(np, "savez", boom)
+    with pytest.raises(KeyboardInterrupt):
+        _write(path)
+    assert os.listdir(tmp_path) == []
+
+
+def test_every_config_field_is_documented() -> None:
+    docs = field_docs(ExplorerConfig)
+    from dataclasses import fields
+
+    assert {f.name for f in fields(ExplorerConfig)} <= set(docs)
+
+
+def test_explore_command_end_to_end(tmp_path, capsys) -> None:
+    out = os.path.join(tmp_path, "run")
+    rc = main(["explore", "--env", "maze", "--num-states", "64", "--branching", "2", "--horizon", "6",
+               "--density-hparams", "hidden_features=16,num_layers=2", "--batch-size", "64", "--out", out,
+               "--no-progress", "--log-every", "3"])
+    assert rc == 0
+    assert sorted(os.listdir(out)) == ["goals.npz", "heatmap.png", "log.jsonl", "summary.json"]
+    g = dataset.load_goals(os.path.join(out, "goals.npz"), env="maze", with_ancestry=True)
+    assert g.obs.shape == (64, 2) and g.meta["interactions"] == 64 * 2 * 6
+    assert g.meta["config"]["resampling"] == "systematic"  # the maze's CPU default
+    lines = open(os.path.join(out, "log.jsonl")).read().splitlines()
+    assert len(lines) == 6 and "entropy_estimate" in json.loads(lines[0])
+    printed = capsys.readouterr().out
+    assert "step     3" in printed and "fit" in printed
+
+
+def test_explore_command_rejects_unknown_names(tmp_path, capsys) -> None:
+    assert main(["explore", "--env", "pong", "--out", str(tmp_path)]) == 2
+    assert "unknown env 'pong'" in capsys.readouterr().err
+    assert main(["explore", "--density", "kde", "--out", str(tmp_path)]) == 2
+    assert "unknown density model" in capsys.readouterr().err
