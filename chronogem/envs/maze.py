@@ -45,6 +45,17 @@ DEFAULT_ROOMS: tuple[tuple[str, Rect], ...] = (
 )
 DEFAULT_START = (50.0, 0.0)
 
+# A compact layout with the same structure (three 30 x 30 rooms, a 2-wide corridor 10 long, then one 6
+# long), small enough for ChronoGEM to fill in a couple of hundred steps on a CPU:
+# envs.make("maze", **COMPACT_LAYOUT).
+COMPACT_LAYOUT = dict(
+    walls=((-100.0, -100.0, -20.0, 100.0), (50.0, -100.0, 100.0, 100.0), (-20.0, -100.0, 50.0, -30.0),
+           (-20.0, 36.0, 50.0, 100.0), (10.0, -28.0, 20.0, 36.0), (20.0, 0.0, 50.0, 36.0), (-18.0, 0.0, 10.0, 6.0)),
+    rooms=(("start", (20.0, -30.0, 50.0, 0.0)), ("second", (-20.0, -30.0, 10.0, 0.0)),
+           ("top_left", (-20.0, 6.0, 10.0, 36.0))),
+    start=(35.0, -15.0),
+)
+
 # How far short of a wall a blocked move stops. Much larger than float32 rounding at |x| = 100
 # (about 8e-6), so the stopped point is strictly outside the wall.
 _BACKOFF = 1e-3
