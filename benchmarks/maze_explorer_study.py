@@ -27,6 +27,9 @@ VARIANTS = {
     "systematic+cap3": dict(resampling="systematic", max_log_weight_ratio=3.0),
     "systematic+cap3+4epochs": dict(resampling="systematic", max_log_weight_ratio=3.0, fit_epochs=4),
     "systematic+temp0.5": dict(resampling="systematic", temperature=0.5),
+    "systematic+cap3+8epochs": dict(resampling="systematic", max_log_weight_ratio=3.0, fit_epochs=8),
+    "systematic+cap3+8epochs+temp0.5": dict(resampling="systematic", max_log_weight_ratio=3.0, fit_epochs=8,
+                                            temperature=0.5),
 }
 
 
@@ -36,6 +39,8 @@ def main() -> None:
     p.add_argument("--horizon", type=int, default=600)
     p.add_argument("--every", type=int, default=25, help="record room shares every this many steps")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--layout", choices=["default", "compact"], default="default",
+                   help="the paper-like default maze, or the compact one (rooms 30 x 30, N = 1024)")
     p.add_argument("--tag", default="cpu")
     p.add_argument("--out", default="benchmarks/results")
     args = p.parse_args()
@@ -47,12 +52,16 @@ def main() -> None:
     from chronogem import envs
     from chronogem.explorer import Explorer, ExplorerConfig
 
-    env = envs.make("maze")
+    from chronogem.envs.maze import COMPACT_LAYOUT
+    from chronogem.metrics import free_space_coverage
+
+    env = envs.make("maze", **(COMPACT_LAYOUT if args.layout == "compact" else {}))
+    base = dict(BASE, num_states=1024) if args.layout == "compact" else BASE
     rooms = [n for n, _ in env.config.rooms]
     path = os.path.join(args.out, f"maze_explorer_study_{args.tag}")
     results = {}
     for name in args.variants:
-        cfg = ExplorerConfig(**{**BASE, **VARIANTS[name], "horizon": args.horizon, "seed": args.seed})
+        cfg = ExplorerConfig(**{**base, **VARIANTS[name], "horizon": args.horizon, "seed": args.seed})
         shares, ess = {}, []
 
         def on_step(t, state, shares=shares):
@@ -62,11 +71,14 @@ def main() -> None:
 
         t0 = time.perf_counter()
         res = Explorer(env, cfg).run(progress=True, log=lambda s: ess.append(s.ess), on_step=on_step)
-        results[name] = {"overrides": {k: v for k, v in VARIANTS[name].items()}, "shares": shares,
+        xy = np.asarray(res.states.obs)
+        cover = free_space_coverage(xy, env.free_cell_mask(5.0), (-100, 100, -100, 100), 5.0)
+        results[name] = {"overrides": {k: v for k, v in VARIANTS[name].items()}, "shares": shares, **cover,
                          "ess_last": ess[-1], "ess_median": float(np.median(ess)),
                          "seconds": time.perf_counter() - t0}
         print(name, shares[args.horizon], f"ess median {np.median(ess):.0f}", flush=True)
-        write_json(path + ".json", {"device": device_name(), "base": {k: str(v) for k, v in BASE.items()},
+        write_json(path + ".json", {"device": device_name(), "layout": args.layout,
+                                    "base": {k: str(v) for k, v in base.items()},
                                     "horizon": args.horizon, "seed": args.seed, "rooms": rooms, "results": results})
 
     checkpoints = [t for t in (100, 200, 300, 400, 600, 800, 1000) if t <= args.horizon] + (
@@ -74,13 +86,16 @@ def main() -> None:
     rows = []
     for name, r in results.items():
         for t in checkpoints:
-            rows.append([name, t] + r["shares"][t] + [r["ess_median"], r["seconds"]])
+            rows.append([name, t] + r["shares"][t] + [r["visited_fraction"], r["kl_to_uniform"], r["ess_median"],
+                                                      r["seconds"]])
     free = env.free_cell_mask(1.0)
     uniform = [float(_room_area(env, i)) / float(free.sum()) for i in range(len(rooms))]
     md = (f"# ChronoGEM on the maze: share of the population in each room\n\nDevice: {device_name()}. "
-          f"Base: {BASE}; seed {args.seed}. A uniform spread over the free space gives "
+          f"Layout: {args.layout}. Base: {base}; seed {args.seed}. Coverage: the final states on a 5-unit grid "
+          "of the free space (fraction of free cells visited, KL to uniform). A uniform spread over the free space gives "
           + ", ".join(f"{n} {u:.2f}" for n, u in zip(rooms, uniform)) + ".\n\n"
-          + markdown_table(["variant", "step"] + rooms + ["median ESS of the N*K weights", "seconds"], rows))
+          + markdown_table(["variant", "step"] + rooms + ["final: visited fraction", "final: KL to uniform",
+                                                         "median ESS of the N*K weights", "seconds"], rows))
     write_atomic(path + ".md", md)
     _plot(path + ".png", results, rooms, uniform)
     print(md)

@@ -22,9 +22,12 @@ from typing import Any
 
 # Per-env defaults on top of ExplorerConfig's (which are the paper's for the bodies).
 ENV_DEFAULTS: dict[str, dict[str, Any]] = {
-    # CPU-sized: see benchmarks/results/maze_explorer_study_*.md for why these settings.
-    "maze": dict(num_states=4096, branching=4, horizon=1000, resampling="systematic", max_log_weight_ratio=3.0,
-                 density_hparams=(("hidden_features", 64), ("num_layers", 4)), lr=1e-3, batch_size=2048),
+    # CPU-sized (about 5 minutes on 2 cores), chosen by measurement on the default layout (README,
+    # benchmarks/results/explore_maze_cpu_*.json): fitting the flow 4 epochs per step instead of 1 stops the
+    # population swinging between rooms, systematic resampling and bounded log-weights stop it collapsing.
+    "maze": dict(num_states=2048, branching=4, horizon=600, resampling="systematic", max_log_weight_ratio=3.0,
+                 fit_epochs=4, density_hparams=(("hidden_features", 32), ("num_layers", 3)), lr=1e-3,
+                 batch_size=2048),
     "humanoid": dict(num_states=2**15, branching=64),
 }
 ENV_PRIORS: dict[str, float] = {"humanoid": 0.8}  # minimum torso height (the paper's humanoid prior)

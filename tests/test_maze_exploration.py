@@ -15,8 +15,11 @@ from chronogem.envs.maze import COMPACT_LAYOUT, random_walk_room_fractions
 from chronogem.explorer import Explorer, ExplorerConfig
 from chronogem.metrics import free_space_coverage
 
+# Fitted close to convergence each step (8 epochs) and tempered (density^-0.5): measured on this layout,
+# 1 epoch swings the population into one room and temperature 1 piles it up along the walls
+# (benchmarks/results/maze_explorer_study.md).
 CONFIG = ExplorerConfig(num_states=1024, branching=4, horizon=200, resampling="systematic", fit_epochs=8,
-                        max_log_weight_ratio=3.0, density_hparams=(("hidden_features", 64), ("num_layers", 4)),
+                        temperature=0.5, max_log_weight_ratio=3.0, density_hparams=(("hidden_features", 64), ("num_layers", 4)),
                         lr=1e-3, batch_size=2048, seed=0)
 CELL = 5.0
 
@@ -34,7 +37,7 @@ def test_chronogem_fills_every_room(compact) -> None:
     cover = free_space_coverage(xy, compact.free_cell_mask(CELL), (-100, 100, -100, 100), CELL)
     print("room shares", shares, "coverage", cover)
     assert shares["top_left"] > 0.15 and min(shares.values()) > 0.15, shares
-    assert cover["visited_fraction"] > 0.85 and cover["kl_to_uniform"] < 0.35, cover
+    assert cover["visited_fraction"] > 0.9 and cover["kl_to_uniform"] < 0.25, cover  # measured: 1.0, 0.08
 
 
 def test_random_walk_with_as_many_interactions_stays_in_the_start_room(compact) -> None:
