@@ -52,14 +52,7 @@ def visitations(name: str, num: int, horizon: int, seed: int):
 
     env = envs.make(name)
 
-    @jax.jit
-    def run(key):
-        k_reset, k_act = jax.random.split(key)
-        state = env.reset(k_reset, num)
-        acts = jax.vmap(lambda k: envs.uniform_actions(env, k, num))(jax.random.split(k_act, horizon))
-        _, obs = envs.rollout(env, state, acts)
-        return obs.reshape(-1, env.obs_dim)
-
+    run = jax.jit(lambda key: envs.random_walk(env, key, num, horizon).reshape(-1, env.obs_dim))
     obs = run(jax.random.key(seed))
     obs = obs[jax.random.permutation(jax.random.key(seed + 1), obs.shape[0])]
     return bridge.to_torch(obs).clone().float()
@@ -166,9 +159,9 @@ def _bar_plot(path: str, models: list[str], envs_: list[str], norm: dict, dev_na
     ax.set_title(f"Density models, best configurations ({dev_name})", fontsize=9)
     ax.legend(fontsize=7, ncol=2)
     fig.tight_layout()
-    tmp = path + ".tmp.png"
-    fig.savefig(tmp, dpi=120)
-    os.replace(tmp, path)
+    from chronogem.plots import save_png
+
+    save_png(fig, path)
 
 
 if __name__ == "__main__":

@@ -147,14 +147,7 @@ def _ant_states(n: int, small: bool):
     horizon = 16 if small else 128
     num = -(-n // horizon)
 
-    @jax.jit
-    def run(key):
-        k_reset, k_act = jax.random.split(key)
-        state = env.reset(k_reset, num)
-        acts = jax.vmap(lambda k: envs.uniform_actions(env, k, num))(jax.random.split(k_act, horizon))
-        _, obs = envs.rollout(env, state, acts)
-        return obs.reshape(-1, env.obs_dim)
-
+    run = jax.jit(lambda key: envs.random_walk(env, key, num, horizon).reshape(-1, env.obs_dim))
     obs = run(jax.random.key(0))
     perm = jax.random.permutation(jax.random.key(1), obs.shape[0])[:n]
     return bridge.to_torch(obs[perm]).clone().float().cpu()

@@ -123,9 +123,9 @@ def _plot(path: str, results: dict, rooms: list[str], uniform: list[float]) -> N
     axes[0].set_ylabel("share of the N states")
     axes[-1].legend(fontsize=7)
     fig.tight_layout()
-    tmp = path + ".tmp.png"
-    fig.savefig(tmp, dpi=110)
-    os.replace(tmp, path)
+    from chronogem.plots import save_png
+
+    save_png(fig, path)
 
 
 if __name__ == "__main__":

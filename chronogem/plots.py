@@ -7,7 +7,8 @@ import os
 import numpy as np
 
 
-def _save(fig, path: str) -> None:
+def save_png(fig, path: str) -> None:
+    """Save a matplotlib figure as PNG atomically (temporary file, then rename)."""
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     tmp = path + ".tmp.png"
     fig.savefig(tmp, dpi=120)
@@ -44,7 +45,7 @@ def maze_heatmap(path: str, xy: np.ndarray, walls: np.ndarray, title: str, cell:
     ax.set_title(title, fontsize=9)
     fig.colorbar(im, ax=ax, label="log10 count per cell")
     fig.tight_layout()
-    _save(fig, path)
+    save_png(fig, path)
     plt.close(fig)
 
 
@@ -65,5 +66,5 @@ def sky_view(path: str, xy: np.ndarray, title: str, cells: int = 64) -> None:
     ax.set_title(title, fontsize=9)
     fig.colorbar(im, ax=ax, label="log10 count per cell")
     fig.tight_layout()
-    _save(fig, path)
+    save_png(fig, path)
     plt.close(fig)

@@ -111,3 +111,12 @@ def rollout(env: Env, state: State, actions: jax.Array) -> tuple[State, jax.Arra
         return s, s.obs
 
     return jax.lax.scan(body, state, actions)
+
+
+def random_walk(env: Env, key: jax.Array, num: int, horizon: int) -> jax.Array:
+    """Observations (horizon, num, obs_dim) of ``num`` uniform random walks of ``horizon`` steps from the
+    reset distribution (jit it; the walk runs as one scan)."""
+    key_reset, key_act = jax.random.split(key)
+    state = env.reset(key_reset, num)
+    actions = jax.vmap(lambda k: uniform_actions(env, k, num))(jax.random.split(key_act, horizon))
+    return rollout(env, state, actions)[1]
