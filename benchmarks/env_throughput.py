@@ -116,11 +116,12 @@ def main() -> None:
         compiled = jax.jit(env.step).lower(state_spec, act_spec).compile()
         return compiled, time.perf_counter() - t0
 
-    # Compiles run in the background, in job order; each job is timed as soon as its own compile is
-    # done, so results stream out (and a killed run keeps them). Compile threads compete with the timed
-    # loop for host CPU, which can only slow the smallest batches, where dispatch matters.
+    # Everything compiles first, in parallel; timing starts only when no compile thread is left, because
+    # compile threads competing for the host's CPUs disturbed the timed loops badly (seen on the first GPU
+    # run: hopper's default and an identical variant differed eightfold).
     pool = concurrent.futures.ThreadPoolExecutor(args.compile_threads)
     futures = {job: pool.submit(compile_job, job) for job in jobs}
+    concurrent.futures.wait(list(futures.values()))
 
     def compiled_or_error(job: Job):
         try:

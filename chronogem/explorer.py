@@ -46,8 +46,11 @@ class ExplorerConfig:
     density: str = "nsf"
     """Density model name (chronogem.density.NAMES)."""
 
-    density_hparams: tuple[tuple[str, object], ...] = (("hidden_features", 512), ("num_layers", 8))
-    """Hyperparameters of the density model, as (name, value) pairs."""
+    density_hparams: tuple[tuple[str, object], ...] = (("hidden_features", 512), ("num_layers", 8), ("backend", "zuko"))
+    """Hyperparameters of the density model, as (name, value) pairs. The default is NSF at the paper's size
+    (8 layers of [512, 512]) from zuko: compiled on an H100 it trains 7x faster than nflows' NSF eager and
+    scores 2^19 states in 0.09 s against 2.2 s, at a held-out log-likelihood no worse
+    (benchmarks/results/density_speed_gpu*.md); nflows' splines do not compile."""
 
     lr: float = 3e-5
     """Learning rate of the density model (Adam, the same optimiser throughout the run)."""
@@ -74,6 +77,10 @@ class ExplorerConfig:
 
     score_chunk: int = 2**16
     """States scored per log_prob call (bounds memory)."""
+
+    compile_density: bool = True
+    """torch.compile the density fit step and scoring when the model is on a GPU (not for nflows models,
+    whose splines fail to compile)."""
 
     seed: int = 0
     """Seed of the JAX key (reset, actions, resampling offsets) and of torch (model init, minibatches)."""
@@ -183,6 +190,10 @@ class Explorer:
         self.model = density.make(config.density, env.obs_dim, **dict(config.density_hparams),
                                   lr=config.lr, batch_size=config.batch_size).to(self.device)
         self.optimizer = density.make_optimizer(self.model)
+        self._fit_step, self._score = density.fit_step, self.model.log_prob
+        if config.compile_density and self.device.type == "cuda" and getattr(self.model.config, "backend", "") != "nflows":
+            self._fit_step = torch.compile(density.fit_step)
+            self._score = torch.compile(self.model.log_prob)
         n, k = config.num_states, config.branching
 
         def branch(state: State, key: jax.Array):
@@ -230,12 +241,12 @@ class Explorer:
             interactions += candidates.num
             t1 = time.perf_counter()
             density.fit(self.model, obs_t, mask=valid_t, epochs=cfg.fit_epochs, optimizer=self.optimizer,
-                        generator=self.generator)
+                        generator=self.generator, step_fn=self._fit_step)
             self._sync()
             t2 = time.perf_counter()
             with torch.no_grad():
                 safe = torch.where(valid_t[:, None], obs_t, self.model.loc.expand_as(obs_t))
-                log_prob = density.log_prob_batched(self.model, safe, cfg.score_chunk)
+                log_prob = density.log_prob_batched(self.model, safe, cfg.score_chunk, fn=self._score)
             self._sync()
             t3 = time.perf_counter()
             logw = log_weights(log_prob, allowed_t, cfg)

@@ -170,9 +170,11 @@ def fit(
 
 
 @torch.no_grad()
-def log_prob_batched(model: DensityModel, x: torch.Tensor, batch_size: int = 2**16) -> torch.Tensor:
-    """``model.log_prob`` over many points in chunks (bounded memory); (n,)."""
-    return torch.cat([model.log_prob(x[i : i + batch_size]) for i in range(0, x.shape[0], batch_size)])
+def log_prob_batched(model: DensityModel, x: torch.Tensor, batch_size: int = 2**16, fn: Any = None) -> torch.Tensor:
+    """``model.log_prob`` (or ``fn``, e.g. a compiled version of it) over many points in chunks (bounded
+    memory); (n,)."""
+    fn = fn or model.log_prob
+    return torch.cat([fn(x[i : i + batch_size]) for i in range(0, x.shape[0], batch_size)])
 
 
 def cross_entropy(model: DensityModel, x: torch.Tensor, batch_size: int = 2**16) -> float:
