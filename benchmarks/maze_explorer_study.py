@@ -43,6 +43,8 @@ def main() -> None:
                    help="the paper-like default maze, or the compact one (rooms 30 x 30, N = 1024)")
     p.add_argument("--tag", default="cpu")
     p.add_argument("--out", default="benchmarks/results")
+    p.add_argument("--render-only", action="store_true",
+                   help="rebuild the markdown and PNG from an existing JSON of this tag (e.g. after a cut-off run)")
     args = p.parse_args()
 
     import numpy as np
@@ -60,7 +62,15 @@ def main() -> None:
     rooms = [n for n, _ in env.config.rooms]
     path = os.path.join(args.out, f"maze_explorer_study_{args.tag}")
     results = {}
-    for name in args.variants:
+    if args.render_only:
+        import json
+
+        with open(path + ".json") as f:
+            saved = json.load(f)
+        results = {k: dict(v, shares={int(t): x for t, x in v["shares"].items()}) for k, v in saved["results"].items()}
+        args.horizon = saved["horizon"]
+        base = saved.get("base", base)
+    for name in ([] if args.render_only else args.variants):
         cfg = ExplorerConfig(**{**base, **VARIANTS[name], "horizon": args.horizon, "seed": args.seed})
         shares, ess = {}, []
 
@@ -86,7 +96,7 @@ def main() -> None:
     rows = []
     for name, r in results.items():
         for t in checkpoints:
-            rows.append([name, t] + r["shares"][t] + [r["visited_fraction"], r["kl_to_uniform"], r["ess_median"],
+            rows.append([name, t] + r["shares"][t] + [r.get("visited_fraction", ""), r.get("kl_to_uniform", ""), r["ess_median"],
                                                       r["seconds"]])
     free = env.free_cell_mask(1.0)
     uniform = [float(_room_area(env, i)) / float(free.sum()) for i in range(len(rooms))]

@@ -169,3 +169,14 @@ def test_bad_config_is_a_clear_error() -> None:
         Explorer(env, ExplorerConfig(num_states=0, **TINY))
     with pytest.raises(ValueError, match="unknown density model"):
         Explorer(env, ExplorerConfig(density="kde"))
+
+
+def test_default_density_is_zukos_nsf_at_paper_size_and_runs() -> None:
+    cfg = ExplorerConfig()
+    model = density.make(cfg.density, 39, **dict(cfg.density_hparams))
+    assert model.config.backend == "zuko" and model.config.num_layers == 8 and model.config.hidden_features == 512
+    assert 5.5e6 < model.num_parameters() < 6.5e6  # 5.9M, as measured in benchmarks/results/density_speed_gpu.md
+    small = ExplorerConfig(num_states=32, branching=2, horizon=3, lr=1e-3, batch_size=32,
+                           density_hparams=(("hidden_features", 16), ("num_layers", 2), ("backend", "zuko")))
+    res = Explorer(envs.make("maze"), small).run(progress=False)
+    assert res.interactions == 32 * 2 * 3 and np.isfinite(res.stats[-1].mean_log_prob)
