@@ -70,6 +70,13 @@ def test_a_move_near_a_wall_never_crosses_it(p: tuple[float, float], dx: float, 
     _check_move(p[0], p[1], dx, dy)
 
 
+def test_a_move_along_a_wall_face_into_its_corner_stops() -> None:
+    """Found by the property test: from the corridor's mouth (-10, -89), on the plane of the wall's face,
+    a move up must stop short of the wall's corner at (-10, -88)."""
+    _check_move(-10.0, -89.0, 0.0, 1.0)
+    _check_move(10.0, -89.0, 0.0, -1.0)
+
+
 def test_free_moves_are_exact() -> None:
     p = np.asarray([[50.0, 0.0], [-50.0, 50.0]], np.float32)
     d = np.asarray([[0.3, -0.7], [-1.0, 1.0]], np.float32)

@@ -80,7 +80,7 @@ class MazeConfig:
 
 
 def _segment_entry(p: jax.Array, d: jax.Array, lo: jax.Array, hi: jax.Array) -> jax.Array:
-    """For segments p + t d, t in [0, 1] (p, d: (num, 2)) and open boxes (lo, hi: (walls, 2)), the t at
+    """For segments p + t d, t in [0, 1] (p, d: (num, 2)) and closed boxes (lo, hi: (walls, 2)), the t at
     which each segment enters each box, +inf when it never does. Shape (num, walls)."""
     p = p[:, None, :]
     d = d[:, None, :]
@@ -90,12 +90,13 @@ def _segment_entry(p: jax.Array, d: jax.Array, lo: jax.Array, hi: jax.Array) -> 
     t1 = (hi - p) / safe_d
     t_near = jnp.where(moving, jnp.minimum(t0, t1), -jnp.inf)
     t_far = jnp.where(moving, jnp.maximum(t0, t1), jnp.inf)
-    # A coordinate that does not move must already lie strictly inside the slab on that axis.
-    inside_static = (p > lo) & (p < hi)
+    # Walls are closed sets (``in_wall`` counts their boundary), so touching a face counts as entering:
+    # a coordinate that does not move must lie inside the closed slab on that axis.
+    inside_static = (p >= lo) & (p <= hi)
     blocked_static = (~moving) & (~inside_static)
     t_enter = jnp.max(t_near, axis=-1)
     t_exit = jnp.min(t_far, axis=-1)
-    hits = (t_enter < t_exit) & (t_exit > 0.0) & (t_enter <= 1.0) & ~jnp.any(blocked_static, -1)
+    hits = (t_enter <= t_exit) & (t_exit >= 0.0) & (t_enter <= 1.0) & ~jnp.any(blocked_static, -1)
     return jnp.where(hits, jnp.maximum(t_enter, 0.0), jnp.inf)
 
 
