@@ -1,0 +1,99 @@
+"""ChronoGEM end to end at a given scale, with its time split, and the explorer's simulation overhead
+against the raw env step at batch N*K measured in the same process.
+
+    python benchmarks/explore_scale.py --env ant --out benchmarks/results            # paper scale (GPU)
+    python benchmarks/explore_scale.py --env maze --num-states 256 --horizon 5       # CPU smoke test
+
+The explorer's simulation time per step (branch + step + validity checks, JAX) is compared with the
+compiled ``env.step`` alone on the same batch size (N*K states, fixed actions), timed after compilation
+with ``block_until_ready``; their ratio is the overhead of branching and bookkeeping. Writes
+``explore_scale_ENV_TAG.json``/``.md`` and the heatmap of the final states.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import sys
+import time
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--env", default="ant")
+    p.add_argument("--num-states", type=int, default=None, help="N (default: the env's default)")
+    p.add_argument("--branching", type=int, default=None, help="K (default: the env's default)")
+    p.add_argument("--horizon", type=int, default=None, help="T (default: the env's default)")
+    p.add_argument("--raw-steps", type=int, default=20, help="timed raw env steps at batch N*K")
+    p.add_argument("--tag", default=None)
+    p.add_argument("--out", default="benchmarks/results")
+    args = p.parse_args()
+
+    import jax
+    import numpy as np
+
+    import chronogem  # noqa: F401
+    from benchmarks.common import device_name, markdown_table, write_atomic, write_json
+    from chronogem import envs
+    from chronogem.cli import ENV_DEFAULTS, ENV_PRIORS
+    from chronogem.explorer import Explorer, ExplorerConfig, torso_above
+    from chronogem.plots import maze_heatmap, sky_view
+
+    values = dict(ENV_DEFAULTS.get(args.env, {}))
+    for field, v in (("num_states", args.num_states), ("branching", args.branching), ("horizon", args.horizon)):
+        if v is not None:
+            values[field] = v
+    cfg = ExplorerConfig(**values)
+    env = envs.make(args.env)
+    prior = torso_above(ENV_PRIORS[args.env]) if args.env in ENV_PRIORS else None
+    tag = args.tag or ("gpu" if jax.devices()[0].platform == "gpu" else "cpu")
+    dev = device_name()
+    nk = cfg.num_states * cfg.branching
+
+    # Raw env step at batch N*K, same process, after compilation.
+    step = jax.jit(env.step)
+    state = envs.replicate(jax.jit(lambda k: env.reset(k, cfg.num_states))(jax.random.key(1)), cfg.branching)
+    action = envs.uniform_actions(env, jax.random.key(2), nk)
+    for _ in range(2):
+        state = step(state, action)
+    jax.block_until_ready(state)
+    t0 = time.perf_counter()
+    for _ in range(args.raw_steps):
+        state = step(state, action)
+    jax.block_until_ready(state)
+    raw_step_s = (time.perf_counter() - t0) / args.raw_steps
+    del state
+
+    t0 = time.perf_counter()
+    result = Explorer(env, cfg, prior=prior).run(progress=True)
+    wall = time.perf_counter() - t0
+    stats = result.stats[1:] if len(result.stats) > 1 else result.stats  # step 1 includes compilation
+    split = {k: float(np.mean([getattr(s, k) for s in stats])) for k in ("sim_s", "fit_s", "score_s", "resample_s")}
+    record = {
+        "env": args.env, "device": dev, "config": dataclasses.asdict(cfg), "interactions": result.interactions,
+        "wall_s": wall, "per_step_mean_after_step_1": split, "raw_env_step_s_at_NK": raw_step_s,
+        "sim_overhead_ratio": split["sim_s"] / raw_step_s,
+        "entropy_estimate_last": -result.stats[-1].mean_log_prob,
+        "diverged_total": sum(s.invalid for s in result.stats), "rejected_total": sum(s.rejected for s in result.stats),
+        "ess_last": result.stats[-1].ess,
+    }
+    base = os.path.join(args.out, f"explore_scale_{args.env}_{tag}")
+    write_json(base + ".json", record)
+    rows = [[k.replace("_s", ""), v] for k, v in split.items()] + [["raw env step at N*K", raw_step_s]]
+    md = (f"# ChronoGEM on {args.env} ({tag})\n\nDevice: **{dev}**. N={cfg.num_states}, K={cfg.branching}, "
+          f"T={cfg.horizon}, density {cfg.density} {dict(cfg.density_hparams)}; {result.interactions} interactions "
+          f"(K*N*T); wall {wall:.1f} s including compilation; simulation overhead over the raw step "
+          f"{record['sim_overhead_ratio']:.2f}x.\n\nMean seconds per step (steps 2..T):\n\n"
+          + markdown_table(["part", "seconds"], rows))
+    write_atomic(base + ".md", md)
+    xy = np.asarray(env.root_xy(result.states))
+    title = f"ChronoGEM {args.env}: N={cfg.num_states} K={cfg.branching} T={cfg.horizon} ({dev})"
+    (maze_heatmap(base + ".png", xy, env.walls, title) if args.env == "maze" else sky_view(base + ".png", xy, title))
+    print(md)
+
+
+if __name__ == "__main__":
+    main()
