@@ -43,7 +43,6 @@ def main() -> None:
     p.add_argument("--variants", nargs="+", default=None, help="labels of the variants to run (default all)")
     args = p.parse_args()
 
-    import numpy as np
     import torch
 
     import chronogem  # noqa: F401
@@ -107,7 +106,6 @@ def main() -> None:
                             "compile s"], rows))
     write_atomic(path + ".md", md)
     print(md)
-    del np
 
 
 def _matched_zuko_width(dim: int, layers: int, target: int) -> int:

@@ -25,7 +25,7 @@ import numpy as np
 import torch
 
 from chronogem import bridge, density
-from chronogem.envs import Env, State, replicate, take, uniform_actions
+from chronogem.envs import Env, State, replicate, rollout, take, uniform_actions
 
 Prior = Callable[[Env, State], jax.Array]  # (env, candidate states) -> (num,) bool, true = allowed
 
@@ -292,12 +292,12 @@ def replay(env: Env, result: ExploreResult, i: int) -> State:
     """Re-simulate final state ``i`` from its initial state with its recorded actions (one state)."""
     anc = result.ancestry
     start = take(anc.initial, jnp.asarray([anc.lineage(i)[0]]))
-    acts = anc.trajectory_actions(i)
-    step = jax.jit(env.step)
-    s = start
-    for a in acts:
-        s = step(s, jnp.asarray(a)[None])
-    return s
+    acts = jnp.asarray(anc.trajectory_actions(i))[:, None]  # (T, 1, action_dim)
+    return _rollout(env, start, acts)[0]
+
+
+# One compiled rollout per env (envs hash by identity), shared by every replay instead of a jit per call.
+_rollout = jax.jit(rollout, static_argnums=0)
 
 
 def save_result(path: str, env_name: str, result: ExploreResult, config: ExplorerConfig,
