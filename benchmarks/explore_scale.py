@@ -21,13 +21,35 @@ import time
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 
+def raw_step_time(env, cfg, steps: int) -> float:
+    """Seconds per compiled ``env.step`` at batch N*K (fixed actions), after two warm-up steps."""
+    import jax
+
+    from chronogem import envs
+
+    step = jax.jit(env.step)
+    state = envs.replicate(jax.jit(lambda k: env.reset(k, cfg.num_states))(jax.random.key(1)), cfg.branching)
+    action = envs.uniform_actions(env, jax.random.key(2), cfg.num_states * cfg.branching)
+    for _ in range(2):
+        state = step(state, action)
+    jax.block_until_ready(state)
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        state = step(state, action)
+    jax.block_until_ready(state)
+    return (time.perf_counter() - t0) / steps
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--env", default="ant")
     p.add_argument("--num-states", type=int, default=None, help="N (default: the env's default)")
     p.add_argument("--branching", type=int, default=None, help="K (default: the env's default)")
     p.add_argument("--horizon", type=int, default=None, help="T (default: the env's default)")
-    p.add_argument("--raw-steps", type=int, default=20, help="timed raw env steps at batch N*K")
+    p.add_argument("--raw-steps", type=int, default=20, help="timed raw env steps at batch N*K (0: skip)")
+    p.add_argument("--set", nargs="*", default=[], metavar="FIELD=VALUE",
+                   help="more ExplorerConfig overrides, e.g. min_ess_fraction=none compile_density=false")
+    p.add_argument("--save-goals", action="store_true", help="also write the final states as a goal set (no ancestry)")
     p.add_argument("--tag", default=None)
     p.add_argument("--out", default="benchmarks/results")
     args = p.parse_args()
@@ -46,26 +68,21 @@ def main() -> None:
     for field, v in (("num_states", args.num_states), ("branching", args.branching), ("horizon", args.horizon)):
         if v is not None:
             values[field] = v
+    import ast
+    for item in args.set:
+        field, _, text = item.partition("=")
+        values[field] = None if text.lower() == "none" else (
+            text.lower() == "true" if text.lower() in ("true", "false") else ast.literal_eval(text))
     cfg = ExplorerConfig(**values)
     env = envs.make(args.env)
     prior = torso_above(ENV_PRIORS[args.env]) if args.env in ENV_PRIORS else None
     tag = args.tag or ("gpu" if jax.devices()[0].platform == "gpu" else "cpu")
     dev = device_name()
-    nk = cfg.num_states * cfg.branching
 
     # Raw env step at batch N*K, same process, after compilation.
-    step = jax.jit(env.step)
-    state = envs.replicate(jax.jit(lambda k: env.reset(k, cfg.num_states))(jax.random.key(1)), cfg.branching)
-    action = envs.uniform_actions(env, jax.random.key(2), nk)
-    for _ in range(2):
-        state = step(state, action)
-    jax.block_until_ready(state)
-    t0 = time.perf_counter()
-    for _ in range(args.raw_steps):
-        state = step(state, action)
-    jax.block_until_ready(state)
-    raw_step_s = (time.perf_counter() - t0) / args.raw_steps
-    del state
+    raw_step_s = float("nan")
+    if args.raw_steps > 0:
+        raw_step_s = raw_step_time(env, cfg, args.raw_steps)
 
     t0 = time.perf_counter()
     result = Explorer(env, cfg, prior=prior).run(progress=True)
@@ -79,14 +96,23 @@ def main() -> None:
         "entropy_estimate_last": -result.stats[-1].mean_log_prob,
         "diverged_total": sum(s.invalid for s in result.stats), "rejected_total": sum(s.rejected for s in result.stats),
         "ess_last": result.stats[-1].ess,
+        "ess_median": float(np.median([s.ess for s in result.stats])),
+        "exponent_median": float(np.median([s.exponent for s in result.stats])),
+        "unique_final_states": int(len(np.unique(np.asarray(result.states.obs), axis=0))),
+        "root_xy_std": np.asarray(env.root_xy(result.states)).std(0).tolist(),
     }
     base = os.path.join(args.out, f"explore_scale_{args.env}_{tag}")
+    if args.save_goals:
+        from chronogem.explorer import save_result
+        save_result(base + "_goals.npz", args.env, result, cfg, with_ancestry=False)
     write_json(base + ".json", record)
     rows = [[k.replace("_s", ""), v] for k, v in split.items()] + [["raw env step at N*K", raw_step_s]]
     md = (f"# ChronoGEM on {args.env} ({tag})\n\nDevice: **{dev}**. N={cfg.num_states}, K={cfg.branching}, "
           f"T={cfg.horizon}, density {cfg.density} {dict(cfg.density_hparams)}; {result.interactions} interactions "
           f"(K*N*T); wall {wall:.1f} s including compilation; simulation overhead over the raw step "
-          f"{record['sim_overhead_ratio']:.2f}x.\n\nMean seconds per step (steps 2..T):\n\n"
+          f"{record['sim_overhead_ratio']:.2f}x; {record['unique_final_states']} distinct final states, root (x, y) "
+          f"std {np.round(record['root_xy_std'], 3).tolist()} m, median weight exponent {record['exponent_median']:.3g}, "
+          f"median ESS {record['ess_median']:.0f}.\n\nMean seconds per step (steps 2..T):\n\n"
           + markdown_table(["part", "seconds"], rows))
     write_atomic(base + ".md", md)
     xy = np.asarray(env.root_xy(result.states))

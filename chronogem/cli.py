@@ -26,6 +26,7 @@ ENV_DEFAULTS: dict[str, dict[str, Any]] = {
     # benchmarks/results/explore_maze_cpu_*.json): fitting the flow 4 epochs per step instead of 1 stops the
     # population swinging between rooms, systematic resampling and bounded log-weights stop it collapsing.
     "maze": dict(num_states=2048, branching=4, horizon=600, resampling="systematic", max_log_weight_ratio=3.0,
+                 min_ess_fraction=None,
                  fit_epochs=4, density_hparams=(("hidden_features", 32), ("num_layers", 3), ("backend", "nflows")), lr=1e-3,
                  batch_size=2048),
     "humanoid": dict(num_states=2**15, branching=64),

@@ -72,6 +72,15 @@ class ExplorerConfig:
     """If set, log-weights are clipped to at most this far above their median: bounds how much one
     under-estimated region can take over the population. None: the paper's unbounded weights."""
 
+    min_ess_fraction: float | None = 0.5
+    """If set, adaptive tempering: each step the weights' exponent is lowered from ``temperature`` just
+    enough that their effective sample size stays at least this fraction of the allowed candidates (as in
+    adaptive SMC samplers). With a fitted density whose tails are far off (high-dimensional bodies early
+    in a run), exact 1/density weights put almost all the mass on one candidate and the population
+    collapses onto it (measured: ant at the paper's scale ends with every state in one cell,
+    benchmarks/results/explore_scale_ant_gpu_paper_weights.*); tempering keeps 1/density wherever the
+    weights are well behaved. None: the paper's fixed exponent."""
+
     max_abs_obs: float = 1e3
     """A candidate with any |observation| above this is treated as diverged physics."""
 
@@ -100,6 +109,7 @@ class StepStats:
     fit_s: float
     score_s: float
     resample_s: float
+    exponent: float = 1.0  # beta of the weights density^-beta (below temperature under adaptive tempering)
 
 
 @dataclasses.dataclass
@@ -136,16 +146,53 @@ class ExploreResult:
     interactions: int  # environment steps actually taken: K * N * T
 
 
-def log_weights(log_prob: torch.Tensor, allowed: torch.Tensor, config: ExplorerConfig) -> torch.Tensor:
-    """(n,) unnormalised log resampling weights: -temperature * log_prob, bounded if asked, -inf where not
-    allowed."""
-    logw = -config.temperature * log_prob
-    logw = torch.where(allowed, logw, torch.full_like(logw, -math.inf))
+def weight_exponent(log_prob: torch.Tensor, allowed: torch.Tensor, config: ExplorerConfig) -> torch.Tensor:
+    """The exponent beta of this step's weights density^-beta: ``temperature``, or lower under adaptive
+    tempering (``min_ess_fraction``). A 0-d tensor on the weights' device."""
+    if config.min_ess_fraction is None:
+        return torch.tensor(float(config.temperature), device=log_prob.device, dtype=log_prob.dtype)
+    score = torch.where(allowed, -log_prob, torch.full_like(log_prob, -math.inf))
+    return tempered_exponent(score, allowed, config.temperature, config.min_ess_fraction)
+
+
+def log_weights(log_prob: torch.Tensor, allowed: torch.Tensor, config: ExplorerConfig,
+                beta: torch.Tensor | None = None) -> torch.Tensor:
+    """(n,) unnormalised log resampling weights: -beta * log_prob (beta from ``weight_exponent`` unless
+    given), bounded if asked, -inf where not allowed."""
+    if beta is None:
+        beta = weight_exponent(log_prob, allowed, config)
+    logw = torch.where(allowed, -beta * log_prob, torch.full_like(log_prob, -math.inf))
     if config.max_log_weight_ratio is not None:
         finite = torch.where(allowed, logw, torch.full_like(logw, math.nan))
         median = torch.nanmedian(finite)
         logw = torch.minimum(logw, median + config.max_log_weight_ratio)
     return logw
+
+
+def ess(logw: torch.Tensor) -> torch.Tensor:
+    """Effective sample size (sum w)^2 / sum w^2 of weights exp(logw), computed in log space."""
+    return torch.exp(2 * torch.logsumexp(logw, 0) - torch.logsumexp(2 * logw, 0))
+
+
+def tempered_exponent(score: torch.Tensor, allowed: torch.Tensor, max_beta: float, min_ess_fraction: float,
+                      iterations: int = 30) -> torch.Tensor:
+    """The largest beta in [0, max_beta] with ESS(exp(beta * score)) >= min_ess_fraction * #allowed, by
+    bisection on the device (ESS falls monotonically as beta grows); a 0-d tensor, no host sync.
+    ``score`` is -inf where not allowed."""
+    if not 0.0 < min_ess_fraction <= 1.0:
+        raise ValueError(f"min_ess_fraction must be in (0, 1], got {min_ess_fraction}")
+    target = min_ess_fraction * allowed.sum().to(score.dtype)
+    finite = torch.where(allowed, score, torch.zeros_like(score))
+    centred = torch.where(allowed, score - finite.max(), score)  # shift-invariant; avoids overflow
+    lo = torch.zeros((), device=score.device, dtype=score.dtype)
+    hi = torch.full((), float(max_beta), device=score.device, dtype=score.dtype)
+    ok_hi = ess(hi * centred) >= target
+    for _ in range(iterations):
+        mid = (lo + hi) / 2
+        good = ess(mid * centred) >= target
+        lo = torch.where(good, mid, lo)
+        hi = torch.where(good, hi, mid)
+    return torch.where(ok_hi, torch.full_like(lo, float(max_beta)), lo)
 
 
 def resample(logw: torch.Tensor, num: int, method: str, generator: torch.Generator | None = None) -> torch.Tensor:
@@ -249,13 +296,15 @@ class Explorer:
                 log_prob = density.log_prob_batched(self.model, safe, cfg.score_chunk, fn=self._score)
             self._sync()
             t3 = time.perf_counter()
-            logw = log_weights(log_prob, allowed_t, cfg)
+            beta = weight_exponent(log_prob, allowed_t, cfg)
+            logw = log_weights(log_prob, allowed_t, cfg, beta)
             # One small host transfer per step, for the log line (and the all-excluded check).
             w = torch.softmax(logw, 0)
             vf = valid_t.float()
             summary = torch.stack([
                 (log_prob * vf).sum() / vf.sum().clamp(min=1), 1.0 / (w**2).sum(), w.max(),
                 (~valid_t).sum().float(), (valid_t & ~allowed_t).sum().float(), allowed_t.sum().float(),
+                beta.float(),
             ]).tolist()
             if summary[5] == 0:
                 raise RuntimeError(
@@ -269,9 +318,9 @@ class Explorer:
             ancestry.actions.append(kept_actions)
 
             s = StepStats(t + 1, summary[0], summary[1], summary[2], int(summary[3]), int(summary[4]),
-                          t1 - t0, t2 - t1, t3 - t2, t4 - t3)
+                          t1 - t0, t2 - t1, t3 - t2, t4 - t3, exponent=summary[6])
             stats.append(s)
-            bar.set_postfix(H=f"{-s.mean_log_prob:.2f}", ess=f"{s.ess:.0f}", bad=s.invalid)
+            bar.set_postfix(H=f"{-s.mean_log_prob:.2f}", ess=f"{s.ess:.0f}", beta=f"{s.exponent:.2g}", bad=s.invalid)
             if log is not None:
                 log(s)
             if on_step is not None:

@@ -13,7 +13,8 @@ from scipy import stats
 
 from chronogem import density, envs
 from chronogem.envs.core import State
-from chronogem.explorer import Explorer, ExplorerConfig, log_weights, replay, resample, torso_above
+from chronogem.explorer import (Explorer, ExplorerConfig, ess, log_weights, replay, resample, tempered_exponent,
+                                torso_above, weight_exponent)
 
 TINY = dict(density_hparams=(("hidden_features", 16), ("num_layers", 2)), lr=1e-3, batch_size=256)
 
@@ -34,7 +35,7 @@ def test_exact_inverse_density_resampling_is_uniform(method: str) -> None:
     g = torch.Generator().manual_seed(0)
     x = _triangular_samples(400_000, g)
     log_f = torch.log(4 * x[:, 0] * x[:, 1])
-    cfg = ExplorerConfig()
+    cfg = ExplorerConfig(min_ess_fraction=None)  # the theorem is about the exact weights
     idx = resample(log_weights(log_f, torch.ones(len(x), dtype=torch.bool), cfg), 20_000, method, g)
     chi2, p = _chi_square_uniform(x[idx])
     assert p > 1e-3, f"chi2={chi2:.1f}, p={p:.2e}"
@@ -68,10 +69,42 @@ def test_systematic_resampling_counts_are_within_one_of_expected() -> None:
     assert (counts - expected).abs().max() <= 1.0 + 1e-4
 
 
+def test_ess_closed_forms() -> None:
+    assert float(ess(torch.zeros(10))) == pytest.approx(10.0)
+    assert float(ess(torch.tensor([0.0, -torch.inf, -torch.inf]))) == pytest.approx(1.0)
+    # two weights 3:1 -> (4)^2 / (9 + 1) = 1.6
+    assert float(ess(torch.log(torch.tensor([3.0, 1.0])))) == pytest.approx(1.6)
+
+
+@pytest.mark.parametrize("spread", [0.1, 5.0, 200.0])
+def test_tempered_exponent_is_the_largest_keeping_the_ess(spread: float) -> None:
+    """Adaptive tempering: the exponent is the full temperature when the weights are tame, and otherwise
+    the largest one whose ESS still meets the target (the ESS falls as the exponent grows)."""
+    g = torch.Generator().manual_seed(3)
+    log_prob = spread * torch.randn(5000, generator=g, dtype=torch.float64)
+    allowed = torch.rand(5000, generator=g) > 0.1
+    score = torch.where(allowed, -log_prob, torch.full_like(log_prob, -torch.inf))
+    beta = float(tempered_exponent(score, allowed, 1.0, 0.5))
+    target = 0.5 * float(allowed.sum())
+    assert 0.0 <= beta <= 1.0
+    assert float(ess(beta * score)) >= target * (1 - 1e-6)
+    if beta < 1.0:  # maximal: a little more exponent breaks the target
+        assert float(ess((beta + 1e-6 + 1e-3 * beta) * score)) < target
+    if spread == 0.1:
+        assert beta == 1.0
+    if spread == 200.0:
+        assert beta < 0.02
+        # the paper's fixed exponent would leave a handful of effective samples
+        assert float(ess(score)) < 5
+    cfg = ExplorerConfig(min_ess_fraction=0.5)
+    assert float(weight_exponent(log_prob, allowed, cfg)) == pytest.approx(beta)
+    assert float(weight_exponent(log_prob, allowed, dataclasses.replace(cfg, min_ess_fraction=None))) == 1.0
+
+
 def test_weight_bounds_and_exclusions() -> None:
     lp = torch.tensor([0.0, -1.0, -20.0, -3.0])
     allowed = torch.tensor([True, True, True, False])
-    lw = log_weights(lp, allowed, dataclasses.replace(ExplorerConfig(), max_log_weight_ratio=2.0))
+    lw = log_weights(lp, allowed, ExplorerConfig(max_log_weight_ratio=2.0, min_ess_fraction=None))
     assert lw[3] == -np.inf
     assert lw[2] <= torch.median(torch.tensor([0.0, 1.0, 20.0])) + 2.0 + 1e-6
     idx = resample(lw, 500, "multinomial", torch.Generator().manual_seed(0))
