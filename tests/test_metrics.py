@@ -1,0 +1,244 @@
+"""Metrics against closed forms (entropy upper bound, grid and x coverage), the comparison plots, and the
+random-walk baseline on the maze."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import torch
+
+from chronogem import dataset, envs
+from chronogem.baselines import RandomWalkConfig, num_walkers, random_walk_goals, save_random_walk
+from chronogem.envs.maze import COMPACT_LAYOUT
+from chronogem.metrics import EntropyConfig, coverage, entropy_upper_bound, x_histogram
+
+EXTENT = (-10.0, 10.0, -10.0, 10.0)  # a 10 x 10 grid of 2 x 2 cells
+CELL = 2.0
+
+
+# -- the entropy upper bound ------------------------------------------------------------------------------
+def test_uniform_box_bound_approaches_log_volume_with_the_default_config() -> None:
+    """Uniform on a box: H = log(volume). The default config's bound must come within 0.3 nats and not
+    fall below it beyond 3 standard errors (it is an upper bound)."""
+    g = torch.Generator().manual_seed(0)
+    lo, width = torch.tensor([-1.0, 0.5]), torch.tensor([1.0, 3.0])
+    states = lo + width * torch.rand(10000, 2, generator=g)
+    log_volume = math.log(3.0)
+    r = entropy_upper_bound(states)
+    assert r["num_train"] == r["num_held_out"] == 5000
+    assert log_volume - 3 * r["standard_error"] <= r["cross_entropy"] < log_volume + 0.3, r
+
+
+def test_gaussian_bound_matches_the_closed_form_entropy() -> None:
+    """N(mu, A A^T) in 3-D, fitted by the Gaussian model: H = 0.5 log det(2 pi e cov) within 0.05 nats."""
+    g = torch.Generator().manual_seed(1)
+    a = torch.tensor([[1.0, 0.0, 0.0], [0.8, 0.5, 0.0], [-0.3, 0.2, 2.0]])
+    states = torch.randn(40000, 3, generator=g) @ a.T + torch.tensor([3.0, -1.0, 0.5])
+    true_entropy = 0.5 * torch.logdet(2 * math.pi * math.e * (a @ a.T)).item()
+    config = EntropyConfig(density="gaussian", hparams=(), epochs=15, batch_size=512, lr=2e-2)
+    r = entropy_upper_bound(states, config)
+    assert abs(r["cross_entropy"] - true_entropy) < 0.05, (r, true_entropy)
+    # the standard error of -log p under a d-dimensional Gaussian is sqrt(d / 2 / n)
+    assert r["standard_error"] == pytest.approx(math.sqrt(1.5 / 20000), rel=0.1)
+
+
+def test_entropy_bound_is_reproducible_and_leaves_torch_rng_alone() -> None:
+    states = torch.randn(400, 2, generator=torch.Generator().manual_seed(2))
+    config = EntropyConfig(density="gaussian", hparams=(), epochs=2, batch_size=64, lr=1e-2, train_fraction=0.75)
+    torch.manual_seed(123)
+    before = torch.rand(3)
+    torch.manual_seed(123)
+    first = entropy_upper_bound(states, config)
+    assert torch.equal(torch.rand(3), before)
+    assert entropy_upper_bound(states.numpy(), config) == first
+    assert (first["num_train"], first["num_held_out"]) == (300, 100)
+    assert entropy_upper_bound(states, dataclasses.replace(config, seed=1)) != first
+
+
+def test_entropy_bound_rejects_bad_inputs() -> None:
+    ok = torch.randn(100, 2)
+    with pytest.raises(ValueError, match=r"\(n, d\)"):
+        entropy_upper_bound(torch.randn(100))
+    with pytest.raises(ValueError, match="too few"):
+        entropy_upper_bound(torch.randn(3, 2))
+    bad = ok.clone()
+    bad[5, 1] = float("nan")
+    bad[7, 0] = float("inf")
+    with pytest.raises(ValueError, match=r"NaN or inf \(2 of 100 rows\)"):
+        entropy_upper_bound(bad)
+    with pytest.raises(ValueError, match="train_fraction"):
+        entropy_upper_bound(ok, EntropyConfig(train_fraction=1.0))
+    with pytest.raises(ValueError, match="unknown density model"):
+        entropy_upper_bound(ok, EntropyConfig(density="kde"))
+
+
+# -- grid coverage --------------------------------------------------------------------------------------
+def _centres(cells: np.ndarray) -> np.ndarray:
+    """Centres of grid cells given as (i, j) indices (k, 2) of the EXTENT / CELL grid."""
+    return np.asarray([EXTENT[0], EXTENT[2]]) + CELL * (np.asarray(cells, np.float64) + 0.5)
+
+
+def test_coverage_even_spread_over_k_cells() -> None:
+    cells = np.array([[0, 0], [3, 7], [9, 9], [5, 1], [2, 2]])
+    xy = np.repeat(_centres(cells), 4, axis=0)  # 4 points in each of k = 5 cells
+    c = coverage(xy, EXTENT, CELL)
+    assert (c["occupied"], c["num_cells"], c["num_inside"], c["num_outside"]) == (5, 100, 20, 0)
+    assert c["occupied_fraction"] == 0.05
+    assert c["entropy"] == pytest.approx(math.log(5))
+    assert c["kl_to_uniform_occupied"] == pytest.approx(0.0, abs=1e-12)
+
+
+def test_coverage_everything_in_one_cell() -> None:
+    xy = _centres([[4, 6]]) + np.random.default_rng(0).uniform(-0.9, 0.9, (50, 2))
+    c = coverage(xy, EXTENT, CELL)
+    assert (c["occupied"], c["entropy"], c["kl_to_uniform_occupied"]) == (1, 0.0, 0.0)
+
+
+def test_coverage_three_to_one_split_has_the_exact_kl() -> None:
+    xy = np.concatenate([np.repeat(_centres([[1, 1]]), 3, 0), _centres([[8, 2]])])
+    c = coverage(xy, EXTENT, CELL)
+    kl = math.log(2) + 0.75 * math.log(0.75) + 0.25 * math.log(0.25)  # log 2 - H(3/4, 1/4)
+    assert c["occupied"] == 2 and c["kl_to_uniform_occupied"] == pytest.approx(kl, rel=1e-12)
+
+
+def test_coverage_points_outside_the_extent_are_counted_apart() -> None:
+    """Outside points are left out of every statistic and counted in num_outside; the extent's upper edge
+    belongs to the last cell (numpy.histogram2d's convention)."""
+    inside = np.repeat(_centres([[0, 0], [9, 9]]), 2, 0)
+    outside = np.array([[-10.5, 0.0], [0.0, 10.01], [1e6, -1e6]])
+    edge = np.array([[10.0, 10.0]])  # upper corner: cell (9, 9)
+    c = coverage(np.concatenate([inside, outside, edge]), EXTENT, CELL)
+    assert (c["num_inside"], c["num_outside"], c["occupied"]) == (5, 3, 2)
+    assert c["kl_to_uniform_occupied"] == pytest.approx(math.log(2) + 0.6 * math.log(0.6) + 0.4 * math.log(0.4))
+    none = coverage(outside, EXTENT, CELL)
+    assert none["occupied"] == 0 and none["num_outside"] == 3 and math.isnan(none["kl_to_uniform_occupied"])
+
+
+def test_coverage_rejects_bad_inputs() -> None:
+    with pytest.raises(ValueError, match=r"\(n, 2\)"):
+        coverage(np.zeros((4, 3)), EXTENT, CELL)
+    with pytest.raises(ValueError, match="NaN or inf"):
+        coverage(np.array([[0.0, np.nan]]), EXTENT, CELL)
+    with pytest.raises(ValueError, match="whole number of cells"):
+        coverage(np.zeros((4, 2)), EXTENT, 3.0)
+
+
+def test_x_histogram_closed_forms() -> None:
+    x = np.concatenate([np.full(3, 0.5), np.full(1, 2.5), [-1.0, 4.0]])  # 3:1 over bins 0 and 2, two outside
+    h = x_histogram(x, bins=4, range=(0.0, 4.0))  # 4.0 is the upper edge: the last bin
+    np.testing.assert_array_equal(h["counts"], [3, 0, 1, 1])
+    np.testing.assert_allclose(h["edges"], [0, 1, 2, 3, 4])
+    assert (h["occupied"], h["num_cells"], h["num_inside"], h["num_outside"]) == (3, 4, 5, 1)
+    p = np.array([0.6, 0.2, 0.2])
+    assert h["entropy"] == pytest.approx(-np.sum(p * np.log(p)))
+    assert h["kl_to_uniform_occupied"] == pytest.approx(math.log(3) - h["entropy"])
+    even = x_histogram(np.arange(10) + 0.5, bins=10, range=(0.0, 10.0))
+    assert even["occupied_fraction"] == 1.0 and even["kl_to_uniform_occupied"] == pytest.approx(0.0, abs=1e-12)
+    with pytest.raises(ValueError, match=r"\(n,\)"):
+        x_histogram(np.zeros((3, 2)), 4, (0.0, 1.0))
+
+
+# -- plots ------------------------------------------------------------------------------------------------
+def test_comparison_plots_write_pngs(tmp_path) -> None:
+    from chronogem import plots
+
+    rng = np.random.default_rng(0)
+    maze = envs.make("maze")
+    paths = [os.path.join(tmp_path, f) for f in ("box.png", "maze.png", "sky.png", "x.png")]
+    plots.entropy_boxplot(paths[0], {"chronogem": [8.1, 8.3, 8.2], "random walk": [5.0]}, "maze")
+    plots.heatmap_grid(paths[1], [("a", rng.uniform(10, 100, (500, 2))), ("b", rng.normal(50, 3, (500, 2)))],
+                       (-100, 100, -100, 100), 5.0, walls=maze.walls)
+    plots.heatmap_grid(paths[2], [("ant", rng.normal(0, 2, (300, 2)))], (-8, 8, -8, 8), 0.5)
+    plots.x_histograms(paths[3], {"chronogem": rng.normal(0, 3, 400), "random walk": rng.normal(0, 1, 400)}, 30)
+    for p in paths:
+        with open(p, "rb") as f:
+            assert f.read(8) == b"\x89PNG\r\n\x1a\n", p
+    assert not [f for f in os.listdir(tmp_path) if ".tmp" in f]
+
+
+# -- the random-walk baseline -----------------------------------------------------------------------------
+@dataclasses.dataclass(frozen=True, eq=False)
+class _StepCounting:
+    """The maze with a per-state step counter in its physics: counts exactly how many steps each walker
+    took."""
+
+    maze: envs.Env
+
+    def __getattr__(self, name: str):
+        return getattr(self.maze, name)
+
+    def reset(self, key: jax.Array, num: int) -> envs.State:
+        s = self.maze.reset(key, num)
+        return envs.State(physics={**s.physics, "steps": jnp.zeros(num, jnp.int32)}, obs=s.obs)
+
+    def step(self, state: envs.State, action: jax.Array) -> envs.State:
+        s = self.maze.step(envs.State(physics={"pos": state.physics["pos"]}, obs=state.obs), action)
+        return envs.State(physics={**s.physics, "steps": state.physics["steps"] + 1}, obs=s.obs)
+
+
+@pytest.fixture(scope="module")
+def maze() -> envs.Env:
+    return envs.make("maze")
+
+
+def test_random_walk_takes_exactly_n_times_t_steps(maze) -> None:
+    counting = _StepCounting(maze)
+    state, info = random_walk_goals(counting, RandomWalkConfig(num_states=37, horizon=25, chunk_size=10))
+    assert state.obs.shape == (37, 2) and state.num == 37
+    np.testing.assert_array_equal(np.asarray(state.physics["steps"]), 25)  # padding walkers dropped
+    assert info["interactions"] == 37 * 25 == int(np.sum(state.physics["steps"]))
+    assert (info["num_states"], info["horizon"]) == (37, 25)
+
+
+def test_random_walk_ends_in_free_space_and_moves() -> None:
+    compact = envs.make("maze", **COMPACT_LAYOUT)  # 30 x 30 rooms: many walkers meet walls in 300 steps
+    state, _ = random_walk_goals(compact, RandomWalkConfig(num_states=512, horizon=300, seed=3))
+    xy = np.asarray(compact.root_xy(state))
+    assert np.isfinite(xy).all() and not np.asarray(compact.in_wall(xy)).any()
+    # a uniform step in [-1, 1]^2 has E|d|^2 = 2/3, so walkers spread ~sqrt(200) from the start until walls
+    spread = np.sqrt(np.mean(np.sum((xy - np.asarray(COMPACT_LAYOUT["start"])) ** 2, -1)))
+    assert 5.0 < spread < math.sqrt(300 * 2 / 3) + 1.0, spread
+
+
+def test_random_walk_budget_rule(maze) -> None:
+    config = RandomWalkConfig(num_states=99, horizon=64)
+    assert num_walkers(config) == 99
+    assert num_walkers(config, interactions=1000) == 15  # 1000 // 64
+    state, info = random_walk_goals(maze, config, interactions=1000)
+    assert state.num == 15 and info["interactions"] == 960
+    assert num_walkers(config, interactions=64) == 1
+    with pytest.raises(ValueError, match="less than one episode"):
+        random_walk_goals(maze, config, interactions=63)
+    with pytest.raises(ValueError, match="num_states"):
+        random_walk_goals(maze, dataclasses.replace(config, num_states=0))
+
+
+def test_random_walk_is_deterministic_for_a_seed_and_independent_of_chunks(maze) -> None:
+    config = RandomWalkConfig(num_states=50, horizon=40, chunk_size=50, seed=7)
+    a = np.asarray(random_walk_goals(maze, config)[0].obs)
+    b = np.asarray(random_walk_goals(maze, config)[0].obs)
+    chunked = np.asarray(random_walk_goals(maze, dataclasses.replace(config, chunk_size=7))[0].obs)
+    other = np.asarray(random_walk_goals(maze, dataclasses.replace(config, seed=8))[0].obs)
+    np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(a, chunked)
+    assert np.abs(a - other).max() > 1.0
+    assert len(np.unique(a, axis=0)) == 50  # every walker draws its own actions
+
+
+def test_random_walk_goal_set_round_trip(maze, tmp_path) -> None:
+    config = RandomWalkConfig(num_states=4, horizon=16, seed=2)
+    state, info = random_walk_goals(maze, config, interactions=160)
+    path = os.path.join(tmp_path, "rw.npz")
+    save_random_walk(path, "maze", state, config, extra={"wall_s": info["wall_s"]})
+    goals = dataset.load_goals(path, env="maze", with_ancestry=True)
+    assert len(goals) == 10 and goals.ancestry is None
+    assert goals.meta["method"] == "random_walk" and goals.meta["interactions"] == 160
+    assert goals.meta["config"]["num_states"] == 10 and goals.meta["seed"] == 2
+    np.testing.assert_array_equal(goals.obs.numpy(), np.asarray(state.obs))
+    np.testing.assert_array_equal(goals.physics["pos"].numpy(), np.asarray(state.physics["pos"]))

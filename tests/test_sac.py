@@ -1,0 +1,365 @@
+"""The generic SAC: closed-form checks of its parts, the collector's bookkeeping, eager == compiled, and
+learning to reach a point in the maze with the jitted env functions traced a fixed number of times."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import torch
+
+from chronogem import envs
+from chronogem.agents import (
+    SAC,
+    Actor,
+    Collector,
+    Critic,
+    EnvTask,
+    ReplayBuffer,
+    RunningNorm,
+    SACConfig,
+    Task,
+    evaluate,
+    polyak_update,
+    train,
+    uniform_policy,
+)
+
+SMALL = SACConfig(hidden=(64, 64))
+OBS_DIM, ACTION_DIM = 3, 2
+LOW, HIGH = np.array([-2.0, 0.0], np.float32), np.array([1.0, 3.0], np.float32)  # asymmetric on purpose
+
+
+@pytest.fixture(autouse=True)
+def one_torch_thread():
+    """These networks are tiny and this CPU is small and shared: with two intra-op threads a (256, 64)
+    matmul was measured 100x slower than with one (thread synchronisation dominates)."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+def _batch(n: int = 256, seed: int = 0) -> dict[str, torch.Tensor]:
+    g = torch.Generator().manual_seed(seed)
+    low, high = torch.as_tensor(LOW), torch.as_tensor(HIGH)
+    return {
+        "obs": torch.randn(n, OBS_DIM, generator=g) * 5 + 20,
+        "action": low + (high - low) * torch.rand(n, ACTION_DIM, generator=g),
+        "reward": torch.randn(n, generator=g),
+        "next_obs": torch.randn(n, OBS_DIM, generator=g) * 5 + 20,
+        "terminated": torch.rand(n, generator=g) < 0.3,
+    }
+
+
+def _sac(config: SACConfig = SMALL, seed: int = 0) -> SAC:
+    torch.manual_seed(seed)
+    sac = SAC(OBS_DIM, ACTION_DIM, LOW, HIGH, config)
+    sac.obs_norm.update(_batch(seed=seed + 100)["obs"])
+    return sac
+
+
+# -- parts ---------------------------------------------------------------------------------------------
+
+
+def test_running_norm_matches_numpy_over_batches_and_masks() -> None:
+    g = torch.Generator().manual_seed(0)
+    norm = RunningNorm(3, clip=4.0)
+    x0 = torch.tensor([[1.0, -2.0, 100.0]])
+    torch.testing.assert_close(norm(x0), x0.clamp(-4, 4), msg="identity before any update")
+    norm.update(torch.zeros(5, 3), mask=torch.zeros(5, dtype=torch.bool))  # an empty merge changes nothing
+    torch.testing.assert_close(norm.var, torch.ones(3, dtype=torch.float64))
+
+    kept = []
+    for i, n in enumerate([1, 7, 300, 2, 64]):
+        x = torch.randn(n, 3, generator=g) * torch.tensor([1.0, 10.0, 0.01]) + torch.tensor([0.0, 50.0, -3.0]) * i
+        mask = torch.rand(n, generator=g) < 0.7 if i % 2 else None
+        if mask is not None:
+            x = torch.where(mask[:, None], x, torch.full_like(x, math.nan))  # dropped rows may be garbage
+        norm.update(x, mask)
+        kept.append(x if mask is None else x[mask])
+    data = torch.cat(kept).double().numpy()
+    assert norm.count.item() == len(data)
+    np.testing.assert_allclose(norm.mean.numpy(), data.mean(0), rtol=1e-10, atol=1e-10)
+    np.testing.assert_allclose(norm.var.numpy(), data.var(0), rtol=1e-9)
+    z = norm(torch.as_tensor(data[:10], dtype=torch.float32))
+    expected = np.clip((data[:10] - data.mean(0)) / np.sqrt(data.var(0) + norm.eps), -4, 4)
+    np.testing.assert_allclose(z.numpy(), expected, rtol=1e-4, atol=1e-4)
+
+    back = RunningNorm(3, clip=4.0)
+    back.load_state_dict(norm.state_dict())
+    torch.testing.assert_close(back(z), norm(z))
+
+
+def test_replay_buffer_wraps_around_and_samples_what_it_holds() -> None:
+    buf = ReplayBuffer(10, 1, 1)
+    ids = torch.arange(23, dtype=torch.float32)
+    for start in range(0, 23, 4):  # batches of 4 (the last of 3): wraps around twice
+        rows = ids[start:start + 4]
+        n = len(rows)
+        buf.add(rows[:, None], rows[:, None], rows, rows[:, None] + 0.5, torch.zeros(n, dtype=torch.bool))
+    assert buf.size().item() == 10 and buf.offered == 23
+    # the ring holds exactly the 10 newest transitions, id i in slot i mod 10
+    torch.testing.assert_close(buf.obs[:10, 0], torch.tensor([20, 21, 22, 13, 14, 15, 16, 17, 18, 19.0]))
+    s = buf.sample(4000, torch.Generator().manual_seed(0))
+    assert set(s["obs"][:, 0].tolist()) == set(range(13, 23))
+    torch.testing.assert_close(s["next_obs"], s["obs"] + 0.5)
+    torch.testing.assert_close(s["reward"], s["obs"][:, 0])
+    assert s["terminated"].dtype == torch.bool
+
+
+def test_replay_buffer_never_samples_masked_out_transitions() -> None:
+    g = torch.Generator().manual_seed(1)
+    buf = ReplayBuffer(64, 2, 1)
+    kept_ids: list[int] = []
+    for b in range(12):  # 12 * 16 offered, ~2/3 kept: the ring wraps
+        ids = torch.arange(b * 16, (b + 1) * 16, dtype=torch.float32)
+        keep = torch.rand(16, generator=g) < 0.65
+        obs = torch.stack([ids, ids], 1)
+        obs = torch.where(keep[:, None], obs, torch.full_like(obs, math.nan))  # what diverged physics looks like
+        buf.add(obs, ids[:, None], ids, obs, keep.clone(), keep=keep)
+        kept_ids += ids[keep].int().tolist()
+    assert buf.size().item() == 64
+    s = buf.sample(20_000, torch.Generator().manual_seed(2))
+    assert torch.isfinite(s["obs"]).all() and torch.isfinite(s["next_obs"]).all() and s["terminated"].all()
+    sampled = set(s["obs"][:, 0].int().tolist())
+    assert sampled == set(kept_ids[-64:])  # exactly the newest 64 kept, none dropped, none older
+    counts = torch.bincount(s["obs"][:, 0].long())[torch.tensor(kept_ids[-64:])].float()
+    assert counts.min() > 20_000 / 64 * 0.6  # roughly uniform over what is stored
+
+
+def test_actor_stays_in_bounds_with_the_closed_form_log_prob() -> None:
+    torch.manual_seed(0)
+    actor = Actor(OBS_DIM, ACTION_DIM, (64, 64), torch.as_tensor(LOW), torch.as_tensor(HIGH))
+    low, high = actor.low, actor.high
+    for scale in (1.0, 1e3):  # the second saturates the tanh
+        obs = torch.randn(4096, OBS_DIM) * scale
+        a, log_prob = actor(obs)
+        assert a.shape == (4096, ACTION_DIM) and log_prob.shape == (4096,)
+        assert ((a >= low) & (a <= high)).all() and torch.isfinite(log_prob).all()
+        d = actor.deterministic(obs)
+        assert ((d >= low) & (d <= high)).all()
+
+    # Density of a = center + scale * tanh(u), u ~ N(mean, std), by inverting the squashing.
+    obs = torch.randn(512, OBS_DIM) * 0.3
+    a, log_prob = actor(obs)
+    mean, log_std = actor._mean_log_std(obs)
+    assert (log_std >= -5).all() and (log_std <= 2).all()
+    y = ((a - actor.center) / actor.scale).double()
+    u = torch.atanh(y)
+    normal = torch.distributions.Normal(mean.double(), log_std.exp().double())
+    expected = (normal.log_prob(u) - torch.log(actor.scale.double() * (1 - y**2))).sum(-1)
+    ok = (y.abs() < 0.999).all(-1)  # atanh loses precision near the bounds
+    assert ok.float().mean() > 0.9
+    torch.testing.assert_close(log_prob.double()[ok], expected[ok], rtol=1e-3, atol=1e-3)
+
+
+def test_critic_twins_are_independent() -> None:
+    torch.manual_seed(0)
+    critic = Critic(OBS_DIM, ACTION_DIM, (64, 64))
+    b = _batch(32)
+    q1, q2 = critic(b["obs"], b["action"])
+    assert q1.shape == q2.shape == (32,) and not torch.allclose(q1, q2)
+    q1.sum().backward()
+    for name, p in critic.named_parameters():  # Q1's loss moves Q1's weights (member 0) only
+        assert p.grad[0].abs().sum() > 0 and p.grad[1].abs().sum() == 0, name
+
+
+def test_polyak_update_closed_form() -> None:
+    torch.manual_seed(0)
+    online, target = Critic(OBS_DIM, ACTION_DIM, (8,)), Critic(OBS_DIM, ACTION_DIM, (8,))
+    before = [t.detach().clone() for t in target.parameters()]
+    polyak_update(target, online, 0.05)
+    for t, p, t0 in zip(target.parameters(), online.parameters(), before):
+        torch.testing.assert_close(t, 0.95 * t0 + 0.05 * p)
+
+
+def test_update_moves_every_parameter_and_targets_by_polyak() -> None:
+    sac = _sac(dataclasses.replace(SMALL, tau=0.01))
+    target_before = [t.detach().clone() for t in sac.target_critic.parameters()]
+    params = {f"actor.{n}": p for n, p in sac.actor.named_parameters()}
+    params |= {f"critic.{n}": p for n, p in sac.critic.named_parameters()}
+    params["log_alpha"] = sac.log_alpha
+    before = {n: p.detach().clone() for n, p in params.items()}
+    out = sac.update(_batch())
+
+    assert set(out) == {"critic_loss", "actor_loss", "alpha_loss", "alpha", "q", "entropy"}
+    for k, v in out.items():
+        assert isinstance(v, torch.Tensor) and v.shape == () and torch.isfinite(v) and not v.requires_grad, k
+    for n, p in params.items():
+        assert p.grad is not None and torch.isfinite(p.grad).all(), n
+        assert p.grad.abs().sum() > 0, f"no gradient reaches {n}"
+        assert not torch.equal(p.detach(), before[n]), f"{n} did not move"
+    for t, p, t0 in zip(sac.target_critic.parameters(), sac.critic.parameters(), target_before):
+        torch.testing.assert_close(t, 0.99 * t0 + 0.01 * p.detach())
+    assert not any(p.requires_grad for p in sac.target_critic.parameters())
+
+
+def test_critic_target_bootstraps_through_truncation_but_not_termination() -> None:
+    """The critic loss of ``update`` against the closed-form target, recomputed with the same noise."""
+    cfg = dataclasses.replace(SMALL, lr=0.0, gamma=0.9, init_alpha=0.3)  # lr 0: nothing moves
+    sac = _sac(cfg)
+    b = _batch()
+    torch.manual_seed(7)
+    out = sac.update(b)
+    torch.manual_seed(7)  # the target's action noise is the first draw in update
+    with torch.no_grad():
+        next_a, next_lp = sac.actor(sac.normalize(b["next_obs"]))
+        tq = torch.minimum(*sac.target_critic(sac.normalize(b["next_obs"]), next_a))
+        y = b["reward"] + 0.9 * (~b["terminated"]).float() * (tq - 0.3 * next_lp)
+        q1, q2 = sac.critic(sac.normalize(b["obs"]), b["action"])
+    expected = 0.5 * ((q1 - y) ** 2).mean() + 0.5 * ((q2 - y) ** 2).mean()
+    torch.testing.assert_close(out["critic_loss"], expected)
+    # terminated rows really differ from what bootstrapping would give
+    assert b["terminated"].any() and (tq - 0.3 * next_lp)[b["terminated"]].abs().min() > 0
+
+
+def test_state_dict_round_trip_resumes_identically(tmp_path) -> None:
+    sac = _sac()
+    for seed in range(3):
+        sac.update(_batch(seed=seed))
+    path = os.path.join(tmp_path, "sac.pt")
+    torch.save(sac.state_dict(), path)
+    back = SAC(OBS_DIM, ACTION_DIM, LOW, HIGH, SMALL)
+    back.load_state_dict(torch.load(path))
+    obs = _batch(seed=9)["obs"]
+    torch.testing.assert_close(back.act(obs, deterministic=True), sac.act(obs, deterministic=True))
+    torch.testing.assert_close(back.alpha, sac.alpha)
+    outs = []
+    for learner in (sac, back):  # optimiser moments and target critics came back too
+        torch.manual_seed(3)
+        outs.append(learner.update(_batch(seed=4)))
+    for k in outs[0]:
+        torch.testing.assert_close(outs[1][k], outs[0][k], msg=k)
+
+
+def test_compiled_update_matches_eager() -> None:
+    """torch.compile of the whole update (graph breaks at the backward passes, compiled optimiser steps,
+    in-place Polyak) gives eager's losses and parameters. Measured on this 2-core CPU: 45-65 s with a cold
+    inductor cache (its C++ code generation), under 10 s once the cache is warm."""
+    import torch._inductor.config
+
+    eager, compiled = _sac(), _sac()
+    step = compiled.compiled_update()
+    assert compiled.compiled_update() is step  # built once
+    batch = _batch()
+    for _ in range(2):  # the second step also checks the optimiser state the first one left
+        torch.manual_seed(5)
+        out_eager = eager.update(batch)
+        torch.manual_seed(5)
+        with torch._inductor.config.patch(fallback_random=True):  # inductor draws eager's random numbers
+            out_compiled = step(batch)
+        for k in out_eager:
+            torch.testing.assert_close(out_compiled[k], out_eager[k], rtol=1e-4, atol=1e-5, msg=k)
+    for (n, p), q in zip(eager.actor.named_parameters(), compiled.actor.parameters()):
+        torch.testing.assert_close(q, p, rtol=1e-4, atol=1e-5, msg=n)
+    for t, u in zip(eager.target_critic.parameters(), compiled.target_critic.parameters()):
+        torch.testing.assert_close(u, t, rtol=1e-4, atol=1e-5)
+
+
+# -- collection ----------------------------------------------------------------------------------------
+
+TARGET = (58.0, 6.0)  # in the default maze's start room, 10 from the start point (50, 0)
+
+
+def _distance_reward(obs: torch.Tensor, action: torch.Tensor, next_obs: torch.Tensor) -> torch.Tensor:
+    return -torch.linalg.norm(next_obs - torch.tensor(TARGET, device=next_obs.device), dim=-1)
+
+
+class CountingTask(EnvTask):
+    """An EnvTask that counts how often JAX traces its reset and step, and whose step blows up the physics
+    of every env given a first action coordinate above 2 (outside the maze's bounds, so never by SAC)."""
+
+    def __init__(self, env: envs.Env):
+        super().__init__(env, _distance_reward)
+        self.traces = {"reset": 0, "step": 0}
+
+    def reset(self, key, num):
+        self.traces["reset"] += 1
+        return super().reset(key, num)
+
+    def step(self, state, action):
+        self.traces["step"] += 1
+        nxt = super().step(state, action)
+        blown = action[:, 0] > 2.0
+        pos = jnp.where(blown[:, None], jnp.nan, nxt.physics["pos"])
+        return dataclasses.replace(nxt, physics={"pos": pos}, obs=pos)
+
+
+def test_collector_truncates_resets_counts_returns_and_drops_diverged() -> None:
+    task = CountingTask(envs.make("maze"))
+    assert isinstance(task, Task)
+    num, length = 5, 3
+    collector = Collector(task, num, length, jax.random.key(0))
+    start = torch.tensor([50.0, 0.0])
+    step = torch.tensor([[0.5, 0.5]]).expand(num, 2)
+
+    def diverge_env_0_at(call: int):
+        def policy(obs):
+            a = step.clone()
+            if call == 1:
+                a[0, 0] = 5.0
+            return a
+        return policy
+
+    rewards = []
+    for call in range(2 * length):
+        batch = collector.collect(diverge_env_0_at(call))
+        for k in ("obs", "action", "reward", "next_obs", "terminated", "truncated", "keep", "done",
+                  "episode_done", "episode_return", "episode_length"):
+            assert batch[k].shape[0] == num, k
+        rewards.append(batch["reward"])
+        if call == 1:  # env 0 diverged: not kept, reset, not an episode, no NaN handed out
+            assert batch["keep"].tolist() == [False] + [True] * (num - 1)
+            assert batch["done"][0] and not batch["episode_done"][0]
+            assert torch.isfinite(batch["next_obs"]).all() and torch.isfinite(batch["reward"]).all()
+            torch.testing.assert_close(collector.obs[0], start)
+        if call == length - 1:  # the others hit the time limit: truncated, not terminated, then reset
+            others = slice(1, None)
+            assert batch["truncated"][others].all() and not batch["terminated"].any()
+            assert batch["episode_done"][others].all() and not batch["episode_done"][0]
+            torch.testing.assert_close(batch["next_obs"][others], (start + 1.5).expand(num - 1, 2))
+            torch.testing.assert_close(batch["episode_return"][others], sum(rewards)[others])
+            assert (batch["episode_length"][others] == length).all()
+            torch.testing.assert_close(collector.obs[others], start.expand(num - 1, 2))
+        if call == length:  # env 0 restarted at call 2, so it finishes at call 4
+            assert not batch["done"].any()
+    assert batch["episode_done"].tolist() == [False] + [True] * (num - 1)  # env 0 runs one step behind
+    assert collector.diverged.item() == 1
+    assert task.traces == {"reset": 2, "step": 1}  # the initial reset and the reset of done envs
+
+
+# -- learning ------------------------------------------------------------------------------------------
+
+EPISODE = 30
+LEARN = dataclasses.replace(SMALL, gamma=0.9, lr=1e-3, init_alpha=0.1, learning_starts=500, updates_per_step=4.0)
+
+
+def test_sac_learns_to_reach_a_point_in_the_maze() -> None:
+    """Dense reward -||pos - target|| to a point 10 away in the start room. Measured on this CPU: a uniform
+    random policy scores about -305 per 30-step episode, the best possible about -30; trained for 6000
+    transitions (16 envs, 1500 updates, about 15 s) SAC scored -45 with seed 0 and -53 to -62 with seeds 1-3."""
+    task = CountingTask(envs.make("maze"))
+    records = []
+    sac, history = train(task, LEARN, total_env_steps=6000, num_envs=16, episode_length=EPISODE,
+                         progress=False, log_every=1000, callback=lambda r, _: records.append(r["env_steps"]))
+    assert task.traces == {"reset": 2, "step": 1}, "the training loop retraced the jitted env functions"
+    assert [h["env_steps"] for h in history] == records and len(records) == 6 and records[-1] == 6000
+    # updates from the first step at which 500 transitions are in (the 32nd) to the last (the 375th)
+    assert history[-1]["updates"] == 4 * (6000 // 16 - math.ceil(500 / 16) + 1) and history[-1]["diverged"] == 0
+    assert all(math.isfinite(h["critic_loss"]) for h in history[1:])
+
+    # both policies from the same 64 starts, through one evaluation collector compiled once
+    evaluator, key = Collector(task, 64, EPISODE, jax.random.key(123)), jax.random.key(7)
+    random_return = evaluate(evaluator, uniform_policy(task.action_low, task.action_high), key).item()
+    trained_return = evaluate(evaluator, lambda o: sac.act(o, deterministic=True), key).item()
+    assert task.traces == {"reset": 4, "step": 2}  # one more collector, whatever the evaluations
+    print(f"mean episode return: random {random_return:.1f}, trained {trained_return:.1f}")
+    assert random_return < -250
+    assert trained_return > -120
+    assert history[-1]["episode_return"] > -150  # the stochastic policy, during training
