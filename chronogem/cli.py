@@ -61,6 +61,21 @@ def _parse_pairs(text: str) -> tuple[tuple[str, Any], ...]:
     return tuple(out)
 
 
+_NONE = "none"  # an option given as "none": the field is set to None (an option not given stays None)
+
+
+def _optional_float(text: str) -> float | str:
+    return _NONE if text.lower() == "none" else float(text)
+
+
+def _boolean(text: str) -> bool:
+    if text.lower() in ("true", "1", "yes"):
+        return True
+    if text.lower() in ("false", "0", "no"):
+        return False
+    raise argparse.ArgumentTypeError(f"expected true or false, got {text!r}")
+
+
 def _add_config_options(parser: argparse.ArgumentParser, cls: type) -> None:
     docs = field_docs(cls)
     for f in dataclasses.fields(cls):
@@ -69,11 +84,12 @@ def _add_config_options(parser: argparse.ArgumentParser, cls: type) -> None:
         help_text = help_text.replace("%", "%%")
         if f.name == "density_hparams":
             parser.add_argument(flag, type=_parse_pairs, default=None, metavar="NAME=VALUE,...", help=help_text)
-        elif f.name == "max_log_weight_ratio":
-            parser.add_argument(flag, type=lambda s: None if s.lower() == "none" else float(s), default=None,
-                                help=help_text)
+        elif f.name in ("max_log_weight_ratio", "min_ess_fraction"):  # float | None: "none" switches it off
+            parser.add_argument(flag, type=_optional_float, default=None, metavar="FLOAT|none", help=help_text)
         elif f.name == "resampling":
             parser.add_argument(flag, choices=["multinomial", "systematic"], default=None, help=help_text)
+        elif isinstance(f.default, bool):
+            parser.add_argument(flag, type=_boolean, default=None, metavar="true|false", help=help_text)
         else:
             parser.add_argument(flag, type=type(f.default), default=None, help=help_text)
 
@@ -85,7 +101,7 @@ def explore_config(env_name: str, args: argparse.Namespace):
     for f in dataclasses.fields(ExplorerConfig):
         v = getattr(args, f.name, None)
         if v is not None:
-            values[f.name] = v
+            values[f.name] = None if v is _NONE else v
     return ExplorerConfig(**values)
 
 
@@ -156,6 +172,33 @@ def cmd_explore(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_compare(args: argparse.Namespace) -> int:
+    import chronogem  # noqa: F401  (JAX memory setting before JAX starts)
+    from chronogem import envs
+    from chronogem.compare import CompareConfig, check_methods, run_compare
+    from chronogem.metrics import EntropyConfig
+
+    if args.env not in envs.NAMES:
+        print(f"error: unknown env {args.env!r}; valid names: {', '.join(envs.NAMES)}", file=sys.stderr)
+        return 2
+    methods = tuple(m.strip() for m in args.methods.split(",") if m.strip())
+    try:
+        check_methods(methods)
+    except ValueError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    entropy = EntropyConfig() if args.entropy_epochs is None else EntropyConfig(epochs=args.entropy_epochs)
+    config = CompareConfig(env=args.env, methods=methods, seeds=args.seeds, interactions=args.interactions,
+                           entropy=entropy)
+    overrides = dict(_parse_pairs(args.env_overrides)) if args.env_overrides else {}
+    summary = run_compare(config, args.out, explore_config(args.env, args), env_overrides=overrides,
+                          progress=not args.no_progress)
+    with open(os.path.join(args.out, "table.md")) as f:
+        print(f.read())
+    print(f"ordering by entropy: {' > '.join(summary['ordering_by_entropy'])}; wrote {args.out}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     from chronogem.envs import NAMES
     from chronogem.explorer import ExplorerConfig
@@ -179,6 +222,21 @@ def build_parser() -> argparse.ArgumentParser:
     ex.add_argument("--no-ancestry", action="store_true", help="do not store the trajectories' ancestry")
     _add_config_options(ex, ExplorerConfig)
     ex.set_defaults(func=cmd_explore)
+
+    cp = sub.add_parser("compare", help="ChronoGEM against the random walk, RND and SMM: goal sets, entropy "
+                        "table, box plots, heatmaps (resumable)", formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    cp.add_argument("--env", default="maze", help=f"environment, one of: {', '.join(NAMES)}")
+    cp.add_argument("--methods", default="chronogem,random,rnd,smm", help="comma-separated methods")
+    cp.add_argument("--seeds", type=int, default=3, help="seeds per method")
+    cp.add_argument("--interactions", type=int, default=None,
+                    help="environment steps per baseline (default: ChronoGEM's K*N*T)")
+    cp.add_argument("--entropy-epochs", type=int, default=None, help="epochs of the entropy estimate's fit")
+    cp.add_argument("--env-overrides", default="", metavar="NAME=VALUE,...",
+                    help="overrides passed to chronogem.envs.make")
+    cp.add_argument("--out", default="runs/compare", help="output folder (goal sets, metrics, table, plots)")
+    cp.add_argument("--no-progress", action="store_true", help="no progress bars")
+    _add_config_options(cp, ExplorerConfig)
+    cp.set_defaults(func=cmd_compare)
     return parser
 
 

@@ -1,0 +1,295 @@
+"""The paper's exploration comparison: ChronoGEM against the random walk, RND and SMM on one env.
+
+Every method gets the same number of environment steps (ChronoGEM's K*N*T unless the user sets a
+budget) and writes a goal set in chronogem.dataset's format under ``OUT/goals/METHOD_seedS.npz``; each
+goal set is then measured with the same metrics (the held-out cross-entropy upper bound of the entropy,
+with one model size for every method, and the root's coverage of a fixed grid) into
+``OUT/metrics/METHOD_seedS.json``. Both steps are resumable: a goal set or a metrics file that is already
+there is not recomputed. The report is ``OUT/table.md`` and ``OUT/summary.json`` (mean and spread over
+seeds), ``OUT/entropy_box.png`` and ``OUT/heatmaps.png`` (seed 0 of each method on one colour scale;
+the maze with its walls, the bodies from above), plus ``OUT/x_hist.png`` for the planar bodies.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+from typing import Any, Callable
+
+import numpy as np
+
+from chronogem.metrics import EntropyConfig
+
+METHODS = ("chronogem", "random", "rnd", "smm")
+PLANAR = ("hopper", "walker2d", "halfcheetah")  # bodies that move along x only
+
+# The fixed grid of each env's coverage: (extent (x0, x1, y0, y1), cell). The maze is its square; the
+# bodies a square around the origin wide enough for what ChronoGEM reached on the GPU (points outside are
+# counted as outside, never dropped silently).
+GRIDS: dict[str, tuple[tuple[float, float, float, float], float]] = {
+    "maze": ((-100.0, 100.0, -100.0, 100.0), 2.0),
+    "hopper": ((-20.0, 20.0, -20.0, 20.0), 0.25),
+    "walker2d": ((-20.0, 20.0, -20.0, 20.0), 0.25),
+    "halfcheetah": ((-40.0, 40.0, -40.0, 40.0), 0.5),
+    "ant": ((-40.0, 40.0, -40.0, 40.0), 0.5),
+    "humanoid": ((-20.0, 20.0, -20.0, 20.0), 0.25),
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class CompareConfig:
+    """What ``chronogem compare`` runs and how it measures."""
+
+    env: str = "maze"
+    """Environment name (chronogem.envs.NAMES)."""
+
+    methods: tuple[str, ...] = METHODS
+    """Methods to compare, among ``chronogem.compare.METHODS``."""
+
+    seeds: int = 3
+    """Seeds per method (0 .. seeds - 1)."""
+
+    interactions: int | None = None
+    """Environment steps given to every baseline; None: ChronoGEM's own K*N*T, so that all spend the same."""
+
+    entropy: EntropyConfig = EntropyConfig()
+    """The entropy estimate's density model and fit, the same for every method."""
+
+    entropy_max_states: int = 2**14
+    """Goal sets larger than this are measured on a random subset of this size (the estimate's cost grows
+    with the states; its noise is reported)."""
+
+
+def dataset_path(out: str, method: str, seed: int) -> str:
+    return os.path.join(out, "goals", f"{method}_seed{seed}.npz")
+
+
+def metrics_path(out: str, method: str, seed: int) -> str:
+    return os.path.join(out, "metrics", f"{method}_seed{seed}.json")
+
+
+# -- running the methods -------------------------------------------------------------------------------------
+Runner = Callable[..., None]  # (path, env_name, env, seed, interactions, explorer_config, progress) -> None
+
+
+def _run_chronogem(path: str, env_name: str, env: Any, seed: int, interactions: int, explorer_config: Any,
+                   progress: bool, env_overrides: dict) -> None:
+    from chronogem.explorer import Explorer, save_result, torso_above
+    from chronogem.cli import ENV_PRIORS
+
+    cfg = dataclasses.replace(explorer_config, seed=seed)
+    prior = torso_above(ENV_PRIORS[env_name]) if env_name in ENV_PRIORS else None
+    result = Explorer(env, cfg, prior=prior).run(progress=progress)
+    save_result(path, env_name, result, cfg, env_overrides=env_overrides, with_ancestry=True)
+
+
+def _run_random(path: str, env_name: str, env: Any, seed: int, interactions: int, explorer_config: Any,
+                progress: bool, env_overrides: dict) -> None:
+    from chronogem.baselines import RandomWalkConfig, random_walk_goals, save_random_walk
+
+    # Episodes as long as ChronoGEM's horizon: the same reachable set, reached by a uniform policy.
+    cfg = RandomWalkConfig(horizon=explorer_config.horizon, seed=seed)
+    state, _ = random_walk_goals(env, cfg, interactions=interactions)
+    save_random_walk(path, env_name, state, cfg, env_overrides=env_overrides)
+
+
+def _run_learned(kind: str) -> Runner:
+    """RND or SMM: a SAC policy trained on an intrinsic reward for the budget, with ChronoGEM's horizon as
+    the episode length and ChronoGEM's N as the number of final states."""
+
+    def run(path: str, env_name: str, env: Any, seed: int, interactions: int, explorer_config: Any,
+            progress: bool, env_overrides: dict) -> None:
+        from chronogem import baselines
+
+        config_cls, goals_fn, save_fn = {
+            "rnd": (baselines.RNDConfig, baselines.rnd_goals, baselines.save_rnd),
+            "smm": (baselines.SMMConfig, baselines.smm_goals, baselines.save_smm),
+        }[kind]
+        fields = {f.name for f in dataclasses.fields(config_cls)}
+        values: dict[str, Any] = {"seed": seed}
+        for name, value in (("episode_length", explorer_config.horizon), ("num_states", explorer_config.num_states)):
+            if name in fields:
+                values[name] = value
+        cfg = config_cls(**values)
+        state, info = goals_fn(env, cfg, interactions=interactions, progress=progress)
+        save_fn(path, env_name, state, cfg, info)
+
+    return run
+
+
+RUNNERS: dict[str, Runner] = {"chronogem": _run_chronogem, "random": _run_random,
+                              "rnd": _run_learned("rnd"), "smm": _run_learned("smm")}
+
+
+def check_methods(methods: tuple[str, ...]) -> None:
+    unknown = [m for m in methods if m not in RUNNERS]
+    if unknown or not methods:
+        raise ValueError(f"unknown method(s) {unknown or '(none given)'}; valid: {', '.join(METHODS)}")
+
+
+# -- measuring ---------------------------------------------------------------------------------------------
+def measure(goals: Any, env: Any, env_name: str, config: CompareConfig) -> dict[str, Any]:
+    """The metrics of one goal set (chronogem.dataset.GoalSet): entropy upper bound of the observations,
+    grid coverage of the root, and for the maze the share of each room and of the free cells visited."""
+    import jax.numpy as jnp
+    import torch
+
+    from chronogem import metrics
+
+    obs = goals.obs.float()
+    if obs.shape[0] > config.entropy_max_states:
+        pick = torch.randperm(obs.shape[0], generator=torch.Generator().manual_seed(0))[:config.entropy_max_states]
+        obs = obs[pick]
+    record: dict[str, Any] = {"num_states": int(goals.obs.shape[0]), "interactions": goals.meta.get("interactions")}
+    ent = metrics.entropy_upper_bound(obs, config.entropy)
+    record.update(entropy=ent["cross_entropy"], entropy_se=ent["standard_error"])
+    xy = _root_xy(goals, env)
+    extent, cell = GRIDS[env_name]
+    cov = metrics.coverage(xy, extent, cell)
+    record.update({f"grid_{k}": v for k, v in cov.items()})
+    if env_name == "maze":
+        free = env.free_cell_mask(cell)
+        record.update({f"free_{k}": v for k, v in metrics.free_space_coverage(xy, free, extent, cell).items()})
+        rooms = np.asarray(env.room_index(jnp.asarray(xy, jnp.float32)))
+        record["room_shares"] = {name: float(np.mean(rooms == i)) for i, (name, _) in enumerate(env.config.rooms)}
+    if env_name in PLANAR:
+        h = metrics.x_histogram(xy[:, 0], bins=int((extent[1] - extent[0]) / cell), range=(extent[0], extent[1]))
+        record.update({f"x_{k}": v for k, v in h.items() if k not in ("counts", "edges")})
+    record["root_xy_std"] = xy.std(0).tolist()
+    return record
+
+
+def _root_xy(goals: Any, env: Any) -> np.ndarray:
+    """(n, 2) root ground positions of a goal set, from its stored physics."""
+    import jax.numpy as jnp
+
+    from chronogem.envs import State
+
+    physics = {k: jnp.asarray(np.asarray(v)) for k, v in goals.physics.items()}
+    return np.asarray(env.root_xy(State(physics=physics, obs=jnp.asarray(goals.obs.numpy()))), np.float64)
+
+
+# -- the whole comparison --------------------------------------------------------------------------------------
+def run_compare(config: CompareConfig, out: str, explorer_config: Any, env_overrides: dict | None = None,
+                progress: bool = True, log: Callable[[str], None] = print) -> dict[str, Any]:
+    """Run (or load) every method and seed, measure each goal set, write the report; returns the summary."""
+    from tqdm import tqdm
+
+    from chronogem import envs
+    from chronogem.dataset import load_goals
+
+    check_methods(config.methods)
+    if config.seeds < 1:
+        raise ValueError(f"seeds must be >= 1, got {config.seeds}")
+    env_overrides = dict(env_overrides or {})
+    env = envs.make(config.env, **env_overrides)
+    budget = config.interactions or explorer_config.num_states * explorer_config.branching * explorer_config.horizon
+    jobs = [(m, s) for m in config.methods for s in range(config.seeds)]
+    records: dict[str, list[dict]] = {m: [] for m in config.methods}
+    for method, seed in tqdm(jobs, desc=f"compare {config.env}", disable=not progress):
+        data = dataset_path(out, method, seed)
+        if not os.path.exists(data):
+            log(f"{method} seed {seed}: running ({budget} interactions)")
+            os.makedirs(os.path.dirname(data), exist_ok=True)
+            RUNNERS[method](data, config.env, env, seed, budget, explorer_config, progress, env_overrides)
+        mpath = metrics_path(out, method, seed)
+        if os.path.exists(mpath):
+            with open(mpath) as f:
+                record = json.load(f)
+        else:
+            record = {"method": method, "seed": seed, **measure(load_goals(data, env=config.env), env, config.env, config)}
+            _write_json(mpath, record)
+        records[method].append(record)
+    summary = summarize(config, records, budget)
+    write_report(out, config, env, records, summary)
+    return summary
+
+
+def _mean_std(values: list[float]) -> tuple[float, float]:
+    v = np.asarray([x for x in values if x is not None and not (isinstance(x, float) and math.isnan(x))], np.float64)
+    if v.size == 0:
+        return math.nan, math.nan
+    return float(v.mean()), float(v.std(ddof=1)) if v.size > 1 else 0.0
+
+
+def summarize(config: CompareConfig, records: dict[str, list[dict]], budget: int) -> dict[str, Any]:
+    """Mean and spread (sample standard deviation over seeds) of each metric per method, and the ordering
+    of the methods by mean entropy."""
+    keys = ["entropy", "grid_occupied", "grid_kl_to_uniform_occupied"]
+    if config.env == "maze":
+        keys += ["free_visited_fraction", "free_kl_to_uniform"]
+    if config.env in PLANAR:
+        keys += ["x_occupied"]
+    methods = {}
+    for method, recs in records.items():
+        row = {k: _mean_std([r.get(k) for r in recs]) for k in keys}
+        if config.env == "maze":
+            rooms = sorted({name for r in recs for name in r["room_shares"]})
+            row["room_shares"] = {name: _mean_std([r["room_shares"][name] for r in recs]) for name in rooms}
+        methods[method] = row
+    order = sorted(methods, key=lambda m: -methods[m]["entropy"][0])
+    return {"env": config.env, "seeds": config.seeds, "interactions_per_method": budget,
+            "entropy_model": dataclasses.asdict(config.entropy), "methods": methods,
+            "ordering_by_entropy": order}
+
+
+def write_report(out: str, config: CompareConfig, env: Any, records: dict[str, list[dict]],
+                 summary: dict[str, Any]) -> None:
+    from chronogem import plots
+    from chronogem.dataset import load_goals
+
+    _write_json(os.path.join(out, "summary.json"), summary)
+    header = ["method", "entropy upper bound (nats)", "occupied grid cells", "KL to uniform (occupied)"]
+    extra = []
+    if config.env == "maze":
+        header += ["free cells visited", "KL to uniform (free)"]
+        extra = ["free_visited_fraction", "free_kl_to_uniform"]
+        rooms = list(next(iter(summary["methods"].values()))["room_shares"])
+        header += [f"share in {r}" for r in rooms]
+    if config.env in PLANAR:
+        header += ["occupied x bins"]
+        extra = ["x_occupied"]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for method, row in summary["methods"].items():
+        cells = [method] + [_pm(*row[k]) for k in ["entropy", "grid_occupied", "grid_kl_to_uniform_occupied"] + extra]
+        if config.env == "maze":
+            cells += [_pm(*row["room_shares"][r]) for r in rooms]
+        lines.append("| " + " | ".join(cells) + " |")
+    extent, cell = GRIDS[config.env]
+    text = (f"# Exploration comparison on {config.env}\n\n{config.seeds} seed(s) per method, "
+            f"{summary['interactions_per_method']} environment steps each; mean ± standard deviation over seeds. "
+            f"Entropy: held-out cross-entropy of a {config.entropy.density} {dict(config.entropy.hparams)} fitted on "
+            f"{config.entropy.train_fraction:.0%} of each goal set (an upper bound of the entropy, same model for every "
+            f"method). Grid: cells of {cell} over {extent}.\n\n" + "\n".join(lines) + "\n\n"
+            f"Ordering by entropy: {' > '.join(summary['ordering_by_entropy'])}.\n")
+    _write_text(os.path.join(out, "table.md"), text)
+    plots.entropy_boxplot(os.path.join(out, "entropy_box.png"),
+                          {m: [r["entropy"] for r in recs] for m, recs in records.items()},
+                          f"{config.env}: entropy upper bound per seed (nats)")
+    panels = []
+    for method in records:
+        goals = load_goals(dataset_path(out, method, 0), env=config.env)
+        panels.append((method, _root_xy(goals, env)))
+    plots.heatmap_grid(os.path.join(out, "heatmaps.png"), panels, extent, cell,
+                       walls=np.asarray(env.walls) if config.env == "maze" else None)
+    if config.env in PLANAR:
+        plots.x_histograms(os.path.join(out, "x_hist.png"), {m: xy[:, 0] for m, xy in panels},
+                           title=f"{config.env}: root x of the goal sets (seed 0)")
+
+
+def _pm(mean: float, std: float) -> str:
+    return "n/a" if math.isnan(mean) else f"{mean:.3g} ± {std:.2g}"
+
+
+def _write_text(path: str, text: str) -> None:
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    tmp = path + ".tmp"
+    with open(tmp, "w") as f:
+        f.write(text)
+    os.replace(tmp, path)
+
+
+def _write_json(path: str, payload: dict) -> None:
+    _write_text(path, json.dumps(payload, indent=2, default=float) + "\n")

@@ -1,0 +1,86 @@
+"""`chronogem compare`: every method gets the same budget, the report is written, and a finished method or
+seed is never recomputed."""
+
+from __future__ import annotations
+
+import json
+import os
+
+import pytest
+
+from chronogem import compare
+from chronogem.compare import CompareConfig, run_compare
+from chronogem.dataset import load_goals
+from chronogem.envs.maze import COMPACT_LAYOUT
+from chronogem.explorer import ExplorerConfig
+from chronogem.metrics import EntropyConfig
+
+TINY_EXPLORER = ExplorerConfig(num_states=128, branching=4, horizon=20, density_hparams=(("hidden_features", 16),
+                               ("num_layers", 2), ("backend", "zuko")), lr=1e-3, batch_size=256,
+                               min_ess_fraction=None, max_log_weight_ratio=3.0)
+TINY_ENTROPY = EntropyConfig(epochs=3, hparams=(("hidden_features", 16), ("num_layers", 2), ("backend", "zuko")))
+
+
+@pytest.fixture(scope="module")
+def compared(tmp_path_factory):
+    out = str(tmp_path_factory.mktemp("compare"))
+    cfg = CompareConfig(env="maze", methods=("chronogem", "random"), seeds=2, entropy=TINY_ENTROPY)
+    summary = run_compare(cfg, out, TINY_EXPLORER, env_overrides=COMPACT_LAYOUT, progress=False, log=lambda s: None)
+    return out, cfg, summary
+
+
+def test_every_method_spends_the_same_budget(compared) -> None:
+    out, cfg, summary = compared
+    budget = 128 * 4 * 20
+    assert summary["interactions_per_method"] == budget
+    for method in cfg.methods:
+        for seed in range(cfg.seeds):
+            goals = load_goals(compare.dataset_path(out, method, seed), env="maze")
+            assert goals.meta["interactions"] == budget
+            assert goals.meta["method"] in (method, "random_walk")
+    # the random walk spends the budget on episodes as long as ChronoGEM's horizon: N = budget // T walkers
+    assert len(load_goals(compare.dataset_path(out, "random", 0))) == budget // 20
+
+
+def test_report_files_and_summary(compared) -> None:
+    out, cfg, summary = compared
+    for name in ("table.md", "summary.json", "entropy_box.png", "heatmaps.png"):
+        assert os.path.getsize(os.path.join(out, name)) > 0, name
+    table = open(os.path.join(out, "table.md")).read()
+    assert "chronogem" in table and "random" in table and "share in top_left" in table
+    assert set(summary["ordering_by_entropy"]) == {"chronogem", "random"}
+    for method, row in summary["methods"].items():
+        mean, std = row["entropy"]
+        assert mean == mean and std >= 0  # finite mean, a spread over the two seeds
+        shares = [v[0] for v in row["room_shares"].values()]
+        assert sum(shares) == pytest.approx(1.0, abs=1e-6)
+    seeds = [json.load(open(compare.metrics_path(out, "random", s)))["seed"] for s in range(2)]
+    assert seeds == [0, 1]
+
+
+def test_finished_runs_are_not_recomputed(compared, monkeypatch) -> None:
+    out, cfg, _ = compared
+
+    def fail(*args, **kwargs):
+        raise AssertionError("a finished method/seed was recomputed")
+
+    monkeypatch.setattr(compare, "RUNNERS", {m: fail for m in compare.METHODS})
+    monkeypatch.setattr(compare, "measure", fail)
+    before = os.path.getmtime(compare.dataset_path(out, "chronogem", 0))
+    run_compare(cfg, out, TINY_EXPLORER, env_overrides=COMPACT_LAYOUT, progress=False, log=lambda s: None)
+    assert os.path.getmtime(compare.dataset_path(out, "chronogem", 0)) == before
+
+
+def test_bad_methods_are_a_clear_error(tmp_path) -> None:
+    with pytest.raises(ValueError, match="unknown method"):
+        run_compare(CompareConfig(methods=("chronogem", "ppo")), str(tmp_path), TINY_EXPLORER)
+    assert not os.listdir(tmp_path)  # nothing ran
+
+
+def test_cli_rejects_unknown_env_and_method(capsys) -> None:
+    from chronogem.cli import main
+
+    assert main(["compare", "--env", "pendulum"]) == 2
+    assert "valid names" in capsys.readouterr().err
+    assert main(["compare", "--methods", "chronogem,ppo"]) == 2
+    assert "valid: chronogem" in capsys.readouterr().err
