@@ -319,6 +319,29 @@ class ReplayBuffer:
         idx = (u * self.size()).to(torch.int64)  # u < 1, so idx < size
         return {name: getattr(self, name)[idx] for name in self.FIELDS}
 
+    def state_dict(self) -> dict[str, Any]:
+        """The stored transitions (slots [0, size), as CPU tensors), the write counter and ``offered``, so
+        that a restored buffer samples and overwrites exactly as this one would. Reads the size back from
+        the device: call it at checkpoint time, not inside the loop."""
+        n = int(self.size())
+        out: dict[str, Any] = {name: getattr(self, name)[:n].cpu().clone() for name in self.FIELDS}
+        out.update(capacity=self.capacity, written=self._written.cpu().clone(), offered=self.offered)
+        return out
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore what ``state_dict`` saved into this buffer (same capacity and widths)."""
+        if state["capacity"] != self.capacity:
+            raise ValueError(f"ReplayBuffer.load_state_dict: saved capacity {state['capacity']}, this buffer "
+                             f"holds {self.capacity}")
+        for name in self.FIELDS:
+            store, saved = getattr(self, name), state[name]
+            if saved.shape[1:] != store.shape[1:] or saved.shape[0] > self.capacity:
+                raise ValueError(f"ReplayBuffer.load_state_dict: {name} has shape {tuple(saved.shape)}, this "
+                                 f"buffer stores {tuple(store.shape[1:])} per row")
+            store[: saved.shape[0]].copy_(saved.to(device=self.device, dtype=store.dtype))
+        self._written.copy_(state["written"].to(self.device))
+        self.offered = int(state["offered"])
+
 
 # --------------------------------------------------------------------------------------------------------
 # The learner
@@ -601,6 +624,41 @@ class Collector:
 
     def _to_torch(self, x: jax.Array) -> Tensor:
         return bridge.to_torch(x).to(self.device)
+
+    def state_dict(self) -> dict[str, Any]:
+        """Everything ``collect`` continues from, as CPU tensors: the leaves of the batched task state, the
+        JAX key, the current observations, step counters, running returns and the divergence count.
+        Reads the device back: call it at checkpoint time, not inside the loop."""
+        typed = jnp.issubdtype(self.key.dtype, jax.dtypes.prng_key)
+        key = jax.random.key_data(self.key) if typed else self.key
+        return {
+            "state": [torch.from_numpy(np.array(x)) for x in jax.tree_util.tree_leaves(self.state)],
+            "key": torch.from_numpy(np.array(key).astype(np.int64)), "typed_key": typed,
+            "obs": self.obs.cpu().clone(), "steps": self.steps.cpu().clone(),
+            "episode_return": self.episode_return.cpu().clone(), "diverged": self.diverged.cpu().clone(),
+        }
+
+    def load_state_dict(self, saved: dict[str, Any]) -> None:
+        """Continue from what ``state_dict`` saved (same task and ``num_envs``); the compiled functions are
+        reused, since the restored state has the same structure, shapes and dtypes."""
+        leaves, treedef = jax.tree_util.tree_flatten(self.state)
+        if len(saved["state"]) != len(leaves):
+            raise ValueError(f"Collector.load_state_dict: {len(saved['state'])} saved state leaves, the task's "
+                             f"state has {len(leaves)}")
+        restored = []
+        for now, t in zip(leaves, saved["state"]):
+            x = jnp.asarray(t.numpy(), dtype=now.dtype)
+            if x.shape != now.shape:
+                raise ValueError(f"Collector.load_state_dict: a saved state leaf has shape {x.shape}, the "
+                                 f"task's has {now.shape}")
+            restored.append(x)
+        self.state = jax.device_put(jax.tree_util.tree_unflatten(treedef, restored), jax.devices()[0])
+        key = jnp.asarray(saved["key"].numpy().astype(np.uint32))
+        self.key = jax.random.wrap_key_data(key) if saved["typed_key"] else key
+        self.obs = saved["obs"].to(self.device)
+        self.steps = saved["steps"].to(self.device)
+        self.episode_return = saved["episode_return"].to(self.device)
+        self.diverged = saved["diverged"].to(self.device)
 
     def collect(self, policy: Policy) -> dict[str, Tensor]:
         """Step every env once with ``policy`` (raw observations -> actions, torch) and return the batch,

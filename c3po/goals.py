@@ -1,0 +1,185 @@
+"""The goal-conditioned view of any registered env: body points, the reward, the success criterion, and
+``GoalTask``, the ``chronogem.agents.Task`` that SAC trains on.
+
+A goal is an observation taken from a goal dataset, i.e. the positions of every body of the embodiment
+(the maze: the point). With b_i the position of body i and g_i its position in the goal,
+
+    r(s, g) = -max_i ||b_i - g_i||^2        success S(s, g, eps) = |r(s, g)| < eps
+
+(the paper's section "C3PO"). The policy observes its env observation with the goal appended; the reward
+and the termination are computed in torch from the transition's observations, whose second half is the
+goal, so the learner needs nothing but (obs, action, next_obs). ``eps`` is a 0-d tensor the task holds by
+reference: the curriculum anneals it in place and the next reward sees the new value, eager or compiled.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from torch import Tensor
+
+from chronogem import envs
+from chronogem.envs import Env, State
+
+# The paper's humanoid prior: below this torso height the humanoid has fallen (gymnasium's failure
+# condition). Other envs have no default fall height.
+FALL_HEIGHT: dict[str, float] = {"humanoid": 0.8}
+
+
+@dataclasses.dataclass(frozen=True)
+class GoalLayout:
+    """Where the bodies sit in an env's observation."""
+
+    num_bodies: int
+    """B: bodies in the observation (the maze: 1, the point)."""
+
+    coord: int
+    """Coordinates per body (the maze: 2, the bodies: 3)."""
+
+    torso_z: int | None
+    """Column of the torso's height in the observation; None where there is no torso (the maze)."""
+
+    @property
+    def obs_dim(self) -> int:
+        return self.num_bodies * self.coord
+
+
+def goal_layout(env: Env | str) -> GoalLayout:
+    """The body layout of ``env`` (an Env or a registered name): observations are the flattened
+    coordinates of ``env.body_names``, in that order."""
+    env = envs.make(env) if isinstance(env, str) else env
+    bodies = len(env.body_names)
+    if bodies < 1 or env.obs_dim % bodies:
+        raise ValueError(f"{env.name}: obs_dim {env.obs_dim} is not a whole number of coordinates for the "
+                         f"{bodies} bodies {env.body_names}")
+    coord = env.obs_dim // bodies
+    torso = getattr(getattr(env, "config", None), "torso", None)
+    torso_z = coord * env.body_names.index(torso) + coord - 1 if torso in env.body_names else None
+    return GoalLayout(bodies, coord, torso_z)
+
+
+def body_points(env: Env | str | GoalLayout, obs: Tensor | jax.Array) -> Tensor | jax.Array:
+    """(num, bodies, coord) body positions of observations (num, obs_dim): bodies (num, B, 3), the maze
+    (num, 1, 2). Works on torch tensors and JAX arrays alike."""
+    layout = env if isinstance(env, GoalLayout) else goal_layout(env)
+    if obs.shape[-1] != layout.obs_dim:
+        raise ValueError(f"body_points: observations must end in {layout.obs_dim} coordinates, got shape "
+                         f"{tuple(obs.shape)}")
+    return obs.reshape(*obs.shape[:-1], layout.num_bodies, layout.coord)
+
+
+def goal_distance(points: Tensor, goal_points: Tensor) -> Tensor:
+    """(num,) max over bodies of the squared distance ||b_i - g_i||^2, from (num, B, coord) positions
+    and goals. This is -r(s, g)."""
+    return ((points - goal_points) ** 2).sum(-1).amax(-1)
+
+
+def success(distance: Tensor, eps: Tensor) -> Tensor:
+    """(num,) bool S = |r| < eps, from ``goal_distance`` (num,) and a 0-d threshold tensor (data, so a
+    compiled caller sees its current value)."""
+    return distance < eps
+
+
+def goal_reward(next_obs: Tensor, layout: GoalLayout, eps: Tensor, fall_height: float | None = None,
+                fall_penalty: float = 0.0) -> tuple[Tensor, Tensor, Tensor]:
+    """Reward (num,), termination (num,) bool and distance (num,) of arriving at ``next_obs``
+    (num, 2 * obs_dim) = (env observation, goal). The reward is -goal_distance, minus ``fall_penalty``
+    where the torso is below ``fall_height``; the episode terminates on success only (a fall is
+    penalised, not ended: with negative rewards an ending would be a way out)."""
+    d = layout.obs_dim
+    distance = goal_distance(body_points(layout, next_obs[:, :d]), body_points(layout, next_obs[:, d:]))
+    reward = -distance
+    if fall_height is not None:
+        fallen = next_obs[:, layout.torso_z] < fall_height
+        reward = reward - fall_penalty * fallen.to(reward.dtype)
+    return reward, success(distance, eps), distance
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class GoalState:
+    """A batch of env states, each with its goal."""
+
+    env: State
+    """The env's batched State."""
+
+    goal: jax.Array
+    """(num, obs_dim) the goal observation of each env."""
+
+    goal_index: jax.Array
+    """(num,) int32 index of each goal in the task's goal array."""
+
+
+class GoalTask:
+    """An env seen as a goal-reaching task (a ``chronogem.agents.Task``).
+
+    ``reset`` draws, with its key, a fresh env state and a goal per env uniformly from ``goals`` (a JAX
+    array on the device), so the Collector's in-graph reset of finished envs gives them fresh goals without
+    leaving the device; with ``sequential`` env i gets goal i mod len(goals) instead (evaluation: every goal
+    once). The policy observes (env observation, goal), (num, 2 * obs_dim). ``reward`` is ``goal_reward``
+    with the current ``eps``; termination is success.
+    """
+
+    def __init__(self, env: Env, goals: Any, eps: Tensor, fall_height: float | None = None,
+                 fall_penalty: float = 10.0, sequential: bool = False):
+        self.env = env
+        self.layout = goal_layout(env)
+        goals = jnp.asarray(np.asarray(goals, np.float32) if not isinstance(goals, jax.Array) else goals,
+                            jnp.float32)
+        if goals.ndim != 2 or goals.shape[1] != env.obs_dim or goals.shape[0] < 1:
+            raise ValueError(f"GoalTask: goals must have shape (num_goals, {env.obs_dim}) for {env.name}, got "
+                             f"{tuple(goals.shape)}")
+        if not isinstance(eps, Tensor) or eps.ndim != 0:
+            raise TypeError("GoalTask: eps must be a 0-d torch tensor (it is annealed in place), got "
+                            f"{type(eps).__name__}")
+        if fall_height is not None and self.layout.torso_z is None:
+            raise ValueError(f"GoalTask: {env.name} has no torso, so it cannot have a fall height")
+        self.goals = goals  # (num_goals, obs_dim)
+        self.eps = eps
+        self.fall_height = fall_height
+        self.fall_penalty = float(fall_penalty)
+        self.sequential = sequential
+        self.obs_dim = 2 * env.obs_dim
+        self.action_dim = env.action_dim
+        self.action_low = np.asarray(env.action_low, np.float32)
+        self.action_high = np.asarray(env.action_high, np.float32)
+
+    @property
+    def num_goals(self) -> int:
+        return self.goals.shape[0]
+
+    def reset(self, key: jax.Array, num: int) -> GoalState:
+        key_env, key_goal = jax.random.split(key)
+        if self.sequential:
+            index = jnp.arange(num, dtype=jnp.int32) % self.num_goals
+        else:
+            index = jax.random.randint(key_goal, (num,), 0, self.num_goals, dtype=jnp.int32)
+        return GoalState(self.env.reset(key_env, num), self.goals[index], index)
+
+    def step(self, state: GoalState, action: jax.Array) -> GoalState:
+        return dataclasses.replace(state, env=self.env.step(state.env, action))
+
+    def observe(self, state: GoalState) -> jax.Array:
+        return jnp.concatenate([self.env.observe(state.env), state.goal], axis=1)
+
+    def reward(self, obs: Tensor, action: Tensor, next_obs: Tensor) -> tuple[Tensor, Tensor]:
+        reward, terminated, _ = goal_reward(next_obs, self.layout, self.eps, self.fall_height, self.fall_penalty)
+        return reward, terminated
+
+    def split_obs(self, obs: Tensor) -> tuple[Tensor, Tensor]:
+        """(env observation (num, obs_dim), goal (num, obs_dim)) of policy observations."""
+        d = self.env.obs_dim
+        return obs[:, :d], obs[:, d:]
+
+
+def default_fall_height(env_name: str, fall_height: float | None) -> float | None:
+    """The fall height to use: ``fall_height`` if given (a non-finite value disables the penalty), else
+    the env's default from ``FALL_HEIGHT`` (humanoid 0.8, none for the others)."""
+    if fall_height is None:
+        return FALL_HEIGHT.get(env_name)
+    return fall_height if math.isfinite(fall_height) else None

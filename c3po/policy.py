@@ -1,0 +1,68 @@
+"""A trained C3PO policy as a plain torch module: ``c3po.load_policy(DIR)(obs, goal) -> action``.
+
+Needs only ``policy.pt`` (written with every checkpoint): the actor, the observation normaliser and the
+shapes; neither the trainer, the critics nor the replay buffer. Actions are deterministic (the squashed
+mean of the policy) and lie inside the env's action bounds.
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Any
+
+import torch
+from torch import Tensor, nn
+
+from chronogem.agents.sac import Actor, RunningNorm
+
+POLICY_FILE = "policy.pt"
+POLICY_FORMAT = "c3po.policy/1"
+
+
+class GoalPolicy(nn.Module):
+    """obs (..., obs_dim) and goal (..., obs_dim) -> action (..., action_dim), deterministic."""
+
+    def __init__(self, actor: Actor, obs_norm: RunningNorm, obs_dim: int, normalize_obs: bool,
+                 meta: dict[str, Any] | None = None):
+        super().__init__()
+        self.actor = actor
+        self.obs_norm = obs_norm
+        self.obs_dim = obs_dim
+        self.action_dim = actor.action_dim
+        self.normalize_obs = normalize_obs
+        self.meta = dict(meta or {})
+        """Where the policy comes from: env, env_overrides, eps reached, env_steps."""
+
+    @torch.no_grad()
+    def forward(self, obs: Tensor, goal: Tensor) -> Tensor:
+        obs, goal = torch.as_tensor(obs), torch.as_tensor(goal)
+        if obs.shape[-1:] != (self.obs_dim,) or goal.shape != obs.shape:
+            raise ValueError(f"C3PO policy for {self.meta.get('env', '?')}: obs and goal must both have shape "
+                             f"(..., {self.obs_dim}), got {tuple(obs.shape)} and {tuple(goal.shape)}")
+        device = self.actor.low.device
+        x = torch.cat([obs, goal], -1).to(device=device, dtype=torch.float32)
+        lead = x.shape[:-1]
+        x = x.reshape(-1, 2 * self.obs_dim)
+        z = self.obs_norm(x) if self.normalize_obs else x
+        return self.actor.deterministic(z).reshape(*lead, self.action_dim).to(obs.device)
+
+
+def load_policy(path: str, device: torch.device | str | None = None) -> GoalPolicy:
+    """The policy of a C3PO run: ``path`` is its output folder or a ``policy.pt`` file."""
+    file = os.path.join(path, POLICY_FILE) if os.path.isdir(path) else path
+    if not os.path.exists(file):
+        raise FileNotFoundError(f"no C3PO policy at {file}")
+    try:
+        saved = torch.load(file, map_location="cpu", weights_only=True)
+    except Exception as err:  # a damaged file raises one of many error types inside torch.load
+        raise ValueError(f"{file}: corrupt or unreadable C3PO policy ({type(err).__name__}: {err})") from err
+    if not isinstance(saved, dict) or saved.get("format") != POLICY_FORMAT:
+        raise ValueError(f"{file}: not a C3PO policy file (expected format {POLICY_FORMAT!r})")
+    obs_dim, action_dim = int(saved["obs_dim"]), int(saved["action_dim"])
+    actor = Actor(2 * obs_dim, action_dim, tuple(saved["hidden"]), saved["action_low"], saved["action_high"])
+    actor.load_state_dict(saved["actor"])
+    norm = RunningNorm(2 * obs_dim, saved["obs_clip"])
+    norm.load_state_dict(saved["obs_norm"])
+    meta = {k: saved[k] for k in ("env", "env_overrides", "eps", "env_steps")}
+    policy = GoalPolicy(actor, norm, obs_dim, bool(saved["normalize_obs"]), meta).eval()
+    return policy.to(device) if device is not None else policy

@@ -1,0 +1,664 @@
+"""C3PO training (Algorithm 2): goal-conditioned SAC on a goal dataset with the success-threshold curriculum.
+
+One iteration (``Trainer.step``) collects one transition from each of ``num_envs`` parallel envs pursuing
+goals drawn from the training goals, folds the episodes that finished into the curriculum (which may anneal
+eps), stores the transitions, and runs ``updates_per_step`` SAC updates on average. Finished or diverged envs
+restart with a fresh goal inside the collector's jitted reset; a diverged transition is never stored and is
+counted. Nothing in an iteration reads a value back to the host: the loop reads the device only when it
+logs, evaluates or checkpoints.
+
+Files in the output folder: ``checkpoint.pt`` (everything needed to resume exactly: networks, optimisers,
+normaliser, curriculum, replay buffer, collector state, RNG states and keys, counters, history),
+``policy.pt`` (what ``c3po.load_policy`` needs, small), ``metrics.csv``, ``config.json``, and TensorBoard
+event files under ``tensorboard/`` when TensorBoard is installed. Checkpoints are written through a
+temporary file and a rename, at intervals, at the end and on Ctrl-C (at the next step boundary, so the
+saved state is always consistent; a second Ctrl-C stops at once without saving).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import dataclasses
+import json
+import math
+import os
+import signal
+import tempfile
+import threading
+import time
+from typing import Any, Callable, Iterator
+
+import jax
+import torch
+from torch import Tensor
+
+from c3po.curriculum import Curriculum
+from c3po.evaluate import evaluate_success, make_evaluator
+from c3po.goals import GoalTask, default_fall_height
+from c3po.policy import POLICY_FILE, POLICY_FORMAT
+from chronogem import envs
+from chronogem.agents.sac import SAC, Collector, ReplayBuffer, SACConfig, uniform_policy
+from chronogem.dataset import GoalSet, load_goals, split
+
+CHECKPOINT = "checkpoint.pt"
+METRICS = "metrics.csv"
+CHECKPOINT_FORMAT = "c3po.checkpoint/1"
+
+
+@dataclasses.dataclass(frozen=True)
+class C3POConfig:
+    """C3PO's settings. The defaults are the paper's (its table "C3PO-SAC Hyperparameters") where it gives
+    one; the rest are documented choices."""
+
+    total_env_steps: int = 50_000_000
+    """Transitions to collect in all (all envs together); a resumed run continues up to this number."""
+
+    num_envs: int = 1024
+    """Parallel actors (the paper: 2^10)."""
+
+    episode_length: int = 128
+    """T: an episode ends on success or after this many steps (the paper: 128)."""
+
+    batch_size: int = 1024
+    """Transitions per gradient update (the paper: 1024)."""
+
+    gamma: float = 0.98
+    """Discount (the paper: 0.98)."""
+
+    lr: float = 3e-5
+    """Adam learning rate of the actor, the critics and the temperature (the paper: 3e-5)."""
+
+    tau: float = 0.005
+    """Polyak step of the target critics per update (not in the paper; SAC's usual value)."""
+
+    hidden: tuple[int, ...] = (1024, 1024, 1024, 1024)
+    """Hidden widths of the actor and of each critic (the paper: 4 x 1024)."""
+
+    normalize_obs: bool = True
+    """Standardise observations (and goals) with running statistics (the paper: true)."""
+
+    reward_scale: float = 1.0
+    """Multiplier of the stored rewards (the paper: 1)."""
+
+    init_alpha: float = 1.0
+    """Initial SAC temperature (learned towards an entropy of -action_dim)."""
+
+    learning_starts: int = 2**13
+    """Transitions collected with uniform random actions before the first update (the paper's minimum
+    replay size, 2^13)."""
+
+    buffer_size: int = 2**20
+    """Replay capacity in transitions, on the learner's device (the paper: 2^20)."""
+
+    updates_per_step: float = 32.0
+    """Gradient updates per vectorised step (one transition from each of ``num_envs`` envs). The paper's
+    "gradient updates per actor episode: 32 x episode length" read as: while the actors play one episode
+    (episode_length vectorised steps, all actors at once) the learner makes 32 x episode_length updates, i.e.
+    32 per vectorised step; with 1024 actors and batch 1024 each transition is sampled 32 times on average.
+    (Per single actor's episode it would be 32 updates per transition, 32 x 1024 per vectorised step.)"""
+
+    initial_eps: float = 1.0
+    """Starting success threshold on the squared distance max_i ||b_i - g_i||^2 (tolerant: every body
+    within 1 length unit of its goal position, 1 m for the bodies)."""
+
+    eps_threshold: float = 0.9
+    """eps is annealed when the running success rate exceeds this (the paper: 0.9)."""
+
+    eps_multiplier: float = 0.99
+    """eps <- eps_multiplier * eps at each anneal (the paper: 0.99)."""
+
+    success_window: float = 1024.0
+    """Running success rate: an exponential moving average with weight 1 / success_window per finished
+    episode (``c3po.curriculum``)."""
+
+    fall_height: float | None = None
+    """Torso height below which each step costs ``fall_penalty``; None: the env's default (humanoid 0.8,
+    the paper's prior; none for the other envs); inf or nan: no penalty."""
+
+    fall_penalty: float = 10.0
+    """Reward subtracted per step with the torso below ``fall_height``: the paper's "high penalty", ten
+    times the squared distance of a goal 1 m away, so staying up dominates reaching."""
+
+    num_train_goals: int = 4096
+    """Training goals drawn from the goal file (the paper: 4096)."""
+
+    num_eval_goals: int = 128
+    """Evaluation goals, disjoint from the training goals (the paper: 128)."""
+
+    eval_every: int = 1_000_000
+    """Evaluate the deterministic policy on every evaluation goal every this many transitions (0: never)."""
+
+    eval_eps: tuple[float, ...] = (1.0, 0.25, 0.1)
+    """Fixed thresholds the evaluation reports success at (fixed, unlike the curriculum's eps)."""
+
+    log_every: int = 100_000
+    """Write a metrics row (CSV, TensorBoard, progress bar) every this many transitions."""
+
+    checkpoint_every: int = 1_000_000
+    """Write a checkpoint every this many transitions (0: only at the end and on interrupt)."""
+
+    checkpoint_replay: bool = True
+    """Save the replay buffer in checkpoints (needed to resume exactly; up to a few GB at 2^20)."""
+
+    tensorboard: bool = True
+    """Also write metrics as TensorBoard events (if TensorBoard is installed)."""
+
+    compile: bool = True
+    """torch.compile the SAC update when learning on a GPU (on a CPU it stays eager)."""
+
+    compile_mode: str = "default"
+    """torch.compile mode: "default", "reduce-overhead" (CUDA graphs) or "max-autotune"."""
+
+    seed: int = 0
+    """Seed of torch, of the JAX keys and of the train/eval goal split."""
+
+
+# Fields that may change when a run is resumed; every other field must match the checkpoint's.
+RESUMABLE_FIELDS = frozenset({"total_env_steps", "eval_every", "log_every", "checkpoint_every", "checkpoint_replay",
+                              "tensorboard", "compile", "compile_mode"})
+
+
+def config_from_dict(values: dict[str, Any]) -> C3POConfig:
+    """A C3POConfig from ``dataclasses.asdict`` output (lists back to tuples); unknown keys are an error."""
+    names = {f.name for f in dataclasses.fields(C3POConfig)}
+    unknown = sorted(set(values) - names)
+    if unknown:
+        raise ValueError(f"unknown C3POConfig field(s) {unknown}")
+    return C3POConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in values.items()})
+
+
+def sac_config(config: C3POConfig) -> SACConfig:
+    """The shared SAC learner's config for a C3PO config."""
+    return SACConfig(hidden=config.hidden, lr=config.lr, gamma=config.gamma, tau=config.tau,
+                     batch_size=config.batch_size, buffer_size=config.buffer_size, init_alpha=config.init_alpha,
+                     normalize_obs=config.normalize_obs, updates_per_step=config.updates_per_step,
+                     learning_starts=config.learning_starts, compile=config.compile, seed=config.seed)
+
+
+def _tuplify(x: Any) -> Any:
+    """JSON lists back to the tuples env configs are written with."""
+    if isinstance(x, list):
+        return tuple(_tuplify(v) for v in x)
+    if isinstance(x, dict):
+        return {k: _tuplify(v) for k, v in x.items()}
+    return x
+
+
+def _write_atomic(path: str, write: Callable[[Any], None], mode: str = "wb") -> None:
+    """Call ``write(file)`` on a temporary file next to ``path``, then rename it to ``path``."""
+    directory = os.path.dirname(os.path.abspath(path))
+    os.makedirs(directory, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=directory, prefix="." + os.path.basename(path) + "-", suffix=".tmp")
+    try:
+        with os.fdopen(fd, mode) as f:
+            write(f)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+        raise
+
+
+def load_checkpoint(path: str) -> dict[str, Any]:
+    """A checkpoint written by ``Trainer``; a missing, corrupt or foreign file is a clear error."""
+    if not os.path.exists(path):
+        raise FileNotFoundError(f"no checkpoint at {path}: nothing to resume")
+    try:
+        ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as err:  # torch raises many kinds (pickle, zip, EOF, runtime) for a damaged file
+        raise ValueError(f"{path}: corrupt or unreadable checkpoint ({type(err).__name__}: {err})") from err
+    if not isinstance(ckpt, dict) or ckpt.get("format") != CHECKPOINT_FORMAT:
+        raise ValueError(f"{path}: not a C3PO checkpoint (expected format {CHECKPOINT_FORMAT!r})")
+    required = {"env", "env_overrides", "config", "train_goals", "sac", "curriculum", "collector", "rng", "counters",
+                "history", "buffer"}
+    missing = sorted(required - set(ckpt))
+    if missing:
+        raise ValueError(f"{path}: corrupt C3PO checkpoint, missing {missing}")
+    return ckpt
+
+
+def read_checkpoint_config(out: str) -> C3POConfig:
+    """The config of the run whose checkpoint is in folder ``out``."""
+    return config_from_dict(load_checkpoint(os.path.join(out, CHECKPOINT))["config"])
+
+
+def goal_split(env: str, goals: str | GoalSet, config: C3POConfig,
+               env_overrides: dict[str, Any] | None = None) -> tuple[GoalSet, GoalSet, dict[str, Any]]:
+    """Training goals, evaluation goals and the env overrides to build ``env`` with, from a goal file or
+    set; a missing file, a file for another env, overrides that contradict the goal set's or too few goals
+    for the split are clear errors (nothing is built here)."""
+    if env not in envs.NAMES:
+        raise ValueError(f"unknown env {env!r}; valid names: {', '.join(envs.NAMES)}")
+    goal_set = load_goals(goals, env=env) if isinstance(goals, str) else goals
+    if goal_set.env != env:
+        raise ValueError(f"the goal set is for env {goal_set.env!r}, not {env!r}")
+    saved = _tuplify(dict(goal_set.meta.get("env_overrides") or {}))
+    if env_overrides is not None and saved and _tuplify(dict(env_overrides)) != saved:
+        raise ValueError(f"env overrides {env_overrides} differ from the goal set's {saved}")
+    overrides = _tuplify(dict(env_overrides)) if env_overrides is not None else saved
+    train_goals, eval_goals = split(goal_set, config.num_train_goals, config.num_eval_goals, seed=config.seed)
+    return train_goals, eval_goals, overrides
+
+
+def check_config(config: C3POConfig) -> None:
+    """Reject sizes the loop cannot run with."""
+    for name in ("num_envs", "episode_length", "batch_size", "buffer_size", "num_train_goals", "num_eval_goals"):
+        if getattr(config, name) < 1:
+            raise ValueError(f"C3POConfig.{name} must be >= 1, got {getattr(config, name)}")
+    if config.buffer_size < config.num_envs:
+        raise ValueError(f"buffer_size {config.buffer_size} is smaller than one step of {config.num_envs} envs")
+    if min(config.log_every, config.eval_every, config.checkpoint_every) < 0 or config.log_every == 0:
+        raise ValueError("log_every must be >= 1, eval_every and checkpoint_every >= 0")
+
+
+@contextlib.contextmanager
+def _deferred_interrupt() -> Iterator[Callable[[], bool]]:
+    """Turn the first Ctrl-C into a flag the loop checks between steps (so the checkpoint it then writes is
+    of a consistent state); a second Ctrl-C raises KeyboardInterrupt at once. Outside the main thread
+    signals cannot be caught, and the flag stays false."""
+    flag = [False]
+    if threading.current_thread() is not threading.main_thread():
+        yield lambda: flag[0]
+        return
+
+    def handler(signum: int, frame: Any) -> None:
+        if flag[0]:
+            raise KeyboardInterrupt
+        flag[0] = True
+
+    previous = signal.signal(signal.SIGINT, handler)
+    try:
+        yield lambda: flag[0]
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+class _EpisodeSums:
+    """Sums over episodes finished since the last record, on the device: return, length, count, successes."""
+
+    def __init__(self, device: torch.device):
+        self.sums = torch.zeros(4, dtype=torch.float64, device=device)
+
+    def add(self, batch: dict[str, Tensor]) -> None:
+        done = batch["episode_done"]
+        self.sums += torch.stack([batch["episode_return"].sum(), batch["episode_length"].sum(), done.sum(),
+                                  (batch["terminated"] & done).sum()]).to(torch.float64)
+
+    def take(self) -> Tensor:
+        sums = self.sums.clone()
+        self.sums.zero_()
+        return sums
+
+
+LOSSES = ("critic_loss", "actor_loss", "alpha_loss", "alpha", "q", "entropy")
+
+
+def metric_columns(config: C3POConfig) -> list[str]:
+    """The metrics file's columns (fixed, so rows appended after a resume line up)."""
+    return (["env_steps", "updates", "episodes", "success_rate", "success_rate_running", "eps", "anneals",
+             "episode_return", "episode_length", "diverged", *LOSSES, "env_steps_per_s", "updates_per_s", "time_s"]
+            + [f"eval_success@{e:g}" for e in config.eval_eps] + ["eval_min_distance", "eval_final_distance"])
+
+
+class Trainer:
+    """A C3PO run in the folder ``out`` (see the module docstring).
+
+    ``goals`` is a goal-dataset path (``chronogem.dataset``) or a loaded GoalSet; it must be for ``env``.
+    The env is built with the overrides the goal set was made with, unless ``env_overrides`` is given
+    (then the two must agree). The goal file, the split and (with ``resume``) the checkpoint are checked
+    before anything is built or compiled. Without ``resume`` the folder must not hold a checkpoint yet;
+    with it, the run continues from ``out/checkpoint.pt`` and ``config`` may differ from the saved one only
+    in ``RESUMABLE_FIELDS``. ``device`` is where torch learns (default: the GPU when JAX simulates on one).
+    """
+
+    def __init__(self, env: str, goals: str | GoalSet, out: str, config: C3POConfig = C3POConfig(), *,
+                 env_overrides: dict[str, Any] | None = None, resume: bool = False,
+                 device: torch.device | str | None = None):
+        train_goals, eval_goals, overrides = goal_split(env, goals, config, env_overrides)
+        check_config(config)
+        self.out = out
+        self.env_name = env
+        self.env_overrides = overrides
+        self.checkpoint_path = os.path.join(out, CHECKPOINT)
+        saved = None
+        if resume:
+            saved = load_checkpoint(self.checkpoint_path)
+            self._check_resumable(saved, config, overrides, train_goals.obs)
+        elif os.path.exists(self.checkpoint_path):
+            raise FileExistsError(f"{out} already holds a C3PO run ({CHECKPOINT}); resume it or use another folder")
+        self.config = config
+        self.train_goals = train_goals.obs.to(torch.float32).cpu()  # (num_train_goals, obs_dim)
+        self.eval_goals = eval_goals.obs.to(torch.float32).cpu()  # (num_eval_goals, obs_dim)
+
+        platform = jax.devices()[0].platform
+        self.device = torch.device(device or ("cuda" if platform == "gpu" and torch.cuda.is_available() else "cpu"))
+        torch.manual_seed(config.seed)
+        self.generator = torch.Generator(device=self.device).manual_seed(config.seed)
+        self.env = envs.make(env, **overrides)
+        self.fall_height = default_fall_height(env, config.fall_height)
+        self.curriculum = Curriculum(config.initial_eps, config.eps_threshold, config.eps_multiplier,
+                                     config.success_window, self.device)
+        self.task = GoalTask(self.env, self.train_goals.numpy(), self.curriculum.eps, self.fall_height,
+                             config.fall_penalty)
+        self.sac = SAC(self.task.obs_dim, self.task.action_dim, self.task.action_low, self.task.action_high,
+                       sac_config(config), self.device)
+        self.buffer = ReplayBuffer(config.buffer_size, self.task.obs_dim, self.task.action_dim, self.device)
+        key_collect, self._key_eval = jax.random.split(jax.random.key(config.seed))
+        self.collector = Collector(self.task, config.num_envs, config.episode_length, key_collect, self.device)
+        self._random_policy = uniform_policy(self.task.action_low, self.task.action_high, self.device)
+        self._evaluator: Collector | None = None
+        self._set_update(config)
+        self.episodes = _EpisodeSums(self.device)
+        self.losses: dict[str, Tensor] = {}
+        self._eval_result: dict[str, Tensor] | None = None
+
+        self.env_steps = 0
+        self.updates = 0
+        self.update_budget = 0.0
+        self.next_log = config.log_every
+        self.next_eval = config.eval_every
+        self.next_checkpoint = config.checkpoint_every
+        self.elapsed_before = 0.0  # wall seconds of the run before this process (resumed runs)
+        self.history: list[dict[str, float]] = []
+        self.interrupted = False
+        if saved is not None:
+            self._restore(saved)
+        self._last_mark = (self.env_steps, self.updates, time.perf_counter())
+        self._start = time.perf_counter()
+        os.makedirs(out, exist_ok=True)
+        self._prepare_metrics_files(resumed=saved is not None)
+
+    # -- construction helpers -----------------------------------------------------------------------------
+
+    def _set_update(self, config: C3POConfig) -> None:
+        # ``update_fn`` is the SAC update in use (eager or compiled); benchmarks swap it to compare.
+        if config.compile and self.device.type == "cuda":
+            self.update_fn = compiled_update(self.sac, config.compile_mode)
+        else:
+            self.update_fn = self.sac.update
+
+    def _check_resumable(self, saved: dict[str, Any], config: C3POConfig, overrides: dict[str, Any],
+                         train_goals: Tensor) -> None:
+        path = self.checkpoint_path
+        if saved["env"] != self.env_name:
+            raise ValueError(f"{path} is a run on env {saved['env']!r}, not {self.env_name!r}")
+        if _tuplify(saved["env_overrides"]) != overrides:
+            raise ValueError(f"{path} was trained with env overrides {saved['env_overrides']}, not {overrides}")
+        old = config_from_dict(saved["config"])
+        changed = [f.name for f in dataclasses.fields(C3POConfig)
+                   if f.name not in RESUMABLE_FIELDS and getattr(old, f.name) != getattr(config, f.name)]
+        if changed:
+            detail = ", ".join(f"{n}: {getattr(old, n)!r} -> {getattr(config, n)!r}" for n in changed)
+            raise ValueError(f"cannot resume {path} with a different config ({detail}); only "
+                             f"{sorted(RESUMABLE_FIELDS)} may change")
+        if not torch.equal(saved["train_goals"], train_goals.to(torch.float32).cpu()):
+            raise ValueError(f"{path} was trained on other goals than this goal file's training split")
+
+    def _prepare_metrics_files(self, resumed: bool) -> None:
+        self.columns = metric_columns(self.config)
+        path = os.path.join(self.out, METRICS)
+        # Rows logged after the checkpoint (a crash) are dropped, so the file continues from the checkpoint.
+        rows = []
+        if resumed and os.path.exists(path):
+            with open(path, newline="") as f:
+                rows = [r for r in csv.DictReader(f) if float(r.get("env_steps") or math.inf) <= self.env_steps]
+        _write_atomic(path, lambda f: self._write_rows(f, rows), mode="w")
+        _write_atomic(os.path.join(self.out, "config.json"), lambda f: f.write(json.dumps(
+            {"env": self.env_name, "env_overrides": self.env_overrides, "config": dataclasses.asdict(self.config)},
+            indent=2, default=str) + "\n"), mode="w")
+        self._writer = None
+        if self.config.tensorboard:
+            try:
+                from torch.utils.tensorboard import SummaryWriter
+            except ImportError:  # TensorBoard is optional: the CSV holds the same numbers
+                SummaryWriter = None
+            if SummaryWriter is not None:
+                # purge_step drops events a crashed run wrote past the checkpoint.
+                self._writer = SummaryWriter(os.path.join(self.out, "tensorboard"),
+                                             purge_step=self.env_steps if resumed else None)
+
+    def _write_rows(self, f: Any, rows: list[dict[str, Any]]) -> None:
+        w = csv.DictWriter(f, fieldnames=self.columns, extrasaction="ignore")
+        w.writeheader()
+        w.writerows(rows)
+
+    # -- the loop -----------------------------------------------------------------------------------------
+
+    def policy(self, obs: Tensor) -> Tensor:
+        """The stochastic training policy on policy observations (num, 2 * obs_dim)."""
+        return self.sac.act(obs)
+
+    def step(self) -> dict[str, Tensor]:
+        """One iteration: a transition from every env, the curriculum, the replay buffer, the updates.
+        Returns the collected batch. No host synchronisation."""
+        cfg = self.config
+        # Random actions until the first update; a run resumed without its replay buffer keeps acting with
+        # its policy while the buffer refills.
+        acting = self.updates > 0 or self.buffer.offered >= cfg.learning_starts
+        batch = self.collector.collect(self.policy if acting else self._random_policy)
+        # Success is the only termination, so a finished episode succeeded iff it terminated.
+        self.curriculum.update(batch["terminated"], batch["episode_done"])
+        self.sac.obs_norm.update(batch["obs"])
+        self.buffer.add(batch["obs"], batch["action"], batch["reward"] * cfg.reward_scale, batch["next_obs"],
+                        batch["terminated"], keep=batch["keep"])
+        self.episodes.add(batch)
+        self.env_steps += cfg.num_envs
+        if self.buffer.offered >= cfg.learning_starts:
+            self.update_budget += cfg.updates_per_step
+            while self.update_budget >= 1.0:
+                self.losses = self.update_fn(self.buffer.sample(cfg.batch_size, self.generator))
+                self.update_budget -= 1.0
+                self.updates += 1
+        return batch
+
+    def run(self, progress: bool = True,
+            callback: Callable[[dict[str, float], "Trainer"], bool | None] | None = None) -> list[dict[str, float]]:
+        """Train up to ``config.total_env_steps``, logging, evaluating and checkpointing at their intervals,
+        and checkpoint at the end. ``callback`` gets every metrics record; returning True stops the run
+        (checkpointed). Ctrl-C stops it too, checkpointed, with ``interrupted`` set. Returns the history."""
+        from tqdm import tqdm
+
+        cfg = self.config
+        bar = tqdm(total=cfg.total_env_steps, initial=min(self.env_steps, cfg.total_env_steps), desc="C3PO",
+                   unit="step", disable=not progress, dynamic_ncols=True)
+        logged_at = self.env_steps
+        try:
+            with _deferred_interrupt() as interrupted:
+                while self.env_steps < cfg.total_env_steps:
+                    self.step()
+                    bar.update(cfg.num_envs)
+                    finished = self.env_steps >= cfg.total_env_steps
+                    if cfg.eval_every and self.env_steps >= self.next_eval:
+                        self.next_eval += cfg.eval_every
+                        self._eval_result = self.evaluate(self._eval_key())
+                    stop = False
+                    if self.env_steps >= self.next_log or finished:
+                        self.next_log += cfg.log_every
+                        record = self.log()
+                        logged_at = self.env_steps
+                        bar.set_postfix(success=f"{record['success_rate_running']:.2f}", eps=f"{record['eps']:.3g}",
+                                        ret=f"{record['episode_return']:.3g}")
+                        stop = bool(callback is not None and callback(record, self))
+                    if cfg.checkpoint_every and self.env_steps >= self.next_checkpoint and not finished:
+                        self.next_checkpoint += cfg.checkpoint_every
+                        self.save_checkpoint()
+                    if interrupted():
+                        self.interrupted = True
+                    if stop or self.interrupted:
+                        break
+                if logged_at != self.env_steps:
+                    self.log()
+                self.save_checkpoint()
+        finally:
+            bar.close()
+            if self._writer is not None:
+                self._writer.flush()
+        return self.history
+
+    # -- evaluation, metrics ------------------------------------------------------------------------------
+
+    def _eval_key(self) -> jax.Array:
+        return jax.random.fold_in(self._key_eval, self.env_steps // max(self.config.num_envs, 1))
+
+    def evaluate(self, key: jax.Array, eps: tuple[float, ...] | None = None,
+                 policy: Callable[[Tensor], Tensor] | None = None) -> dict[str, Tensor]:
+        """``policy`` (default: the learner's deterministic policy) towards every evaluation goal
+        (``c3po.evaluate_success``), at the config's ``eval_eps`` or the given thresholds. The evaluation collector
+        is built (compiled) on first use, then reused."""
+        if self._evaluator is None:
+            self._evaluator = make_evaluator(self.env, self.eval_goals, self.config.episode_length,
+                                             jax.random.key(0), self.device)
+        thresholds = torch.tensor(eps if eps is not None else self.config.eval_eps, dtype=torch.float32)
+        if policy is None:
+            policy = lambda o: self.sac.act(o, deterministic=True)  # noqa: E731
+        return evaluate_success(self._evaluator, policy, key, thresholds)
+
+    def log(self) -> dict[str, float]:
+        """Read the statistics back (the one host synchronisation of a log interval), append a record to
+        the history, the CSV and TensorBoard, and return it."""
+        cur = self.curriculum
+        parts = [self.episodes.take(), torch.stack([cur.rate.double(), cur.eps.double(), cur.anneals.double(),
+                                                    self.collector.diverged.double()])]
+        parts.append(torch.stack([self.losses[n].double() for n in LOSSES]) if self.losses else
+                     torch.full((len(LOSSES),), math.nan, dtype=torch.float64, device=self.device))
+        if self._eval_result is not None:
+            ev = self._eval_result
+            parts += [ev["success"].double(), torch.stack([ev["min_distance"], ev["final_distance"]]).double()]
+        values = torch.cat([p.to(self.device) for p in parts]).tolist()
+        (sum_return, sum_length, count, wins), (rate, eps, anneals, diverged) = values[:4], values[4:8]
+        now = time.perf_counter()
+        steps0, updates0, t0 = self._last_mark
+        dt = max(now - t0, 1e-9)
+        record: dict[str, float] = {
+            "env_steps": self.env_steps, "updates": self.updates, "episodes": int(count),
+            "success_rate": wins / count if count else math.nan, "success_rate_running": rate, "eps": eps,
+            "anneals": int(anneals), "episode_return": sum_return / count if count else math.nan,
+            "episode_length": sum_length / count if count else math.nan, "diverged": int(diverged),
+        }
+        record.update(zip(LOSSES, values[8:8 + len(LOSSES)]))
+        record["env_steps_per_s"] = (self.env_steps - steps0) / dt
+        record["updates_per_s"] = (self.updates - updates0) / dt
+        record["time_s"] = self.elapsed_before + now - self._start
+        rest = values[8 + len(LOSSES):]
+        if self._eval_result is not None:
+            k = len(self.config.eval_eps)
+            record.update({f"eval_success@{e:g}": v for e, v in zip(self.config.eval_eps, rest[:k])})
+            record["eval_min_distance"], record["eval_final_distance"] = rest[k:k + 2]
+            self._eval_result = None
+        self._last_mark = (self.env_steps, self.updates, now)
+        self.history.append(record)
+        with open(os.path.join(self.out, METRICS), "a", newline="") as f:
+            csv.DictWriter(f, fieldnames=self.columns, extrasaction="ignore").writerow(record)
+        if self._writer is not None:
+            for name, value in record.items():
+                if name != "env_steps" and isinstance(value, (int, float)) and math.isfinite(value):
+                    self._writer.add_scalar(f"c3po/{name}", value, self.env_steps)
+        return record
+
+    # -- checkpoints --------------------------------------------------------------------------------------
+
+    def state_dict(self) -> dict[str, Any]:
+        """Everything ``resume`` needs (reads the device back: checkpoint time only)."""
+        rng: dict[str, Any] = {"torch": torch.get_rng_state(), "generator": self.generator.get_state()}
+        if self.device.type == "cuda":
+            rng["cuda"] = torch.cuda.get_rng_state(self.device)
+        return {
+            "format": CHECKPOINT_FORMAT, "env": self.env_name, "env_overrides": self.env_overrides,
+            "config": dataclasses.asdict(self.config), "train_goals": self.train_goals.clone(),
+            "sac": self.sac.state_dict(), "curriculum": self.curriculum.state_dict(),
+            "buffer": self.buffer.state_dict() if self.config.checkpoint_replay else None,
+            "collector": self.collector.state_dict(), "rng": rng,
+            "episode_sums": self.episodes.sums.cpu().clone(),
+            "counters": {"env_steps": self.env_steps, "updates": self.updates, "update_budget": self.update_budget,
+                         "next_log": self.next_log, "next_eval": self.next_eval,
+                         "next_checkpoint": self.next_checkpoint,
+                         "elapsed": self.elapsed_before + time.perf_counter() - self._start},
+            "history": list(self.history),
+        }
+
+    def _restore(self, saved: dict[str, Any]) -> None:
+        try:
+            self.sac.load_state_dict(saved["sac"])
+            self.curriculum.load_state_dict(saved["curriculum"])
+            if saved["buffer"] is not None:
+                self.buffer.load_state_dict(saved["buffer"])
+            self.collector.load_state_dict(saved["collector"])
+            self.episodes.sums.copy_(saved["episode_sums"].to(self.device))
+            c = saved["counters"]
+            self.env_steps, self.updates = int(c["env_steps"]), int(c["updates"])
+            self.update_budget = float(c["update_budget"])
+            self.next_log, self.next_eval = int(c["next_log"]), int(c["next_eval"])
+            self.next_checkpoint, self.elapsed_before = int(c["next_checkpoint"]), float(c["elapsed"])
+            self.history = list(saved["history"])
+            torch.set_rng_state(saved["rng"]["torch"])
+            self.generator.set_state(saved["rng"]["generator"])
+            if "cuda" in saved["rng"] and self.device.type == "cuda":
+                torch.cuda.set_rng_state(saved["rng"]["cuda"], self.device)
+        except (KeyError, RuntimeError, ValueError, TypeError) as err:
+            raise ValueError(f"{self.checkpoint_path}: corrupt C3PO checkpoint ({type(err).__name__}: {err})") from err
+        if saved["buffer"] is None:
+            # Without the stored transitions, learning waits for learning_starts new ones again.
+            self.buffer.offered = 0
+        # Interval schedules follow the current config (they may have changed on resume).
+        cfg = self.config
+        self.next_log = _next_multiple(self.env_steps, cfg.log_every)
+        if cfg.eval_every:
+            self.next_eval = _next_multiple(self.env_steps, cfg.eval_every)
+        if cfg.checkpoint_every:
+            self.next_checkpoint = _next_multiple(self.env_steps, cfg.checkpoint_every)
+
+    def save_checkpoint(self) -> None:
+        """Write ``checkpoint.pt`` and ``policy.pt`` atomically (a crash mid-write leaves the previous ones)."""
+        state = self.state_dict()
+        _write_atomic(self.checkpoint_path, lambda f: torch.save(state, f))
+        policy = policy_state(self)
+        _write_atomic(os.path.join(self.out, POLICY_FILE), lambda f: torch.save(policy, f))
+
+
+def compiled_update(sac: SAC, mode: str = "default") -> Callable[[dict[str, Tensor]], dict[str, Tensor]]:
+    """The learner's update under ``torch.compile`` with ``mode``. With CUDA graphs ("reduce-overhead")
+    each call is marked as a new step, so replaying the graphs may overwrite the previous call's outputs
+    (the loop only keeps the latest losses) instead of raising."""
+    fn = sac.compiled_update(None if mode == "default" else mode)
+    if mode != "reduce-overhead":
+        return fn
+
+    def update(batch: dict[str, Tensor]) -> dict[str, Tensor]:
+        torch.compiler.cudagraph_mark_step_begin()
+        return fn(batch)
+
+    return update
+
+
+def _next_multiple(value: int, every: int) -> int:
+    """The smallest multiple of ``every`` above ``value``."""
+    return (value // every + 1) * every
+
+
+def policy_state(trainer: Trainer) -> dict[str, Any]:
+    """What ``load_policy`` needs: the actor, the normaliser and the shapes (no critics, no buffer)."""
+    sac = trainer.sac
+    return {
+        "format": POLICY_FORMAT, "env": trainer.env_name, "env_overrides": trainer.env_overrides,
+        "obs_dim": trainer.env.obs_dim, "action_dim": trainer.env.action_dim,
+        "hidden": tuple(trainer.config.hidden), "normalize_obs": trainer.config.normalize_obs,
+        "obs_clip": sac.config.obs_clip,
+        "action_low": torch.as_tensor(trainer.task.action_low),
+        "action_high": torch.as_tensor(trainer.task.action_high),
+        "actor": {k: v.cpu() for k, v in sac.actor.state_dict().items()},
+        "obs_norm": {k: v.cpu() for k, v in sac.obs_norm.state_dict().items()},
+        "eps": float(trainer.curriculum.eps), "env_steps": trainer.env_steps,
+    }
+
+
+def train(env: str, goals: str | GoalSet, out: str, config: C3POConfig = C3POConfig(), *, resume: bool = False,
+          progress: bool = True, **kwargs: Any) -> Trainer:
+    """Build a ``Trainer`` and run it; returns the trainer (history, learner, curriculum)."""
+    trainer = Trainer(env, goals, out, config, resume=resume, **kwargs)
+    trainer.run(progress=progress)
+    return trainer
+
+
+__all__ = ["C3POConfig", "RESUMABLE_FIELDS", "Trainer", "check_config", "compiled_update", "config_from_dict",
+           "goal_split", "load_checkpoint", "policy_state", "read_checkpoint_config", "sac_config", "train"]
