@@ -1,0 +1,431 @@
+"""Random Network Distillation (Burda et al. 2018) as an exploration baseline, optimised with the shared SAC.
+
+The novelty of a state s is e(s) = mean_k (f_hat(z)_k - f(z)_k)^2, with z = clip((s - mu) / sigma, -5, 5)
+the observation standardised by running statistics of the visited states, f a frozen randomly initialised
+network and f_hat a predictor trained to imitate f on every visited state. The intrinsic reward of a
+transition s -> s' is ``reward_scale * e(s') / sigma_e``, sigma_e the running standard deviation of the
+novelty of the visited states, so the reward's scale depends neither on the env nor on how far the
+predictor has come.
+
+What differs from the paper, which trains PPO on-policy with separate episodic and intrinsic heads:
+
+- the learner is the off-policy ``chronogem.agents.SAC``. The novelty of a state falls as the predictor
+  learns it, so a reward stored at collection time goes stale in the replay buffer: every minibatch is
+  relabelled with the current reward before the update (as SMM's reference implementation does for its
+  density reward). Rewards computed at collection only feed the logged returns.
+- the reward is divided by the running deviation of the reward itself, not of the discounted intrinsic
+  return; the intrinsic reward is non-episodic as in the paper (SAC bootstraps through the time limit).
+
+The dataset, as for every baseline, is the last states of N episodes of length T: after training, N envs
+are reset and the final (stochastic) policy is rolled out for T steps in parallel. A deterministic policy
+would send every episode from a fixed start to the same place, and the policy is an explorer, so it is
+sampled. The run spends its training steps plus N * T for that rollout; with an interaction budget
+(``rnd_goals(..., interactions=B)``) training gets B - N * T, rounded down to whole vectorised steps, and
+``info["interactions"]`` is exactly what was simulated. At ``chronogem compare``'s budget K * N * T the
+rollout is 1/K of it.
+
+The training loop, the budget rule and the final rollout are shared with SMM (``chronogem.baselines.smm``):
+both are a reward model behind the ``Bonus`` protocol below.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from typing import Any, Protocol
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import torch
+from torch import Tensor, nn
+
+from chronogem import bridge
+from chronogem.agents.sac import (
+    SAC,
+    Collector,
+    EnvTask,
+    Policy,
+    ReplayBuffer,
+    RunningNorm,
+    SACConfig,
+    Task,
+    finite_rows,
+    mlp,
+    uniform_policy,
+)
+from chronogem.envs import Env, State
+
+# SAC as the baselines run it: the usual MuJoCo settings, a replay ratio of one update per vectorised step
+# and a warm-up of uniform actions long enough for the reward model's statistics to settle.
+BASELINE_SAC = SACConfig(learning_starts=10_000)
+
+
+@dataclasses.dataclass(frozen=True)
+class RNDConfig:
+    """RND's settings. The defaults are for the bodies on a GPU; the budget normally comes from the caller
+    (``interactions``), ``train_steps`` only when it does not."""
+
+    num_states: int = 2**13
+    """N: final states in the goal set (episodes of the final policy rolled out after training). The
+    default leaves room for the paper's 4096 training + 128 evaluation goals (chronogem.dataset.split)."""
+
+    episode_length: int = 128
+    """T: steps per episode, in training (the time limit) and in the final rollout (ChronoGEM's horizon,
+    so every method's goals lie T steps from the reset distribution)."""
+
+    num_envs: int = 256
+    """Environments stepped in parallel during training (one vectorised step = num_envs env steps)."""
+
+    train_steps: int = 2**21
+    """Environment steps of training when no interaction budget is given (rounded down to a multiple of
+    ``num_envs``). With a budget, training gets what the final rollout leaves."""
+
+    embedding_dim: int = 64
+    """Output width of the target and predictor networks."""
+
+    target_hidden: tuple[int, ...] = (128, 128)
+    """Hidden widths of the frozen random target network."""
+
+    predictor_hidden: tuple[int, ...] = (256, 256)
+    """Hidden widths of the predictor (wider than the target, so it can match it where it has data)."""
+
+    predictor_lr: float = 1e-4
+    """Adam learning rate of the predictor (the paper's)."""
+
+    predictor_steps: int = 1
+    """Adam steps of the predictor on each vectorised step's num_envs next observations."""
+
+    obs_clip: float = 5.0
+    """Standardised observations are clipped to [-obs_clip, obs_clip] before both networks (the paper: 5)."""
+
+    reward_scale: float = 1.0
+    """Intrinsic reward = reward_scale * novelty / running std of the novelty."""
+
+    sac: SACConfig = BASELINE_SAC
+    """The policy learner. Its ``seed`` is not used: ``seed`` below seeds the whole run."""
+
+    log_every: int = 2**16
+    """Environment steps between two history records (the only host reads of the training loop)."""
+
+    seed: int = 0
+    """Seed of torch (networks, exploration noise, minibatches) and of the JAX key (resets)."""
+
+
+# --------------------------------------------------------------------------------------------------------
+# The reward model
+# --------------------------------------------------------------------------------------------------------
+
+
+def prediction_error(predictor: nn.Module, target: nn.Module, z: Tensor) -> Tensor:
+    """(n,) mean squared difference of the two embeddings of standardised observations z (n, obs_dim)."""
+    return ((predictor(z) - target(z)) ** 2).mean(-1)
+
+
+def scaled_reward(novelty: Tensor, novelty_var: Tensor, scale: float, eps: float = 1e-8) -> Tensor:
+    """(n,) novelty (n,) divided by its running standard deviation sqrt(novelty_var) (a 0-d or (1,) tensor),
+    times ``scale``."""
+    return scale * novelty * torch.rsqrt(novelty_var.to(novelty.dtype) + eps).reshape(())
+
+
+def masked_mean(x: Tensor, mask: Tensor) -> Tensor:
+    """() mean of x (n,) over the rows where mask (n,) is true (0 for none); masked rows may hold NaN."""
+    w = mask.to(x.dtype)
+    return torch.where(mask, x, torch.zeros_like(x)).sum() / w.sum().clamp(min=1.0)
+
+
+class Bonus(Protocol):
+    """An intrinsic reward model the shared loop trains alongside SAC: RND, SMM."""
+
+    def reward(self, next_obs: Tensor) -> Tensor:
+        """(n,) intrinsic reward of arriving at next_obs (n, obs_dim) (policy observations), no gradient."""
+        ...
+
+    def update(self, next_obs: Tensor, keep: Tensor) -> dict[str, Tensor]:
+        """Learn from one vectorised step's next observations (num_envs, obs_dim), the rows where ``keep``
+        (num_envs,) is true (the others are diverged physics, zeroed). Returns () tensors to log; must not
+        synchronise with the host."""
+        ...
+
+
+class RND(nn.Module):
+    """The RND reward model: observation normaliser, frozen target, predictor and its Adam, and the running
+    statistics of the novelty of the visited states."""
+
+    def __init__(self, obs_dim: int, config: RNDConfig = RNDConfig(), device: torch.device | str | None = None):
+        super().__init__()
+        if config.embedding_dim < 1 or config.predictor_steps < 0:
+            raise ValueError(f"RND: embedding_dim must be >= 1 and predictor_steps >= 0, got "
+                             f"{config.embedding_dim}, {config.predictor_steps}")
+        self.config = config
+        self.obs_norm = RunningNorm(obs_dim, clip=config.obs_clip)
+        # Only its variance is used: the reward is divided by the deviation, never shifted by the mean.
+        self.novelty_norm = RunningNorm(1, clip=math.inf)
+        self.target = mlp(obs_dim, config.target_hidden, config.embedding_dim).requires_grad_(False)
+        self.predictor = mlp(obs_dim, config.predictor_hidden, config.embedding_dim)
+        self.to(device)
+        self.optimizer = torch.optim.Adam(self.predictor.parameters(), lr=config.predictor_lr)
+
+    def novelty(self, obs: Tensor) -> Tensor:
+        """(n,) prediction error e(s) of raw observations (n, obs_dim), differentiable in the predictor."""
+        return prediction_error(self.predictor, self.target, self.obs_norm(obs))
+
+    @torch.no_grad()
+    def reward(self, next_obs: Tensor) -> Tensor:
+        return scaled_reward(self.novelty(next_obs), self.novelty_norm.var, self.config.reward_scale)
+
+    def update(self, next_obs: Tensor, keep: Tensor) -> dict[str, Tensor]:
+        """Advance the observation statistics, then the novelty statistics with these states' novelty
+        (under the advanced observation statistics, before the predictor learns them), then
+        ``predictor_steps`` Adam steps on them."""
+        self.obs_norm.update(next_obs, keep)
+        with torch.no_grad():
+            novelty = self.novelty(next_obs)
+        self.novelty_norm.update(novelty[:, None], keep)
+        loss = masked_mean(novelty, keep)
+        for _ in range(self.config.predictor_steps):
+            loss = masked_mean(self.novelty(next_obs), keep)
+            self.optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            self.optimizer.step()
+        return {"novelty": masked_mean(novelty, keep), "predictor_loss": loss.detach()}
+
+
+# --------------------------------------------------------------------------------------------------------
+# What RND and SMM share: the budget, the training loop, the final rollout
+# --------------------------------------------------------------------------------------------------------
+
+
+def training_steps(num_states: int, episode_length: int, num_envs: int, train_steps: int,
+                   interactions: int | None = None) -> int:
+    """Environment steps of training: ``train_steps``, or with an interaction budget what is left of it
+    after the final rollout's N * T steps; in both cases rounded down to a multiple of ``num_envs`` (whole
+    vectorised steps). A budget below N * T is an error."""
+    if num_states < 1 or episode_length < 1 or num_envs < 1:
+        raise ValueError(f"num_states, episode_length and num_envs must be >= 1, got {num_states}, "
+                         f"{episode_length}, {num_envs}")
+    if interactions is None:
+        steps = train_steps
+    else:
+        steps = int(interactions) - num_states * episode_length
+        if steps < 0:
+            raise ValueError(f"a budget of {interactions} interactions does not cover the final rollout of "
+                             f"N * T = {num_states} * {episode_length} = {num_states * episode_length} steps")
+    if steps < 0:
+        raise ValueError(f"train_steps must be >= 0, got {steps}")
+    return steps // num_envs * num_envs
+
+
+class _Interval:
+    """Device-side sums over the vectorised steps since the last history record."""
+
+    def __init__(self, device: torch.device):
+        self.device = device
+        self.sums: dict[str, Tensor] = {}
+        self.steps = 0
+
+    def add(self, values: dict[str, Tensor]) -> None:
+        for k, v in values.items():
+            v = v.detach().to(torch.float64)
+            self.sums[k] = self.sums[k] + v if k in self.sums else v
+        self.steps += 1
+
+    def take(self) -> tuple[list[str], Tensor, int]:
+        names = list(self.sums)
+        empty = torch.zeros(0, dtype=torch.float64, device=self.device)
+        values = torch.stack([self.sums[k] for k in names]) if names else empty
+        steps, self.sums, self.steps = self.steps, {}, 0
+        return names, values, steps
+
+
+def train_intrinsic(task: Task, bonus: Bonus, config: SACConfig, *, num_envs: int, episode_length: int,
+                    train_steps: int, seed: int, device: torch.device, progress: bool = True,
+                    log_every: int = 2**16, desc: str = "intrinsic") -> tuple[SAC, list[dict[str, float]]]:
+    """SAC on ``task`` with the reward of ``bonus``, for ``train_steps`` env steps (a multiple of
+    ``num_envs``) in ``num_envs`` parallel envs with episodes of ``episode_length`` steps.
+
+    Each vectorised step collects one transition per env (uniform actions until ``config.learning_starts``
+    transitions are in), advances SAC's observation normaliser, stores the batch, lets the bonus learn from
+    the next observations, then runs ``config.updates_per_step`` SAC updates on average, each on a
+    minibatch whose rewards are recomputed by the current bonus. Every ``log_every`` env steps (and at the
+    end) the host reads the statistics back once into a history record: env_steps, updates,
+    intrinsic_reward (mean collected reward), the bonus' logged values (means), the last update's SAC
+    losses, diverged, time_s, steps_per_s. Torch must be seeded by the caller; ``seed`` gives the
+    minibatch generator and the collector's key."""
+    from tqdm import tqdm
+
+    if train_steps % num_envs:
+        raise ValueError(f"train_steps ({train_steps}) must be a multiple of num_envs ({num_envs})")
+    sac = SAC(task.obs_dim, task.action_dim, task.action_low, task.action_high, config, device)
+    update = sac.compiled_update() if config.compile and device.type == "cuda" else sac.update
+    buffer = ReplayBuffer(min(config.buffer_size, max(train_steps, num_envs)), task.obs_dim, task.action_dim, device)
+    collector = Collector(task, num_envs, episode_length, jax.random.key(seed), device)
+    generator = torch.Generator(device=device).manual_seed(seed)
+    random_policy = uniform_policy(task.action_low, task.action_high, device)
+
+    history: list[dict[str, float]] = []
+    interval = _Interval(device)
+    losses: dict[str, Tensor] = {}
+    env_steps, updates, update_budget, next_log = 0, 0, 0.0, log_every
+    start = time.perf_counter()
+    bar = tqdm(total=train_steps, desc=desc, unit="step", disable=not progress)
+    for _ in range(train_steps // num_envs):
+        learning = buffer.offered >= config.learning_starts
+        batch = collector.collect(sac.act if learning else random_policy)
+        sac.obs_norm.update(batch["obs"])
+        buffer.add(batch["obs"], batch["action"], batch["reward"], batch["next_obs"], batch["terminated"],
+                   keep=batch["keep"])
+        logged = bonus.update(batch["next_obs"], batch["keep"])
+        interval.add({"intrinsic_reward": masked_mean(batch["reward"], batch["keep"]), **logged})
+        env_steps += num_envs
+        bar.update(num_envs)
+
+        if buffer.offered >= config.learning_starts:
+            update_budget += config.updates_per_step
+            while update_budget >= 1.0:
+                sample = buffer.sample(config.batch_size, generator)
+                sample["reward"] = bonus.reward(sample["next_obs"])
+                losses = update(sample)
+                update_budget -= 1.0
+                updates += 1
+
+        if env_steps >= next_log or env_steps == train_steps:
+            next_log += log_every
+            record = _record(env_steps, updates, interval, collector, losses, time.perf_counter() - start)
+            history.append(record)
+            bar.set_postfix(r=f"{record['intrinsic_reward']:.3g}")
+    bar.close()
+    return sac, history
+
+
+def _record(env_steps: int, updates: int, interval: _Interval, collector: Collector, losses: dict[str, Tensor],
+            elapsed: float) -> dict[str, float]:
+    """One history entry: the only place the training loop reads values back from the device (once)."""
+    names, sums, steps = interval.take()
+    loss_names = list(losses)
+    tail = [collector.diverged.reshape(1).to(torch.float64)]
+    if loss_names:
+        tail.append(torch.stack([losses[n].to(torch.float64) for n in loss_names]))
+    values = torch.cat([sums, *tail]).tolist()
+    record: dict[str, float] = {"env_steps": env_steps, "updates": updates}
+    record.update({n: v / max(steps, 1) for n, v in zip(names, values)})
+    record["diverged"] = int(values[len(names)])
+    record.update(zip(loss_names, values[len(names) + 1:]))
+    record["time_s"] = elapsed
+    record["steps_per_s"] = env_steps / max(elapsed, 1e-9)
+    return record
+
+
+def final_states(task: Task, policy: Policy, num: int, episode_length: int, key: jax.Array,
+                 device: torch.device) -> tuple[Any, Tensor, Tensor]:
+    """Reset ``num`` envs with ``key`` and step them ``episode_length`` times with ``policy`` (raw
+    observations -> actions, torch). Returns the final task states (a batched pytree), their observations
+    (num, obs_dim) as torch tensors, and (num,) bool, true where the physics diverged at some step (its
+    state holds NaN/inf; kept, so the set has exactly ``num`` rows, and counted by the caller). The reset
+    and the step are jitted once each; no host synchronisation until the caller reads the results."""
+    reset = jax.jit(lambda k: task.reset(k, num))
+    step = jax.jit(lambda s, a: _step_checked(task, s, a))
+    # Committed to the device like every later state (those follow actions handed over by DLPack), so the
+    # step sees one signature and compiles once.
+    state = jax.device_put(reset(key), jax.devices()[0])
+    obs = bridge.to_torch(task.observe(state)).to(device)
+    diverged = torch.zeros(num, dtype=torch.bool, device=device)
+    for _ in range(episode_length):
+        action = policy(obs).detach().to(torch.float32)
+        state, obs_j, finite_j = step(state, bridge.to_jax(action))
+        obs = bridge.to_torch(obs_j).to(device)
+        diverged |= ~bridge.to_torch(finite_j).to(device)
+    return state, obs, diverged
+
+
+def _step_checked(task: Task, state: Any, action: jax.Array) -> tuple[Any, jax.Array, jax.Array]:
+    state = task.step(state, action)
+    obs = task.observe(state)
+    return state, obs, finite_rows(state) & jnp.all(jnp.isfinite(obs), axis=1)
+
+
+def learner_device() -> torch.device:
+    """Where torch learns: the GPU when JAX simulates on one (DLPack then shares the memory), else the CPU."""
+    on_gpu = jax.devices()[0].platform == "gpu" and torch.cuda.is_available()
+    return torch.device("cuda" if on_gpu else "cpu")
+
+
+def run_intrinsic(task: Task, bonus: Bonus, sac_config: SACConfig, *, num_states: int, episode_length: int,
+                  num_envs: int, train_steps: int, seed: int, device: torch.device, progress: bool,
+                  log_every: int, desc: str) -> tuple[Any, Tensor, dict[str, Any], SAC]:
+    """Train (``train_intrinsic``) then roll the final policy out (``final_states``): the final task states,
+    their observations, ``info`` (num_states, horizon, interactions = train_steps + N * T, train_steps,
+    rollout_steps, updates, diverged_final, wall_s, history, and ``final_reward_*``: mean, std, min and max
+    of the bonus' reward of the final states) and the learner. ``train_steps`` must already follow the
+    budget rule (``training_steps``)."""
+    t0 = time.perf_counter()
+    sac, history = train_intrinsic(task, bonus, sac_config, num_envs=num_envs, episode_length=episode_length,
+                                   train_steps=train_steps, seed=seed, device=device, progress=progress,
+                                   log_every=log_every, desc=desc)
+    # The collector draws its resets from key(seed); the final rollout from a key folded off it.
+    key_final = jax.random.fold_in(jax.random.key(seed), 1)
+    state, obs, diverged = final_states(task, sac.act, num_states, episode_length, key_final, device)
+    r = bonus.reward(torch.where(diverged[:, None], torch.zeros_like(obs), obs))
+    stats = torch.stack([r.mean(), r.std() if r.numel() > 1 else torch.zeros_like(r[0]), r.min(), r.max(),
+                         diverged.sum().to(r.dtype)]).tolist()
+    jax.block_until_ready(state)
+    info: dict[str, Any] = {
+        "num_states": num_states, "horizon": episode_length,
+        "interactions": train_steps + num_states * episode_length,
+        "train_steps": train_steps, "rollout_steps": num_states * episode_length,
+        "updates": history[-1]["updates"] if history else 0,
+        "final_reward_mean": stats[0], "final_reward_std": stats[1], "final_reward_min": stats[2],
+        "final_reward_max": stats[3], "diverged_final": int(stats[4]),
+        "wall_s": time.perf_counter() - t0, "history": history,
+    }
+    return state, obs, info, sac
+
+
+def save_baseline(path: str, method: str, env_name: str, state: State, config: Any, info: dict[str, Any],
+                  env_overrides: dict | None = None, extra: dict | None = None) -> None:
+    """Write a learned baseline's final states as a goal dataset (chronogem.dataset; no ancestry). The
+    recorded config holds the N actually used; ``interactions`` is ``info["interactions"]`` (training and
+    final rollout); ``extra`` gets ``info`` (training history included) and ``extra``."""
+    from chronogem.dataset import save_goals
+
+    used = dataclasses.replace(config, num_states=state.num)
+    save_goals(
+        path, env=env_name, obs=np.asarray(state.obs),
+        physics={k: np.asarray(v) for k, v in state.physics.items()},
+        method=method, config=dataclasses.asdict(used), seed=config.seed,
+        interactions=info["interactions"], env_overrides=env_overrides, extra={**info, **(extra or {})},
+    )
+
+
+# --------------------------------------------------------------------------------------------------------
+# The baseline
+# --------------------------------------------------------------------------------------------------------
+
+
+def rnd_goals(env: Env, config: RNDConfig = RNDConfig(), interactions: int | None = None,
+              progress: bool = True) -> tuple[State, dict[str, Any]]:
+    """Run the baseline: SAC on the RND reward for the training budget (``config.train_steps``, or
+    ``interactions`` minus the final rollout's N * T; see ``training_steps``), then the N =
+    ``config.num_states`` final states of the trained stochastic policy's episodes of T =
+    ``config.episode_length`` steps. Returns them (a batched State, for ``save_rnd``) and ``info``:
+    num_states, horizon, interactions (every env step taken: training + N * T), train_steps,
+    rollout_steps, updates, diverged_final, the final states' intrinsic reward (``final_reward_mean``,
+    ``_std``, ``_min``, ``_max``), the training history and wall_s (compilation included)."""
+    steps = training_steps(config.num_states, config.episode_length, config.num_envs, config.train_steps,
+                           interactions)
+    device = learner_device()
+    torch.manual_seed(config.seed)
+    bonus = RND(env.obs_dim, config, device)
+    state, _, info, _ = run_intrinsic(
+        EnvTask(env, lambda obs, action, next_obs: bonus.reward(next_obs)), bonus, config.sac,
+        num_states=config.num_states, episode_length=config.episode_length, num_envs=config.num_envs,
+        train_steps=steps, seed=config.seed, device=device, progress=progress, log_every=config.log_every,
+        desc=f"RND {env.name}")
+    return state, info
+
+
+def save_rnd(path: str, env_name: str, state: State, config: RNDConfig, info: dict[str, Any],
+             env_overrides: dict | None = None, extra: dict | None = None) -> None:
+    """Write ``rnd_goals``' final states as a goal dataset (method "rnd"; see ``save_baseline``)."""
+    save_baseline(path, "rnd", env_name, state, config, info, env_overrides, extra)
