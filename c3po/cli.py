@@ -7,6 +7,13 @@ Every field of ``C3POConfig`` is an option (``--num-envs``, ``--initial-eps``, .
 dataset, is for ``--env``) before anything is built or compiled. ``--resume`` continues the run in
 ``--out`` from its checkpoint with its saved config; options given on the command line may change only the
 fields listed in ``c3po.train.RESUMABLE_FIELDS``.
+
+    c3po evaluate --env NAME --policies NAME=DIR,... --eval-goals NAME=FILE,... --out DIR [--seeds 3] [...]
+
+Cross-validation (``c3po.evaluate.cross_validate``): every policy on every evaluation goal set, written as
+``table.md``, ``success_curves.png``, ``ewga.png`` and ``results.json`` under ``--out``. ``--eval-goals`` also
+takes the output folder of ``chronogem compare`` (every ``goals/METHOD_seedS.npz`` in it). Policies, goal
+files, their envs and env overrides are checked before anything is built or compiled (exit code 2).
 """
 
 from __future__ import annotations
@@ -14,6 +21,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import os
 import sys
 from typing import Any, Callable
 
@@ -110,6 +118,90 @@ def cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _named(text: str, option: str, expand_folder: Callable[[str], dict[str, str]] | None = None) -> dict[str, str]:
+    """'a=x,b=y' -> {"a": "x", "b": "y"}; an item without a name is named after its file (without the
+    extension), or, for a folder that ``expand_folder`` knows, stands for the named files it holds."""
+    out: dict[str, str] = {}
+    for item in filter(None, (s.strip() for s in text.split(","))):
+        if "=" in item:
+            name, path = (v.strip() for v in item.split("=", 1))
+            found = {name: path}
+        elif expand_folder is not None and os.path.isdir(os.path.join(item, "goals")):
+            found = expand_folder(item)
+        else:
+            found = {os.path.splitext(os.path.basename(item.rstrip(os.sep)))[0]: item}
+        for name, path in found.items():
+            if not name or name in out:
+                raise ValueError(f"{option}: {'an empty' if not name else 'a repeated'} name {name!r}")
+            out[name] = path
+    if not out:
+        raise ValueError(f"{option}: nothing given")
+    return out
+
+
+def _from_training(given: Any, key: str, option: str, found: dict[str, dict[str, Any]], fallback: Any) -> Any:
+    """An option's value: as given, else what every policy was trained with, else ``fallback``."""
+    if given is not None:
+        return given
+    values = set(found[key].values())
+    if len(values) > 1:
+        raise ValueError(f"the policies were trained with different {key} ({found[key]}); give {option}")
+    return values.pop() if values else fallback
+
+
+def cmd_evaluate(args: argparse.Namespace) -> int:
+    from chronogem import envs
+
+    if args.env not in envs.NAMES:
+        return _error(f"unknown env {args.env!r}; valid names: {', '.join(envs.NAMES)}")
+    if args.seeds < 1:
+        return _error(f"--seeds must be >= 1, got {args.seeds}")
+
+    from c3po.evaluate import (EvalConfig, compare_eval_sets, eps_grid, prepare_inputs, report_table,
+                               run_cross_validation, training_settings, write_report)
+    from c3po.train import C3POConfig
+    from chronogem.metrics import EntropyConfig
+
+    try:  # everything about the inputs, before anything is built or compiled
+        policies = _named(args.policies, "--policies")
+        eval_sets = _named(args.eval_goals, "--eval-goals", compare_eval_sets)
+        found = training_settings(policies)
+        default = C3POConfig()
+        entropy = EntropyConfig() if args.entropy_epochs is None else EntropyConfig(epochs=args.entropy_epochs)
+        config = EvalConfig(
+            episode_length=_from_training(args.episode_length, "episode_length", "--episode-length", found,
+                                          default.episode_length),
+            seeds=tuple(range(args.seeds)), eps_min=args.eps_min, eps_max=args.eps_max, num_eps=args.num_eps,
+            num_train_goals=_from_training(args.num_train_goals, "num_train_goals", "--num-train-goals", found,
+                                           default.num_train_goals),
+            num_eval_goals=_from_training(args.num_eval_goals, "num_eval_goals", "--num-eval-goals", found,
+                                          default.num_eval_goals),
+            split_seed=_from_training(args.split_seed, "seed", "--split-seed", found, default.seed),
+            whole_file=args.whole_file, entropy=entropy, entropy_of=args.entropy_of)
+        entropies = None
+        if args.entropies:
+            try:
+                entropies = {k: float(v) for k, v in _named(args.entropies, "--entropies").items()}
+            except ValueError as err:
+                raise ValueError(f"--entropies: expected NAME=NATS,..., got {args.entropies!r} ({err})") from err
+            unknown, missing = sorted(set(entropies) - set(eval_sets)), sorted(set(eval_sets) - set(entropies))
+            if unknown or missing:
+                raise ValueError(f"--entropies must name every evaluation set ({', '.join(eval_sets)}) and no "
+                                 f"other: unknown {unknown}, missing {missing}")
+        inputs = prepare_inputs(args.env, policies, eval_sets, config)
+        eps_grid(args.env, config.eps_min, config.eps_max, config.num_eps)  # a bad grid fails now, not after rollouts
+    except (FileNotFoundError, ValueError) as err:
+        return _error(str(err))
+    print(f"C3PO evaluation on {args.env}: {len(policies)} policies x {len(eval_sets)} evaluation sets "
+          f"({', '.join(f'{k} {len(v)}' for k, v in inputs.eval_goals.items())} goals), {args.seeds} seed(s), "
+          f"{config.episode_length} steps", flush=True)
+    results = run_cross_validation(inputs, config, entropies, device=args.device, log=print)
+    write_report(args.out, results)
+    print(report_table(results))
+    print(f"wrote {args.out}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     from chronogem.envs import NAMES
     from c3po.train import C3POConfig
@@ -128,6 +220,39 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--no-progress", action="store_true", help="no progress bar")
     add_config_options(tr, C3POConfig)
     tr.set_defaults(func=cmd_train)
+
+    ev = sub.add_parser("evaluate", help="cross-validate policies on evaluation goal sets: success-vs-eps curves, "
+                        "AUC matrix, EWGA")
+    ev.add_argument("--env", required=True, help=f"environment, one of: {', '.join(NAMES)}")
+    ev.add_argument("--policies", required=True, metavar="NAME=DIR,...",
+                    help="C3PO run folders (or policy.pt files), each with a name")
+    ev.add_argument("--eval-goals", required=True, metavar="NAME=FILE,...",
+                    help="goal datasets to evaluate on, each with a name; a `chronogem compare` output folder "
+                    "stands for all its goals/METHOD_seedS.npz")
+    ev.add_argument("--out", required=True, help="report folder: table.md, success_curves.png, ewga.png, results.json")
+    ev.add_argument("--seeds", type=int, default=3, help="seeds 0 .. N-1 of the reset distribution (default: 3)")
+    ev.add_argument("--episode-length", type=int, default=None,
+                    help="steps per episode (default: the policies' training episode length, else 128)")
+    ev.add_argument("--eps-min", type=float, default=None,
+                    help="smallest threshold of the curves (default: maze 1e-2, bodies 1e-3, squared distance)")
+    ev.add_argument("--eps-max", type=float, default=None,
+                    help="largest threshold of the curves (default: maze 1e3, bodies 10)")
+    ev.add_argument("--num-eps", type=int, default=33, help="log-spaced thresholds (default: 33)")
+    ev.add_argument("--whole-file", action="store_true",
+                    help="evaluate on every goal of each file, not on its evaluation split")
+    ev.add_argument("--num-train-goals", type=int, default=None,
+                    help="the split's training size (default: the policies' training value, else 4096)")
+    ev.add_argument("--num-eval-goals", type=int, default=None,
+                    help="evaluation goals per file (default: the policies' training value, else 128)")
+    ev.add_argument("--split-seed", type=int, default=None,
+                    help="seed of the split (default: the policies' training seed, else 0)")
+    ev.add_argument("--entropy-of", choices=("eval", "file"), default="eval",
+                    help="entropy of each set's evaluation goals (default) or of its whole goal file")
+    ev.add_argument("--entropy-epochs", type=int, default=None, help="epochs of the entropy estimate's fit")
+    ev.add_argument("--entropies", default="", metavar="NAME=NATS,...",
+                    help="entropies of the evaluation sets, instead of estimating them")
+    ev.add_argument("--device", default=None, help="torch device (default: the GPU if JAX runs on one, else the CPU)")
+    ev.set_defaults(func=cmd_evaluate)
     return parser
 
 
