@@ -32,7 +32,25 @@ from c3po.goals import (  # noqa: E402
     goal_reward,
     success,
 )
+from c3po.imitation import (  # noqa: E402
+    ExpertConfig,
+    ExpertPolicy,
+    ForwardReward,
+    ForwardTask,
+    Imitation,
+    Pursuit,
+    Trajectory,
+    expert_trajectory,
+    forward_reward,
+    imitate,
+    imitate_chronogem,
+    imitation_table,
+    load_expert,
+    pursue,
+    train_expert,
+)
 from c3po.policy import GoalPolicy, load_policy  # noqa: E402
+from c3po.render import goal_frames, policy_video, render_video  # noqa: E402  (light: mujoco loads on use)
 # (the function c3po.train.train is not re-exported: ``c3po.train`` names the module)
 from c3po.train import C3POConfig, Trainer, load_checkpoint  # noqa: E402
 
@@ -41,4 +59,8 @@ __all__ = [
     "Trainer", "auc", "body_points", "cross_validate", "curriculum_step", "eps_grid", "evaluate_policy",
     "evaluate_success", "ewga", "goal_distance", "goal_layout", "goal_reward", "load_checkpoint", "load_policy",
     "make_evaluator", "success", "success_curve", "write_report",
+    # zero-shot imitation and pictures
+    "ExpertConfig", "ExpertPolicy", "ForwardReward", "ForwardTask", "Imitation", "Pursuit", "Trajectory",
+    "expert_trajectory", "forward_reward", "goal_frames", "imitate", "imitate_chronogem", "imitation_table",
+    "load_expert", "policy_video", "pursue", "render_video", "train_expert",
 ]

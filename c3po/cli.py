@@ -253,6 +253,10 @@ def build_parser() -> argparse.ArgumentParser:
                     help="entropies of the evaluation sets, instead of estimating them")
     ev.add_argument("--device", default=None, help="torch device (default: the GPU if JAX runs on one, else the CPU)")
     ev.set_defaults(func=cmd_evaluate)
+
+    from c3po.imitation import add_imitate_parser
+
+    add_imitate_parser(sub)
     return parser
 
 
