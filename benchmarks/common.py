@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import os
-import platform
 import tempfile
 import time
 from typing import Any, Callable
@@ -12,12 +11,9 @@ from typing import Any, Callable
 
 def device_name() -> str:
     """A human-readable name of the accelerator JAX runs on (or the CPU)."""
-    import jax
+    from chronogem.compare import device_name as name
 
-    dev = jax.devices()[0]
-    if dev.platform == "cpu":
-        return f"CPU ({platform.processor() or platform.machine()}, {os.cpu_count()} cores)"
-    return f"{dev.device_kind} ({dev.platform})"
+    return name()
 
 
 def timed(fn: Callable[[], Any], sync: Callable[[Any], Any]) -> tuple[Any, float]:

@@ -109,10 +109,14 @@ def cmd_explore(args: argparse.Namespace) -> int:
     import numpy as np
 
     import chronogem  # noqa: F401  (JAX memory setting before JAX starts)
-    from chronogem import envs
+    from chronogem import distributed, envs
     from chronogem.explorer import Explorer, save_result, torso_above
     from chronogem.plots import maze_heatmap, sky_view
 
+    # Under torchrun: join the group before any device work (it picks this process's GPU); rank 0 alone
+    # prints and writes files.
+    dist = distributed.init()
+    main = dist is None or dist.rank == 0
     if args.env not in envs.NAMES:
         print(f"error: unknown env {args.env!r}; valid names: {', '.join(envs.NAMES)}", file=sys.stderr)
         return 2
@@ -126,27 +130,37 @@ def cmd_explore(args: argparse.Namespace) -> int:
     env = envs.make(args.env, **overrides)
     min_torso = args.min_torso_height if args.min_torso_height is not None else ENV_PRIORS.get(args.env)
     prior = torso_above(min_torso) if min_torso is not None and min_torso > -1e9 else None
-    os.makedirs(args.out, exist_ok=True)
+    try:
+        distributed.shard(config.num_states, dist)
+    except ValueError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    if main:
+        os.makedirs(args.out, exist_ok=True)
     log_path = os.path.join(args.out, "log.jsonl")
-    print(f"ChronoGEM on {args.env}: N={config.num_states} K={config.branching} T={config.horizon} "
+    if main:
+        print(f"ChronoGEM on {args.env}: N={config.num_states} K={config.branching} T={config.horizon} "
           f"density={config.density}{dict(config.density_hparams)} resampling={config.resampling}"
-          + (f" prior: torso > {min_torso}" if prior else ""), flush=True)
-    explorer = Explorer(env, config, prior=prior, device=args.device)
+          + (f" prior: torso > {min_torso}" if prior else "")
+          + (f" on {dist.world} processes" if dist else ""), flush=True)
+    explorer = Explorer(env, config, prior=prior, device=args.device, dist=dist)
     t0 = time.perf_counter()
-    with open(log_path + ".tmp", "w") as log_file:
+    with open(log_path + ".tmp" if main else os.devnull, "w") as log_file:
         def log(s):
             line = dataclasses.asdict(s)
             line["entropy_estimate"] = -s.mean_log_prob
             log_file.write(json.dumps(line) + "\n")
-            if args.log_every and (s.step % args.log_every == 0 or s.step == config.horizon):
+            if main and args.log_every and (s.step % args.log_every == 0 or s.step == config.horizon):
                 print(f"step {s.step:5d}  mean log-density {s.mean_log_prob:8.3f}  entropy {-s.mean_log_prob:8.3f}  "
                       f"ESS {s.ess:9.0f}  max w {s.max_weight:.2e}  diverged {s.invalid}  rejected {s.rejected}  "
                       f"sim {s.sim_s:.3f}s fit {s.fit_s:.3f}s score {s.score_s:.3f}s resample {s.resample_s:.3f}s",
                       flush=True)
 
-        result = explorer.run(progress=not args.no_progress, log=log)
-    os.replace(log_path + ".tmp", log_path)
+        result = explorer.run(progress=main and not args.no_progress, log=log)
     wall = time.perf_counter() - t0
+    if not main:
+        return 0
+    os.replace(log_path + ".tmp", log_path)
     data_path = os.path.join(args.out, "goals.npz")
     save_result(data_path, args.env, result, config, env_overrides=overrides,
                 with_ancestry=not args.no_ancestry, extra={"wall_s": wall, "min_torso_height": min_torso})

@@ -230,9 +230,21 @@ def summarize(config: CompareConfig, records: dict[str, list[dict]], budget: int
             row["room_shares"] = {name: _mean_std([r["room_shares"][name] for r in recs]) for name in rooms}
         methods[method] = row
     order = sorted(methods, key=lambda m: -methods[m]["entropy"][0])
-    return {"env": config.env, "seeds": config.seeds, "interactions_per_method": budget,
+    return {"env": config.env, "device": device_name(), "seeds": config.seeds, "interactions_per_method": budget,
             "entropy_model": dataclasses.asdict(config.entropy), "methods": methods,
             "ordering_by_entropy": order}
+
+
+def device_name() -> str:
+    """The accelerator JAX simulates on, or the CPU, in words (results are recorded with it)."""
+    import platform
+
+    import jax
+
+    dev = jax.devices()[0]
+    if dev.platform == "cpu":
+        return f"CPU ({platform.processor() or platform.machine()}, {os.cpu_count()} cores)"
+    return f"{dev.device_kind} ({dev.platform})"
 
 
 def write_report(out: str, config: CompareConfig, env: Any, records: dict[str, list[dict]],
@@ -258,7 +270,7 @@ def write_report(out: str, config: CompareConfig, env: Any, records: dict[str, l
             cells += [_pm(*row["room_shares"][r]) for r in rooms]
         lines.append("| " + " | ".join(cells) + " |")
     extent, cell = GRIDS[config.env]
-    text = (f"# Exploration comparison on {config.env}\n\n{config.seeds} seed(s) per method, "
+    text = (f"# Exploration comparison on {config.env}\n\nDevice: **{summary['device']}**. {config.seeds} seed(s) per method, "
             f"{summary['interactions_per_method']} environment steps each; mean ± standard deviation over seeds. "
             f"Entropy: held-out cross-entropy of a {config.entropy.density} {dict(config.entropy.hparams)} fitted on "
             f"{config.entropy.train_fraction:.0%} of each goal set (an upper bound of the entropy, same model for every "

@@ -17,7 +17,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from typing import Callable, Literal
+from typing import TYPE_CHECKING, Callable, Literal
 
 import jax
 import jax.numpy as jnp
@@ -26,6 +26,9 @@ import torch
 
 from chronogem import bridge, density
 from chronogem.envs import Env, State, replicate, rollout, take, uniform_actions
+
+if TYPE_CHECKING:
+    from chronogem.distributed import Dist
 
 Prior = Callable[[Env, State], jax.Array]  # (env, candidate states) -> (num,) bool, true = allowed
 
@@ -220,15 +223,23 @@ def _valid(state: State, max_abs_obs: float) -> jax.Array:
 
 class Explorer:
     """Runs ChronoGEM on one env. Build once, call ``run()``; the density model and its optimiser live on
-    the explorer, so a run warm-starts them step after step."""
+    the explorer, so a run warm-starts them step after step.
 
-    def __init__(self, env: Env, config: ExplorerConfig, prior: Prior | None = None, device: str | None = None):
+    With ``dist`` (chronogem.distributed.init under torchrun) this process simulates N/W of the states, the
+    density model is trained data-parallel and the resampling is global and exact (see that module); every
+    process builds the explorer with the same config and calls ``run()`` together."""
+
+    def __init__(self, env: Env, config: ExplorerConfig, prior: Prior | None = None, device: str | None = None,
+                 dist: Dist | None = None):
         if config.num_states < 1 or config.branching < 1 or config.horizon < 1:
             raise ValueError("num_states, branching and horizon must all be >= 1")
         if config.resampling not in ("multinomial", "systematic"):
             raise ValueError(f"resampling must be 'multinomial' or 'systematic', got {config.resampling!r}")
+        from chronogem.distributed import shard
+
         self.env = env
         self.config = config
+        self.dist = dist
         self.prior = prior
         platform = jax.devices()[0].platform
         self.device = torch.device(device or ("cuda" if platform == "gpu" and torch.cuda.is_available() else "cpu"))
@@ -239,9 +250,12 @@ class Explorer:
         self.optimizer = density.make_optimizer(self.model)
         self._fit_step, self._score = density.fit_step, self.model.log_prob
         if config.compile_density and self.device.type == "cuda" and getattr(self.model.config, "backend", "") != "nflows":
-            self._fit_step = torch.compile(density.fit_step)
+            if dist is None:  # the data-parallel step holds a collective: eager
+                self._fit_step = torch.compile(density.fit_step)
             self._score = torch.compile(self.model.log_prob)
-        n, k = config.num_states, config.branching
+        self._reduce = None if dist is None else dist.sum
+        self._batch_size = None if dist is None else max(1, config.batch_size // dist.world)
+        n, k = shard(config.num_states, dist), config.branching  # this process's states
 
         def branch(state: State, key: jax.Array):
             candidates = replicate(state, k)
@@ -266,12 +280,16 @@ class Explorer:
         on_step: Callable[[int, State], None] | None = None,
     ) -> ExploreResult:
         """Run the T steps. ``log`` receives each step's statistics, ``on_step`` each step's survivors
-        (step number, State); both run on the host after the step."""
+        (step number, State); both run on the host after the step. With ``dist``, ``on_step`` sees this
+        process's N/W survivors, the statistics' weight fields are global (timings local), and the
+        returned result is the global one (N states, global ancestry, total interactions) on every process."""
         from tqdm import tqdm
 
         cfg = self.config
         key = jax.random.key(cfg.seed)
         key, key_reset = jax.random.split(key)
+        if self.dist is not None:  # each process its own states and actions, from the one seed
+            key_reset = jax.random.fold_in(key_reset, self.dist.rank)
         # Committed to the device, like every later state (they come from indices handed over by DLPack,
         # which are committed), so the jitted step sees one signature and compiles once.
         state = jax.device_put(self._reset(key_reset), jax.devices()[0])
@@ -281,6 +299,8 @@ class Explorer:
         bar = tqdm(range(cfg.horizon), desc=f"ChronoGEM {self.env.name}", disable=not progress)
         for t in bar:
             key, key_act = jax.random.split(key)
+            if self.dist is not None:
+                key_act = jax.random.fold_in(key_act, self.dist.rank)
             t0 = time.perf_counter()
             candidates, actions, valid, allowed = self._branch(state, key_act)
             obs_t, valid_t, allowed_t = bridge.to_torch((candidates.obs, valid, allowed))
@@ -288,7 +308,8 @@ class Explorer:
             interactions += candidates.num
             t1 = time.perf_counter()
             density.fit(self.model, obs_t, mask=valid_t, epochs=cfg.fit_epochs, optimizer=self.optimizer,
-                        generator=self.generator, step_fn=self._fit_step)
+                        generator=self.generator, batch_size=self._batch_size,
+                        step_fn=self._fit_step if self.dist is None else None, reduce=self._reduce)
             self._sync()
             t2 = time.perf_counter()
             with torch.no_grad():
@@ -296,6 +317,10 @@ class Explorer:
                 log_prob = density.log_prob_batched(self.model, safe, cfg.score_chunk, fn=self._score)
             self._sync()
             t3 = time.perf_counter()
+            if self.dist is not None:  # from here on the weights are over all W*N*K candidates
+                from chronogem.distributed import gather_scores
+
+                log_prob, valid_t, allowed_t = gather_scores(log_prob, valid_t, allowed_t, self.dist)
             beta = weight_exponent(log_prob, allowed_t, cfg)
             logw = log_weights(log_prob, allowed_t, cfg, beta)
             # One small host transfer per step, for the log line (and the all-excluded check).
@@ -308,10 +333,13 @@ class Explorer:
             ]).tolist()
             if summary[5] == 0:
                 raise RuntimeError(
-                    f"ChronoGEM step {t + 1}: every one of the {candidates.num} candidates was excluded "
+                    f"ChronoGEM step {t + 1}: every one of the {log_prob.shape[0]} candidates was excluded "
                     f"({int(summary[3])} diverged, {int(summary[4])} rejected by the prior); nothing to resample")
             idx_t = resample(logw, cfg.num_states, cfg.resampling, self.generator)
-            state, kept_actions, parents = self._take(candidates, actions, bridge.to_jax(idx_t.to(torch.int32)))
+            if self.dist is None:
+                state, kept_actions, parents = self._take(candidates, actions, bridge.to_jax(idx_t.to(torch.int32)))
+            else:
+                state, kept_actions, parents = self._take_global(candidates, actions, idx_t)
             jax.block_until_ready(state.obs)
             t4 = time.perf_counter()
             ancestry.parents.append(parents)
@@ -325,7 +353,21 @@ class Explorer:
                 log(s)
             if on_step is not None:
                 on_step(t + 1, state)
-        return ExploreResult(states=state, ancestry=ancestry, stats=stats, interactions=interactions)
+        result = ExploreResult(states=state, ancestry=ancestry, stats=stats, interactions=interactions)
+        if self.dist is not None:
+            from chronogem.distributed import gather_result
+
+            result = gather_result(result, self.dist)
+        return result
+
+    def _take_global(self, candidates: State, actions: jax.Array, idx: torch.Tensor):
+        """This process's survivors of the global draw ``idx`` (N,), fetched from their owners, their
+        actions, and their parents as global indices among the previous step's N survivors."""
+        from chronogem.distributed import my_draws, take_global
+
+        state, kept_actions = take_global((candidates, actions), idx, self.dist)
+        parents = bridge.to_jax((my_draws(idx, self.dist) // self.config.branching).to(torch.int32))
+        return state, kept_actions, parents
 
 
 def torso_above(height: float) -> Prior:

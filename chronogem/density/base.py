@@ -10,13 +10,16 @@ over the same epoch, warm-started from the previous step.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import os
 import tempfile
-from typing import Any, Iterator
+from typing import Any, Callable, Iterator
 
 import torch
 from torch import nn
+
+Reduce = Callable[[torch.Tensor], torch.Tensor]  # a sum over processes (chronogem.distributed.Dist.sum)
 
 # The smallest scale used for standardisation, relative to the largest coordinate scale: a coordinate
 # that never moves (hopper's y) must not blow up to infinity when divided by its zero spread.
@@ -41,16 +44,25 @@ class DensityModel(nn.Module):
 
     # -- standardisation ----------------------------------------------------------------------------
     @torch.no_grad()
-    def set_standardization(self, data: torch.Tensor, mask: torch.Tensor | None = None) -> None:
+    def set_standardization(self, data: torch.Tensor, mask: torch.Tensor | None = None,
+                            reduce: Reduce | None = None) -> None:
         """Take ``loc``/``scale`` from ``data`` (n, dim), or from its rows where ``mask`` (n,) is true:
         per-coordinate mean and standard deviation, the deviation floored so constant coordinates stay
-        finite. No host synchronisation."""
+        finite. No host synchronisation. ``reduce`` (a sum over processes, chronogem.distributed) makes
+        the statistics those of every process's rows together: two passes (masked sums and count, then
+        centred squares), so the variance is as accurate as on one process."""
         data = self._check(data).to(self.loc.dtype)
         w = torch.ones(data.shape[0], device=data.device, dtype=data.dtype) if mask is None else mask.to(data.dtype)
         data = torch.where(w[:, None] > 0, data, torch.zeros_like(data))  # masked rows may hold NaN
-        count = w.sum().clamp(min=1.0)
-        loc = (w[:, None] * data).sum(0) / count
-        var = (w[:, None] * (data - loc) ** 2).sum(0) / (count - 1.0).clamp(min=1.0)
+        if reduce is None:
+            count = w.sum().clamp(min=1.0)
+            loc = (w[:, None] * data).sum(0) / count
+            var = (w[:, None] * (data - loc) ** 2).sum(0) / (count - 1.0).clamp(min=1.0)
+        else:
+            sums = reduce(torch.cat([(w[:, None] * data).sum(0), w.sum()[None]]))  # one collective: (dim + 1,)
+            count = sums[-1].clamp(min=1.0)
+            loc = sums[:-1] / count
+            var = reduce((w[:, None] * (data - loc) ** 2).sum(0)) / (count - 1.0).clamp(min=1.0)
         std = torch.where(count > 1, var.sqrt(), torch.ones_like(var))
         floor = torch.clamp(std.max() * _MIN_RELATIVE_SCALE, min=_MIN_ABSOLUTE_SCALE)
         self.loc.copy_(loc)
@@ -100,12 +112,17 @@ def make_optimizer(model: DensityModel, lr: float | None = None) -> torch.optim.
 
 
 def fit_step(
-    model: DensityModel, optimizer: torch.optim.Optimizer, batch: torch.Tensor, mask: torch.Tensor | None = None
+    model: DensityModel, optimizer: torch.optim.Optimizer, batch: torch.Tensor, mask: torch.Tensor | None = None,
+    reduce: Reduce | None = None,
 ) -> torch.Tensor:
     """One maximum-likelihood step on ``batch`` (b, dim), counting only rows where ``mask`` (b,) is true
     if given (masked rows may hold anything, NaN included). Returns the minibatch loss, a 0-d tensor (no
-    host sync)."""
+    host sync). With ``reduce`` (a sum over processes) the minibatch is every process's ``batch``
+    together: the loss is the masked mean over all of them, so each process's gradient is weighted by its
+    count of valid rows, and the gradients and the loss are summed in one collective before the step."""
     optimizer.zero_grad(set_to_none=True)
+    if reduce is not None:
+        return _data_parallel_step(model, optimizer, batch, mask, reduce)
     if mask is None:
         loss = -model.log_prob(batch).mean()
     else:
@@ -114,6 +131,30 @@ def fit_step(
     loss.backward()
     optimizer.step()
     return loss.detach()
+
+
+def _data_parallel_step(model: DensityModel, optimizer: torch.optim.Optimizer, batch: torch.Tensor,
+                        mask: torch.Tensor | None, reduce: Reduce) -> torch.Tensor:
+    """fit_step over all processes: backward on the local sum of -log_prob, then one sum of the flattened
+    gradients with the local loss sum and count, then division by the global count (so the gradient is
+    that of the global masked mean, whatever each process's share of valid rows)."""
+    if mask is None:
+        mask = torch.ones(batch.shape[0], device=batch.device, dtype=torch.bool)
+    safe = torch.where(mask[:, None], batch, model.loc.expand_as(batch))
+    loss_sum = -(model.log_prob(safe) * mask).sum()
+    loss_sum.backward()
+    # The same graph on every process, so the same parameters have gradients everywhere.
+    params = [p for p in model.parameters() if p.grad is not None]
+    grads = [p.grad for p in params]
+    flat = torch.cat([g.reshape(-1) for g in grads] + [loss_sum.detach()[None], mask.sum().to(loss_sum.dtype)[None]])
+    flat = reduce(flat)
+    count = flat[-1].clamp(min=1)
+    offset = 0
+    for p, g in zip(params, grads):
+        p.grad = (flat[offset : offset + g.numel()] / count).view_as(p).to(p.dtype)
+        offset += g.numel()
+    optimizer.step()
+    return flat[-2] / count
 
 
 def minibatches(n: int, batch_size: int, device: torch.device, generator: torch.Generator | None) -> Iterator[torch.Tensor]:
@@ -137,6 +178,7 @@ def fit(
     standardize: bool = True,
     generator: torch.Generator | None = None,
     step_fn: Any = None,
+    reduce: Reduce | None = None,
 ) -> FitResult:
     """Maximum-likelihood training of ``model`` on ``data`` (n, dim) for ``epochs`` passes.
 
@@ -145,21 +187,25 @@ def fit(
     ``lr`` default to the model config's values. Pass the returned optimiser back in to warm-start
     (ChronoGEM trains one epoch per step, the same model and optimiser throughout). ``standardize``
     refreshes loc/scale from the data first. ``step_fn`` replaces ``fit_step`` (for instance a compiled
-    version of it) and must have the same signature."""
+    version of it) and must have the same signature. ``reduce`` (a sum over processes,
+    chronogem.distributed) trains one model data-parallel on every process's ``data``: global
+    standardisation, and (unless ``step_fn`` is given) ``fit_step`` with ``reduce``; every process must
+    hold the same number of rows (the same number of steps), and ``batch_size`` is then each process's
+    share of the global minibatch."""
     data = model._check(data).to(model.loc.device, model.loc.dtype)
     if mask is None and not torch.isfinite(data).all():
         raise ValueError(f"{model.name}: the data to fit holds NaN or inf")
     if mask is not None:
         mask = mask.to(model.loc.device, torch.bool)
     if standardize:
-        model.set_standardization(data, mask)
+        model.set_standardization(data, mask, reduce)
     if optimizer is None:
         optimizer = make_optimizer(model, lr)
     elif lr is not None:
         for group in optimizer.param_groups:
             group["lr"] = lr
     batch_size = batch_size or model.config.batch_size
-    step = step_fn or fit_step
+    step = step_fn or (fit_step if reduce is None else functools.partial(fit_step, reduce=reduce))
     model.train()
     losses = []
     for _ in range(epochs):
