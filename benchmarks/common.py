@@ -2,9 +2,6 @@
 
 from __future__ import annotations
 
-import json
-import os
-import tempfile
 import time
 from typing import Any, Callable
 
@@ -26,15 +23,15 @@ def timed(fn: Callable[[], Any], sync: Callable[[Any], Any]) -> tuple[Any, float
 
 def write_atomic(path: str, text: str) -> None:
     """Write ``text`` to ``path`` through a temporary file and a rename, so a crash leaves no half file."""
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=os.path.dirname(os.path.abspath(path)), suffix=".tmp")
-    with os.fdopen(fd, "w") as f:
-        f.write(text)
-    os.replace(tmp, path)
+    from chronogem.files import write_text
+
+    write_text(path, text)
 
 
 def write_json(path: str, payload: dict) -> None:
-    write_atomic(path, json.dumps(payload, indent=2, sort_keys=True) + "\n")
+    from chronogem.files import write_json as write
+
+    write(path, payload, sort_keys=True)
 
 
 def markdown_table(header: list[str], rows: list[list[Any]]) -> str:

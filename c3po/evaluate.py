@@ -29,7 +29,6 @@ import glob
 import json
 import math
 import os
-import tempfile
 from typing import Any, Callable, Mapping, Sequence
 
 import jax
@@ -42,6 +41,7 @@ from c3po.policy import GoalPolicy, load_policy
 from chronogem.agents.sac import Collector, Policy
 from chronogem.dataset import GoalSet, load_goals, split
 from chronogem.envs import Env
+from chronogem.files import tuplify, write_text
 from chronogem.metrics import EntropyConfig
 
 # (obs (num, obs_dim), goal (num, obs_dim)) -> action (num, action_dim): what ``load_policy`` returns, or any
@@ -326,15 +326,6 @@ def _plain(x: Any) -> Any:
     return json.loads(json.dumps(x, sort_keys=True, default=str))
 
 
-def _tuplify(x: Any) -> Any:
-    """JSON lists back to the tuples env configs are written with."""
-    if isinstance(x, list):
-        return tuple(_tuplify(v) for v in x)
-    if isinstance(x, dict):
-        return {k: _tuplify(v) for k, v in x.items()}
-    return x
-
-
 def _subsample(x: Tensor, limit: int) -> Tensor:
     if x.shape[0] <= limit:
         return x
@@ -409,7 +400,7 @@ def prepare_inputs(env: str, policies: Mapping[str, str | GoalPolicyFn], eval_se
         listing = "; ".join(f"{who}: {_plain(o)}" for who, o in overrides)
         raise ValueError(f"env overrides differ (policies must be evaluated on the env they and the goals were "
                          f"made in): {listing}")
-    chosen_overrides = _tuplify(_plain(overrides[0][1])) if overrides else {}
+    chosen_overrides = tuplify(_plain(overrides[0][1])) if overrides else {}
     return EvalInputs(env, chosen_overrides, loaded, goals, entropy_states, sources)
 
 
@@ -525,21 +516,6 @@ def compare_eval_sets(folder: str) -> dict[str, str]:
 # -- the report ------------------------------------------------------------------------------------------
 
 
-def _write_atomic(path: str, text: str) -> None:
-    """Write ``text`` to a temporary file next to ``path``, then rename it to ``path``."""
-    directory = os.path.dirname(os.path.abspath(path))
-    os.makedirs(directory, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=directory, prefix="." + os.path.basename(path) + "-", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
-
-
 def _jsonable(x: Any) -> Any:
     """Plain JSON values of numpy arrays, numbers and containers; NaN and inf become null (JSON has none)."""
     if isinstance(x, np.ndarray):
@@ -652,8 +628,8 @@ def write_report(out: str, results: dict[str, Any]) -> None:
     """Write ``out/table.md`` (``report_table``), ``out/success_curves.png``, ``out/ewga.png`` and
     ``out/results.json`` (everything in ``results``, arrays as lists, NaN as null), each atomically."""
     os.makedirs(out, exist_ok=True)
-    _write_atomic(os.path.join(out, "results.json"), json.dumps(_jsonable(results), indent=1) + "\n")
-    _write_atomic(os.path.join(out, "table.md"), report_table(results))
+    write_text(os.path.join(out, "results.json"), json.dumps(_jsonable(results), indent=1) + "\n")
+    write_text(os.path.join(out, "table.md"), report_table(results))
     plot_success_curves(os.path.join(out, "success_curves.png"), results)
     plot_ewga(os.path.join(out, "ewga.png"), results)
 

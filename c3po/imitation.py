@@ -49,10 +49,10 @@ import torch
 from torch import Tensor, nn
 
 from c3po.goals import body_points, goal_distance, goal_layout
-from c3po.render import atomic_write
 from chronogem import bridge, envs
 from chronogem.agents.sac import Actor, RunningNorm, SACConfig
 from chronogem.envs import Env, State
+from chronogem.files import atomic_write, load_torch, write_text
 
 GoalConditioned = Callable[[Tensor, Tensor], Tensor]  # (obs (num, d), goal (num, d)) -> (num, action_dim)
 
@@ -302,14 +302,7 @@ def save_expert(path: str, expert: ExpertPolicy) -> None:
 def load_expert(path: str, device: torch.device | str | None = None) -> ExpertPolicy:
     """The expert saved by ``save_expert`` (``path``: its folder or its ``expert.pt``)."""
     file = os.path.join(path, EXPERT_FILE) if os.path.isdir(path) else path
-    if not os.path.exists(file):
-        raise FileNotFoundError(f"no expert at {file}")
-    try:
-        saved = torch.load(file, map_location="cpu", weights_only=True)
-    except Exception as err:  # a damaged file raises one of many error types inside torch.load
-        raise ValueError(f"{file}: corrupt or unreadable expert ({type(err).__name__}: {err})") from err
-    if not isinstance(saved, dict) or saved.get("format") != EXPERT_FORMAT:
-        raise ValueError(f"{file}: not an expert file (expected format {EXPERT_FORMAT!r})")
+    saved = load_torch(file, EXPERT_FORMAT, "expert")
     actor = Actor(int(saved["obs_dim"]), int(saved["action_dim"]), tuple(saved["hidden"]), saved["action_low"],
                   saved["action_high"])
     actor.load_state_dict(saved["actor"])
@@ -571,19 +564,11 @@ def table_markdown(rows: Sequence[dict[str, Any]]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _write_text(path: str, text: str) -> None:
-    def write(tmp: str) -> None:
-        with open(tmp, "w") as f:
-            f.write(text)
-
-    atomic_write(path, write)
-
-
 def write_table(out: str, rows: Sequence[dict[str, Any]], extra: dict[str, Any] | None = None) -> None:
     """``imitation.json`` and ``imitation.md`` in the folder ``out``, atomically."""
-    _write_text(os.path.join(out, "imitation.json"), json.dumps({"rows": list(rows), **(extra or {})}, indent=2,
+    write_text(os.path.join(out, "imitation.json"), json.dumps({"rows": list(rows), **(extra or {})}, indent=2,
                                                                  default=str))
-    _write_text(os.path.join(out, "imitation.md"), table_markdown(rows))
+    write_text(os.path.join(out, "imitation.md"), table_markdown(rows))
 
 
 # --------------------------------------------------------------------------------------------------------

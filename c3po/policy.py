@@ -14,6 +14,7 @@ import torch
 from torch import Tensor, nn
 
 from chronogem.agents.sac import Actor, RunningNorm
+from chronogem.files import load_torch
 
 POLICY_FILE = "policy.pt"
 POLICY_FORMAT = "c3po.policy/1"
@@ -50,14 +51,7 @@ class GoalPolicy(nn.Module):
 def load_policy(path: str, device: torch.device | str | None = None) -> GoalPolicy:
     """The policy of a C3PO run: ``path`` is its output folder or a ``policy.pt`` file."""
     file = os.path.join(path, POLICY_FILE) if os.path.isdir(path) else path
-    if not os.path.exists(file):
-        raise FileNotFoundError(f"no C3PO policy at {file}")
-    try:
-        saved = torch.load(file, map_location="cpu", weights_only=True)
-    except Exception as err:  # a damaged file raises one of many error types inside torch.load
-        raise ValueError(f"{file}: corrupt or unreadable C3PO policy ({type(err).__name__}: {err})") from err
-    if not isinstance(saved, dict) or saved.get("format") != POLICY_FORMAT:
-        raise ValueError(f"{file}: not a C3PO policy file (expected format {POLICY_FORMAT!r})")
+    saved = load_torch(file, POLICY_FORMAT, "C3PO policy")
     obs_dim, action_dim = int(saved["obs_dim"]), int(saved["action_dim"])
     actor = Actor(2 * obs_dim, action_dim, tuple(saved["hidden"]), saved["action_low"], saved["action_high"])
     actor.load_state_dict(saved["actor"])

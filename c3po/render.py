@@ -29,11 +29,12 @@ import os
 import shutil
 import subprocess
 import sys
-import tempfile
 import warnings
 from typing import TYPE_CHECKING, Any, Callable, Sequence
 
 import numpy as np
+
+from chronogem.files import atomic_write
 
 if TYPE_CHECKING:  # mujoco is imported where it is used: importing c3po must not load a renderer
     import mujoco
@@ -297,27 +298,6 @@ class Offscreen:
 # --------------------------------------------------------------------------------------------------------
 # Files
 # --------------------------------------------------------------------------------------------------------
-
-
-def atomic_write(path: str, write: Callable[[str], None], suffix: str = "") -> str:
-    """``write(tmp)`` to a temporary file in ``path``'s folder, then rename it to ``path`` (an interrupted
-    write never leaves a partial file under the final name); the file gets the usual permissions (the
-    umask's), not the temporary file's private ones. Returns ``path``."""
-    directory = os.path.dirname(os.path.abspath(path)) or "."
-    os.makedirs(directory, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=directory, prefix=".tmp-", suffix=suffix)
-    os.close(fd)
-    try:
-        write(tmp)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
-    return path
 
 
 def save_png(path: str, image: np.ndarray) -> None:

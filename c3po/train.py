@@ -20,11 +20,9 @@ from __future__ import annotations
 import contextlib
 import csv
 import dataclasses
-import json
 import math
 import os
 import signal
-import tempfile
 import threading
 import time
 from typing import Any, Callable, Iterator
@@ -40,6 +38,7 @@ from c3po.policy import POLICY_FILE, POLICY_FORMAT
 from chronogem import envs
 from chronogem.agents.sac import SAC, Collector, ReplayBuffer, SACConfig, uniform_policy
 from chronogem.dataset import GoalSet, load_goals, split
+from chronogem.files import atomic_file, tuplify, write_json
 
 CHECKPOINT = "checkpoint.pt"
 METRICS = "metrics.csv"
@@ -176,30 +175,6 @@ def sac_config(config: C3POConfig) -> SACConfig:
                      learning_starts=config.learning_starts, compile=config.compile, seed=config.seed)
 
 
-def _tuplify(x: Any) -> Any:
-    """JSON lists back to the tuples env configs are written with."""
-    if isinstance(x, list):
-        return tuple(_tuplify(v) for v in x)
-    if isinstance(x, dict):
-        return {k: _tuplify(v) for k, v in x.items()}
-    return x
-
-
-def _write_atomic(path: str, write: Callable[[Any], None], mode: str = "wb") -> None:
-    """Call ``write(file)`` on a temporary file next to ``path``, then rename it to ``path``."""
-    directory = os.path.dirname(os.path.abspath(path))
-    os.makedirs(directory, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=directory, prefix="." + os.path.basename(path) + "-", suffix=".tmp")
-    try:
-        with os.fdopen(fd, mode) as f:
-            write(f)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
-
-
 def load_checkpoint(path: str) -> dict[str, Any]:
     """A checkpoint written by ``Trainer``; a missing, corrupt or foreign file is a clear error."""
     if not os.path.exists(path):
@@ -233,10 +208,10 @@ def goal_split(env: str, goals: str | GoalSet, config: C3POConfig,
     goal_set = load_goals(goals, env=env) if isinstance(goals, str) else goals
     if goal_set.env != env:
         raise ValueError(f"the goal set is for env {goal_set.env!r}, not {env!r}")
-    saved = _tuplify(dict(goal_set.meta.get("env_overrides") or {}))
-    if env_overrides is not None and saved and _tuplify(dict(env_overrides)) != saved:
+    saved = tuplify(dict(goal_set.meta.get("env_overrides") or {}))
+    if env_overrides is not None and saved and tuplify(dict(env_overrides)) != saved:
         raise ValueError(f"env overrides {env_overrides} differ from the goal set's {saved}")
-    overrides = _tuplify(dict(env_overrides)) if env_overrides is not None else saved
+    overrides = tuplify(dict(env_overrides)) if env_overrides is not None else saved
     train_goals, eval_goals = split(goal_set, config.num_train_goals, config.num_eval_goals, seed=config.seed)
     return train_goals, eval_goals, overrides
 
@@ -383,7 +358,7 @@ class Trainer:
         path = self.checkpoint_path
         if saved["env"] != self.env_name:
             raise ValueError(f"{path} is a run on env {saved['env']!r}, not {self.env_name!r}")
-        if _tuplify(saved["env_overrides"]) != overrides:
+        if tuplify(saved["env_overrides"]) != overrides:
             raise ValueError(f"{path} was trained with env overrides {saved['env_overrides']}, not {overrides}")
         old = config_from_dict(saved["config"])
         changed = [f.name for f in dataclasses.fields(C3POConfig)
@@ -403,10 +378,9 @@ class Trainer:
         if resumed and os.path.exists(path):
             with open(path, newline="") as f:
                 rows = [r for r in csv.DictReader(f) if float(r.get("env_steps") or math.inf) <= self.env_steps]
-        _write_atomic(path, lambda f: self._write_rows(f, rows), mode="w")
-        _write_atomic(os.path.join(self.out, "config.json"), lambda f: f.write(json.dumps(
-            {"env": self.env_name, "env_overrides": self.env_overrides, "config": dataclasses.asdict(self.config)},
-            indent=2, default=str) + "\n"), mode="w")
+        atomic_file(path, lambda f: self._write_rows(f, rows))
+        write_json(os.path.join(self.out, "config.json"), {"env": self.env_name, "env_overrides": self.env_overrides,
+                                                          "config": dataclasses.asdict(self.config)}, default=str)
         self._writer = None
         if self.config.tensorboard:
             try:
@@ -611,9 +585,9 @@ class Trainer:
     def save_checkpoint(self) -> None:
         """Write ``checkpoint.pt`` and ``policy.pt`` atomically (a crash mid-write leaves the previous ones)."""
         state = self.state_dict()
-        _write_atomic(self.checkpoint_path, lambda f: torch.save(state, f))
+        atomic_file(self.checkpoint_path, lambda f: torch.save(state, f), mode="wb")
         policy = policy_state(self)
-        _write_atomic(os.path.join(self.out, POLICY_FILE), lambda f: torch.save(policy, f))
+        atomic_file(os.path.join(self.out, POLICY_FILE), lambda f: torch.save(policy, f), mode="wb")
 
 
 def compiled_update(sac: SAC, mode: str = "default") -> Callable[[dict[str, Tensor]], dict[str, Tensor]]:

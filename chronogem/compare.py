@@ -20,6 +20,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from chronogem.files import write_json, write_text
 from chronogem.metrics import EntropyConfig
 
 METHODS = ("chronogem", "random", "rnd", "smm")
@@ -200,7 +201,7 @@ def run_compare(config: CompareConfig, out: str, explorer_config: Any, env_overr
                 record = json.load(f)
         else:
             record = {"method": method, "seed": seed, **measure(load_goals(data, env=config.env), env, config.env, config)}
-            _write_json(mpath, record)
+            write_json(mpath, record, default=float)
         records[method].append(record)
     summary = summarize(config, records, budget)
     write_report(out, config, env, records, summary)
@@ -252,7 +253,7 @@ def write_report(out: str, config: CompareConfig, env: Any, records: dict[str, l
     from chronogem import plots
     from chronogem.dataset import load_goals
 
-    _write_json(os.path.join(out, "summary.json"), summary)
+    write_json(os.path.join(out, "summary.json"), summary, default=float)
     header = ["method", "entropy upper bound (nats)", "occupied grid cells", "KL to uniform (occupied)"]
     extra = []
     if config.env == "maze":
@@ -276,7 +277,7 @@ def write_report(out: str, config: CompareConfig, env: Any, records: dict[str, l
             f"{config.entropy.train_fraction:.0%} of each goal set (an upper bound of the entropy, same model for every "
             f"method). Grid: cells of {cell} over {extent}.\n\n" + "\n".join(lines) + "\n\n"
             f"Ordering by entropy: {' > '.join(summary['ordering_by_entropy'])}.\n")
-    _write_text(os.path.join(out, "table.md"), text)
+    write_text(os.path.join(out, "table.md"), text)
     plots.entropy_boxplot(os.path.join(out, "entropy_box.png"),
                           {m: [r["entropy"] for r in recs] for m, recs in records.items()},
                           f"{config.env}: entropy upper bound per seed (nats)")
@@ -293,15 +294,3 @@ def write_report(out: str, config: CompareConfig, env: Any, records: dict[str, l
 
 def _pm(mean: float, std: float) -> str:
     return "n/a" if math.isnan(mean) else f"{mean:.3g} ± {std:.2g}"
-
-
-def _write_text(path: str, text: str) -> None:
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    tmp = path + ".tmp"
-    with open(tmp, "w") as f:
-        f.write(text)
-    os.replace(tmp, path)
-
-
-def _write_json(path: str, payload: dict) -> None:
-    _write_text(path, json.dumps(payload, indent=2, default=float) + "\n")
