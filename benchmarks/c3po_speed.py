@@ -10,7 +10,8 @@ Without ``--goals`` the goals are random-walk final states (chronogem.baselines.
 never counts), synchronising with ``torch.cuda.synchronize`` and ``jax.block_until_ready``:
 
 1. the SAC update on batches from a filled replay buffer: eager, ``torch.compile`` (default mode) and
-   ``torch.compile(mode="reduce-overhead")`` (CUDA graphs); a variant that fails is recorded with its error;
+   ``torch.compile(mode="reduce-overhead")`` (CUDA graphs), each in full float32 and with TF32 matmuls
+   (``--precisions``); a variant that fails is recorded with its error;
 2. the collector alone (uniform random actions, then the policy acting): env steps per second;
 3. the full C3PO iteration (collect, curriculum, store, ``updates_per_step`` updates) with each update
    variant that worked: env steps and updates per second;
@@ -33,6 +34,10 @@ import traceback
 from typing import Any, Callable
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+
+# Names of torch.set_float32_matmul_precision's settings (they only matter on a GPU).
+PRECISIONS = {"fp32": "highest", "tf32": "high"}
 
 
 def _sync(device: Any) -> None:
@@ -152,6 +157,8 @@ def main() -> None:
                    help="update variants: eager and torch.compile modes")
     p.add_argument("--update-iters", type=int, default=None, help="timed updates per variant")
     p.add_argument("--collect-iters", type=int, default=None, help="timed collector steps")
+    p.add_argument("--precisions", nargs="+", choices=sorted(PRECISIONS), default=["fp32", "tf32"],
+                   help="float32 matmul precisions to measure, the first is the reference (default: fp32 tf32)")
     p.add_argument("--loop-iters", type=int, default=None, help="timed training iterations per variant")
     args = p.parse_args()
 
@@ -208,42 +215,55 @@ def main() -> None:
                            keep=batch["keep"])
         trainer.sac.obs_norm.update(batch["obs"])
 
-    # 1. the update, eager vs compiled
+    # 1. and 3.: the update alone, then the whole iteration, for each precision and update variant. The
+    # precision is set before anything of its round compiles (compiled kernels keep the precision they were
+    # traced with) and dynamo's caches are reset between rounds.
     sample = lambda: trainer.buffer.sample(config.batch_size, trainer.generator)  # noqa: E731
     updates: dict[str, dict[str, Any]] = {}
-    variants: dict[str, Callable] = {}
-    for mode in args.modes:
-        try:
-            fn = trainer.sac.update if mode == "eager" else compiled_update(trainer.sac, mode)
-            updates[mode] = _time_updates(fn, sample, device, iters["warmup"], iters["update"])
-            variants[mode] = fn
-            print(f"update {mode}: {updates[mode]['updates_per_s']:.1f} updates/s "
-                  f"(first call {updates[mode]['first_call_s']:.1f} s)", flush=True)
-        except Exception as err:  # a compile mode that fails on this device/version is a result too
-            updates[mode] = {"error": f"{type(err).__name__}: {str(err).splitlines()[0][:500]}"}
-            print(f"update {mode}: FAILED {updates[mode]['error']}", flush=True)
-            traceback.print_exc()
-    eager_rate = updates.get("eager", {}).get("updates_per_s")
-    for mode, r in updates.items():
-        if eager_rate and "updates_per_s" in r:
-            r["speedup_vs_eager"] = r["updates_per_s"] / eager_rate
-
-    # 3. the whole iteration with each working variant
     loops: dict[str, dict[str, Any]] = {}
-    for mode, fn in variants.items():
-        trainer.update_fn = fn
-        try:
-            loops[mode] = _time_loop(trainer, iters["warmup"], iters["loop"])
-            print(f"loop {mode}: {loops[mode]['env_steps_per_s']:.0f} env steps/s, "
-                  f"{loops[mode]['updates_per_s']:.1f} updates/s", flush=True)
-        except Exception as err:
-            loops[mode] = {"error": f"{type(err).__name__}: {str(err).splitlines()[0][:500]}"}
+    variants: dict[str, tuple[str, Callable]] = {}
+    for precision in args.precisions:
+        if device.type == "cuda":
+            torch.set_float32_matmul_precision(PRECISIONS[precision])
+        torch._dynamo.reset()
+        round_fns = {}
+        for mode in args.modes:
+            name = f"{mode}, {precision}"
+            try:
+                fn = trainer.sac.update if mode == "eager" else compiled_update(trainer.sac, mode)
+                updates[name] = _time_updates(fn, sample, device, iters["warmup"], iters["update"])
+                round_fns[name] = fn
+                print(f"update {name}: {updates[name]['updates_per_s']:.1f} updates/s "
+                      f"(first call {updates[name]['first_call_s']:.1f} s)", flush=True)
+            except Exception as err:  # a compile mode that fails on this device/version is a result too
+                updates[name] = {"error": f"{type(err).__name__}: {str(err).splitlines()[0][:500]}"}
+                print(f"update {name}: FAILED {updates[name]['error']}", flush=True)
+                traceback.print_exc()
+        for name, fn in round_fns.items():
+            trainer.update_fn = fn
+            try:
+                loops[name] = _time_loop(trainer, iters["warmup"], iters["loop"])
+                variants[name] = (precision, fn)
+                print(f"loop {name}: {loops[name]['env_steps_per_s']:.0f} env steps/s, "
+                      f"{loops[name]['updates_per_s']:.1f} updates/s", flush=True)
+            except Exception as err:
+                loops[name] = {"error": f"{type(err).__name__}: {str(err).splitlines()[0][:500]}"}
+    # Speed-ups against eager at the same precision, and against the reference: eager in full float32.
+    reference = updates.get(f"eager, {args.precisions[0]}", {}).get("updates_per_s")
+    for name, r in updates.items():
+        same = updates.get(f"eager, {name.split(', ')[1]}", {}).get("updates_per_s")
+        if same and "updates_per_s" in r:
+            r["speedup_vs_eager"] = r["updates_per_s"] / same
+        if reference and "updates_per_s" in r:
+            r["speedup_vs_reference"] = r["updates_per_s"] / reference
 
     # 4. host waits, with the fastest working variant
     best = max((m for m in loops if "updates_per_s" in loops[m]), key=lambda m: loops[m]["updates_per_s"], default=None)
     host = {}
     if best is not None:
-        trainer.update_fn = variants[best]
+        precision, trainer.update_fn = variants[best]
+        if device.type == "cuda":
+            torch.set_float32_matmul_precision(PRECISIONS[precision])
         host = {"variant": best, **_host_wait_check(trainer, 2)}
         print(f"host waits ({best}): {host}", flush=True)
 
@@ -266,9 +286,13 @@ def main() -> None:
           f"{config.updates_per_step:g} updates per vectorised step; torch {torch.__version__}, jax {jax.__version__}. "
           f"Goals: {result['goals']}.\n",
           "## SAC update\n",
-          markdown_table(["variant", "updates/s", "ms/update", "x eager", "first call s", "error"],
+          f"Precisions: fp32 is torch's default float32 matmul precision (\"highest\"), tf32 is \"high\" "
+          f"(TF32 tensor cores; C3POConfig.tf32). x eager: against eager at the same precision; x reference: "
+          f"against eager {args.precisions[0]}.\n",
+          markdown_table(["variant", "updates/s", "ms/update", "x eager", "x reference", "first call s", "error"],
                          [[m, r.get("updates_per_s", ""), r.get("ms_per_update", ""), r.get("speedup_vs_eager", ""),
-                           r.get("first_call_s", ""), r.get("error", "")] for m, r in updates.items()]),
+                           r.get("speedup_vs_reference", ""), r.get("first_call_s", ""), r.get("error", "")]
+                          for m, r in updates.items()]),
           "## Collector alone\n",
           markdown_table(["actions", "env steps/s", "ms/step"],
                          [["uniform random", collect_random["env_steps_per_s"], collect_random["ms_per_step"]],

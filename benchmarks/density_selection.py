@@ -9,7 +9,8 @@ model is trained for a number of epochs with the held-out log-likelihood measure
 of a run is the area under that curve (mean over epochs). Following the paper's Algorithm, scores are
 min-max normalised across a model's configurations per (environment, data source) and summed; the best
 configuration of each model is the argmax. The models are then compared with their best configurations:
-a markdown table and a bar plot (AUC min-max normalised across models per environment).
+a markdown table and a bar plot (AUC min-max normalised across models per environment). The report is
+rewritten after each environment, so a run stopped by a time limit keeps the environments it finished.
 """
 
 from __future__ import annotations
@@ -66,6 +67,7 @@ def main() -> None:
     p.add_argument("--batch-size", type=int, default=512, help="minibatch size for every model")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default="benchmarks/results")
+    p.add_argument("--tag", default=None, help="file-name suffix (default: gpu or cpu)")
     args = p.parse_args()
 
     import numpy as np
@@ -73,7 +75,7 @@ def main() -> None:
     from tqdm import tqdm
 
     import chronogem  # noqa: F401
-    from benchmarks.common import device_name, markdown_table, write_atomic, write_json
+    from benchmarks.common import device_name
     from chronogem import density
 
     scale = SCALES[args.scale]
@@ -88,6 +90,10 @@ def main() -> None:
         data[e] = (x[: len(x) // 2], x[len(x) // 2 :])
     curves: dict[tuple, list[float]] = {}
     t_start = time.perf_counter()
+    dev_name = device_name() if dev.type == "cpu" else torch.cuda.get_device_name()
+    base = os.path.join(args.out, f"density_selection_{args.tag or ('gpu' if dev.type == 'cuda' else 'cpu')}")
+    done: list[str] = []
+    md = "no environment finished"
     for e, m, i in tqdm(runs, desc="density selection"):
         train, test = data[e]
         torch.manual_seed(args.seed)
@@ -98,14 +104,29 @@ def main() -> None:
             ll = -density.cross_entropy(model, test)
             curve.append(ll if np.isfinite(ll) else -1e9)
         curves[(e, m, i)] = curve
-    elapsed = time.perf_counter() - t_start
+        if all((e, mm, j) in curves for mm in models for j in range(len(configs[mm]))):
+            # A whole environment is done: rewrite the report over the finished ones, so that a run cut
+            # short by a time limit still leaves the environments it finished.
+            done.append(e)
+            md = write_report(base, curves, done, args.envs, models, configs, scale, args,
+                              time.perf_counter() - t_start, dev_name)
+    print(md)
+
+
+def write_report(base: str, curves: dict, envs_: list[str], all_envs: list[str], models: list[str],
+                 configs: dict, scale: dict, args, elapsed: float, dev_name: str) -> str:
+    """Select each model's best configuration over the environments in ``envs_`` (the paper's Algorithm)
+    and write BASE.json, .md and .png atomically; returns the markdown."""
+    import numpy as np
+
+    from benchmarks.common import markdown_table, write_atomic, write_json
 
     # The paper's Algorithm: AUC, min-max normalised across a model's configs per environment, summed.
     auc = {k: float(np.mean(v)) for k, v in curves.items()}
     best, config_rows = {}, []
     for m in models:
         sums = np.zeros(len(configs[m]))
-        for e in args.envs:
+        for e in envs_:
             s = np.array([auc[(e, m, i)] for i in range(len(configs[m]))])
             span = s.max() - s.min()
             sums += (s - s.min()) / span if span > 0 else np.ones_like(s)
@@ -114,33 +135,32 @@ def main() -> None:
             config_rows.append([m, ", ".join(f"{k}={v}" for k, v in c.items()), float(sums[i]),
                                 "**best**" if i == best[m] else ""])
     comparison, norm = [], {}
-    for e in args.envs:
+    for e in envs_:
         s = np.array([auc[(e, m, best[m])] for m in models])
         span = s.max() - s.min()
         for m, v in zip(models, s):
             norm[(e, m)] = float((v - s.min()) / span) if span > 0 else 1.0
     for m in models:
-        comparison.append([m] + [auc[(e, m, best[m])] for e in args.envs]
-                          + [float(np.mean([norm[(e, m)] for e in args.envs]))])
-
-    dev_name = device_name() if dev.type == "cpu" else torch.cuda.get_device_name()
-    tag = "gpu" if dev.type == "cuda" else "cpu"
-    base = os.path.join(args.out, f"density_selection_{tag}")
+        comparison.append([m] + [auc[(e, m, best[m])] for e in envs_]
+                          + [float(np.mean([norm[(e, m)] for e in envs_]))])
+    missing = [e for e in all_envs if e not in envs_]
     write_json(base + ".json", {
-        "device": dev_name, "scale": args.scale, "scale_params": scale, "envs": args.envs, "seconds": elapsed,
-        "configs": configs, "curves": {f"{e}/{m}/{i}": v for (e, m, i), v in curves.items()},
+        "device": dev_name, "scale": args.scale, "scale_params": scale, "envs": envs_, "envs_missing": missing,
+        "seconds": elapsed, "batch_size": args.batch_size, "configs": configs,
+        "curves": {f"{e}/{m}/{i}": v for (e, m, i), v in curves.items() if e in envs_},
         "best_config": {m: configs[m][best[m]] for m in models},
     })
     md = (f"# Density-model selection on random-walk visitations ({args.scale} scale)\n\n"
           f"Device: **{dev_name}**; {scale['num']} rollouts x {scale['horizon']} steps per env, half train / half "
           f"held out; {scale['epochs']} epochs at batch {args.batch_size}; {elapsed:.0f} s in all.\n\n"
-          "## Configurations (sum over environments of the min-max normalised AUC)\n\n"
+          + (f"Not finished: {', '.join(missing)} (the run stopped before these environments).\n\n" if missing else "")
+          + "## Configurations (sum over environments of the min-max normalised AUC)\n\n"
           + markdown_table(["model", "configuration", "normalised score", ""], config_rows)
           + "\n## Models with their best configuration: AUC of held-out log-likelihood (nats)\n\n"
-          + markdown_table(["model"] + args.envs + ["mean normalised AUC"], comparison))
+          + markdown_table(["model"] + envs_ + ["mean normalised AUC"], comparison))
     write_atomic(base + ".md", md)
-    _bar_plot(base + ".png", models, args.envs, norm, dev_name)
-    print(md)
+    _bar_plot(base + ".png", models, envs_, norm, dev_name)
+    return md
 
 
 def _bar_plot(path: str, models: list[str], envs_: list[str], norm: dict, dev_name: str) -> None:

@@ -1,38 +1,53 @@
 #!/usr/bin/env bash
-# One GPU call's worth of benchmark jobs, run one after another (never concurrently: jobs sharing the GPU
-# ran past their limits), each under its own time limit so that a slow job cannot eat the next ones.
-# Results go to $OUT (the device tool's output folder) or ./gpu_out.
+# GPU benchmark jobs as stages, run one after another (never concurrently: jobs sharing the GPU and its
+# host's CPUs ran past their limits), each under its own time limit so that a slow job cannot eat the next
+# ones. Results go to $OUT (the device tool's output folder) or ./gpu_out, packed at the end into one
+# results.tgz beside the logs' tails (the device tool returns a limited number of files per call).
 #
-#   bash benchmarks/gpu_batch.sh STAGE [STAGE...]   # stages run in the order given
-#   bash benchmarks/gpu_batch.sh throughput      # env_throughput (BODIES="hopper walker2d" to pick bodies)
-#   bash benchmarks/gpu_batch.sh bodies          # ChronoGEM walker2d, halfcheetah, humanoid (with goal sets)
-#   bash benchmarks/gpu_batch.sh density         # density speed on ant rollouts, selection study
-#   bash benchmarks/gpu_batch.sh c3po            # SAC/C3PO update rates, eager vs compiled
+#   bash benchmarks/gpu_batch.sh STAGE [STAGE...]    # stages run in the order given
+#   throughput    env_throughput (BODIES="hopper walker2d" to pick bodies, THROUGHPUT_ARGS for more options)
+#   bodies        ChronoGEM walker2d and halfcheetah at N = 2^14, humanoid at N = 2^12, K = 64 (with goal sets)
+#   density       the density selection study (3 envs), then density speed on ant rollouts
+#   c3po          SAC/C3PO update rates, eager vs compiled, full float32 vs TF32
+#   c3po_train    C3PO on hopper: ChronoGEM goals, then random-walk goals, TRAIN_S seconds each (default 250)
 set -u
 OUT=${OUT:-gpu_out}
-mkdir -p "$OUT"
+mkdir -p "$OUT/r"
 export PYTHONUNBUFFERED=1 XLA_PYTHON_CLIENT_PREALLOCATE=false
-job() {  # job SECONDS NAME COMMAND...: run with a limit, log to $OUT/NAME.log, report the exit status
+job() {  # job SECONDS NAME COMMAND...: run with a limit, log to $OUT/r/NAME.log, report the exit status
     local limit=$1 name=$2; shift 2
     echo "[$(date +%T)] $name (limit ${limit}s)"
-    timeout "$limit" "$@" > "$OUT/$name.log" 2>&1
+    # SIGINT first: the C3PO trainer checkpoints and writes its policy on it; KILL 20 s later if need be.
+    timeout -s INT -k 20 "$limit" "$@" > "$OUT/r/$name.log" 2>&1
     echo "[$(date +%T)] $name rc=$?"
 }
-E="python benchmarks/explore_scale.py --raw-steps 0 --save-goals --out $OUT --tag gpu_tempered"
-[ $# -gt 0 ] || { echo "usage: $0 throughput|bodies|density|c3po ..." >&2; exit 2; }
+R=$OUT/r
+E="python benchmarks/explore_scale.py --raw-steps 0 --save-goals --out $R --tag gpu_tempered"
+train() {  # train NAME GOALS: c3po train on hopper, stopped by SIGINT after TRAIN_S seconds
+    job "${TRAIN_S:-250}" "train_$1" python -m c3po.cli train --env hopper --goals "$2" --out "$R/c3po_hopper_$1" \
+        --no-checkpoint-replay --no-tensorboard --log-every 50000 --eval-every 250000 --no-progress
+    rm -f "$R/c3po_hopper_$1/checkpoint.pt"  # without the replay it cannot resume exactly; policy.pt is kept
+}
+[ $# -gt 0 ] || { echo "usage: $0 throughput|bodies|density|c3po|c3po_train ..." >&2; exit 2; }
 for stage in "$@"; do
 case "$stage" in
-  throughput) job 560 env_throughput python benchmarks/env_throughput.py --no-ablation --out "$OUT" \
+  throughput) job 560 env_throughput python benchmarks/env_throughput.py --no-ablation --out "$R" \
                 --bodies ${BODIES:-hopper walker2d halfcheetah ant humanoid} --log2-batches 10 14 17 19 ${THROUGHPUT_ARGS:-} ;;
   bodies)
     job 180 walker2d $E --env walker2d --num-states 16384
     job 180 halfcheetah $E --env halfcheetah --num-states 16384
-    job 200 humanoid $E --env humanoid --num-states 2048 ;;
+    job 240 humanoid $E --env humanoid --num-states 4096 ;;
   density)
-    job 240 density_speed python benchmarks/density_speed.py --out "$OUT" --variants "nflows eager" "zuko compiled"
-    job 300 density_selection python benchmarks/density_selection.py --batch-size 2048 --out "$OUT" ;;
-  c3po) job 560 c3po_speed python benchmarks/c3po_speed.py --out "$OUT" ;;
-  *) echo "unknown stage $stage: use throughput|bodies|density|c3po" >&2; exit 2 ;;
+    job 380 density_selection python benchmarks/density_selection.py --batch-size 2048 --envs maze hopper ant --out "$R"
+    job 200 density_speed python benchmarks/density_speed.py --out "$R" --variants "nflows eager" "zuko compiled" ;;
+  c3po) job 400 c3po_speed python benchmarks/c3po_speed.py --out "$R" ;;
+  c3po_train)
+    train chronogem benchmarks/results/explore_scale_hopper_gpu_tempered_goals.npz
+    train random_walk benchmarks/results/random_walk_hopper_goals.npz ;;
+  *) echo "unknown stage $stage: use throughput|bodies|density|c3po|c3po_train" >&2; exit 2 ;;
 esac
 done
+nvidia-smi --query-gpu=name --format=csv,noheader > "$R/device.txt" 2>&1
+tar czf "$OUT/results.tgz" -C "$R" . && for f in "$R"/*.log; do echo "== $f"; tail -c 400 "$f"; echo; done
+rm -rf "$R"
 ls -la "$OUT"

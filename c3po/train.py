@@ -146,8 +146,13 @@ class C3POConfig:
     compile: bool = True
     """torch.compile the SAC update when learning on a GPU (on a CPU it stays eager)."""
 
-    compile_mode: str = "default"
-    """torch.compile mode: "default", "reduce-overhead" (CUDA graphs) or "max-autotune"."""
+    compile_mode: str = "reduce-overhead"
+    """torch.compile mode: "default", "reduce-overhead" (CUDA graphs) or "max-autotune". CUDA graphs
+    measured fastest (benchmarks/results/c3po_speed_gpu.md: 2.0x eager against 1.2x for "default")."""
+
+    tf32: bool = True
+    """On a GPU, let float32 matrix products use TF32 tensor cores (``torch.set_float32_matmul_precision
+    ("high")``; a process-wide setting). False keeps full float32 ("highest", torch's default)."""
 
     seed: int = 0
     """Seed of torch, of the JAX keys and of the train/eval goal split."""
@@ -155,7 +160,7 @@ class C3POConfig:
 
 # Fields that may change when a run is resumed; every other field must match the checkpoint's.
 RESUMABLE_FIELDS = frozenset({"total_env_steps", "eval_every", "log_every", "checkpoint_every", "checkpoint_replay",
-                              "tensorboard", "compile", "compile_mode"})
+                              "tensorboard", "compile", "compile_mode", "tf32"})
 
 
 def config_from_dict(values: dict[str, Any]) -> C3POConfig:
@@ -348,6 +353,9 @@ class Trainer:
 
     def _set_update(self, config: C3POConfig) -> None:
         # ``update_fn`` is the SAC update in use (eager or compiled); benchmarks swap it to compare.
+        if self.device.type == "cuda":
+            # Before compiling: the compiled kernels follow the precision in force when they are traced.
+            torch.set_float32_matmul_precision("high" if config.tf32 else "highest")
         if config.compile and self.device.type == "cuda":
             self.update_fn = compiled_update(self.sac, config.compile_mode)
         else:
