@@ -86,7 +86,7 @@ def _error(message: str) -> int:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    from chronogem import envs
+    from chronogem import distributed, envs
     from chronogem.dataset import load_goals
 
     if args.env not in envs.NAMES:
@@ -95,26 +95,41 @@ def cmd_train(args: argparse.Namespace) -> int:
         goals = load_goals(args.goals, env=args.env)
     except (FileNotFoundError, ValueError) as err:
         return _error(str(err))
+    # Under torchrun: join the process group before JAX or torch touch a device (it picks this process's GPU).
+    dist = distributed.init()
+    try:
+        return _train(args, goals, dist)
+    finally:
+        if dist is not None:
+            import torch.distributed
 
+            torch.distributed.destroy_process_group()
+
+
+def _train(args: argparse.Namespace, goals: Any, dist: Any) -> int:
     from c3po.train import C3POConfig, Trainer, read_checkpoint_config
 
+    main = dist is None or dist.rank == 0
+    say = print if main else (lambda *a, **k: None)
     given = {f.name: getattr(args, f.name) for f in dataclasses.fields(C3POConfig) if getattr(args, f.name) is not None}
     try:
         base = read_checkpoint_config(args.out) if args.resume else C3POConfig()
         config = dataclasses.replace(base, **given)
         trainer = Trainer(args.env, goals, args.out, config, resume=args.resume, device=args.device,
-                          env_overrides=_parse_overrides(args.env_overrides) if args.env_overrides else None)
+                          env_overrides=_parse_overrides(args.env_overrides) if args.env_overrides else None, dist=dist)
     except (FileNotFoundError, FileExistsError, ValueError, TypeError) as err:
-        return _error(str(err))
-    print(f"C3PO on {args.env}: {len(trainer.train_goals)} training goals, {config.num_envs} envs, "
-          f"{config.total_env_steps} steps" + (f", resumed at {trainer.env_steps}" if args.resume else ""), flush=True)
+        return _error(str(err)) if main else 2
+    say(f"C3PO on {args.env}: {len(trainer.train_goals)} training goals, {config.num_envs} envs, "
+        f"{config.total_env_steps} steps" + (f", resumed at {trainer.env_steps}" if args.resume else "")
+        + (f" on {dist.world} processes" if dist is not None else ""), flush=True)
     history = trainer.run(progress=not args.no_progress)
     last = history[-1] if history else {}
-    print(json.dumps({k: last[k] for k in ("env_steps", "success_rate_running", "eps", "episode_return") if k in last}))
+    say(json.dumps({k: last[k] for k in ("env_steps", "success_rate_running", "eps", "episode_return") if k in last}))
     if trainer.interrupted:
-        print(f"interrupted: checkpoint written to {trainer.checkpoint_path}; continue with --resume", file=sys.stderr)
+        if main:
+            print(f"interrupted: checkpoint written to {trainer.checkpoint_path}; continue with --resume", file=sys.stderr)
         return 130
-    print(f"wrote {args.out}")
+    say(f"wrote {args.out}")
     return 0
 
 

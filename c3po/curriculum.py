@@ -19,6 +19,8 @@ is updated in place, so a task holding the same tensor (``GoalTask.eps``) reward
 
 from __future__ import annotations
 
+from typing import Callable
+
 import torch
 from torch import Tensor
 
@@ -30,6 +32,13 @@ def curriculum_step(rate: Tensor, eps: Tensor, success: Tensor, finished: Tensor
     (num,) bool (success counts only where finished)."""
     k = finished.sum().to(rate.dtype)
     wins = (success & finished).sum().to(rate.dtype)
+    return curriculum_step_counts(rate, eps, k, wins, alpha, threshold, multiplier)
+
+
+def curriculum_step_counts(rate: Tensor, eps: Tensor, k: Tensor, wins: Tensor, alpha: float, threshold: float,
+                           multiplier: float) -> tuple[Tensor, Tensor, Tensor]:
+    """``curriculum_step`` from the step's counts: ``k`` finished episodes, ``wins`` of them successful
+    (0-d tensors of ``rate``'s dtype; summed over processes in a distributed run)."""
     keep = (1.0 - alpha) ** k  # k = 0: keep = 1, nothing changes
     new_rate = keep * rate + (1.0 - keep) * (wins / k.clamp(min=1.0))
     anneal = (k > 0) & (new_rate > threshold)
@@ -61,16 +70,22 @@ class Curriculum:
         """() successful episodes seen."""
 
     @torch.no_grad()
-    def update(self, success: Tensor, finished: Tensor) -> None:
+    def update(self, success: Tensor, finished: Tensor, reduce: Callable[[Tensor], Tensor] | None = None) -> None:
         """Fold one step's finished episodes in: ``success`` and ``finished`` (num,) bool, e.g. the
-        Collector's ``terminated`` (success is the only termination) and ``episode_done``."""
-        rate, eps, anneal = curriculum_step(self.rate, self.eps, success, finished, self.alpha, self.threshold,
-                                            self.multiplier)
+        Collector's ``terminated`` (success is the only termination) and ``episode_done``. With ``reduce``
+        (a sum over processes, ``Dist.sum``) the counts are global, so the rate and eps stay identical on
+        every process."""
+        counts = torch.stack([finished.sum(), (success & finished).sum()]).to(self.rate.dtype)
+        if reduce is not None:
+            counts = reduce(counts)
+        k, wins = counts[0], counts[1]
+        rate, eps, anneal = curriculum_step_counts(self.rate, self.eps, k, wins, self.alpha, self.threshold,
+                                                   self.multiplier)
         self.rate.copy_(rate)
         self.eps.copy_(eps)
         self.anneals += anneal.to(torch.int64)
-        self.episodes += finished.sum()
-        self.successes += (success & finished).sum()
+        self.episodes += k.round().to(torch.int64)
+        self.successes += wins.round().to(torch.int64)
 
     def state_dict(self) -> dict[str, Tensor]:
         return {name: getattr(self, name).detach().cpu().clone() for name in ("eps", "rate", "anneals", "episodes",

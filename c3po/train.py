@@ -13,6 +13,18 @@ normaliser, curriculum, replay buffer, collector state, RNG states and keys, cou
 event files under ``tensorboard/`` when TensorBoard is installed. Checkpoints are written through a
 temporary file and a rename, at intervals, at the end and on Ctrl-C (at the next step boundary, so the
 saved state is always consistent; a second Ctrl-C stops at once without saving).
+
+Several processes (``torchrun``, ``dist=chronogem.distributed.init()``): ``num_envs``, ``batch_size`` and
+``buffer_size`` stay global and are split evenly, so a run means the same on any number of processes W.
+Each process runs num_envs/W actors and keeps their transitions in its own replay (buffer_size/W); every
+update takes batch_size/W transitions on each process and averages the gradients over processes, so
+the networks, optimisers and normaliser (merged from every process's observations) stay identical
+everywhere. The curriculum folds in the finished episodes of all processes, so eps is global. Ctrl-C is
+agreed on with a host-side flag at every step (no GPU wait), and checkpoints gather every process's
+actors, replay and RNG states into one file that rank 0 writes; it resumes on any W: exactly on the same
+W, and on another with the same networks, optimisers, curriculum, counters, envs and stored
+transitions (re-dealt among the processes) but new random streams. Rank 0 alone writes files and shows
+the progress bar.
 """
 
 from __future__ import annotations
@@ -28,6 +40,7 @@ import time
 from typing import Any, Callable, Iterator
 
 import jax
+import numpy as np
 import torch
 from torch import Tensor
 
@@ -38,6 +51,7 @@ from c3po.policy import POLICY_FILE, POLICY_FORMAT
 from chronogem import envs
 from chronogem.agents.sac import SAC, Collector, ReplayBuffer, SACConfig, uniform_policy
 from chronogem.dataset import GoalSet, load_goals, split
+from chronogem.distributed import Dist, broadcast_module_
 from chronogem.files import atomic_file, tuplify, write_json
 
 CHECKPOINT = "checkpoint.pt"
@@ -234,9 +248,9 @@ def check_config(config: C3POConfig) -> None:
 
 @contextlib.contextmanager
 def _deferred_interrupt() -> Iterator[Callable[[], bool]]:
-    """Turn the first Ctrl-C into a flag the loop checks between steps (so the checkpoint it then writes is
-    of a consistent state); a second Ctrl-C raises KeyboardInterrupt at once. Outside the main thread
-    signals cannot be caught, and the flag stays false."""
+    """Turn the first Ctrl-C (or SIGTERM: what torchrun and batch schedulers send) into a flag the loop
+    checks between steps (so the checkpoint it then writes is of a consistent state); a second one raises
+    KeyboardInterrupt at once. Outside the main thread signals cannot be caught, and the flag stays false."""
     flag = [False]
     if threading.current_thread() is not threading.main_thread():
         yield lambda: flag[0]
@@ -247,11 +261,12 @@ def _deferred_interrupt() -> Iterator[Callable[[], bool]]:
             raise KeyboardInterrupt
         flag[0] = True
 
-    previous = signal.signal(signal.SIGINT, handler)
+    previous = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
         yield lambda: flag[0]
     finally:
-        signal.signal(signal.SIGINT, previous)
+        for sig, old in previous.items():
+            signal.signal(sig, old)
 
 
 class _EpisodeSums:
@@ -294,9 +309,17 @@ class Trainer:
 
     def __init__(self, env: str, goals: str | GoalSet, out: str, config: C3POConfig = C3POConfig(), *,
                  env_overrides: dict[str, Any] | None = None, resume: bool = False,
-                 device: torch.device | str | None = None):
+                 device: torch.device | str | None = None, dist: Dist | None = None):
         train_goals, eval_goals, overrides = goal_split(env, goals, config, env_overrides)
         check_config(config)
+        self.dist = dist
+        self.world = dist.world if dist is not None else 1
+        self.rank = dist.rank if dist is not None else 0
+        self.is_main = self.rank == 0
+        self._reduce = dist.sum if dist is not None else None
+        local_envs, local_batch, local_buffer = (self._share(config, name)
+                                                 for name in ("num_envs", "batch_size", "buffer_size"))
+        self.local_batch = local_batch
         self.out = out
         self.env_name = env
         self.env_overrides = overrides
@@ -313,8 +336,8 @@ class Trainer:
 
         platform = jax.devices()[0].platform
         self.device = torch.device(device or ("cuda" if platform == "gpu" and torch.cuda.is_available() else "cpu"))
-        torch.manual_seed(config.seed)
-        self.generator = torch.Generator(device=self.device).manual_seed(config.seed)
+        torch.manual_seed(config.seed)  # the same on every process: identical networks from the start
+        self.generator = torch.Generator(device=self.device).manual_seed(self._stream_seed(config.seed))
         self.env = envs.make(env, **overrides)
         self.fall_height = default_fall_height(env, config.fall_height)
         self.curriculum = Curriculum(config.initial_eps, config.eps_threshold, config.eps_multiplier,
@@ -322,10 +345,14 @@ class Trainer:
         self.task = GoalTask(self.env, self.train_goals.numpy(), self.curriculum.eps, self.fall_height,
                              config.fall_penalty)
         self.sac = SAC(self.task.obs_dim, self.task.action_dim, self.task.action_low, self.task.action_high,
-                       sac_config(config), self.device)
-        self.buffer = ReplayBuffer(config.buffer_size, self.task.obs_dim, self.task.action_dim, self.device)
+                       sac_config(config), self.device, grad_mean=dist.mean if dist is not None else None)
+        if dist is not None:  # identical already (same seed); made certain, since every step assumes it
+            broadcast_module_(self._modules(), dist)
+        self.buffer = ReplayBuffer(local_buffer, self.task.obs_dim, self.task.action_dim, self.device)
         key_collect, self._key_eval = jax.random.split(jax.random.key(config.seed))
-        self.collector = Collector(self.task, config.num_envs, config.episode_length, key_collect, self.device)
+        if dist is not None:  # each process's actors start from their own states
+            key_collect = jax.random.fold_in(key_collect, self.rank)
+        self.collector = Collector(self.task, local_envs, config.episode_length, key_collect, self.device)
         self._random_policy = uniform_policy(self.task.action_low, self.task.action_high, self.device)
         self._evaluator: Collector | None = None
         self._set_update(config)
@@ -347,9 +374,34 @@ class Trainer:
         self._last_mark = (self.env_steps, self.updates, time.perf_counter())
         self._start = time.perf_counter()
         os.makedirs(out, exist_ok=True)
-        self._prepare_metrics_files(resumed=saved is not None)
+        self._writer = None
+        if self.is_main:
+            self._prepare_metrics_files(resumed=saved is not None)
 
     # -- construction helpers -----------------------------------------------------------------------------
+
+    def _share(self, config: C3POConfig, name: str) -> int:
+        """This process's share of a global size; an error unless the number of processes divides it."""
+        value = getattr(config, name)
+        if value % self.world:
+            raise ValueError(f"C3POConfig.{name}={value} must be divisible by the number of processes ({self.world})")
+        return value // self.world
+
+    def _stream_seed(self, seed: int, salt: int = 0) -> int:
+        """The seed of this process's replay-sampling stream: the config's on one process (unchanged from
+        a single-process run), distinct per process otherwise (``salt`` starts new streams on resume)."""
+        return seed if self.world == 1 and salt == 0 else int(hash((seed, self.rank, self.world, salt)) % 2**62)
+
+    def _modules(self) -> list[torch.nn.Module]:
+        """Everything the processes must hold identically: networks, temperature, normaliser."""
+        sac = self.sac
+        holder = torch.nn.Module()
+        holder.log_alpha = sac.log_alpha
+        return [sac.actor, sac.critic, sac.target_critic, sac.obs_norm, holder]
+
+    def _offered(self) -> int:
+        """Transitions offered to the replay so far on all processes (each offers num_envs/W per step)."""
+        return self.buffer.offered * self.world
 
     def _set_update(self, config: C3POConfig) -> None:
         # ``update_fn`` is the SAC update in use (eager or compiled); benchmarks swap it to compare.
@@ -417,19 +469,19 @@ class Trainer:
         cfg = self.config
         # Random actions until the first update; a run resumed without its replay buffer keeps acting with
         # its policy while the buffer refills.
-        acting = self.updates > 0 or self.buffer.offered >= cfg.learning_starts
+        acting = self.updates > 0 or self._offered() >= cfg.learning_starts
         batch = self.collector.collect(self.policy if acting else self._random_policy)
         # Success is the only termination, so a finished episode succeeded iff it terminated.
-        self.curriculum.update(batch["terminated"], batch["episode_done"])
-        self.sac.obs_norm.update(batch["obs"])
+        self.curriculum.update(batch["terminated"], batch["episode_done"], reduce=self._reduce)
+        self.sac.obs_norm.update(batch["obs"], reduce=self._reduce)
         self.buffer.add(batch["obs"], batch["action"], batch["reward"] * cfg.reward_scale, batch["next_obs"],
                         batch["terminated"], keep=batch["keep"])
         self.episodes.add(batch)
         self.env_steps += cfg.num_envs
-        if self.buffer.offered >= cfg.learning_starts:
+        if self._offered() >= cfg.learning_starts:
             self.update_budget += cfg.updates_per_step
             while self.update_budget >= 1.0:
-                self.losses = self.update_fn(self.buffer.sample(cfg.batch_size, self.generator))
+                self.losses = self.update_fn(self.buffer.sample(self.local_batch, self.generator))
                 self.update_budget -= 1.0
                 self.updates += 1
         return batch
@@ -443,7 +495,7 @@ class Trainer:
 
         cfg = self.config
         bar = tqdm(total=cfg.total_env_steps, initial=min(self.env_steps, cfg.total_env_steps), desc="C3PO",
-                   unit="step", disable=not progress, dynamic_ncols=True)
+                   unit="step", disable=not (progress and self.is_main), dynamic_ncols=True)
         logged_at = self.env_steps
         try:
             with _deferred_interrupt() as interrupted:
@@ -462,10 +514,13 @@ class Trainer:
                         bar.set_postfix(success=f"{record['success_rate_running']:.2f}", eps=f"{record['eps']:.3g}",
                                         ret=f"{record['episode_return']:.3g}")
                         stop = bool(callback is not None and callback(record, self))
+                        if self.dist is not None:  # every process stops at the same step, or none does
+                            stop = self.dist.any(stop)
                     if cfg.checkpoint_every and self.env_steps >= self.next_checkpoint and not finished:
                         self.next_checkpoint += cfg.checkpoint_every
                         self.save_checkpoint()
-                    if interrupted():
+                    # A Ctrl-C may reach the processes at different steps: they agree on it each step.
+                    if interrupted() if self.dist is None else self.dist.any(interrupted()):
                         self.interrupted = True
                     if stop or self.interrupted:
                         break
@@ -500,8 +555,11 @@ class Trainer:
         """Read the statistics back (the one host synchronisation of a log interval), append a record to
         the history, the CSV and TensorBoard, and return it."""
         cur = self.curriculum
-        parts = [self.episodes.take(), torch.stack([cur.rate.double(), cur.eps.double(), cur.anneals.double(),
-                                                    self.collector.diverged.double()])]
+        # Episode sums and the divergence count are per process: summed (rate, eps, anneals are global).
+        counts = torch.cat([self.episodes.take(), self.collector.diverged.double()[None]])
+        if self._reduce is not None:
+            counts = self._reduce(counts)
+        parts = [counts[:4], torch.stack([cur.rate.double(), cur.eps.double(), cur.anneals.double(), counts[4]])]
         parts.append(torch.stack([self.losses[n].double() for n in LOSSES]) if self.losses else
                      torch.full((len(LOSSES),), math.nan, dtype=torch.float64, device=self.device))
         if self._eval_result is not None:
@@ -530,6 +588,8 @@ class Trainer:
             self._eval_result = None
         self._last_mark = (self.env_steps, self.updates, now)
         self.history.append(record)
+        if not self.is_main:
+            return record
         with open(os.path.join(self.out, METRICS), "a", newline="") as f:
             csv.DictWriter(f, fieldnames=self.columns, extrasaction="ignore").writerow(record)
         if self._writer is not None:
@@ -540,18 +600,33 @@ class Trainer:
 
     # -- checkpoints --------------------------------------------------------------------------------------
 
-    def state_dict(self) -> dict[str, Any]:
-        """Everything ``resume`` needs (reads the device back: checkpoint time only)."""
+    def state_dict(self) -> dict[str, Any] | None:
+        """Everything ``resume`` needs (reads the device back: checkpoint time only). With several
+        processes every one must call it (it gathers their actors, replay and RNG states); rank 0 gets the
+        whole run, the others None."""
         rng: dict[str, Any] = {"torch": torch.get_rng_state(), "generator": self.generator.get_state()}
         if self.device.type == "cuda":
             rng["cuda"] = torch.cuda.get_rng_state(self.device)
+        buffer = self.buffer.state_dict() if self.config.checkpoint_replay else None
+        collector = self.collector.state_dict()
+        sums = self.episodes.sums.clone()
+        if self.dist is not None:
+            rng = {k: self.dist.gather_host(v) for k, v in rng.items()}  # per process, in rank order
+            buffer = _gather_buffer(buffer, self.dist) if buffer is not None else None
+            collector = _gather_collector(collector, self.dist)
+            sums = self.dist.sum(sums)
+        else:
+            buffer = [buffer] if buffer is not None else None
+            rng = {k: [v] for k, v in rng.items()}
+            collector = {**collector, "key": [collector["key"]]}
+        if not self.is_main:
+            return None
         return {
             "format": CHECKPOINT_FORMAT, "env": self.env_name, "env_overrides": self.env_overrides,
-            "config": dataclasses.asdict(self.config), "train_goals": self.train_goals.clone(),
+            "config": dataclasses.asdict(self.config), "train_goals": self.train_goals.clone(), "world": self.world,
             "sac": self.sac.state_dict(), "curriculum": self.curriculum.state_dict(),
-            "buffer": self.buffer.state_dict() if self.config.checkpoint_replay else None,
-            "collector": self.collector.state_dict(), "rng": rng,
-            "episode_sums": self.episodes.sums.cpu().clone(),
+            "buffer": buffer, "collector": collector, "rng": rng,
+            "episode_sums": sums.cpu(),
             "counters": {"env_steps": self.env_steps, "updates": self.updates, "update_budget": self.update_budget,
                          "next_log": self.next_log, "next_eval": self.next_eval,
                          "next_checkpoint": self.next_checkpoint,
@@ -563,20 +638,28 @@ class Trainer:
         try:
             self.sac.load_state_dict(saved["sac"])
             self.curriculum.load_state_dict(saved["curriculum"])
+            saved_world = int(saved.get("world", 1))
+            same_world = saved_world == self.world
             if saved["buffer"] is not None:
-                self.buffer.load_state_dict(saved["buffer"])
-            self.collector.load_state_dict(saved["collector"])
-            self.episodes.sums.copy_(saved["episode_sums"].to(self.device))
+                self.buffer.load_state_dict(_deal_buffer(saved["buffer"], self.rank, self.world, self.buffer.capacity))
+            self.collector.load_state_dict(_collector_share(saved["collector"], self.rank, self.world))
+            sums = saved["episode_sums"] if self.is_main else torch.zeros_like(saved["episode_sums"])
+            self.episodes.sums.copy_(sums.to(self.device))
             c = saved["counters"]
             self.env_steps, self.updates = int(c["env_steps"]), int(c["updates"])
             self.update_budget = float(c["update_budget"])
             self.next_log, self.next_eval = int(c["next_log"]), int(c["next_eval"])
             self.next_checkpoint, self.elapsed_before = int(c["next_checkpoint"]), float(c["elapsed"])
             self.history = list(saved["history"])
-            torch.set_rng_state(saved["rng"]["torch"])
-            self.generator.set_state(saved["rng"]["generator"])
-            if "cuda" in saved["rng"] and self.device.type == "cuda":
-                torch.cuda.set_rng_state(saved["rng"]["cuda"], self.device)
+            rng = {k: v if isinstance(v, list) else [v] for k, v in saved["rng"].items()}  # format 1: one process
+            if same_world:
+                torch.set_rng_state(rng["torch"][self.rank])
+                self.generator.set_state(rng["generator"][self.rank])
+                if "cuda" in rng and self.device.type == "cuda":
+                    torch.cuda.set_rng_state(rng["cuda"][self.rank], self.device)
+            else:  # another number of processes: new streams, distinct per process and from the old ones
+                torch.manual_seed(self._stream_seed(self.config.seed, salt=1 + self.env_steps))
+                self.generator.manual_seed(self._stream_seed(self.config.seed, salt=2 + self.env_steps))
         except (KeyError, RuntimeError, ValueError, TypeError) as err:
             raise ValueError(f"{self.checkpoint_path}: corrupt C3PO checkpoint ({type(err).__name__}: {err})") from err
         if saved["buffer"] is None:
@@ -591,11 +674,15 @@ class Trainer:
             self.next_checkpoint = _next_multiple(self.env_steps, cfg.checkpoint_every)
 
     def save_checkpoint(self) -> None:
-        """Write ``checkpoint.pt`` and ``policy.pt`` atomically (a crash mid-write leaves the previous ones)."""
+        """Write ``checkpoint.pt`` and ``policy.pt`` atomically (a crash mid-write leaves the previous ones).
+        With several processes every one calls it, and rank 0 writes."""
         state = self.state_dict()
-        atomic_file(self.checkpoint_path, lambda f: torch.save(state, f), mode="wb")
-        policy = policy_state(self)
-        atomic_file(os.path.join(self.out, POLICY_FILE), lambda f: torch.save(policy, f), mode="wb")
+        if state is not None:
+            atomic_file(self.checkpoint_path, lambda f: torch.save(state, f), mode="wb")
+            policy = policy_state(self)
+            atomic_file(os.path.join(self.out, POLICY_FILE), lambda f: torch.save(policy, f), mode="wb")
+        if self.dist is not None:  # nobody goes on (to resume, say) before the files are in place
+            self.dist.barrier()
 
 
 def compiled_update(sac: SAC, mode: str = "default") -> Callable[[dict[str, Tensor]], dict[str, Tensor]]:
@@ -644,3 +731,68 @@ def train(env: str, goals: str | GoalSet, out: str, config: C3POConfig = C3POCon
 
 __all__ = ["C3POConfig", "RESUMABLE_FIELDS", "Trainer", "check_config", "compiled_update", "config_from_dict",
            "goal_split", "load_checkpoint", "policy_state", "read_checkpoint_config", "sac_config", "train"]
+
+
+# -- checkpoints across processes ------------------------------------------------------------------------
+
+
+def _gather_collector(local: dict[str, Any], dist: Dist) -> dict[str, Any]:
+    """One collector state for all processes' actors from each process's ``Collector.state_dict``: the
+    per-env rows (task state leaves, observations, step counters, running returns) concatenated in rank
+    order, the JAX keys as a per-process list, the divergence counts summed."""
+    def cat(t: torch.Tensor) -> torch.Tensor:
+        return torch.cat(dist.gather_host(t))
+
+    return {"state": [cat(t) for t in local["state"]], "key": dist.gather_host(local["key"]),
+            "typed_key": local["typed_key"], "obs": cat(local["obs"]), "steps": cat(local["steps"]),
+            "episode_return": cat(local["episode_return"]), "diverged": sum(dist.gather_host(local["diverged"]))}
+
+
+def _collector_share(saved: dict[str, Any], rank: int, world: int) -> dict[str, Any]:
+    """This process's ``Collector.load_state_dict`` input from a checkpoint's global collector state:
+    its slice of the env rows, its key (a new one derived from the first when the number of processes
+    changed), and the divergence count on rank 0 alone (they are summed when logged)."""
+    keys = saved["key"] if isinstance(saved["key"], list) else [saved["key"]]  # format 1: one process
+    rows = saved["obs"].shape[0]
+    if rows % world:
+        raise ValueError(f"the checkpoint holds {rows} envs, not divisible by {world} processes")
+    m = rows // world
+    mine = slice(rank * m, (rank + 1) * m)
+    if len(keys) == world:
+        key = keys[rank]
+    else:  # fold the rank into the first saved key: reproducible, distinct per process
+        raw = jax.numpy.asarray(keys[0].numpy().astype(np.uint32))
+        k = jax.random.fold_in(jax.random.wrap_key_data(raw) if saved["typed_key"] else raw, 10_000 + rank)
+        key = torch.from_numpy(np.array(jax.random.key_data(k) if saved["typed_key"] else k).astype(np.int64))
+    return {"state": [t[mine] for t in saved["state"]], "key": key, "typed_key": saved["typed_key"],
+            "obs": saved["obs"][mine], "steps": saved["steps"][mine], "episode_return": saved["episode_return"][mine],
+            "diverged": saved["diverged"] if rank == 0 else torch.zeros_like(saved["diverged"])}
+
+
+def _gather_buffer(local: dict[str, Any], dist: Dist) -> list[dict[str, Any]] | None:
+    """Every process's ``ReplayBuffer.state_dict`` on rank 0 (None elsewhere), in rank order."""
+    fields = {name: dist.gather_ragged_to_root(local[name]) for name in ReplayBuffer.FIELDS}
+    written = dist.gather_host(local["written"].reshape(1))
+    offered = dist.gather_host(torch.tensor([local["offered"]], dtype=torch.int64))
+    if dist.rank != 0:
+        return None
+    return [{**{name: fields[name][r] for name in ReplayBuffer.FIELDS}, "capacity": local["capacity"],
+             "written": written[r][0], "offered": int(offered[r][0])} for r in range(dist.world)]
+
+
+def _deal_buffer(segments: dict[str, Any] | list[dict[str, Any]], rank: int, world: int,
+                 capacity: int) -> dict[str, Any]:
+    """This process's ``ReplayBuffer.load_state_dict`` input from a checkpoint's per-process buffers: its
+    own segment when the number of processes is the one saved (an exact resume), else every ``world``-th
+    of all stored transitions, starting at ``rank`` (each process gets its share, as a buffer that has
+    written exactly those)."""
+    segments = segments if isinstance(segments, list) else [segments]  # format 1: one process
+    if len(segments) == world and segments[rank]["capacity"] == capacity:
+        return segments[rank]
+    every = {name: torch.cat([seg[name] for seg in segments])[rank::world] for name in ReplayBuffer.FIELDS}
+    n = every["obs"].shape[0]
+    if n > capacity:
+        raise ValueError(f"the checkpoint's replay holds {n} transitions for this process, more than its capacity "
+                         f"{capacity}")
+    offered = sum(int(seg["offered"]) for seg in segments) // world
+    return {**every, "capacity": capacity, "written": torch.tensor(n, dtype=torch.int64), "offered": offered}

@@ -55,11 +55,54 @@ class Dist:
     group: Any = None
     """The torch.distributed process group (None: the default one)."""
 
+    control: Any = None
+    """A gloo group over the same processes for small host-side values (flags, RNG states), so that they
+    never touch a GPU stream; None: ``group`` (right when that is gloo already)."""
+
     def sum(self, t: torch.Tensor) -> torch.Tensor:
         """The element-wise sum of ``t`` over every process (a new tensor: ``t`` may alias a JAX buffer)."""
         out = t.clone()
         torch_dist.all_reduce(out, op=torch_dist.ReduceOp.SUM, group=self.group)
         return out
+
+    def mean(self, t: torch.Tensor) -> torch.Tensor:
+        """The element-wise mean of ``t`` over every process (data-parallel gradients)."""
+        return self.sum(t) / self.world
+
+    def broadcast_(self, t: torch.Tensor, src: int = 0) -> torch.Tensor:
+        """Overwrite ``t`` in place with process ``src``'s ``t``; returns it."""
+        torch_dist.broadcast(t, src, group=self.group)
+        return t
+
+    def barrier(self) -> None:
+        """Wait until every process gets here (host side: e.g. until rank 0 has written a file)."""
+        torch_dist.barrier(group=self.control)
+
+    def any(self, flag: bool) -> bool:
+        """True on every process when ``flag`` is true on any (a host-side collective: no GPU sync)."""
+        t = torch.tensor([int(bool(flag))], dtype=torch.int64)
+        torch_dist.all_reduce(t, op=torch_dist.ReduceOp.MAX, group=self.control)
+        return bool(t[0])
+
+    def gather_ragged_to_root(self, t: torch.Tensor, root: int = 0) -> list[torch.Tensor] | None:
+        """Every process's CPU tensor ``t`` (same trailing shape and dtype, any number of rows), in rank
+        order, on process ``root`` (None elsewhere), through the host-side group: padded to the largest
+        row count for one gather, then cut."""
+        t = t.detach().cpu().contiguous()
+        counts = [int(c[0]) for c in self.gather_host(torch.tensor([t.shape[0]], dtype=torch.int64))]
+        padded = torch.zeros((max(counts), *t.shape[1:]), dtype=t.dtype)
+        padded[: t.shape[0]] = t
+        parts = [torch.empty_like(padded) for _ in range(self.world)] if self.rank == root else None
+        torch_dist.gather(padded, parts, dst=root, group=self.control)
+        return None if parts is None else [p[:c] for p, c in zip(parts, counts)]
+
+    def gather_host(self, t: torch.Tensor) -> list[torch.Tensor]:
+        """Every process's CPU tensor ``t`` (same shape and dtype everywhere), in rank order, through the
+        host-side group."""
+        t = t.detach().cpu().contiguous()
+        parts = [torch.empty_like(t) for _ in range(self.world)]
+        torch_dist.all_gather(parts, t, group=self.control)
+        return parts
 
     def gather(self, t: torch.Tensor) -> torch.Tensor:
         """Every process's ``t`` (same shape everywhere) concatenated along axis 0, in rank order."""
@@ -87,7 +130,8 @@ def init(backend: str | None = None) -> Dist | None:
                 os.environ["CUDA_VISIBLE_DEVICES"] = ids[int(local)]
         backend = backend or ("nccl" if torch.cuda.is_available() else "gloo")
         torch_dist.init_process_group(backend)
-    return Dist(rank=torch_dist.get_rank(), world=torch_dist.get_world_size())
+    control = None if torch_dist.get_backend() == "gloo" else torch_dist.new_group(backend="gloo")
+    return Dist(rank=torch_dist.get_rank(), world=torch_dist.get_world_size(), control=control)
 
 
 def shard(num: int, dist: Dist | None) -> int:
@@ -181,6 +225,18 @@ def gather_result(result: Any, dist: Dist) -> Any:
 
 def _device_of(x: jax.Array) -> torch.device:
     return bridge.to_torch(x).device
+
+
+def broadcast_module_(modules: list[torch.nn.Module], dist: Dist, src: int = 0) -> None:
+    """Make the parameters and buffers of ``modules`` those of process ``src``, in place (one flattened
+    broadcast per dtype)."""
+    tensors = [t for m in modules for t in list(m.parameters()) + list(m.buffers())]
+    for dtype in sorted({t.dtype for t in tensors}, key=str):
+        group = [t for t in tensors if t.dtype == dtype]
+        flat = dist.broadcast_(torch.cat([t.detach().reshape(-1) for t in group]), src)
+        with torch.no_grad():
+            for t, piece in zip(group, flat.split([t.numel() for t in group])):
+                t.copy_(piece.view_as(t))
 
 
 def parameters_agree(model: torch.nn.Module, dist: Dist) -> bool:

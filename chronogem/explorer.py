@@ -94,6 +94,11 @@ class ExplorerConfig:
     """torch.compile the density fit step and scoring when the model is on a GPU (not for nflows models,
     whose splines fail to compile)."""
 
+    tf32: bool = True
+    """On a GPU, let the density model's float32 matrix products use TF32 tensor cores
+    (``torch.set_float32_matmul_precision("high")``, a process-wide setting; density_speed.py measured
+    with it). False keeps full float32 (torch's default)."""
+
     seed: int = 0
     """Seed of the JAX key (reset, actions, resampling offsets) and of torch (model init, minibatches)."""
 
@@ -249,6 +254,8 @@ class Explorer:
                                   lr=config.lr, batch_size=config.batch_size).to(self.device)
         self.optimizer = density.make_optimizer(self.model)
         self._fit_step, self._score = density.fit_step, self.model.log_prob
+        if self.device.type == "cuda":  # before compiling: kernels keep the precision they were traced with
+            torch.set_float32_matmul_precision("high" if config.tf32 else "highest")
         if config.compile_density and self.device.type == "cuda" and getattr(self.model.config, "backend", "") != "nflows":
             if dist is None:  # the data-parallel step holds a collective: eager
                 self._fit_step = torch.compile(density.fit_step)

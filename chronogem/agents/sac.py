@@ -120,17 +120,24 @@ class RunningNorm(nn.Module):
         self.register_buffer("count", torch.zeros((), dtype=torch.float64))
 
     @torch.no_grad()
-    def update(self, x: Tensor, mask: Tensor | None = None) -> None:
+    def update(self, x: Tensor, mask: Tensor | None = None,
+               reduce: Callable[[Tensor], Tensor] | None = None) -> None:
         """Merge the rows of ``x`` (batch, dim), or those where ``mask`` (batch,) is true, into the
-        statistics."""
+        statistics. With ``reduce`` (a sum over processes, ``Dist.sum``) the merged batch is the union of
+        every process's rows, so the statistics stay identical everywhere: two passes (count and sum, then
+        centred squares), as exact as on one process."""
         if x.ndim != 2 or x.shape[1] != self.dim:
             raise ValueError(f"RunningNorm.update: x must have shape (batch, {self.dim}), got {tuple(x.shape)}")
         x = x.to(torch.float64)
         w = torch.ones(x.shape[0], dtype=x.dtype, device=x.device) if mask is None else mask.to(x.dtype)
         x = torch.where(w[:, None] > 0, x, torch.zeros_like(x))  # masked-out rows may hold NaN
-        n_b = w.sum()
-        mean_b = (w[:, None] * x).sum(0) / n_b.clamp(min=1.0)
-        var_b = (w[:, None] * (x - mean_b) ** 2).sum(0) / n_b.clamp(min=1.0)
+        first = torch.cat([w.sum()[None], (w[:, None] * x).sum(0)])
+        if reduce is not None:
+            first = reduce(first)
+        n_b = first[0]
+        mean_b = first[1:] / n_b.clamp(min=1.0)
+        second = (w[:, None] * (x - mean_b) ** 2).sum(0)
+        var_b = (reduce(second) if reduce is not None else second) / n_b.clamp(min=1.0)
         n_a = self.count
         n = n_a + n_b
         inv_n = 1.0 / n.clamp(min=1.0)
@@ -365,8 +372,13 @@ class SAC:
 
     def __init__(self, obs_dim: int, action_dim: int, action_low: np.ndarray | Tensor,
                  action_high: np.ndarray | Tensor, config: SACConfig = SACConfig(),
-                 device: torch.device | str | None = None):
+                 device: torch.device | str | None = None,
+                 grad_mean: Callable[[Tensor], Tensor] | None = None):
         self.config = config
+        self.grad_mean = grad_mean
+        """Data-parallel learning: the element-wise mean over processes (``Dist.mean``) applied to each
+        optimiser's flattened gradients before its step, so that every process takes the step of the
+        union of their batches (DDP's semantics). None: one process."""
         self.obs_dim = obs_dim
         self.action_dim = action_dim
         self.device = torch.device(device) if device is not None else torch.device("cpu")
@@ -421,6 +433,7 @@ class SAC:
         critic_loss = 0.5 * ((q1 - target) ** 2).mean() + 0.5 * ((q2 - target) ** 2).mean()
         self.critic_optimizer.zero_grad(set_to_none=True)
         critic_loss.backward()
+        self._average_grads(list(self.critic.parameters()))
         self.critic_optimizer.step()
 
         new_action, log_prob = self.actor(obs)
@@ -429,12 +442,14 @@ class SAC:
         self.actor_optimizer.zero_grad(set_to_none=True)
         # Gradients into the actor only: the critics were stepped already and must not accumulate these.
         actor_loss.backward(inputs=list(self.actor.parameters()))
-        self.actor_optimizer.step()
-
         alpha_loss = -(self.log_alpha * (log_prob.detach() + self.target_entropy)).mean()
-        if cfg.learn_alpha:
+        if cfg.learn_alpha:  # the temperature's gradient does not depend on the actor's step
             self.alpha_optimizer.zero_grad(set_to_none=True)
             alpha_loss.backward()
+        # One collective for the actor and the temperature together.
+        self._average_grads(list(self.actor.parameters()) + ([self.log_alpha] if cfg.learn_alpha else []))
+        self.actor_optimizer.step()
+        if cfg.learn_alpha:
             self.alpha_optimizer.step()
 
         polyak_update(self.target_critic, self.critic, cfg.tau)
@@ -446,6 +461,16 @@ class SAC:
             "q": q1.detach().mean(),
             "entropy": -log_prob.detach().mean(),
         }
+
+    @torch.compiler.disable  # a graph break: the collective runs eagerly between compiled pieces
+    def _average_grads(self, params: list[nn.Parameter]) -> None:
+        """Replace the gradients of ``params`` by their mean over processes (nothing on one process)."""
+        if self.grad_mean is None:
+            return
+        grads = [p.grad for p in params if p.grad is not None]
+        flat = self.grad_mean(torch.cat([g.reshape(-1) for g in grads]))
+        for g, piece in zip(grads, flat.split([g.numel() for g in grads])):
+            g.copy_(piece.view_as(g))
 
     def compiled_update(self, mode: str | None = None) -> Callable[[dict[str, Tensor]], dict[str, Tensor]]:
         """``update`` wrapped by ``torch.compile`` (``mode`` as there), built once per mode and cached.

@@ -1,0 +1,248 @@
+"""C3PO over W processes (gloo on 127.0.0.1, W = 2 and 3): the data-parallel SAC update is the update of
+the concatenated batch, the normaliser and the curriculum are global, a distributed maze run keeps
+identical learners on every rank through an anneal, stops where any rank asks, resumes exactly on the
+same W and continues on another; `c3po train` runs unchanged under torchrun.
+
+One spawn per W runs every check; each process writes what it found to a JSON file the tests read."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import socket
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from c3po.train import C3POConfig
+from chronogem import dataset
+
+SEED = 3
+# Global sizes divisible by 2 and 3; a tolerant eps (every goal within sqrt(150) of the start) and a short
+# success window, so eps anneals within the run.
+CFG = C3POConfig(total_env_steps=480, num_envs=12, episode_length=10, batch_size=24, gamma=0.9, lr=1e-3,
+                 hidden=(16, 16), init_alpha=0.1, learning_starts=48, buffer_size=480, updates_per_step=1.0,
+                 initial_eps=150.0, success_window=16, num_train_goals=64, num_eval_goals=16, eval_every=0,
+                 log_every=120, checkpoint_every=0, reward_scale=0.01, tensorboard=False, seed=SEED)
+STOP_AT = 240
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _goal_file(path: str, n: int = 96) -> str:
+    from chronogem.envs.maze import DEFAULT_START
+
+    rng = np.random.default_rng(0)
+    obs = (np.asarray(DEFAULT_START) + rng.uniform(-8, 8, size=(n, 2))).astype(np.float32)
+    dataset.save_goals(path, env="maze", obs=obs, physics={"pos": obs}, method="test", config={}, seed=0,
+                       interactions=0)
+    return path
+
+
+def _row_noise(t: torch.Tensor) -> torch.Tensor:
+    """Stand-in for the actor's Gaussian noise that depends only on each row's own values, so that a row
+    gets the same noise in a local batch as in the concatenated one."""
+    return torch.sin(97.0 * t.detach() + 1.0)
+
+
+def _check_sac(dist) -> dict:
+    """Updates with the gradients averaged over processes, each on its slice of a batch, equal updates on
+    the whole batch in one process; the normaliser merged over processes equals the one-process merge."""
+    from chronogem.agents.sac import SAC, SACConfig
+    from chronogem.distributed import parameters_agree
+
+    per, obs_dim, act_dim = 16, 4, 2
+    cfg = SACConfig(hidden=(16, 16), lr=1e-2, batch_size=per * dist.world)
+    low, high = -np.ones(act_dim, np.float32), np.ones(act_dim, np.float32)
+    torch.manual_seed(SEED)
+    ref = SAC(obs_dim, act_dim, low, high, cfg)
+    torch.manual_seed(SEED)
+    par = SAC(obs_dim, act_dim, low, high, cfg, grad_mean=dist.mean)
+    g = torch.Generator().manual_seed(SEED)
+    mine = slice(dist.rank * per, (dist.rank + 1) * per)
+    randn_like, torch.randn_like = torch.randn_like, _row_noise
+    try:
+        for _ in range(3):
+            n = per * dist.world
+            batch = {"obs": torch.randn(n, obs_dim, generator=g), "action": torch.rand(n, act_dim, generator=g) * 2 - 1,
+                     "reward": torch.randn(n, generator=g), "next_obs": torch.randn(n, obs_dim, generator=g),
+                     "terminated": torch.rand(n, generator=g) < 0.2}
+            for sac in (ref, par):
+                sac.obs_norm.update(batch["obs"][mine] if sac is par else batch["obs"],
+                                    reduce=dist.sum if sac is par else None)
+            ref.update(batch)
+            par.update({k: v[mine] for k, v in batch.items()})
+    finally:
+        torch.randn_like = randn_like
+    nets = ("actor", "critic", "target_critic", "obs_norm")
+    diff = max(float((a - b).abs().max()) for name in nets
+               for a, b in zip(getattr(ref, name).state_dict().values(), getattr(par, name).state_dict().values()))
+    diff = max(diff, float((ref.log_alpha - par.log_alpha).detach().abs()))
+    moved = float((ref.actor.net[0].weight - SAC(obs_dim, act_dim, low, high, cfg).actor.net[0].weight).abs().max())
+    return {"max_diff": diff, "agree": parameters_agree(torch.nn.ModuleList([par.actor, par.critic]), dist),
+            "moved": moved}
+
+
+def _check_curriculum(dist) -> dict:
+    """The curriculum fed every process's episodes anneals exactly as one fed them all."""
+    from c3po.curriculum import Curriculum
+
+    g = torch.Generator().manual_seed(SEED)
+    ref, par = Curriculum(150.0, window=4), Curriculum(150.0, window=4)
+    per = 6
+    mine = slice(dist.rank * per, (dist.rank + 1) * per)
+    for _ in range(12):
+        finished = torch.rand(per * dist.world, generator=g) < 0.6
+        success = torch.rand(per * dist.world, generator=g) < 0.97
+        ref.update(success, finished)
+        par.update(success[mine], finished[mine], reduce=dist.sum)
+    same = all(torch.equal(ref.state_dict()[k], par.state_dict()[k]) for k in ("eps", "anneals", "episodes", "successes"))
+    return {"same": same, "rate_diff": float((ref.rate - par.rate).abs()), "anneals": int(par.anneals)}
+
+
+def _learner(trainer) -> dict[str, torch.Tensor]:
+    sac = trainer.sac
+    out = {f"{name}.{k}": v for name in ("actor", "critic", "target_critic", "obs_norm")
+           for k, v in getattr(sac, name).state_dict().items()}
+    out["log_alpha"] = sac.log_alpha.detach()
+    out |= {f"curriculum.{k}": v for k, v in trainer.curriculum.state_dict().items()}
+    out |= {"collector.obs": trainer.collector.obs, "collector.steps": trainer.collector.steps}
+    out |= {f"buffer.{k}": v for k, v in trainer.buffer.state_dict().items() if isinstance(v, torch.Tensor)}
+    return out
+
+
+def _check_training(dist, out: str, goals: str) -> dict:
+    from c3po.train import Trainer
+    from chronogem.distributed import parameters_agree
+
+    straight = Trainer("maze", goals, os.path.join(out, "straight"), CFG, dist=dist)
+    straight.run(progress=False)
+
+    def rank0_stops(record, trainer):  # one rank asks; every rank must stop at the same step
+        return dist.rank == 0 and record["env_steps"] == STOP_AT
+
+    first = Trainer("maze", goals, os.path.join(out, "resumed"), CFG, dist=dist)
+    first.run(progress=False, callback=rank0_stops)
+    stopped_at = first.env_steps
+    second = Trainer("maze", goals, os.path.join(out, "resumed"), CFG, dist=dist, resume=True)
+    resumed_at = second.env_steps
+    second.run(progress=False)
+    a, b = _learner(straight), _learner(second)
+    return {
+        "env_steps": straight.env_steps, "updates": straight.updates, "local_envs": straight.collector.num_envs,
+        "eps": float(straight.curriculum.eps), "anneals": int(straight.curriculum.anneals),
+        "agree": parameters_agree(torch.nn.ModuleList(straight._modules()), dist),
+        "stopped_at": stopped_at, "resumed_at": resumed_at,
+        "exact_resume": a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a),
+        "history_len": len(second.history),
+    }
+
+
+def _worker(rank: int, world: int, port: int, out: str, goals: str) -> None:
+    os.environ.update(RANK=str(rank), WORLD_SIZE=str(world), LOCAL_RANK=str(rank),
+                      MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port))
+    torch.set_num_threads(1)
+    import c3po  # noqa: F401
+    from chronogem import distributed
+
+    dist = distributed.init(backend="gloo")
+    try:
+        found = {"rank": rank, "sac": _check_sac(dist), "curriculum": _check_curriculum(dist),
+                 "training": _check_training(dist, out, goals)}
+        with open(os.path.join(out, f"rank{rank}.json"), "w") as f:
+            json.dump(found, f)
+    finally:
+        torch.distributed.destroy_process_group()
+
+
+@pytest.fixture(scope="module", params=[2, 3], ids=lambda w: f"W={w}")
+def runs(request, tmp_path_factory):
+    world = request.param
+    out = str(tmp_path_factory.mktemp(f"c3po_dist{world}"))
+    goals = _goal_file(os.path.join(out, "goals.npz"))
+    torch.multiprocessing.spawn(_worker, args=(world, _free_port(), out, goals), nprocs=world, join=True)
+    found = [json.load(open(os.path.join(out, f"rank{r}.json"))) for r in range(world)]
+    return world, out, goals, found
+
+
+def test_data_parallel_update_is_the_update_of_the_concatenated_batch(runs) -> None:
+    for f in runs[3]:
+        s = f["sac"]
+        assert s["agree"] and s["max_diff"] < 1e-5 and s["moved"] > 1e-3, s
+
+
+def test_curriculum_is_global(runs) -> None:
+    for f in runs[3]:
+        c = f["curriculum"]
+        assert c["same"] and c["rate_diff"] < 1e-6 and c["anneals"] > 0, c
+
+
+def test_distributed_run_agrees_through_an_anneal_stops_together_and_resumes_exactly(runs) -> None:
+    world, out, _, found = runs
+    t0 = found[0]["training"]
+    for f in found:
+        t = f["training"]
+        assert t["agree"] and t["env_steps"] == CFG.total_env_steps and t["local_envs"] == CFG.num_envs // world
+        assert t["anneals"] > 0 and t["eps"] < CFG.initial_eps
+        assert (t["eps"], t["anneals"], t["updates"]) == (t0["eps"], t0["anneals"], t0["updates"])  # global eps
+        assert t["stopped_at"] == t["resumed_at"] == STOP_AT, t  # rank 0 asked, every rank stopped there
+        assert t["exact_resume"], f["rank"]
+    # rank 0 alone wrote the files
+    assert sorted(os.listdir(os.path.join(out, "straight"))) == ["checkpoint.pt", "config.json", "metrics.csv",
+                                                                  "policy.pt"]
+    rows = open(os.path.join(out, "straight", "metrics.csv")).read().splitlines()
+    assert len(rows) == 1 + CFG.total_env_steps // CFG.log_every
+
+
+def test_checkpoint_of_w_processes_resumes_on_one(runs) -> None:
+    """On another number of processes the run continues from the same learner, curriculum, counters, envs
+    and stored transitions (re-dealt), with new random streams."""
+    from c3po.train import Trainer, load_checkpoint
+
+    world, out, goals, _ = runs
+    path = os.path.join(out, "straight")
+    saved = load_checkpoint(os.path.join(path, "checkpoint.pt"))
+    assert saved["world"] == world and len(saved["buffer"]) == world and len(saved["collector"]["key"]) == world
+    longer = dataclasses.replace(CFG, total_env_steps=CFG.total_env_steps + 120)
+    torch.set_num_threads(1)
+    one = Trainer("maze", goals, path, longer, resume=True)
+    assert one.env_steps == CFG.total_env_steps and one.collector.num_envs == CFG.num_envs
+    assert torch.equal(one.sac.actor.net[0].weight.detach(), saved["sac"]["actor"]["net.0.weight"])
+    assert float(one.curriculum.eps) == float(saved["curriculum"]["eps"])
+    assert int(one.buffer.size()) == sum(len(seg["obs"]) for seg in saved["buffer"])
+    assert torch.equal(one.collector.obs, saved["collector"]["obs"])
+    one.run(progress=False)
+    assert one.env_steps == longer.total_env_steps and np.isfinite(one.history[-1]["critic_loss"])
+
+
+def test_uneven_sizes_are_a_clear_error(tmp_path) -> None:
+    from c3po.train import Trainer
+    from chronogem.distributed import Dist
+
+    goals = _goal_file(str(tmp_path / "goals.npz"))
+    with pytest.raises(ValueError, match=r"num_envs=12 must be divisible by the number of processes \(5\)"):
+        Trainer("maze", goals, str(tmp_path / "run"), CFG, dist=Dist(rank=0, world=5))
+
+
+def test_cli_train_under_torchrun_writes_once(tmp_path) -> None:
+    goals = _goal_file(str(tmp_path / "goals.npz"))
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_addr", "127.0.0.1",
+           "--master_port", str(_free_port()), "-m", "c3po.cli", "train", "--env", "maze", "--goals", goals,
+           "--out", str(out), "--steps", "240", "--num-envs", "12", "--batch-size", "24", "--hidden", "16,16",
+           "--learning-starts", "48", "--buffer-size", "480", "--episode-length", "10", "--num-train-goals", "64",
+           "--num-eval-goals", "16", "--eval-every", "0", "--log-every", "120", "--no-tensorboard", "--no-progress"]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env)
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    assert proc.stdout.count("C3PO on maze") == 1 and "on 2 processes" in proc.stdout
+    assert sorted(os.listdir(out)) == ["checkpoint.pt", "config.json", "metrics.csv", "policy.pt"]
+    assert len(open(out / "metrics.csv").read().splitlines()) == 3
