@@ -6,10 +6,12 @@
 #
 #   bash benchmarks/gpu_batch.sh STAGE [STAGE...]    # stages run in the order given
 #   throughput    env_throughput (BODIES="hopper walker2d" to pick bodies, THROUGHPUT_ARGS for more options)
-#   bodies        ChronoGEM walker2d and halfcheetah at N = 2^14, humanoid at N = 2^12, K = 64 (with goal sets)
+#   bodies        ChronoGEM walker2d at N = 2^14 and humanoid at N = 2^12, K = 64 (with goal sets and heatmaps)
 #   density       the density selection study (3 envs), then density speed on ant rollouts
 #   c3po          SAC/C3PO update rates, eager vs compiled, full float32 vs TF32
 #   c3po_train    C3PO on hopper: ChronoGEM goals, then random-walk goals, TRAIN_S seconds each (default 250)
+#   c3po_eval     cross-validation of the two hopper policies (POLICIES: folder holding c3po_hopper_*/policy.pt,
+#                 default runs/gpu; untracked files travel with the tree), renderings, zero-shot imitation
 set -u
 OUT=${OUT:-gpu_out}
 mkdir -p "$OUT/r"
@@ -22,6 +24,8 @@ job() {  # job SECONDS NAME COMMAND...: run with a limit, log to $OUT/r/NAME.log
     echo "[$(date +%T)] $name rc=$?"
 }
 R=$OUT/r
+HG=benchmarks/results/explore_scale_hopper_gpu_tempered_goals.npz  # ChronoGEM, N = 2^14, H200
+RG=benchmarks/results/random_walk_hopper_goals.npz                 # random walk, N = 2^14, T = 128
 E="python benchmarks/explore_scale.py --raw-steps 0 --save-goals --out $R --tag gpu_tempered"
 train() {  # train NAME GOALS: c3po train on hopper, stopped by SIGINT after TRAIN_S seconds
     job "${TRAIN_S:-250}" "train_$1" python -m c3po.cli train --env hopper --goals "$2" --out "$R/c3po_hopper_$1" \
@@ -35,16 +39,27 @@ case "$stage" in
                 --bodies ${BODIES:-hopper walker2d halfcheetah ant humanoid} --log2-batches 10 14 17 19 ${THROUGHPUT_ARGS:-} ;;
   bodies)
     job 180 walker2d $E --env walker2d --num-states 16384
-    job 180 halfcheetah $E --env halfcheetah --num-states 16384
-    job 240 humanoid $E --env humanoid --num-states 4096 ;;
+    job 300 humanoid $E --env humanoid --num-states 4096 ;;
   density)
     job 380 density_selection python benchmarks/density_selection.py --batch-size 2048 --envs maze hopper ant --out "$R"
     job 200 density_speed python benchmarks/density_speed.py --out "$R" --variants "nflows eager" "zuko compiled" ;;
   c3po) job 400 c3po_speed python benchmarks/c3po_speed.py --out "$R" ;;
   c3po_train)
-    train chronogem benchmarks/results/explore_scale_hopper_gpu_tempered_goals.npz
-    train random_walk benchmarks/results/random_walk_hopper_goals.npz ;;
-  *) echo "unknown stage $stage: use throughput|bodies|density|c3po|c3po_train" >&2; exit 2 ;;
+    train chronogem "$HG"
+    train random_walk "$RG" ;;
+  c3po_eval)
+    P=${POLICIES:-runs/gpu}
+    job 200 evaluate python -m c3po.cli evaluate --env hopper --out "$R/eval_hopper" \
+        --policies "chronogem=$P/c3po_hopper_chronogem,random_walk=$P/c3po_hopper_random_walk" \
+        --eval-goals "chronogem=$HG,random_walk=$RG" --entropy-of file
+    for m in chronogem random_walk; do
+      job 120 "render_$m" python -m c3po.cli render --env hopper --policy "$P/c3po_hopper_$m" --goals "$HG" \
+          --out "$R/render_hopper_$m"
+    done
+    job 360 imitate python -m c3po.cli imitate --env hopper --policy "$P/c3po_hopper_chronogem" \
+        --policy "$P/c3po_hopper_random_walk" --train-expert-steps "${EXPERT_STEPS:-1000000}" --no-progress \
+        --out "$R/imitate_hopper" ;;
+  *) echo "unknown stage $stage: use throughput|bodies|density|c3po|c3po_train|c3po_eval" >&2; exit 2 ;;
 esac
 done
 nvidia-smi --query-gpu=name --format=csv,noheader > "$R/device.txt" 2>&1

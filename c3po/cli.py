@@ -272,7 +272,63 @@ def build_parser() -> argparse.ArgumentParser:
     from c3po.imitation import add_imitate_parser
 
     add_imitate_parser(sub)
+
+    rd = sub.add_parser("render", help="pictures of a policy on a body: the frame closest to each of several "
+                        "held-out goals with the goal pose in red (goal_frames.png), and a video of it reaching them "
+                        "in turn")
+    rd.add_argument("--env", required=True, help="body (not the maze)")
+    rd.add_argument("--policy", required=True, metavar="DIR", help="a `c3po train` output folder")
+    rd.add_argument("--goals", required=True, metavar="FILE", help="goal file; goals come from its evaluation split")
+    rd.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    rd.add_argument("--num-goals", type=int, default=8, help="goals to show (default: 8)")
+    rd.add_argument("--steps", type=int, default=None, help="steps per episode (default: the policy's training T)")
+    rd.add_argument("--seed", type=int, default=0, help="env seed of the start state (default: 0)")
+    rd.add_argument("--no-video", action="store_true", help="only the picture")
+    rd.set_defaults(func=cmd_render)
     return parser
+
+
+def cmd_render(args: argparse.Namespace) -> int:
+    from chronogem import envs
+    from chronogem.dataset import load_goals, split
+
+    if args.env not in envs.NAMES or args.env == "maze":
+        return _error(f"render needs a body, one of: {', '.join(n for n in envs.NAMES if n != 'maze')}")
+    if args.num_goals < 1:
+        return _error(f"--num-goals must be >= 1, got {args.num_goals}")
+    try:
+        from c3po.evaluate import training_settings
+        from c3po.policy import load_policy
+        from c3po.train import C3POConfig
+
+        policy = load_policy(args.policy)
+        if policy.meta["env"] != args.env:
+            raise ValueError(f"{args.policy} is a policy for {policy.meta['env']!r}, not {args.env!r}")
+        goal_set = load_goals(args.goals, env=args.env)
+        found = training_settings({"policy": args.policy})
+        num_train = _from_training(None, "num_train_goals", "", found, C3POConfig.num_train_goals)
+        num_eval = _from_training(None, "num_eval_goals", "", found, C3POConfig.num_eval_goals)
+        _, held_out = split(goal_set, num_train, num_eval, seed=_from_training(None, "seed", "", found, 0))
+        if "qpos" not in held_out.physics:
+            raise ValueError(f"{args.goals} holds no qpos for its goals: cannot draw their poses")
+    except (FileNotFoundError, ValueError) as err:
+        return _error(str(err))
+    from c3po.render import policy_goal_frames, policy_video
+
+    env = envs.make(args.env, **dict(policy.meta.get("env_overrides") or {}))
+    k = min(args.num_goals, len(held_out))
+    goals = {"obs": held_out.obs[:k].numpy(), "qpos": held_out.physics["qpos"][:k].numpy()}
+    steps = _from_training(args.steps, "episode_length", "--steps", found, C3POConfig.episode_length)
+    os.makedirs(args.out, exist_ok=True)
+    frames = policy_goal_frames(env, policy, goals, os.path.join(args.out, "goal_frames.png"), steps=steps,
+                                seed=args.seed)
+    print(f"goal_frames.png: {k} held-out goals, closest squared distances "
+          + ", ".join(f"{d:.3g}" for d in frames["distance"]))
+    if not args.no_video:
+        path = policy_video(env, policy, goals, os.path.join(args.out, "reaching.mp4"), seed=args.seed,
+                            steps_per_goal=steps)
+        print(f"wrote {path}")
+    return 0
 
 
 def main(argv: list[str] | None = None) -> int:

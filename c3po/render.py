@@ -451,3 +451,19 @@ def policy_video(env: Any, policy: Callable, goals: dict[str, Any], path: str, s
                  seeds=(seed,))
     target = np.concatenate([run.target[:1, 0], run.target[:, 0]])  # the goal pursued at each frame
     return render_video(env, run.qpos[:, 0], path, ghost_qpos=goals_qpos[target], fps=fps, config=config)
+
+
+def policy_goal_frames(env: Any, policy: Callable, goals: dict[str, Any], path: str | None = None, steps: int = 128,
+                       seed: int = 0, config: RenderConfig = RenderConfig(), columns: int = 4) -> dict[str, Any]:
+    """``goal_frames`` for a C3PO ``policy`` ((obs, goal) -> action, torch): one episode of ``steps`` steps
+    per goal from the start of env seed ``seed`` of the Locomotion ``env``, then the frame closest to each
+    goal with the goal's pose as the red ghost. ``goals`` holds ``obs`` (G, obs_dim) and ``qpos`` (G, nq).
+    Returns what ``goal_frames`` returns."""
+    from c3po.imitation import pursue
+
+    if "obs" not in goals or "qpos" not in goals:
+        raise ValueError("policy_goal_frames: goals must hold 'obs' (G, obs_dim) and 'qpos' (G, nq)")
+    goals_obs = np.asarray(goals["obs"], np.float32)
+    rollouts = np.stack([pursue(policy, env, goals_obs[g : g + 1], steps=steps, budget=steps, seeds=(seed,)).qpos[:, 0]
+                         for g in range(len(goals_obs))])  # (G, steps + 1, nq)
+    return goal_frames(env, rollouts, np.asarray(goals["qpos"], np.float64), path, config, columns)

@@ -9,12 +9,14 @@ compilation of its single-env step is shared by every test here through the sess
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import sys
 import types
 from typing import Callable
 
+import jax
 import numpy as np
 import pytest
 import torch
@@ -413,3 +415,50 @@ def test_cli_imitate_rejects_bad_input(tmp_path: os.PathLike, capsys: pytest.Cap
     assert args.func(args) == 2 and "no C3PO policy" in capsys.readouterr().err
     with pytest.raises(SystemExit):  # --expert and --train-expert-steps exclude each other
         parser.parse_args("imitate --env hopper --policy x --expert y --train-expert-steps 5 --out z".split())
+
+
+# --------------------------------------------------------------------------------------------------------
+# `c3po render`
+# --------------------------------------------------------------------------------------------------------
+
+
+def _write_pose_goals(path: os.PathLike, env: envs.Env, n: int = 6) -> None:
+    """Goals that are states of the env (observations with their qpos) after a few random steps."""
+    from chronogem.dataset import save_goals
+
+    state = env.reset(jax.random.key(0), n)
+    for t in range(3):
+        state = env.step(state, envs.uniform_actions(env, jax.random.key(t + 1), n))
+    save_goals(str(path), env=env.name, obs=np.asarray(state.obs),
+               physics={k: np.asarray(v) for k, v in state.physics.items()}, method="test", config={}, seed=0,
+               interactions=3 * n)
+
+
+@pytest.mark.filterwarnings("ignore:no mp4 writer")
+def test_cli_render_draws_the_closest_frame_to_held_out_goals(hopper: envs.Env, backend: str | None,
+                                                              tmp_path: os.PathLike,
+                                                              capsys: pytest.CaptureFixture) -> None:
+    from PIL import Image
+
+    from c3po.cli import main
+
+    _write_policy(tmp_path / "policy", hopper)
+    _write_pose_goals(tmp_path / "goals.npz", hopper)
+    # bad input first: the maze, and a policy for another body
+    assert main(f"render --env maze --policy {tmp_path / 'policy'} --goals x --out y".split()) == 2
+    assert "render needs a body" in capsys.readouterr().err
+    assert main(f"render --env walker2d --policy {tmp_path / 'policy'} --goals x --out y".split()) == 2
+    assert "is a policy for 'hopper'" in capsys.readouterr().err
+    if backend is None:
+        pytest.skip("no OpenGL backend here")
+    out = tmp_path / "out"
+    # No config.json beside the policy: the paper's split of 4096 / 128 does not fit 6 goals, so give one.
+    (tmp_path / "policy" / "config.json").write_text(json.dumps(
+        {"config": {"num_train_goals": 4, "num_eval_goals": 2, "seed": 0, "episode_length": 5}}))
+    assert main(f"render --env hopper --policy {tmp_path / 'policy'} --goals {tmp_path / 'goals.npz'} "
+                f"--out {out} --num-goals 3".split()) == 0
+    printed = capsys.readouterr().out
+    assert "2 held-out goals" in printed  # only the evaluation split is shown
+    with Image.open(out / "goal_frames.png") as image:
+        assert image.size[0] > image.size[1] > 0
+    assert any(name.startswith("reaching.") for name in os.listdir(out))
