@@ -8,6 +8,10 @@
 #   throughput    env_throughput (BODIES="hopper walker2d" to pick bodies, THROUGHPUT_ARGS for more options)
 #   bodies        ChronoGEM walker2d at N = 2^14 and humanoid at N = 2^12, K = 64 (with goal sets and heatmaps)
 #   density       the density selection study (3 envs), then density speed on ant rollouts
+#   compare       chronogem compare (ChronoGEM, random walk, RND, SMM) on COMPARE_BODIES (default "hopper ant"),
+#                 N = COMPARE_N (default 4096), K = 4, T = 128, 2 seeds; resumable: untar an earlier results.tgz
+#                 into runs/gpu and set COMPARE_FROM=runs/gpu to continue it
+#   maze          ChronoGEM on the default maze at N = 2^14, T = 1000 (systematic, capped, 4 epochs per step)
 #   c3po          SAC/C3PO update rates, eager vs compiled, full float32 vs TF32
 #   c3po_train    C3PO on hopper: ChronoGEM goals, then random-walk goals, TRAIN_S seconds each (default 250)
 #   c3po_eval     cross-validation of the two hopper policies (POLICIES: folder holding c3po_hopper_*/policy.pt,
@@ -43,6 +47,17 @@ case "$stage" in
   density)
     job 380 density_selection python benchmarks/density_selection.py --batch-size 2048 --envs maze hopper ant --out "$R"
     job 200 density_speed python benchmarks/density_speed.py --out "$R" --variants "nflows eager" "zuko compiled" ;;
+  compare)
+    for b in ${COMPARE_BODIES:-hopper ant}; do
+      [ -n "${COMPARE_FROM:-}" ] && [ -d "$COMPARE_FROM/compare_$b" ] && cp -r "$COMPARE_FROM/compare_$b" "$R/"
+      job "${COMPARE_S:-280}" "compare_$b" python -m chronogem.cli compare --env "$b" --seeds 2 \
+          --num-states "${COMPARE_N:-4096}" --no-progress --out "$R/compare_$b"
+    done ;;
+  maze)
+    job 560 maze python -m chronogem.cli explore --env maze --num-states 16384 --horizon 1000 --fit-epochs 4 \
+        --density-hparams hidden_features=32,num_layers=3,backend=zuko \
+        --no-progress --out "$R/explore_maze_gpu"
+    rm -f "$R/explore_maze_gpu/goals.npz" ;;  # ancestry of 16384 x 1000 steps: too big to bring back
   c3po) job 400 c3po_speed python benchmarks/c3po_speed.py --out "$R" ;;
   c3po_train)
     train chronogem "$HG"
@@ -59,7 +74,7 @@ case "$stage" in
     job 360 imitate python -m c3po.cli imitate --env hopper --policy "$P/c3po_hopper_chronogem" \
         --policy "$P/c3po_hopper_random_walk" --train-expert-steps "${EXPERT_STEPS:-1000000}" --no-progress \
         --out "$R/imitate_hopper" ;;
-  *) echo "unknown stage $stage: use throughput|bodies|density|c3po|c3po_train|c3po_eval" >&2; exit 2 ;;
+  *) echo "unknown stage $stage: use throughput|bodies|density|compare|maze|c3po|c3po_train|c3po_eval" >&2; exit 2 ;;
 esac
 done
 nvidia-smi --query-gpu=name --format=csv,noheader > "$R/device.txt" 2>&1
