@@ -9,9 +9,10 @@ The pieces:
   - x_before) / dt``, x the root's ``qpos[0]`` and ``dt`` the env step's duration (timestep x frame_skip x
   action_repeat). Health is gymnasium's test on the state after the step. ``ctrl`` is the control actually
   applied (the clipped action times the env's ``action_scale``), which is what gymnasium's own env is
-  given as its action. Differences from gymnasium, because the physics state does not carry them: ant's
-  contact cost (5e-4 x squared clipped external contact forces) is left out, and humanoid (whose forward
-  term follows the centre of mass) is not supported.
+  given as its action. Humanoid's x is that of its centre of mass (gymnasium's ``mass_center``), computed
+  by forward kinematics from qpos. Difference from gymnasium, because the physics state does not carry
+  the contact forces: ant's and humanoid's contact costs (5e-4 and 5e-7 x squared clipped external contact
+  forces) are left out.
 - ``train_expert``: the shared SAC (``chronogem.agents.sac.train``) on ``ForwardTask``, the env seen the way
   gymnasium's policies see it (joint positions without the ground position, joint velocities, and the last
   step's x velocity) with that reward, terminating when unhealthy as gymnasium does.
@@ -104,7 +105,10 @@ class GymReward:
 
     excluded_positions: int = 1
     """Leading qpos entries (the ground position) that gymnasium's observation leaves out: 1 for the planar
-    bodies (x), 2 for ant (x, y)."""
+    bodies (x), 2 for ant and humanoid (x, y)."""
+
+    x_from_com: bool = False
+    """The forward term follows the x of the centre of mass (humanoid) instead of the root's ``qpos[0]``."""
 
     @property
     def has_health(self) -> bool:
@@ -119,8 +123,10 @@ GYM_REWARDS: dict[str, GymReward] = {
     "halfcheetah": GymReward(1.0, 0.1),
     "ant": GymReward(1.0, 0.5, healthy_reward=1.0, healthy_z=(0.2, 1.0), z_index=2, finite_state=True,
                      inclusive=True, excluded_positions=2),
+    "humanoid": GymReward(1.25, 0.1, healthy_reward=5.0, healthy_z=(1.0, 2.0), z_index=2, excluded_positions=2,
+                          x_from_com=True),
 }
-"""Gymnasium v5's reward constants per body (humanoid is missing: see the module docstring)."""
+"""Gymnasium v5's reward constants per body (contact costs left out: see the module docstring)."""
 
 
 def _within(x: Tensor, bounds: tuple[float, float], inclusive: bool) -> Tensor:
@@ -133,7 +139,11 @@ class ForwardReward:
     with any leading batch shape."""
 
     def __init__(self, name: str, spec: GymReward, dt: float, action_low: np.ndarray, action_high: np.ndarray,
-                 action_scale: float):
+                 action_scale: float, x_of: Callable[[Tensor], Tensor] | None = None):
+        if spec.x_from_com and x_of is None:
+            raise ValueError(f"{name}: the forward term follows the centre of mass; pass x_of (see forward_reward)")
+        self.x_of = x_of if x_of is not None else (lambda qpos: qpos[..., 0])
+        """qpos (..., nq) -> the x (...,) whose velocity is rewarded: the root's qpos[0], or the centre of mass."""
         self.name = name
         self.spec = spec
         self.dt = float(dt)
@@ -175,7 +185,7 @@ class ForwardReward:
 
     def __call__(self, qpos: Tensor, next_qpos: Tensor, next_qvel: Tensor, action: Tensor) -> dict[str, Tensor]:
         """``terms`` of the step from ``qpos`` (..., nq) to (``next_qpos``, ``next_qvel``) under ``action``."""
-        x_velocity = (next_qpos[..., 0] - qpos[..., 0]) / self.dt
+        x_velocity = (self.x_of(next_qpos) - self.x_of(qpos)) / self.dt
         return self.terms(x_velocity, next_qpos, next_qvel, action)
 
 
@@ -185,11 +195,23 @@ def forward_reward(env: Env | str) -> ForwardReward:
     if isinstance(env, str):
         env = envs.make(env)
     if env.name not in GYM_REWARDS:
-        raise ValueError(f"no gymnasium forward reward for {env.name!r}; supported: {', '.join(GYM_REWARDS)}"
-                         + (" (humanoid's follows the centre of mass, which the physics state does not carry)"
-                            if env.name == "humanoid" else ""))
-    return ForwardReward(env.name, GYM_REWARDS[env.name], env.control_dt, env.action_low, env.action_high,
-                         env.config.action_scale)
+        raise ValueError(f"no gymnasium forward reward for {env.name!r}; supported: {', '.join(GYM_REWARDS)}")
+    spec = GYM_REWARDS[env.name]
+    return ForwardReward(env.name, spec, env.control_dt, env.action_low, env.action_high, env.config.action_scale,
+                         x_of=com_x(env) if spec.x_from_com else None)
+
+
+def com_x(env: Env) -> Callable[[Tensor], Tensor]:
+    """qpos (..., nq) torch -> (...,) the x of ``env``'s centre of mass (JAX forward kinematics, jitted once,
+    through the bridge; float32)."""
+    fn = jax.jit(lambda q: env.center_of_mass(q)[:, 0])
+
+    def x_of(qpos: Tensor) -> Tensor:
+        flat = qpos.reshape(-1, qpos.shape[-1]).to(torch.float32).contiguous()
+        x = bridge.to_torch(fn(bridge.to_jax(flat)))
+        return x.to(device=qpos.device, dtype=qpos.dtype).reshape(qpos.shape[:-1])
+
+    return x_of
 
 
 # --------------------------------------------------------------------------------------------------------
@@ -220,7 +242,10 @@ class ForwardTask:
 
     def step(self, state: dict[str, Any], action: jax.Array) -> dict[str, Any]:
         nxt = self.env.step(state["env"], action)
-        dx = nxt.physics["qpos"][:, 0] - state["env"].physics["qpos"][:, 0]
+        if self.reward_fn.spec.x_from_com:
+            dx = self.env.center_of_mass(nxt.physics["qpos"])[:, 0] - self.env.center_of_mass(state["env"].physics["qpos"])[:, 0]
+        else:
+            dx = nxt.physics["qpos"][:, 0] - state["env"].physics["qpos"][:, 0]
         return {"env": nxt, "x_velocity": dx / self.reward_fn.dt}
 
     def observe(self, state: dict[str, Any]) -> jax.Array:

@@ -98,6 +98,45 @@ def test_forward_reward_matches_gymnasium_hopper(monkeypatch: pytest.MonkeyPatch
     assert ours["reward"].item() == pytest.approx(total, rel=1e-9)
 
 
+def test_forward_reward_matches_gymnasium_humanoid_up_to_its_contact_cost(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Humanoid's forward term follows the centre of mass: ours (MJX kinematics, float32) against
+    gymnasium's step on the same state and control; the contact cost is the one term left out."""
+    try:
+        import imageio  # noqa: F401
+    except ImportError:
+        monkeypatch.setitem(sys.modules, "imageio", types.ModuleType("imageio"))
+    humanoid_v5 = pytest.importorskip("gymnasium.envs.mujoco.humanoid_v5")
+    import mujoco
+
+    gym = humanoid_v5.HumanoidEnv()
+    gym.reset(seed=0)
+    rng = np.random.default_rng(0)
+    qpos = gym.init_qpos + np.concatenate([[0.05, -0.03, 0.0], np.zeros(4), rng.uniform(-0.1, 0.1, gym.model.nq - 7)])
+    qvel = rng.normal(0.0, 0.3, gym.model.nv)
+    ctrl = rng.uniform(-0.4, 0.4, gym.model.nu)
+    gym.set_state(qpos, qvel)
+    _, total, _, _, info = gym.step(ctrl)
+    data = gym.unwrapped.data
+    env = envs.make("humanoid")
+    # the centre of mass against MuJoCo C's on gymnasium's model
+    mujoco.mj_kinematics(gym.unwrapped.model, data)
+    mass = gym.unwrapped.model.body_mass
+    com_c = (mass[:, None] * data.xipos).sum(0) / mass.sum()
+    com_ours = np.asarray(env.center_of_mass(jax.numpy.asarray(data.qpos[None], jax.numpy.float32)))[0]
+    assert np.abs(com_ours - com_c).max() < 1e-5
+    spec = im.GYM_REWARDS["humanoid"]
+    reward = im.ForwardReward("humanoid", spec, gym.dt, env.action_low, env.action_high, 1.0, x_of=im.com_x(env))
+    ours = reward(torch.as_tensor(qpos)[None], torch.as_tensor(data.qpos.copy())[None],
+                  torch.as_tensor(data.qvel.copy())[None], torch.as_tensor(ctrl)[None])
+    # float32 kinematics (~1e-7 m on a position), divided by a 0.015 s step
+    assert ours["forward"].item() == pytest.approx(info["reward_forward"], abs=5e-4)
+    assert -ours["ctrl"].item() == pytest.approx(info["reward_ctrl"], rel=1e-6)
+    assert ours["healthy"].item() == pytest.approx(info["reward_survive"])
+    assert ours["reward"].item() == pytest.approx(total - info["reward_contact"], abs=5e-4)
+    with pytest.raises(ValueError, match="centre of mass"):
+        im.ForwardReward("humanoid", spec, gym.dt, env.action_low, env.action_high, 1.0)
+
+
 # --------------------------------------------------------------------------------------------------------
 # Imitation on hopper: an oracle imitator, the expert's task, the expert's training
 # --------------------------------------------------------------------------------------------------------
@@ -408,8 +447,8 @@ def test_cli_imitate_end_to_end(hopper: envs.Env, backend: str | None, tmp_path:
 
 def test_cli_imitate_rejects_bad_input(tmp_path: os.PathLike, capsys: pytest.CaptureFixture) -> None:
     parser = _parser()
-    args = parser.parse_args(f"imitate --env humanoid --policy {tmp_path} --expert {tmp_path} --out {tmp_path}".split())
-    assert args.func(args) == 2 and "no forward reward for env 'humanoid'" in capsys.readouterr().err
+    args = parser.parse_args(f"imitate --env maze --policy {tmp_path} --expert {tmp_path} --out {tmp_path}".split())
+    assert args.func(args) == 2 and "no forward reward for env 'maze'" in capsys.readouterr().err
     args = parser.parse_args(f"imitate --env hopper --policy {tmp_path / 'none'} --expert {tmp_path} "
                              f"--out {tmp_path}".split())
     assert args.func(args) == 2 and "no C3PO policy" in capsys.readouterr().err

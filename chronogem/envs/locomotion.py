@@ -263,6 +263,18 @@ class Locomotion:
     def torso_height(self, state: State) -> jax.Array:
         return state.obs[:, self._torso_col + 2]
 
+    def center_of_mass(self, qpos: jax.Array) -> jax.Array:
+        """(num, 3) the centre of mass of the whole body at poses ``qpos`` (num, nq): the mass-weighted mean
+        of the bodies' own centres of mass (MuJoCo's ``xipos``) after forward kinematics. Gymnasium's
+        humanoid rewards the x velocity of this point."""
+        mass = self.mjx_model.body_mass  # (nbody,), the world body weighs 0
+
+        def one(q: jax.Array) -> jax.Array:
+            d = mjx.kinematics(self.mjx_model, self._data0.replace(qpos=q))
+            return (mass[:, None] * d.xipos).sum(0) / mass.sum()
+
+        return jax.vmap(one)(qpos)
+
 
 def _noise(key: jax.Array, shape: tuple[int, ...], scale: float, kind: NoiseKind) -> jax.Array:
     if kind == "uniform":
