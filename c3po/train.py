@@ -23,8 +23,13 @@ everywhere. The curriculum folds in the finished episodes of all processes, so e
 agreed on with a host-side flag at every step (no GPU wait), and checkpoints gather every process's
 actors, replay and RNG states into one file that rank 0 writes; it resumes on any W: exactly on the same
 W, and on another with the same networks, optimisers, curriculum, counters, envs and stored
-transitions (re-dealt among the processes) but new random streams. Rank 0 alone writes files and shows
-the progress bar.
+transitions (re-dealt among the processes, oldest first) but new random streams. Rank 0 alone writes
+files and shows the progress bar; every process reads the run folder, so several hosts need a shared file
+system. Caveats: each process samples its own replay, so a global minibatch is stratified by process (the
+same as uniform while the processes keep equal shares, which they do unless physics diverges unevenly);
+every process runs the whole evaluation (identical results); torchrun kills its workers 30 s after
+SIGTERM, which may not be enough to gather and write a large replay (``checkpoint_replay``), in which case
+the previous checkpoint stays.
 """
 
 from __future__ import annotations
@@ -56,7 +61,8 @@ from chronogem.files import atomic_file, tuplify, write_json
 
 CHECKPOINT = "checkpoint.pt"
 METRICS = "metrics.csv"
-CHECKPOINT_FORMAT = "c3po.checkpoint/1"
+CHECKPOINT_FORMAT = "c3po.checkpoint/2"
+READABLE_FORMATS = ("c3po.checkpoint/1", CHECKPOINT_FORMAT)  # /1: one process (buffer, key, RNG not lists)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -202,7 +208,7 @@ def load_checkpoint(path: str) -> dict[str, Any]:
         ckpt = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as err:  # torch raises many kinds (pickle, zip, EOF, runtime) for a damaged file
         raise ValueError(f"{path}: corrupt or unreadable checkpoint ({type(err).__name__}: {err})") from err
-    if not isinstance(ckpt, dict) or ckpt.get("format") != CHECKPOINT_FORMAT:
+    if not isinstance(ckpt, dict) or ckpt.get("format") not in READABLE_FORMATS:
         raise ValueError(f"{path}: not a C3PO checkpoint (expected format {CHECKPOINT_FORMAT!r})")
     required = {"env", "env_overrides", "config", "train_goals", "sac", "curriculum", "collector", "rng", "counters",
                 "history", "buffer"}
@@ -324,12 +330,20 @@ class Trainer:
         self.env_name = env
         self.env_overrides = overrides
         self.checkpoint_path = os.path.join(out, CHECKPOINT)
-        saved = None
-        if resume:
-            saved = load_checkpoint(self.checkpoint_path)
-            self._check_resumable(saved, config, overrides, train_goals.obs)
-        elif os.path.exists(self.checkpoint_path):
-            raise FileExistsError(f"{out} already holds a C3PO run ({CHECKPOINT}); resume it or use another folder")
+        saved, error = None, None
+        try:  # every process reads the folder (several hosts need a shared file system)
+            if resume:
+                saved = load_checkpoint(self.checkpoint_path)
+                self._check_resumable(saved, config, overrides, train_goals.obs)
+            elif os.path.exists(self.checkpoint_path):
+                raise FileExistsError(f"{out} already holds a C3PO run ({CHECKPOINT}); resume it or use another folder")
+        except (FileNotFoundError, FileExistsError, ValueError) as err:
+            error = err
+        # The processes agree before the first collective, so an error on one stops all instead of a hang.
+        if dist is not None and dist.any(error is not None) and error is None:
+            raise RuntimeError(f"another process could not start the run in {out} (see its error)")
+        if error is not None:
+            raise error
         self.config = config
         self.train_goals = train_goals.obs.to(torch.float32).cpu()  # (num_train_goals, obs_dim)
         self.eval_goals = eval_goals.obs.to(torch.float32).cpu()  # (num_eval_goals, obs_dim)
@@ -348,6 +362,8 @@ class Trainer:
                        sac_config(config), self.device, grad_mean=dist.mean if dist is not None else None)
         if dist is not None:  # identical already (same seed); made certain, since every step assumes it
             broadcast_module_(self._modules(), dist)
+            # From here on each process draws its own actions and policy noise.
+            torch.manual_seed(self._stream_seed(config.seed, salt=-1))
         self.buffer = ReplayBuffer(local_buffer, self.task.obs_dim, self.task.action_dim, self.device)
         key_collect, self._key_eval = jax.random.split(jax.random.key(config.seed))
         if dist is not None:  # each process's actors start from their own states
@@ -560,8 +576,11 @@ class Trainer:
         if self._reduce is not None:
             counts = self._reduce(counts)
         parts = [counts[:4], torch.stack([cur.rate.double(), cur.eps.double(), cur.anneals.double(), counts[4]])]
-        parts.append(torch.stack([self.losses[n].double() for n in LOSSES]) if self.losses else
-                     torch.full((len(LOSSES),), math.nan, dtype=torch.float64, device=self.device))
+        losses = (torch.stack([self.losses[n].double() for n in LOSSES]) if self.losses else
+                  torch.full((len(LOSSES),), math.nan, dtype=torch.float64, device=self.device))
+        if self.dist is not None:  # each process's last minibatch: their mean is the global batch's
+            losses = self.dist.mean(losses)
+        parts.append(losses)
         if self._eval_result is not None:
             ev = self._eval_result
             parts += [ev["success"].double(), torch.stack([ev["min_distance"], ev["final_distance"]]).double()]
@@ -677,12 +696,19 @@ class Trainer:
         """Write ``checkpoint.pt`` and ``policy.pt`` atomically (a crash mid-write leaves the previous ones).
         With several processes every one calls it, and rank 0 writes."""
         state = self.state_dict()
+        error = None
         if state is not None:
-            atomic_file(self.checkpoint_path, lambda f: torch.save(state, f), mode="wb")
-            policy = policy_state(self)
-            atomic_file(os.path.join(self.out, POLICY_FILE), lambda f: torch.save(policy, f), mode="wb")
-        if self.dist is not None:  # nobody goes on (to resume, say) before the files are in place
-            self.dist.barrier()
+            try:
+                atomic_file(self.checkpoint_path, lambda f: torch.save(state, f), mode="wb")
+                policy = policy_state(self)
+                atomic_file(os.path.join(self.out, POLICY_FILE), lambda f: torch.save(policy, f), mode="wb")
+            except OSError as err:  # disk full, permissions: every process must hear of it, not wait
+                error = err
+        # Nobody goes on (to resume, say) before the files are in place, or all stop if they are not.
+        if self.dist is not None and self.dist.any(error is not None) and error is None:
+            raise RuntimeError(f"rank 0 could not write the checkpoint in {self.out}")
+        if error is not None:
+            raise error
 
 
 def compiled_update(sac: SAC, mode: str = "default") -> Callable[[dict[str, Tensor]], dict[str, Tensor]]:
@@ -789,7 +815,16 @@ def _deal_buffer(segments: dict[str, Any] | list[dict[str, Any]], rank: int, wor
     segments = segments if isinstance(segments, list) else [segments]  # format 1: one process
     if len(segments) == world and segments[rank]["capacity"] == capacity:
         return segments[rank]
-    every = {name: torch.cat([seg[name] for seg in segments])[rank::world] for name in ReplayBuffer.FIELDS}
+    # Each segment oldest first (a wrapped ring starts at its write position), then all of them merged by
+    # relative age, so that the new rings overwrite the oldest transitions first, as the old ones would.
+    ordered, age = [], []
+    for seg in segments:
+        n, written = seg["obs"].shape[0], int(seg["written"])
+        shift = written % seg["capacity"] if written > seg["capacity"] else 0
+        ordered.append({name: seg[name].roll(-shift, 0) for name in ReplayBuffer.FIELDS})
+        age.append((torch.arange(n, dtype=torch.float64) + 0.5) / max(n, 1))
+    order = torch.argsort(torch.cat(age), stable=True)
+    every = {name: torch.cat([seg[name] for seg in ordered])[order][rank::world] for name in ReplayBuffer.FIELDS}
     n = every["obs"].shape[0]
     if n > capacity:
         raise ValueError(f"the checkpoint's replay holds {n} transitions for this process, more than its capacity "

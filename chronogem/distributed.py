@@ -128,7 +128,9 @@ def init(backend: str | None = None) -> Dist | None:
             ids = visible.split(",") if visible else [str(i) for i in range(int(local) + 1)]
             if int(local) < len(ids):
                 os.environ["CUDA_VISIBLE_DEVICES"] = ids[int(local)]
-        backend = backend or ("nccl" if torch.cuda.is_available() else "gloo")
+        # With a GPU: NCCL for CUDA tensors and gloo for CPU ones in the same group, so a learner that stays
+        # on the CPU (JAX without a GPU, --device cpu) still works.
+        backend = backend or ("cpu:gloo,cuda:nccl" if torch.cuda.is_available() else "gloo")
         torch_dist.init_process_group(backend)
     control = None if torch_dist.get_backend() == "gloo" else torch_dist.new_group(backend="gloo")
     return Dist(rank=torch_dist.get_rank(), world=torch_dist.get_world_size(), control=control)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import os
 import socket
 import subprocess
@@ -23,11 +24,12 @@ from chronogem import dataset
 
 SEED = 3
 # Global sizes divisible by 2 and 3; a tolerant eps (every goal within sqrt(150) of the start) and a short
-# success window, so eps anneals within the run.
+# success window, so eps anneals within the run; a replay smaller than the run, so its rings wrap; and
+# evaluations and checkpoints during the run.
 CFG = C3POConfig(total_env_steps=480, num_envs=12, episode_length=10, batch_size=24, gamma=0.9, lr=1e-3,
-                 hidden=(16, 16), init_alpha=0.1, learning_starts=48, buffer_size=480, updates_per_step=1.0,
-                 initial_eps=150.0, success_window=16, num_train_goals=64, num_eval_goals=16, eval_every=0,
-                 log_every=120, checkpoint_every=0, reward_scale=0.01, tensorboard=False, seed=SEED)
+                 hidden=(16, 16), init_alpha=0.1, learning_starts=48, buffer_size=240, updates_per_step=1.0,
+                 initial_eps=150.0, success_window=16, num_train_goals=64, num_eval_goals=16, eval_every=240,
+                 eval_eps=(4.0,), log_every=120, checkpoint_every=120, reward_scale=0.01, tensorboard=False, seed=SEED)
 STOP_AT = 240
 
 
@@ -136,6 +138,33 @@ def _check_training(dist, out: str, goals: str) -> dict:
     resumed_at = second.env_steps
     second.run(progress=False)
     a, b = _learner(straight), _learner(second)
+    # each process acts on its own random stream: the first stored actions differ between processes
+    firsts = dist.gather(straight.buffer.action[:4].contiguous()).reshape(dist.world, -1)
+    # a one-process checkpoint (written by the test before the spawn) continues on W processes
+    grown = Trainer("maze", goals, os.path.join(out, "single"), CFG, dist=dist, resume=True)
+    grown_from = grown.env_steps
+    grown.run(progress=False)
+    # an error on one process stops all of them (no one is left waiting in a collective)
+    import c3po.train as train_module
+
+    folder = os.path.join(out, "straight" if dist.rank == 0 else "nowhere")
+    try:
+        Trainer("maze", goals, folder, CFG, dist=dist, resume=True)
+        start_error = "none"
+    except (RuntimeError, FileNotFoundError) as err:
+        start_error = type(err).__name__
+
+    def disk_full(*args, **kwargs):
+        raise OSError("No space left on device")
+
+    kept, train_module.atomic_file = train_module.atomic_file, disk_full
+    try:
+        grown.save_checkpoint()
+        write_error = "none"
+    except (RuntimeError, OSError) as err:
+        write_error = type(err).__name__
+    finally:
+        train_module.atomic_file = kept
     return {
         "env_steps": straight.env_steps, "updates": straight.updates, "local_envs": straight.collector.num_envs,
         "eps": float(straight.curriculum.eps), "anneals": int(straight.curriculum.anneals),
@@ -143,6 +172,11 @@ def _check_training(dist, out: str, goals: str) -> dict:
         "stopped_at": stopped_at, "resumed_at": resumed_at,
         "exact_resume": a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a),
         "history_len": len(second.history),
+        "actions_differ": all(not torch.equal(firsts[0], firsts[r]) for r in range(1, dist.world)),
+        "evaluated": all(math.isfinite(r.get("eval_success@4", math.nan)) for r in straight.history[1::2]),
+        "grown_from": grown_from, "grown_to": grown.env_steps,
+        "grown_agree": parameters_agree(torch.nn.ModuleList(grown._modules()), dist),
+        "start_error": start_error, "write_error": write_error,
     }
 
 
@@ -168,6 +202,11 @@ def runs(request, tmp_path_factory):
     world = request.param
     out = str(tmp_path_factory.mktemp(f"c3po_dist{world}"))
     goals = _goal_file(os.path.join(out, "goals.npz"))
+    from c3po.train import Trainer
+
+    torch.set_num_threads(1)
+    Trainer("maze", goals, os.path.join(out, "single"), dataclasses.replace(CFG, total_env_steps=STOP_AT)).run(
+        progress=False)
     torch.multiprocessing.spawn(_worker, args=(world, _free_port(), out, goals), nprocs=world, join=True)
     found = [json.load(open(os.path.join(out, f"rank{r}.json"))) for r in range(world)]
     return world, out, goals, found
@@ -195,6 +234,11 @@ def test_distributed_run_agrees_through_an_anneal_stops_together_and_resumes_exa
         assert (t["eps"], t["anneals"], t["updates"]) == (t0["eps"], t0["anneals"], t0["updates"])  # global eps
         assert t["stopped_at"] == t["resumed_at"] == STOP_AT, t  # rank 0 asked, every rank stopped there
         assert t["exact_resume"], f["rank"]
+        assert t["actions_differ"] and t["evaluated"], t
+        assert (t["grown_from"], t["grown_to"]) == (STOP_AT, CFG.total_env_steps) and t["grown_agree"], t
+        # rank 0 could start (its folder is fine) and write (its disk is not): both errors reached everyone
+        assert t["start_error"] == ("RuntimeError" if f["rank"] == 0 else "FileNotFoundError"), t
+        assert t["write_error"] == ("OSError" if f["rank"] == 0 else "RuntimeError"), t
     # rank 0 alone wrote the files
     assert sorted(os.listdir(os.path.join(out, "straight"))) == ["checkpoint.pt", "config.json", "metrics.csv",
                                                                   "policy.pt"]
@@ -246,3 +290,29 @@ def test_cli_train_under_torchrun_writes_once(tmp_path) -> None:
     assert proc.stdout.count("C3PO on maze") == 1 and "on 2 processes" in proc.stdout
     assert sorted(os.listdir(out)) == ["checkpoint.pt", "config.json", "metrics.csv", "policy.pt"]
     assert len(open(out / "metrics.csv").read().splitlines()) == 3
+
+
+def test_a_single_process_checkpoint_of_format_1_still_resumes(tmp_path) -> None:
+    """Before several processes, checkpoints held the replay as one dict and the collector's key and the
+    RNG states as single tensors (format /1); such a file resumes and continues exactly."""
+    from c3po.train import Trainer, load_checkpoint
+
+    torch.set_num_threads(1)
+    goals = _goal_file(str(tmp_path / "goals.npz"))
+    half = dataclasses.replace(CFG, total_env_steps=STOP_AT, eval_every=0)
+    whole = dataclasses.replace(half, total_env_steps=CFG.total_env_steps)
+    straight = Trainer("maze", goals, str(tmp_path / "straight"), whole)
+    straight.run(progress=False)
+    Trainer("maze", goals, str(tmp_path / "old"), half).run(progress=False)
+    path = tmp_path / "old" / "checkpoint.pt"
+    ckpt = load_checkpoint(str(path))
+    assert ckpt["format"] == "c3po.checkpoint/2" and ckpt["world"] == 1
+    ckpt.update(format="c3po.checkpoint/1", buffer=ckpt["buffer"][0],
+                collector={**ckpt["collector"], "key": ckpt["collector"]["key"][0]},
+                rng={k: v[0] for k, v in ckpt["rng"].items()})
+    del ckpt["world"]
+    torch.save(ckpt, path)
+    resumed = Trainer("maze", goals, str(tmp_path / "old"), whole, resume=True)
+    resumed.run(progress=False)
+    a, b = _learner(straight), _learner(resumed)
+    assert all(torch.equal(a[k], b[k]) for k in a)

@@ -71,8 +71,8 @@ def test_forward_reward_of_the_env_uses_its_step() -> None:
     env = envs.make("hopper")
     reward = im.forward_reward(env)
     assert reward.dt == pytest.approx(0.002 * 4 * 6) and reward.action_scale == 0.1
-    with pytest.raises(ValueError, match="humanoid.*centre of mass"):
-        im.forward_reward(envs.make("humanoid"))
+    with pytest.raises(ValueError, match="no gymnasium forward reward for 'maze'"):
+        im.forward_reward(envs.make("maze"))
 
 
 def test_forward_reward_matches_gymnasium_hopper(monkeypatch: pytest.MonkeyPatch) -> None:

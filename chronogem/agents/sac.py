@@ -433,7 +433,8 @@ class SAC:
         critic_loss = 0.5 * ((q1 - target) ** 2).mean() + 0.5 * ((q2 - target) ** 2).mean()
         self.critic_optimizer.zero_grad(set_to_none=True)
         critic_loss.backward()
-        self._average_grads(list(self.critic.parameters()))
+        if self.grad_mean is not None:  # (checked here: on one process no graph break is added)
+            self._average_grads(list(self.critic.parameters()))
         self.critic_optimizer.step()
 
         new_action, log_prob = self.actor(obs)
@@ -446,8 +447,8 @@ class SAC:
         if cfg.learn_alpha:  # the temperature's gradient does not depend on the actor's step
             self.alpha_optimizer.zero_grad(set_to_none=True)
             alpha_loss.backward()
-        # One collective for the actor and the temperature together.
-        self._average_grads(list(self.actor.parameters()) + ([self.log_alpha] if cfg.learn_alpha else []))
+        if self.grad_mean is not None:  # one collective for the actor and the temperature together
+            self._average_grads(list(self.actor.parameters()) + ([self.log_alpha] if cfg.learn_alpha else []))
         self.actor_optimizer.step()
         if cfg.learn_alpha:
             self.alpha_optimizer.step()
@@ -464,9 +465,7 @@ class SAC:
 
     @torch.compiler.disable  # a graph break: the collective runs eagerly between compiled pieces
     def _average_grads(self, params: list[nn.Parameter]) -> None:
-        """Replace the gradients of ``params`` by their mean over processes (nothing on one process)."""
-        if self.grad_mean is None:
-            return
+        """Replace the gradients of ``params`` by their mean over processes (``grad_mean`` is set)."""
         grads = [p.grad for p in params if p.grad is not None]
         flat = self.grad_mean(torch.cat([g.reshape(-1) for g in grads]))
         for g, piece in zip(grads, flat.split([g.numel() for g in grads])):
