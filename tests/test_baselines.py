@@ -276,6 +276,8 @@ def test_baseline_on_the_maze_counts_every_step_compiles_once_and_is_reproducibl
     assert history[-1]["updates"] == 1360 // 16 - 512 // 16 + 1
     for key in ("final_reward_mean", "final_reward_std", "final_reward_min", "final_reward_max"):
         assert math.isfinite(info[key]), key
+    # RND rolls out its final policy; SMM the mixture of its past ones (85 iterations, 8 snapshots)
+    assert info["policies_averaged"] == (1 if method == "rnd" else config.policies_averaged)
 
     again, _ = goals_fn(CountingMaze(maze), config, interactions=budget, progress=False)
     other, _ = goals_fn(CountingMaze(maze), dataclasses.replace(config, seed=1), interactions=budget, progress=False)
@@ -346,3 +348,25 @@ def test_rnd_and_smm_spread_wider_than_a_random_walk_with_the_same_budget() -> N
     print("RND novelty per record", np.round(novelty, 5), "SMM density NLL per record", np.round(nll, 2))
     assert novelty[-1] < 0.5 * novelty[0]
     assert nll[-1] > nll[0] + 1.0
+
+
+def test_historical_averaging_deals_episodes_to_frozen_past_policies() -> None:
+    from chronogem.agents.sac import SAC, SACConfig
+    from chronogem.baselines.rnd import frozen_policy, mixture_policy
+
+    constant = [lambda obs, c=c: torch.full((obs.shape[0], 1), float(c)) for c in range(3)]
+    out = mixture_policy(constant, 10)(torch.zeros(10, 2))
+    assert out[:, 0].tolist() == [0.0] * 3 + [1.0] * 4 + [2.0] * 3  # contiguous groups, as equal as possible
+    torch.manual_seed(0)
+    sac = SAC(2, 1, -np.ones(1, np.float32), np.ones(1, np.float32), SACConfig(hidden=(8,)))
+    frozen = frozen_policy(sac)
+    obs = torch.randn(5, 2)
+    torch.manual_seed(1)
+    before = frozen(obs)
+    with torch.no_grad():  # the learner moves on; the snapshot must not
+        for p in sac.actor.parameters():
+            p.add_(1.0)
+    torch.manual_seed(1)
+    assert torch.equal(frozen(obs), before)
+    torch.manual_seed(1)
+    assert not torch.equal(sac.act(obs), before)

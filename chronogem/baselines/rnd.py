@@ -30,6 +30,7 @@ both are a reward model behind the ``Bonus`` protocol below.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 import time
@@ -241,7 +242,8 @@ class _Interval:
 
 def train_intrinsic(task: Task, bonus: Bonus, config: SACConfig, *, num_envs: int, episode_length: int,
                     train_steps: int, seed: int, device: torch.device, progress: bool = True,
-                    log_every: int = 2**16, desc: str = "intrinsic") -> tuple[SAC, list[dict[str, float]]]:
+                    log_every: int = 2**16, desc: str = "intrinsic",
+                    snapshots: int = 0) -> tuple[SAC, list[dict[str, float]], list[Policy]]:
     """SAC on ``task`` with the reward of ``bonus``, for ``train_steps`` env steps (a multiple of
     ``num_envs``) in ``num_envs`` parallel envs with episodes of ``episode_length`` steps.
 
@@ -252,7 +254,9 @@ def train_intrinsic(task: Task, bonus: Bonus, config: SACConfig, *, num_envs: in
     end) the host reads the statistics back once into a history record: env_steps, updates,
     intrinsic_reward (mean collected reward), the bonus' logged values (means), the last update's SAC
     losses, diverged, time_s, steps_per_s. Torch must be seeded by the caller; ``seed`` gives the
-    minibatch generator and the collector's key."""
+    minibatch generator and the collector's key. With ``snapshots`` = S > 0, frozen copies of the policy
+    are also taken at S evenly spaced points of training, the last one at its end (SMM's historical
+    averaging); returns the learner, the history and those snapshot policies."""
     from tqdm import tqdm
 
     if train_steps % num_envs:
@@ -268,9 +272,13 @@ def train_intrinsic(task: Task, bonus: Bonus, config: SACConfig, *, num_envs: in
     interval = _Interval(device)
     losses: dict[str, Tensor] = {}
     env_steps, updates, update_budget, next_log = 0, 0, 0.0, log_every
+    iterations = train_steps // num_envs
+    # Snapshot after these iterations (1-based): the i-th of S evenly spaced points, the last one the end.
+    snapshot_at = {max(1, round(iterations * (i + 1) / snapshots)) for i in range(snapshots)} if snapshots else set()
+    frozen: list[Policy] = []
     start = time.perf_counter()
     bar = tqdm(total=train_steps, desc=desc, unit="step", disable=not progress)
-    for _ in range(train_steps // num_envs):
+    for it in range(1, iterations + 1):
         learning = buffer.offered >= config.learning_starts
         batch = collector.collect(sac.act if learning else random_policy)
         sac.obs_norm.update(batch["obs"])
@@ -295,8 +303,33 @@ def train_intrinsic(task: Task, bonus: Bonus, config: SACConfig, *, num_envs: in
             record = _record(env_steps, updates, interval, collector, losses, time.perf_counter() - start)
             history.append(record)
             bar.set_postfix(r=f"{record['intrinsic_reward']:.3g}")
+        if it in snapshot_at:
+            frozen.append(frozen_policy(sac))
     bar.close()
-    return sac, history
+    return sac, history, frozen
+
+
+def frozen_policy(sac: SAC) -> Policy:
+    """The stochastic policy of ``sac`` as it is now (a copy of its actor and normaliser, on its device)."""
+    actor, norm = copy.deepcopy(sac.actor).eval(), copy.deepcopy(sac.obs_norm)
+    normalize = sac.config.normalize_obs
+
+    @torch.no_grad()
+    def act(obs: Tensor) -> Tensor:
+        return actor(norm(obs) if normalize else obs)[0]
+
+    return act
+
+
+def mixture_policy(policies: list[Policy], num: int) -> Policy:
+    """One policy for a batch of ``num`` rows: rows are dealt to ``policies`` in contiguous, as equal as
+    possible groups, each acting with its own (the uniform mixture of past policies, one draw per episode)."""
+    bounds = np.linspace(0, num, len(policies) + 1).round().astype(int)
+
+    def act(obs: Tensor) -> Tensor:
+        return torch.cat([p(obs[a:b]) for p, a, b in zip(policies, bounds[:-1], bounds[1:]) if b > a])
+
+    return act
 
 
 def _record(env_steps: int, updates: int, interval: _Interval, collector: Collector, losses: dict[str, Tensor],
@@ -353,19 +386,22 @@ def learner_device() -> torch.device:
 
 def run_intrinsic(task: Task, bonus: Bonus, sac_config: SACConfig, *, num_states: int, episode_length: int,
                   num_envs: int, train_steps: int, seed: int, device: torch.device, progress: bool,
-                  log_every: int, desc: str) -> tuple[Any, Tensor, dict[str, Any], SAC]:
-    """Train (``train_intrinsic``) then roll the final policy out (``final_states``): the final task states,
+                  log_every: int, desc: str, snapshots: int = 0) -> tuple[Any, Tensor, dict[str, Any], SAC]:
+    """Train (``train_intrinsic``) then roll the final policy out (``final_states``), or with ``snapshots``
+    = S > 0 the uniform mixture of S policies taken during training (each rolls out about N/S of the
+    episodes; historical averaging): the final task states,
     their observations, ``info`` (num_states, horizon, interactions = train_steps + N * T, train_steps,
     rollout_steps, updates, diverged_final, wall_s, history, and ``final_reward_*``: mean, std, min and max
     of the bonus' reward of the final states) and the learner. ``train_steps`` must already follow the
     budget rule (``training_steps``)."""
     t0 = time.perf_counter()
-    sac, history = train_intrinsic(task, bonus, sac_config, num_envs=num_envs, episode_length=episode_length,
-                                   train_steps=train_steps, seed=seed, device=device, progress=progress,
-                                   log_every=log_every, desc=desc)
+    sac, history, frozen = train_intrinsic(task, bonus, sac_config, num_envs=num_envs, episode_length=episode_length,
+                                           train_steps=train_steps, seed=seed, device=device, progress=progress,
+                                           log_every=log_every, desc=desc, snapshots=snapshots)
     # The collector draws its resets from key(seed); the final rollout from a key folded off it.
     key_final = jax.random.fold_in(jax.random.key(seed), 1)
-    state, obs, diverged = final_states(task, sac.act, num_states, episode_length, key_final, device)
+    policy = mixture_policy(frozen, num_states) if frozen else sac.act
+    state, obs, diverged = final_states(task, policy, num_states, episode_length, key_final, device)
     r = bonus.reward(torch.where(diverged[:, None], torch.zeros_like(obs), obs))
     stats = torch.stack([r.mean(), r.std() if r.numel() > 1 else torch.zeros_like(r[0]), r.min(), r.max(),
                          diverged.sum().to(r.dtype)]).tolist()
@@ -376,7 +412,7 @@ def run_intrinsic(task: Task, bonus: Bonus, sac_config: SACConfig, *, num_states
         "train_steps": train_steps, "rollout_steps": num_states * episode_length,
         "updates": history[-1]["updates"] if history else 0,
         "final_reward_mean": stats[0], "final_reward_std": stats[1], "final_reward_min": stats[2],
-        "final_reward_max": stats[3], "diverged_final": int(stats[4]),
+        "final_reward_max": stats[3], "diverged_final": int(stats[4]), "policies_averaged": max(1, len(frozen)),
         "wall_s": time.perf_counter() - t0, "history": history,
     }
     return state, obs, info, sac

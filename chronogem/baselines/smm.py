@@ -19,12 +19,14 @@ The reward follows the paper's decomposition of the marginal's entropy H[s] = H[
     r_z(s') = reward_scale * (-log q_z(s') + log d(z | s') - log p(z) - b),    p(z) = 1 / M,
 
 so skills are pushed to spread individually and to be told apart. M = 1 is the single-component SMM
-(d and p(z) drop out). What is not implemented: the historical averaging of the paper's final policy
-(the goal set here comes from the last policy only) and a learned or updated p(z).
+(d and p(z) drop out). Historical averaging, as in the paper: SMM's policy is the uniform mixture of the
+policies of its training, so the goal set's episodes are rolled out by ``policies_averaged`` snapshots
+taken at evenly spaced points of training (the last at its end), about N / S episodes each. What is not
+implemented: a learned or updated p(z).
 
 The density's reward changes as q is refitted, so every SAC minibatch is relabelled with the current
 reward; training loop, budget rule and final rollout are RND's (``chronogem.baselines.rnd``): the goal set
-is the last states of N episodes of T steps of the final stochastic policy (skills drawn uniformly), and
+is the last states of N episodes of T steps of those stochastic policies (skills drawn uniformly), and
 ``info["interactions"]`` counts training plus that rollout's N * T.
 """
 
@@ -109,6 +111,11 @@ class SMMConfig:
 
     discriminator_lr: float = 1e-3
     """Adam learning rate of the discriminator."""
+
+    policies_averaged: int = 8
+    """Historical averaging: the final rollout's episodes are dealt evenly to this many policies taken at
+    evenly spaced points of training, the last one at its end (the SMM paper's mixture of past policies);
+    1: the final policy alone."""
 
     sac: SACConfig = BASELINE_SAC
     """The policy learner. Its ``seed`` is not used: ``seed`` below seeds the whole run."""
@@ -213,10 +220,11 @@ class SMM(nn.Module):
     def __init__(self, obs_dim: int, config: SMMConfig = SMMConfig(), device: torch.device | str | None = None):
         super().__init__()
         m = config.num_skills
-        if m < 1 or config.density_steps < 0 or config.density_batch_size < 1 or config.fifo_episodes < 1:
-            raise ValueError(f"SMM: num_skills, density_batch_size and fifo_episodes must be >= 1 and "
-                             f"density_steps >= 0, got {m}, {config.density_batch_size}, {config.fifo_episodes}, "
-                             f"{config.density_steps}")
+        if (m < 1 or config.density_steps < 0 or config.density_batch_size < 1 or config.fifo_episodes < 1
+                or config.policies_averaged < 1):
+            raise ValueError(f"SMM: num_skills, density_batch_size, fifo_episodes and policies_averaged must be "
+                             f">= 1 and density_steps >= 0, got {m}, {config.density_batch_size}, "
+                             f"{config.fifo_episodes}, {config.policies_averaged}, {config.density_steps}")
         self.config = config
         self.obs_dim = obs_dim  # of the env; policy observations have num_skills more columns when m > 1
         self.num_skills = m
@@ -319,7 +327,8 @@ def smm_goals(env: Env, config: SMMConfig = SMMConfig(), interactions: int | Non
     """Run the baseline: SAC on the SMM reward for the training budget (``config.train_steps``, or
     ``interactions`` minus the final rollout's N * T; see ``chronogem.baselines.rnd.training_steps``), then
     the N = ``config.num_states`` final states of the trained stochastic policy's episodes of T =
-    ``config.episode_length`` steps. Returns them (a batched env State, for ``save_smm``) and ``info`` as
+    ``config.episode_length`` steps, rolled out by the mixture of ``config.policies_averaged`` policies of
+    training. Returns them (a batched env State, for ``save_smm``) and ``info`` as
     ``rnd_goals`` does (the final reward statistics are SMM's reward, under each state's skill), plus
     ``final_skill_counts`` (how many final states each skill produced)."""
     steps = training_steps(config.num_states, config.episode_length, config.num_envs, config.train_steps,
@@ -330,7 +339,8 @@ def smm_goals(env: Env, config: SMMConfig = SMMConfig(), interactions: int | Non
     final, obs, info, _ = run_intrinsic(
         smm_task(env, model), model, config.sac, num_states=config.num_states,
         episode_length=config.episode_length, num_envs=config.num_envs, train_steps=steps, seed=config.seed,
-        device=device, progress=progress, log_every=config.log_every, desc=f"SMM {env.name}")
+        device=device, progress=progress, log_every=config.log_every, desc=f"SMM {env.name}",
+        snapshots=config.policies_averaged if config.policies_averaged > 1 else 0)
     _, skill = model.split(obs)
     info["final_skill_counts"] = torch.bincount(skill, minlength=model.num_skills).tolist()
     state = final if model.num_skills == 1 else final["env"]
