@@ -72,7 +72,7 @@ case "$stage" in
           --out "$R/render_hopper_$m"
     done
     job 360 imitate python -m c3po.cli imitate --env hopper --policy "$P/c3po_hopper_chronogem" \
-        --policy "$P/c3po_hopper_random_walk" --train-expert-steps "${EXPERT_STEPS:-1000000}" --no-progress \
+        --policy "$P/c3po_hopper_random_walk" --train-expert-steps "${EXPERT_STEPS:-300000}" --no-progress \
         --out "$R/imitate_hopper" ;;
   *) echo "unknown stage $stage: use throughput|bodies|density|compare|maze|c3po|c3po_train|c3po_eval" >&2; exit 2 ;;
 esac
