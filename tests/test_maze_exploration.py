@@ -20,7 +20,7 @@ from chronogem.metrics import free_space_coverage
 # (benchmarks/results/maze_explorer_study.md).
 CONFIG = ExplorerConfig(num_states=1024, branching=4, horizon=200, resampling="systematic", fit_epochs=8,
                         temperature=0.5, max_log_weight_ratio=3.0, density_hparams=(("hidden_features", 64), ("num_layers", 4)),
-                        lr=1e-3, batch_size=2048, seed=0)
+                        lr=1e-3, batch_size=2048, seed=0, min_ess_fraction=None)  # exact weights, as measured
 CELL = 5.0
 
 
