@@ -316,3 +316,26 @@ def test_a_single_process_checkpoint_of_format_1_still_resumes(tmp_path) -> None
     resumed.run(progress=False)
     a, b = _learner(straight), _learner(resumed)
     assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_replay_dealt_to_another_number_of_processes_keeps_age_order() -> None:
+    """Wrapped rings are read oldest first and merged by age, so each new ring overwrites the oldest
+    transitions first; every stored transition lands on exactly one process."""
+    from c3po.train import _deal_buffer
+
+    def segment(ages: list[int], written: int, capacity: int) -> dict:
+        t = torch.tensor(ages, dtype=torch.float32)
+        return {"obs": t[:, None], "action": t[:, None], "reward": t, "next_obs": t[:, None],
+                "terminated": torch.zeros(len(ages), dtype=torch.bool), "capacity": capacity,
+                "written": torch.tensor(written), "offered": written}
+
+    # two rings of 4 that wrapped: slot order [4, 5, 2, 3] (written 6) and [8, 9, 10, 7] (written 7),
+    # the numbers being each transition's age rank (higher: newer)
+    segs = [segment([4, 5, 2, 3], 6, 4), segment([8, 9, 10, 7], 7, 4)]
+    one = _deal_buffer(segs, 0, 1, 8)
+    assert one["reward"].tolist() == [2, 7, 3, 8, 4, 9, 5, 10]  # each ring oldest first, interleaved by age
+    assert int(one["written"]) == 8 and one["offered"] == 13
+    three = [_deal_buffer(segs, r, 3, 4)["reward"].tolist() for r in range(3)]
+    assert sorted(sum(three, [])) == sorted(one["reward"].tolist())
+    assert three[0] == one["reward"].tolist()[0::3]
+    assert _deal_buffer(segs, 1, 2, 4) is segs[1]  # same number of processes: each keeps its own, exactly
