@@ -15,7 +15,8 @@
 #   c3po          SAC/C3PO update rates, eager vs compiled, full float32 vs TF32
 #   c3po_train    C3PO on hopper: ChronoGEM goals, then random-walk goals, TRAIN_S seconds each (default 250)
 #   c3po_eval     cross-validation of the two hopper policies (POLICIES: folder holding c3po_hopper_*/policy.pt,
-#                 default runs/gpu; untracked files travel with the tree), renderings, zero-shot imitation
+#                 default runs/gpu, which is git-ignored: pass it to the device as a carried path), renderings,
+#                 zero-shot imitation
 set -u
 OUT=${OUT:-gpu_out}
 mkdir -p "$OUT/r"
