@@ -9,6 +9,7 @@ from typing import Callable
 
 import jax
 import pytest
+import torch
 
 import chronogem  # noqa: F401  (sets JAX's memory behaviour before any JAX computation)
 from chronogem import envs
@@ -51,3 +52,14 @@ def any_env(request: pytest.FixtureRequest) -> CompiledEnv:
 @pytest.fixture(params=[n for n in envs.NAMES if n != "maze"])
 def body(request: pytest.FixtureRequest) -> CompiledEnv:
     return compiled_env(request.param)
+
+
+@pytest.fixture
+def one_torch_thread():
+    """Torch on one intra-op thread for the test (modules opt in with ``pytestmark``): their networks are
+    tiny and this CPU is small and shared, and with two threads a (256, 64) matmul was measured 100x
+    slower than with one (thread synchronisation dominates)."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)

@@ -37,13 +37,7 @@ from chronogem.baselines.smm import StateFIFO, smm_reward
 from chronogem.metrics import coverage
 
 
-@pytest.fixture(autouse=True)
-def one_torch_thread():
-    """Tiny networks on a small shared CPU: one intra-op thread is much faster (see tests/test_sac.py)."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")  # tests/conftest.py
 
 
 SAC_SMALL = SACConfig(hidden=(64, 64), lr=1e-3, gamma=0.95, init_alpha=0.1, learning_starts=512)

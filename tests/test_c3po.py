@@ -26,13 +26,7 @@ from chronogem.cli import field_docs
 START = np.array([50.0, 0.0], np.float32)  # the default maze's start point, in a 90 x 200 room
 
 
-@pytest.fixture(autouse=True)
-def one_torch_thread():
-    """Tiny networks on a small shared CPU: one intra-op thread is much faster (see tests/test_sac.py)."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")  # tests/conftest.py
 
 
 def _disc_goals(n: int, radius: float = 10.0, seed: int = 0) -> np.ndarray:

@@ -8,10 +8,8 @@ One spawn per W runs every check; each process writes what it found to a JSON fi
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import os
-import socket
 import subprocess
 import sys
 
@@ -22,6 +20,10 @@ import torch
 from c3po.train import C3POConfig
 from chronogem import dataset
 
+from gloo_ranks import free_port, run_ranks  # tests/gloo_ranks.py
+
+pytestmark = pytest.mark.usefixtures("one_torch_thread")  # tests/conftest.py
+
 SEED = 3
 # Global sizes divisible by 2 and 3; a tolerant eps (every goal within sqrt(150) of the start) and a short
 # success window, so eps anneals within the run; a replay smaller than the run, so its rings wrap; and
@@ -31,12 +33,6 @@ CFG = C3POConfig(total_env_steps=480, num_envs=12, episode_length=10, batch_size
                  initial_eps=150.0, success_window=16, num_train_goals=64, num_eval_goals=16, eval_every=240,
                  eval_eps=(4.0,), log_every=120, checkpoint_every=120, reward_scale=0.01, tensorboard=False, seed=SEED)
 STOP_AT = 240
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _goal_file(path: str, n: int = 96) -> str:
@@ -180,21 +176,9 @@ def _check_training(dist, out: str, goals: str) -> dict:
     }
 
 
-def _worker(rank: int, world: int, port: int, out: str, goals: str) -> None:
-    os.environ.update(RANK=str(rank), WORLD_SIZE=str(world), LOCAL_RANK=str(rank),
-                      MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port))
-    torch.set_num_threads(1)
-    import c3po  # noqa: F401
-    from chronogem import distributed
-
-    dist = distributed.init(backend="gloo")
-    try:
-        found = {"rank": rank, "sac": _check_sac(dist), "curriculum": _check_curriculum(dist),
-                 "training": _check_training(dist, out, goals)}
-        with open(os.path.join(out, f"rank{rank}.json"), "w") as f:
-            json.dump(found, f)
-    finally:
-        torch.distributed.destroy_process_group()
+def _checks(dist, out: str, goals: str) -> dict:
+    return {"sac": _check_sac(dist), "curriculum": _check_curriculum(dist),
+            "training": _check_training(dist, out, goals)}
 
 
 @pytest.fixture(scope="module", params=[2, 3], ids=lambda w: f"W={w}")
@@ -207,9 +191,7 @@ def runs(request, tmp_path_factory):
     torch.set_num_threads(1)
     Trainer("maze", goals, os.path.join(out, "single"), dataclasses.replace(CFG, total_env_steps=STOP_AT)).run(
         progress=False)
-    torch.multiprocessing.spawn(_worker, args=(world, _free_port(), out, goals), nprocs=world, join=True)
-    found = [json.load(open(os.path.join(out, f"rank{r}.json"))) for r in range(world)]
-    return world, out, goals, found
+    return world, out, goals, run_ranks(_checks, world, out, goals)
 
 
 def test_data_parallel_update_is_the_update_of_the_concatenated_batch(runs) -> None:
@@ -256,7 +238,6 @@ def test_checkpoint_of_w_processes_resumes_on_one(runs) -> None:
     saved = load_checkpoint(os.path.join(path, "checkpoint.pt"))
     assert saved["world"] == world and len(saved["buffer"]) == world and len(saved["collector"]["key"]) == world
     longer = dataclasses.replace(CFG, total_env_steps=CFG.total_env_steps + 120)
-    torch.set_num_threads(1)
     one = Trainer("maze", goals, path, longer, resume=True)
     assert one.env_steps == CFG.total_env_steps and one.collector.num_envs == CFG.num_envs
     assert torch.equal(one.sac.actor.net[0].weight.detach(), saved["sac"]["actor"]["net.0.weight"])
@@ -280,7 +261,7 @@ def test_cli_train_under_torchrun_writes_once(tmp_path) -> None:
     goals = _goal_file(str(tmp_path / "goals.npz"))
     out = tmp_path / "run"
     cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_addr", "127.0.0.1",
-           "--master_port", str(_free_port()), "-m", "c3po.cli", "train", "--env", "maze", "--goals", goals,
+           "--master_port", str(free_port()), "-m", "c3po.cli", "train", "--env", "maze", "--goals", goals,
            "--out", str(out), "--steps", "240", "--num-envs", "12", "--batch-size", "24", "--hidden", "16,16",
            "--learning-starts", "48", "--buffer-size", "480", "--episode-length", "10", "--num-train-goals", "64",
            "--num-eval-goals", "16", "--eval-every", "0", "--log-every", "120", "--no-tensorboard", "--no-progress"]
@@ -297,7 +278,6 @@ def test_a_single_process_checkpoint_of_format_1_still_resumes(tmp_path) -> None
     RNG states as single tensors (format /1); such a file resumes and continues exactly."""
     from c3po.train import Trainer, load_checkpoint
 
-    torch.set_num_threads(1)
     goals = _goal_file(str(tmp_path / "goals.npz"))
     half = dataclasses.replace(CFG, total_env_steps=STOP_AT, eval_every=0)
     whole = dataclasses.replace(half, total_env_steps=CFG.total_env_steps)

@@ -10,21 +10,16 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
-import socket
 
 import numpy as np
 import pytest
 import torch
 
+from gloo_ranks import free_port, run_ranks  # tests/gloo_ranks.py
+
 SEED = 7
 N, K, T = 48, 4, 5
 TINY = dict(density_hparams=(("hidden_features", 16), ("num_layers", 2)), lr=1e-3, batch_size=64)
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _check_resampling(dist, method: str) -> dict:
@@ -117,31 +112,17 @@ def _check_run(dist, out: str) -> dict:
     return found
 
 
-def _worker(rank: int, world: int, port: int, out: str) -> None:
-    os.environ.update(RANK=str(rank), WORLD_SIZE=str(world), LOCAL_RANK=str(rank),
-                      MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port))
-    import chronogem  # noqa: F401
-    from chronogem import distributed
-
-    dist = distributed.init(backend="gloo")
-    try:
-        found = {"rank": rank, "world": dist.world,
-                 "resample_multinomial": _check_resampling(dist, "multinomial"),
-                 "resample_systematic": _check_resampling(dist, "systematic"),
-                 "gradient": _check_gradient(dist), "run": _check_run(dist, out)}
-        with open(os.path.join(out, f"rank{rank}.json"), "w") as f:
-            json.dump(found, f)
-    finally:
-        torch.distributed.destroy_process_group()
+def _checks(dist, out: str) -> dict:
+    return {"resample_multinomial": _check_resampling(dist, "multinomial"),
+            "resample_systematic": _check_resampling(dist, "systematic"),
+            "gradient": _check_gradient(dist), "run": _check_run(dist, out)}
 
 
 @pytest.fixture(scope="module", params=[2, 3], ids=lambda w: f"W={w}")
 def runs(request, tmp_path_factory):
     world = request.param
     out = str(tmp_path_factory.mktemp(f"dist{world}"))
-    torch.multiprocessing.spawn(_worker, args=(world, _free_port(), out), nprocs=world, join=True)
-    found = [json.load(open(os.path.join(out, f"rank{r}.json"))) for r in range(world)]
-    return world, out, found
+    return world, out, run_ranks(_checks, world, out)
 
 
 def test_global_resampling_is_the_single_process_draw(runs) -> None:
@@ -192,7 +173,7 @@ def test_cli_explore_under_torchrun_writes_once(tmp_path) -> None:
 
     out = tmp_path / "run"
     cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_addr", "127.0.0.1",
-           "--master_port", str(_free_port()), "-m", "chronogem.cli", "explore", "--env", "maze",
+           "--master_port", str(free_port()), "-m", "chronogem.cli", "explore", "--env", "maze",
            "--num-states", str(N), "--branching", str(K), "--horizon", str(T), "--fit-epochs", "1",
            "--density-hparams", "hidden_features=16,num_layers=2", "--no-progress", "--out", str(out)]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)

@@ -30,13 +30,7 @@ START = np.asarray(COMPACT_LAYOUT["start"], np.float32)  # (35, -15), the middle
 FAST_ENTROPY = EntropyConfig(epochs=5)  # a rough fit: these tests check the plumbing, not the estimate
 
 
-@pytest.fixture(autouse=True)
-def one_torch_thread():
-    """Tiny networks on a small shared CPU: one intra-op thread is much faster (see tests/test_sac.py)."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")  # tests/conftest.py
 
 
 def _disc(n: int, radius: float, seed: int) -> np.ndarray:

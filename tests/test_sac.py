@@ -35,14 +35,7 @@ OBS_DIM, ACTION_DIM = 3, 2
 LOW, HIGH = np.array([-2.0, 0.0], np.float32), np.array([1.0, 3.0], np.float32)  # asymmetric on purpose
 
 
-@pytest.fixture(autouse=True)
-def one_torch_thread():
-    """These networks are tiny and this CPU is small and shared: with two intra-op threads a (256, 64)
-    matmul was measured 100x slower than with one (thread synchronisation dominates)."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")  # tests/conftest.py
 
 
 def _batch(n: int = 256, seed: int = 0) -> dict[str, torch.Tensor]:
