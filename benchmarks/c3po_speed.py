@@ -9,9 +9,11 @@ Without ``--goals`` the goals are random-walk final states (chronogem.baselines.
 128): the speed does not depend on which goals are pursued. Measured, each after its own warm-up (compilation
 never counts), synchronising with ``torch.cuda.synchronize`` and ``jax.block_until_ready``:
 
-1. the SAC update on batches from a filled replay buffer: eager, ``torch.compile`` (default mode) and
-   ``torch.compile(mode="reduce-overhead")`` (CUDA graphs), each in full float32 and with TF32 matmuls
-   (``--precisions``); a variant that fails is recorded with its error;
+1. the SAC update on batches from a filled replay buffer: eager, ``torch.compile`` (default mode),
+   ``torch.compile(mode="reduce-overhead")`` (CUDA graphs between the optimiser steps' graph breaks) and the
+   whole update captured by hand in one CUDA graph, of eager or of compiled kernels (``SAC.graphed_update``),
+   each in full float32 and with TF32 matmuls (``--precisions``); a variant that fails is recorded with its
+   error;
 2. the collector alone (uniform random actions, then the policy acting): env steps per second;
 3. the full C3PO iteration (collect, curriculum, store, ``updates_per_step`` updates) with each update
    variant that worked: env steps and updates per second;
@@ -153,8 +155,10 @@ def main() -> None:
     p.add_argument("--out", default="benchmarks/results", help="folder of the JSON and markdown results")
     p.add_argument("--tag", default=None, help="file name tag (default: gpu or cpu)")
     p.add_argument("--small", action="store_true", help="tiny sizes for a CPU smoke test")
-    p.add_argument("--modes", nargs="+", default=["eager", "default", "reduce-overhead"],
-                   help="update variants: eager and torch.compile modes")
+    p.add_argument("--modes", nargs="+", default=["eager", "default", "reduce-overhead", "cuda-graph",
+                                                  "cuda-graph-compiled"],
+                   help="update variants: eager, torch.compile modes, the update captured whole in one CUDA graph "
+                        "(cuda-graph: eager kernels, cuda-graph-compiled: compiled ones; GPU only)")
     p.add_argument("--update-iters", type=int, default=None, help="timed updates per variant")
     p.add_argument("--collect-iters", type=int, default=None, help="timed collector steps")
     p.add_argument("--precisions", nargs="+", choices=sorted(PRECISIONS), default=["fp32", "tf32"],

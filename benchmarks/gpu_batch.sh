@@ -12,7 +12,8 @@
 #                 N = COMPARE_N (default 4096), K = 4, T = 128, 2 seeds; resumable: untar an earlier results.tgz
 #                 into runs/gpu and set COMPARE_FROM=runs/gpu to continue it
 #   maze          ChronoGEM on the default maze at N = 2^14, T = 1000 (systematic, capped, 4 epochs per step)
-#   c3po          SAC/C3PO update rates, eager vs compiled, full float32 vs TF32
+#   c3po          the CUDA-graph update's GPU test; SAC/C3PO update rates, eager vs compiled vs CUDA graphs,
+#                 full float32 vs TF32 (pytest must be in the wheelhouse)
 #   c3po_train    C3PO on hopper: ChronoGEM goals, then random-walk goals, TRAIN_S seconds each (default 250)
 #   c3po_eval     cross-validation of the two hopper policies (POLICIES: folder holding c3po_hopper_*/policy.pt,
 #                 default runs/gpu, which is git-ignored: pass it to the device as a carried path), renderings,
@@ -59,7 +60,10 @@ case "$stage" in
         --density-hparams hidden_features=32,num_layers=3,backend=zuko \
         --no-progress --out "$R/explore_maze_gpu"
     rm -f "$R/explore_maze_gpu/goals.npz" ;;  # ancestry of 16384 x 1000 steps: too big to bring back
-  c3po) job 400 c3po_speed python benchmarks/c3po_speed.py --out "$R" ;;
+  c3po)
+    # The whole-update CUDA graph against eager on the GPU (pytest comes in the wheelhouse), then the speeds.
+    job 150 graph_test python -m pytest -q -p no:cacheprovider tests/test_sac.py -k graphed
+    job 420 c3po_speed python benchmarks/c3po_speed.py --precisions tf32 --out "$R" ;;
   c3po_train)
     train chronogem "$HG"
     train random_walk "$RG" ;;

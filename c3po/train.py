@@ -167,7 +167,8 @@ class C3POConfig:
     """torch.compile the SAC update when learning on a GPU (on a CPU it stays eager)."""
 
     compile_mode: str = "reduce-overhead"
-    """torch.compile mode: "default", "reduce-overhead" (CUDA graphs) or "max-autotune". CUDA graphs
+    """torch.compile mode: "default", "reduce-overhead" (CUDA graphs) or "max-autotune"; or the whole update
+    captured by hand in one CUDA graph, "cuda-graph" (eager kernels) or "cuda-graph-compiled". CUDA graphs
     measured fastest (benchmarks/results/c3po_speed_gpu.md: 2.0x eager against 1.2x for "default")."""
 
     tf32: bool = True
@@ -177,6 +178,11 @@ class C3POConfig:
     seed: int = 0
     """Seed of torch, of the JAX keys and of the train/eval goal split."""
 
+
+# The ways to run the SAC update on a GPU: torch.compile's modes, and the whole update captured by hand
+# in one CUDA graph (of eager or of compiled kernels).
+GRAPH_MODES = ("cuda-graph", "cuda-graph-compiled")
+COMPILE_MODES = ("default", "reduce-overhead", "max-autotune") + GRAPH_MODES
 
 # Fields that may change when a run is resumed; every other field must match the checkpoint's.
 RESUMABLE_FIELDS = frozenset({"total_env_steps", "eval_every", "log_every", "checkpoint_every", "checkpoint_replay",
@@ -250,6 +256,8 @@ def check_config(config: C3POConfig) -> None:
         raise ValueError(f"buffer_size {config.buffer_size} is smaller than one step of {config.num_envs} envs")
     if min(config.log_every, config.eval_every, config.checkpoint_every) < 0 or config.log_every == 0:
         raise ValueError("log_every must be >= 1, eval_every and checkpoint_every >= 0")
+    if config.compile_mode not in COMPILE_MODES:
+        raise ValueError(f"C3POConfig.compile_mode must be one of {COMPILE_MODES}, got {config.compile_mode!r}")
 
 
 @contextlib.contextmanager
@@ -712,9 +720,15 @@ class Trainer:
 
 
 def compiled_update(sac: SAC, mode: str = "default") -> Callable[[dict[str, Tensor]], dict[str, Tensor]]:
-    """The learner's update under ``torch.compile`` with ``mode``. With CUDA graphs ("reduce-overhead")
-    each call is marked as a new step, so replaying the graphs may overwrite the previous call's outputs
-    (the loop only keeps the latest losses) instead of raising."""
+    """The learner's update under ``torch.compile`` with ``mode`` (``COMPILE_MODES``). With CUDA graphs
+    ("reduce-overhead") each call is marked as a new step, so replaying the graphs may overwrite the
+    previous call's outputs (the loop only keeps the latest losses) instead of raising. "cuda-graph" and
+    "cuda-graph-compiled" capture the whole update in one CUDA graph by hand (``SAC.graphed_update``), of
+    the eager or the compiled kernels."""
+    if mode not in COMPILE_MODES:
+        raise ValueError(f"compile_mode must be one of {COMPILE_MODES}, got {mode!r}")
+    if mode in GRAPH_MODES:
+        return sac.graphed_update(compiled=mode == "cuda-graph-compiled")
     fn = sac.compiled_update(None if mode == "default" else mode)
     if mode != "reduce-overhead":
         return fn
@@ -755,7 +769,7 @@ def train(env: str, goals: str | GoalSet, out: str, config: C3POConfig = C3POCon
     return trainer
 
 
-__all__ = ["C3POConfig", "RESUMABLE_FIELDS", "Trainer", "check_config", "compiled_update", "config_from_dict",
+__all__ = ["C3POConfig", "COMPILE_MODES", "GRAPH_MODES", "RESUMABLE_FIELDS", "Trainer", "check_config", "compiled_update", "config_from_dict",
            "goal_split", "load_checkpoint", "policy_state", "read_checkpoint_config", "sac_config", "train"]
 
 

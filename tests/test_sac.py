@@ -255,6 +255,46 @@ def test_compiled_update_matches_eager() -> None:
         torch.testing.assert_close(u, t, rtol=1e-4, atol=1e-5)
 
 
+def test_graphed_update_needs_a_gpu_and_one_process() -> None:
+    with pytest.raises(ValueError, match="GPU"):
+        _sac().graphed_update()
+    with pytest.raises(ValueError, match="compile_mode"):
+        from c3po.train import C3POConfig, check_config
+
+        check_config(C3POConfig(compile_mode="cudagraph"))
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="CUDA graphs need a GPU (run on the device machine)")
+@pytest.mark.parametrize("compiled", [False, True])
+def test_graphed_update_matches_eager_on_a_gpu(compiled: bool) -> None:
+    """The whole update captured in one CUDA graph and replayed computes eager's steps: same losses and
+    parameters over warm-up, capture and replays (the graph draws its noise from the same generator state)."""
+    import torch._inductor.config
+
+    learners = []
+    for _ in range(2):
+        torch.manual_seed(0)
+        sac = SAC(OBS_DIM, ACTION_DIM, LOW, HIGH, SMALL, device="cuda")
+        sac.obs_norm.update(_batch(seed=100)["obs"].cuda())
+        learners.append(sac)
+    eager, graphed = learners
+    step = graphed.graphed_update(compiled=compiled, warmup=2)
+    with torch._inductor.config.patch(fallback_random=True):
+        for i in range(6):  # 2 warm-up calls, the capture (and its replay), 3 replays
+            batch = {k: v.cuda() for k, v in _batch(seed=i).items()}
+            torch.manual_seed(10 + i)
+            out_eager = eager.update(batch)
+            torch.manual_seed(10 + i)
+            out_graphed = step(batch)
+            for k in out_eager:
+                torch.testing.assert_close(out_graphed[k], out_eager[k].float(), rtol=1e-4, atol=1e-5, msg=f"{i} {k}")
+    assert step.graph is not None and step.calls == 6
+    for (n, p), q in zip(eager.actor.named_parameters(), graphed.actor.parameters()):
+        torch.testing.assert_close(q, p, rtol=1e-4, atol=1e-5, msg=n)
+    for t, u in zip(eager.target_critic.parameters(), graphed.target_critic.parameters()):
+        torch.testing.assert_close(u, t, rtol=1e-4, atol=1e-5)
+
+
 # -- collection ----------------------------------------------------------------------------------------
 
 TARGET = (58.0, 6.0)  # in the default maze's start room, 10 from the start point (50, 0)

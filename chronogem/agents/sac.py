@@ -478,6 +478,12 @@ class SAC:
             self._compiled[mode] = torch.compile(self.update, mode=mode)
         return self._compiled[mode]
 
+    def graphed_update(self, compiled: bool = False, warmup: int = 3) -> "GraphedUpdate":
+        """``update`` captured whole (both backward passes and the three optimiser steps) in one CUDA graph
+        and replayed: see ``GraphedUpdate``. ``compiled``: capture the ``torch.compile`` (default mode)
+        kernels instead of the eager ones."""
+        return GraphedUpdate(self, self.compiled_update(None) if compiled else self.update, warmup)
+
     def state_dict(self) -> dict[str, Any]:
         """Everything needed to resume: networks, target critics, temperature, optimisers, normaliser,
         and the config (as a dict, for reference)."""
@@ -504,6 +510,69 @@ class SAC:
         self.critic_optimizer.load_state_dict(state["critic_optimizer"])
         self.alpha_optimizer.load_state_dict(state["alpha_optimizer"])
         self.obs_norm.load_state_dict(state["obs_norm"])
+
+
+class GraphedUpdate:
+    """``SAC.update`` (or a compiled version of it) recorded once in one CUDA graph and replayed.
+
+    ``torch.compile(mode="reduce-overhead")`` cannot put the whole step in one graph: each
+    ``optimizer.step`` is a graph break (torch.optim's ``_use_grad`` wrapper), so it replays several graphs
+    with Python in between. Captured by hand (PyTorch's "whole network capture"), the step is one replay:
+    the batch is copied into static input tensors, the graph replayed, and the losses copied out. This
+    needs what ``SAC`` provides on a GPU: capturable Adam (step counters on the device), the Polyak update
+    and the normaliser's statistics written in place (the graph reads fixed addresses), and no host
+    synchronisation inside ``update``. The first ``warmup`` calls run the update normally on a side stream
+    (real updates: they allocate the optimiser state and, if compiled, compile); the next call captures the
+    graph and replays it. Whatever changes the learner afterwards must keep its tensors: a module's
+    ``load_state_dict`` copies in place, an optimiser's does not (build a new ``GraphedUpdate`` after it)."""
+
+    def __init__(self, sac: SAC, fn: Callable[[dict[str, Tensor]], dict[str, Tensor]], warmup: int = 3):
+        if sac.device.type != "cuda":
+            raise ValueError(f"GraphedUpdate: CUDA graphs need the learner on a GPU, it is on {sac.device}")
+        if sac.grad_mean is not None:
+            raise ValueError("GraphedUpdate: the data-parallel update (grad_mean) is not captured; use "
+                             "torch.compile or the eager update with several processes")
+        if warmup < 1:
+            raise ValueError(f"GraphedUpdate: warmup must be >= 1 (the optimiser state must exist), got {warmup}")
+        self.fn = fn
+        self.warmup = warmup
+        self.calls = 0
+        self.graph: torch.cuda.CUDAGraph | None = None
+        self._static: dict[str, Tensor] | None = None
+        self._keys: list[str] = []
+        self._packed: Tensor | None = None
+
+    def _load(self, batch: dict[str, Tensor]) -> dict[str, Tensor]:
+        if self._static is None:
+            self._static = {k: v.clone() for k, v in batch.items()}
+            return self._static
+        if batch.keys() != self._static.keys() or any(v.shape != self._static[k].shape for k, v in batch.items()):
+            shapes = {k: tuple(v.shape) for k, v in self._static.items()}
+            raise ValueError(f"GraphedUpdate: every batch must have the fields and shapes of the first, {shapes}")
+        for k, v in batch.items():
+            self._static[k].copy_(v)
+        return self._static
+
+    def __call__(self, batch: dict[str, Tensor]) -> dict[str, Tensor]:
+        static = self._load(batch)
+        if self.graph is None and self.calls < self.warmup:
+            side = torch.cuda.Stream()
+            side.wait_stream(torch.cuda.current_stream())
+            with torch.cuda.stream(side):
+                out = {k: v.clone() for k, v in self.fn(static).items()}
+            torch.cuda.current_stream().wait_stream(side)
+            self.calls += 1
+            return out
+        if self.graph is None:
+            self.graph = torch.cuda.CUDAGraph()
+            with torch.cuda.graph(self.graph):
+                out = self.fn(static)
+                self._keys = list(out)
+                self._packed = torch.stack([out[k].float() for k in self._keys])
+        self.graph.replay()  # capturing only records the kernels: this replay is this call's update
+        self.calls += 1
+        assert self._packed is not None
+        return dict(zip(self._keys, self._packed.clone().unbind()))
 
 
 # --------------------------------------------------------------------------------------------------------
