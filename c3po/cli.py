@@ -172,8 +172,8 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     if args.seeds < 1:
         return _error(f"--seeds must be >= 1, got {args.seeds}")
 
-    from c3po.evaluate import (EvalConfig, compare_eval_sets, eps_grid, prepare_inputs, report_table,
-                               run_cross_validation, training_settings, write_report)
+    from c3po.evaluate import (EvalConfig, compare_eval_sets, eps_grid, plot_training_curves, prepare_inputs,
+                               report_table, run_cross_validation, training_settings, write_report)
     from c3po.train import C3POConfig
     from chronogem.metrics import EntropyConfig
 
@@ -212,6 +212,10 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
           f"{config.episode_length} steps", flush=True)
     results = run_cross_validation(inputs, config, entropies, device=args.device, log=print)
     write_report(args.out, results)
+    runs = {k: v if os.path.isdir(v) else os.path.dirname(v) for k, v in policies.items()}
+    runs = {k: v for k, v in runs.items() if os.path.isfile(os.path.join(v, "metrics.csv"))}
+    if runs:  # policies given as run folders: their training curves side by side
+        plot_training_curves(os.path.join(args.out, "training_curves.png"), runs, f"C3PO training on {args.env}")
     print(report_table(results))
     print(f"wrote {args.out}")
     return 0

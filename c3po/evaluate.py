@@ -621,6 +621,59 @@ def plot_ewga(path: str, results: dict[str, Any]) -> None:
     plt.close(fig)
 
 
+def read_training_metrics(run: str) -> dict[str, np.ndarray]:
+    """The columns of a C3PO run's ``metrics.csv`` (``run``: the run folder or the file) as float arrays,
+    empty cells as NaN. A missing or unreadable file is a clear error."""
+    import csv
+
+    file = run if run.endswith(".csv") else os.path.join(run, "metrics.csv")
+    try:
+        with open(file, newline="") as f:
+            rows = list(csv.DictReader(f))
+    except OSError as err:
+        raise FileNotFoundError(f"{file}: no C3PO training metrics ({err.strerror})") from err
+    if not rows or "env_steps" not in rows[0]:
+        raise ValueError(f"{file}: not a C3PO metrics file (no rows, or no env_steps column)")
+    return {k: np.asarray([float(r[k]) if r.get(k) not in (None, "") else np.nan for r in rows]) for k in rows[0]}
+
+
+def plot_training_curves(path: str, runs: Mapping[str, str], title: str = "C3PO training") -> None:
+    """Success rate (running, and the periodic evaluations at fixed eps where logged) and the curriculum's
+    eps against environment steps, one colour per run (``runs``: name -> run folder)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from chronogem.plots import save_png
+
+    fig, (ax_s, ax_e) = plt.subplots(1, 2, figsize=(10, 3.6))
+    for i, (name, run) in enumerate(runs.items()):
+        m = read_training_metrics(run)
+        steps = m["env_steps"]
+        dots = "." if len(steps) < 30 else None  # a short run is a few points: show them
+        ax_s.plot(steps, m["success_rate_running"], color=f"C{i}", lw=1.4, marker=dots,
+                  label=f"{name}: running (at eps)")
+        for j, col in enumerate(k for k in m if k.startswith("eval_success@")):
+            ok = ~np.isnan(m[col])
+            if ok.any():
+                ax_s.plot(steps[ok], m[col][ok], color=f"C{i}", lw=1.0, ls=("--", ":", "-.")[j % 3],
+                          marker=".", label=f"{name}: eval, eps = {col.split('@')[1]}")
+        ax_e.plot(steps, m["eps"], color=f"C{i}", lw=1.4, marker=dots, label=name)
+    ax_s.set_xlabel("environment steps")
+    ax_s.set_ylabel("success rate")
+    ax_s.set_ylim(-0.02, 1.02)
+    ax_s.legend(fontsize=6)
+    ax_e.set_xlabel("environment steps")
+    ax_e.set_ylabel("curriculum eps (squared distance)")
+    ax_e.set_yscale("log")
+    ax_e.legend(fontsize=7)
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    save_png(fig, path)
+    plt.close(fig)
+
+
 REPORT_FILES = ("table.md", "success_curves.png", "ewga.png", "results.json")
 
 
@@ -637,5 +690,5 @@ def write_report(out: str, results: dict[str, Any]) -> None:
 __all__ = ["BODY_EPS_RANGE", "EPS_RANGE", "EvalConfig", "EvalInputs", "GoalPolicyFn", "REPORT_FILES", "auc",
            "check_policy_env", "compare_eval_sets", "cross_validate", "default_eps_range", "entropy_weights",
            "eps_grid", "evaluate_policy", "evaluate_success", "ewga", "make_evaluator", "plot_ewga",
-           "plot_success_curves", "prepare_inputs", "report_table", "rollout_distances", "run_cross_validation",
+           "plot_success_curves", "plot_training_curves", "read_training_metrics", "prepare_inputs", "report_table", "rollout_distances", "run_cross_validation",
            "success_curve", "summarize_distances", "training_settings", "write_report"]

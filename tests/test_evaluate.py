@@ -265,7 +265,22 @@ def test_cli_evaluates_a_compare_folder_with_the_training_settings(trained, tmp_
     assert saved["num_goals"] == {"chronogem_seed0": 16, "random_seed0": 16}
     assert len(saved["eps"]) == 9 and saved["seeds"] == [0] and saved["entropy"]["random_seed0"] == 3.0
     assert np.asarray(saved["auc"]).shape == (2, 2)
-    assert sorted(os.listdir(out)) == sorted(evaluate.REPORT_FILES)
+    # policies given as run folders: their training curves come too
+    assert sorted(os.listdir(out)) == sorted(evaluate.REPORT_FILES + ("training_curves.png",))
+    with open(os.path.join(out, "training_curves.png"), "rb") as f:
+        assert f.read(8) == b"\x89PNG\r\n\x1a\n"
+
+
+def test_training_metrics_are_read_back_and_bad_files_are_clear_errors(trained, tmp_path) -> None:
+    m = evaluate.read_training_metrics(trained["near"])
+    assert m["env_steps"][-1] == TINY.total_env_steps and np.all(np.diff(m["env_steps"]) > 0)
+    assert np.all((m["success_rate_running"] >= 0) & (m["success_rate_running"] <= 1))
+    assert np.all(m["eps"] <= TINY.initial_eps)
+    with pytest.raises(FileNotFoundError, match="no C3PO training metrics"):
+        evaluate.read_training_metrics(str(tmp_path))
+    (tmp_path / "metrics.csv").write_text("a,b\n1,2\n")
+    with pytest.raises(ValueError, match="not a C3PO metrics file"):
+        evaluate.read_training_metrics(str(tmp_path))
 
 
 def test_cli_errors_come_before_anything_is_built(trained, tmp_path, monkeypatch, capsys) -> None:
