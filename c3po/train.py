@@ -9,7 +9,8 @@ logs, evaluates or checkpoints.
 
 Files in the output folder: ``checkpoint.pt`` (everything needed to resume exactly: networks, optimisers,
 normaliser, curriculum, replay buffer, collector state, RNG states and keys, counters, history),
-``policy.pt`` (what ``c3po.load_policy`` needs, small), ``metrics.csv``, ``config.json``, and TensorBoard
+``policy.pt`` (what ``c3po.load_policy`` needs, small), ``metrics.csv``, ``training.png`` (its success rate
+and eps against env steps, at the end), ``config.json``, and TensorBoard
 event files under ``tensorboard/`` when TensorBoard is installed. Checkpoints are written through a
 temporary file and a rename, at intervals, at the end and on Ctrl-C (at the next step boundary, so the
 saved state is always consistent; a second Ctrl-C stops at once without saving).
@@ -551,11 +552,21 @@ class Trainer:
                 if logged_at != self.env_steps:
                     self.log()
                 self.save_checkpoint()
+                self._plot_curves()
         finally:
             bar.close()
             if self._writer is not None:
                 self._writer.flush()
         return self.history
+
+    def _plot_curves(self) -> None:
+        """``training.png`` beside ``metrics.csv`` (rank 0): success rate and eps against env steps."""
+        if not self.is_main or not os.path.isfile(os.path.join(self.out, METRICS)):
+            return
+        from c3po.evaluate import plot_training_curves  # (c3po.evaluate imports nothing from here)
+
+        plot_training_curves(os.path.join(self.out, "training.png"), {self.env_name: self.out},
+                             f"C3PO on {self.env_name}, {self.env_steps} env steps")
 
     # -- evaluation, metrics ------------------------------------------------------------------------------
 

@@ -366,7 +366,7 @@ def test_cli_trains_resumes_and_writes_a_loadable_policy(tmp_path, capsys) -> No
              "--learning-starts", "32", "--buffer-size", "400", "--updates-per-step", "1", "--num-train-goals", "64",
              "--num-eval-goals", "16", "--eval-every", "0", "--log-every", "40", "--no-tensorboard"]
     assert main(common + small + ["--steps", "80"]) == 0
-    assert sorted(os.listdir(out)) == ["checkpoint.pt", "config.json", "metrics.csv", "policy.pt"]
+    assert sorted(os.listdir(out)) == ["checkpoint.pt", "config.json", "metrics.csv", "policy.pt", "training.png"]
     assert main(common + ["--resume", "--steps", "160"]) == 0  # the saved config, a longer run
     assert read_checkpoint_config(out).hidden == (16, 16)
     assert main(common + ["--resume", "--hidden", "8"]) == 2
