@@ -78,6 +78,10 @@ class MazeConfig:
     """Half-width of the uniform noise added to the start point at reset (0: every state starts at
     ``start``)."""
 
+    collision: str = "stop"
+    """What a move that would enter a wall does: "stop" (go along it and stop just short of the wall) or
+    "stay" (not taken: the point keeps its position)."""
+
 
 def _segment_entry(p: jax.Array, d: jax.Array, lo: jax.Array, hi: jax.Array) -> jax.Array:
     """For segments p + t d, t in [0, 1] (p, d: (num, 2)) and closed boxes (lo, hi: (walls, 2)), the t at
@@ -113,6 +117,8 @@ class Maze:
         for w in walls:
             if len(w) != 4 or not (w[0] < w[2] and w[1] < w[3]):
                 raise ValueError(f"maze: a wall must be (x_min, y_min, x_max, y_max) with min < max, got {w}")
+        if config.collision not in ("stop", "stay"):
+            raise ValueError(f"maze: collision must be 'stop' or 'stay', got {config.collision!r}")
         self.config = config
         self.walls = np.asarray(walls + _BORDER, np.float32).reshape(-1, 4)
         self.action_low = -np.ones(2, np.float32)
@@ -152,7 +158,10 @@ class Maze:
         t_hit = jnp.min(_segment_entry(pos, delta, walls[:, :2], walls[:, 2:]), axis=-1)
         length = jnp.linalg.norm(delta, axis=-1)
         backoff = _BACKOFF / jnp.maximum(length, 1e-12)
-        t = jnp.where(jnp.isinf(t_hit), 1.0, jnp.clip(t_hit - backoff, 0.0, 1.0))
+        if self.config.collision == "stay":
+            t = jnp.where(jnp.isinf(t_hit), 1.0, 0.0)
+        else:
+            t = jnp.where(jnp.isinf(t_hit), 1.0, jnp.clip(t_hit - backoff, 0.0, 1.0))
         return pos + t[:, None] * delta
 
     def step(self, state: State, action: jax.Array) -> State:
