@@ -155,10 +155,12 @@ def main() -> None:
     p.add_argument("--out", default="benchmarks/results", help="folder of the JSON and markdown results")
     p.add_argument("--tag", default=None, help="file name tag (default: gpu or cpu)")
     p.add_argument("--small", action="store_true", help="tiny sizes for a CPU smoke test")
-    p.add_argument("--modes", nargs="+", default=["eager", "default", "reduce-overhead", "cuda-graph",
-                                                  "cuda-graph-compiled"],
-                   help="update variants: eager, torch.compile modes, the update captured whole in one CUDA graph "
-                        "(cuda-graph: eager kernels, cuda-graph-compiled: compiled ones; GPU only)")
+    p.add_argument("--modes", nargs="+", default=["cuda-graph", "eager", "default", "reduce-overhead"],
+                   help="update variants, measured in this order on one learner: eager, torch.compile modes, the "
+                        "update captured whole in one CUDA graph (cuda-graph: eager kernels, cuda-graph-compiled: "
+                        "compiled ones; GPU only). A hand capture goes first: once the learner has stepped on the "
+                        "default stream, capturing it may fail (measured on torch 2.11), and a failed capture "
+                        "leaves the CUDA RNG unusable for the variants after it")
     p.add_argument("--update-iters", type=int, default=None, help="timed updates per variant")
     p.add_argument("--collect-iters", type=int, default=None, help="timed collector steps")
     p.add_argument("--precisions", nargs="+", choices=sorted(PRECISIONS), default=["fp32", "tf32"],

@@ -62,7 +62,7 @@ case "$stage" in
     rm -f "$R/explore_maze_gpu/goals.npz" ;;  # ancestry of 16384 x 1000 steps: too big to bring back
   c3po)
     # The whole-update CUDA graph against eager on the GPU (pytest comes in the wheelhouse), then the speeds.
-    job 150 graph_test python -m pytest -q -p no:cacheprovider tests/test_sac.py -k graphed
+    job 150 graph_test python -m pytest -q tests/test_sac.py -k graphed
     job 420 c3po_speed python benchmarks/c3po_speed.py --precisions tf32 --out "$R" ;;
   c3po_train)
     train chronogem "$HG"

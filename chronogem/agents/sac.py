@@ -553,6 +553,28 @@ class GraphedUpdate:
             self._static[k].copy_(v)
         return self._static
 
+    def _capture(self, static: dict[str, Tensor]) -> None:
+        # Autograd's gradient-accumulator nodes remember the stream they were first used on; one left from
+        # an update run on the default stream before (measured: H100, torch 2.11, after eager and
+        # reduce-overhead updates of the same learner) makes the capture fail ("operation would make the
+        # legacy stream depend on a capturing blocking stream"). Newer torch can redirect such stale streams
+        # to the capturing one (pytorch/pytorch#180090); where it cannot, build the learner fresh.
+        override = getattr(torch.autograd.graph, "set_override_stale_capture_stream", None)
+        if override is not None:
+            override(True)
+        graph = torch.cuda.CUDAGraph()
+        try:
+            # "thread_local": only this thread's unsafe CUDA calls break the capture (JAX's runtime threads
+            # in the same process go on with their own streams).
+            with torch.cuda.graph(graph, capture_error_mode="thread_local"):
+                out = self.fn(static)
+                self._keys = list(out)
+                self._packed = torch.stack([out[k].float() for k in self._keys])
+        finally:
+            if override is not None:
+                override(False)
+        self.graph = graph
+
     def __call__(self, batch: dict[str, Tensor]) -> dict[str, Tensor]:
         static = self._load(batch)
         if self.graph is None and self.calls < self.warmup:
@@ -564,11 +586,7 @@ class GraphedUpdate:
             self.calls += 1
             return out
         if self.graph is None:
-            self.graph = torch.cuda.CUDAGraph()
-            with torch.cuda.graph(self.graph):
-                out = self.fn(static)
-                self._keys = list(out)
-                self._packed = torch.stack([out[k].float() for k in self._keys])
+            self._capture(static)
         self.graph.replay()  # capturing only records the kernels: this replay is this call's update
         self.calls += 1
         assert self._packed is not None
