@@ -22,10 +22,11 @@ from typing import Any
 
 # Per-env defaults on top of ExplorerConfig's (which are the paper's for the bodies).
 ENV_DEFAULTS: dict[str, dict[str, Any]] = {
-    # CPU-sized (about 5 minutes on 2 cores), chosen by measurement on the default layout (README,
-    # benchmarks/results/explore_maze_cpu_*.json): fitting the flow 4 epochs per step instead of 1 stops the
-    # population swinging between rooms, systematic resampling and bounded log-weights stop it collapsing.
-    "maze": dict(num_states=2048, branching=4, horizon=600, resampling="systematic", max_log_weight_ratio=3.0,
+    # CPU-sized (about 6 to 8 minutes on 2 cores), chosen by measurement on the default layout (README,
+    # benchmarks/results/explore_maze_cpu/): fitting the flow 4 epochs per step instead of 1 stops the
+    # population swinging between rooms, systematic resampling and bounded log-weights stop it collapsing;
+    # T = 1000 is the paper's horizon.
+    "maze": dict(num_states=2048, branching=4, horizon=1000, resampling="systematic", max_log_weight_ratio=3.0,
                  min_ess_fraction=None,
                  fit_epochs=4, density_hparams=(("hidden_features", 32), ("num_layers", 3), ("backend", "nflows")), lr=1e-3,
                  batch_size=2048),

@@ -1,10 +1,17 @@
 """The 2-D continuous maze of the paper: a point in [-100, 100]^2 moved by (dx, dy) in [-1, 1]^2.
 
-Walls are axis-aligned rectangles. A move goes along the straight segment from the current point to
-the proposed one and stops just short of the first wall it would enter, so no move ever crosses a wall
-(the outer border is four more walls). The default layout follows the paper's figure: a large start
-room on the right, a narrow corridor into a second room at the bottom left, and a second narrow
-corridor up into the top-left room.
+Walls are axis-aligned rectangles (the outer border is four more walls). A move whose straight segment
+would enter a wall is not taken: the point stays where it is (``MazeConfig.collision="stay"``, the
+default); ``"stop"`` instead moves it along the segment to just short of the wall. Either way no move
+ever crosses a wall. The paper does not say which; the choice matters to ChronoGEM. Under "stop" every
+blocked move lands on the same line just off the wall's face (on the point of a corner), so blocked
+candidates pile up there. A smooth density model cannot see such a concentration, so it does not
+down-weight it, and the population collapses onto walls and corners. Measured on the default layout at
+N = 2048 (benchmarks/results/explore_maze_cpu/): under "stop" no run reached the top-left room; under
+"stay" most did.
+
+The default layout follows the paper's figure: a large start room on the right, a narrow corridor into a
+second room at the bottom left, and a second narrow corridor up into the top-left room.
 """
 
 from __future__ import annotations
@@ -78,9 +85,10 @@ class MazeConfig:
     """Half-width of the uniform noise added to the start point at reset (0: every state starts at
     ``start``)."""
 
-    collision: str = "stop"
-    """What a move that would enter a wall does: "stop" (go along it and stop just short of the wall) or
-    "stay" (not taken: the point keeps its position)."""
+    collision: str = "stay"
+    """What a move that would enter a wall does: "stay" (not taken: the point keeps its position) or
+    "stop" (go along it and stop just short of the wall; see the module docstring for why it is not the
+    default)."""
 
 
 def _segment_entry(p: jax.Array, d: jax.Array, lo: jax.Array, hi: jax.Array) -> jax.Array:
