@@ -2,18 +2,19 @@
 # GPU benchmark jobs as stages, run one after another (never concurrently: jobs sharing the GPU and its
 # host's CPUs ran past their limits), each under its own time limit so that a slow job cannot eat the next
 # ones. Results go to $OUT (the device tool's output folder) or ./gpu_out, packed at the end into one
-# results.tgz beside the logs' tails (the device tool returns a limited number of files per call).
+# tarball in 4 MB parts, results.tgz.partNN (the device tool returns a limited number of files per call,
+# none above a few MB): reassemble with `cat results.tgz.part* | tar xz -C runs/gpu`.
 #
 #   bash benchmarks/gpu_batch.sh STAGE [STAGE...]    # stages run in the order given
 #   throughput    env_throughput (BODIES="hopper walker2d" to pick bodies, THROUGHPUT_ARGS for more options)
 #   bodies        ChronoGEM walker2d at N = 2^14 and humanoid at N = 2^12, K = 64 (with goal sets and heatmaps)
 #   density       the density selection study (3 envs), then density speed on ant rollouts
 #   compare       chronogem compare (ChronoGEM, random walk, RND, SMM) on COMPARE_BODIES (default "hopper ant"),
-#                 N = COMPARE_N (default 4096), K = 4, T = 128, 2 seeds; resumable: untar an earlier results.tgz
+#                 N = COMPARE_N (default 4096), K = 4, T = 128, 2 seeds; resumable: unpack an earlier tarball
 #                 into runs/gpu and set COMPARE_FROM=runs/gpu to continue it
 #   maze          ChronoGEM on the default maze at N = 2^14, T = 1000 (systematic, capped, 4 epochs per step)
-#   c3po          the CUDA-graph update's GPU test; SAC/C3PO update rates, eager vs compiled vs CUDA graphs,
-#                 full float32 vs TF32 (pytest must be in the wheelhouse)
+#   c3po          the CUDA-graph update's GPU test; SAC/C3PO update rates at TF32, hand-captured CUDA graph
+#                 first, then eager and compiled (pytest, pluggy, iniconfig, packaging, pygments: in the wheelhouse)
 #   c3po_train    C3PO on hopper: ChronoGEM goals, then random-walk goals, TRAIN_S seconds each (default 250)
 #   c3po_eval     cross-validation of the two hopper policies (POLICIES: folder holding c3po_hopper_*/policy.pt,
 #                 default runs/gpu, which is git-ignored: pass it to the device as a carried path), renderings,
@@ -83,6 +84,9 @@ case "$stage" in
 esac
 done
 nvidia-smi --query-gpu=name --format=csv,noheader > "$R/device.txt" 2>&1
-tar czf "$OUT/results.tgz" -C "$R" . && for f in "$R"/*.log; do echo "== $f"; tail -c 400 "$f"; echo; done
+# The device tool brings back no file above a few MB (a 23 MB results.tgz of two policies was lost that
+# way): the tarball travels in 4 MB parts; on return, `cat results.tgz.part* | tar xz -C DEST`.
+tar czf "$R.tgz" -C "$R" . && split -b 4M -d "$R.tgz" "$OUT/results.tgz.part" && rm -f "$R.tgz"
+for f in "$R"/*.log; do echo "== $f"; tail -c 400 "$f"; echo; done
 rm -rf "$R"
 ls -la "$OUT"

@@ -37,7 +37,8 @@ def test_chronogem_fills_every_room(compact) -> None:
     cover = free_space_coverage(xy, compact.free_cell_mask(CELL), (-100, 100, -100, 100), CELL)
     print("room shares", shares, "coverage", cover)
     assert shares["top_left"] > 0.15 and min(shares.values()) > 0.15, shares
-    assert cover["visited_fraction"] > 0.9 and cover["kl_to_uniform"] < 0.25, cover  # measured: 1.0, 0.08
+    # measured under collision="stay" (the default): 0.99, 0.13; under "stop": 1.0, 0.08
+    assert cover["visited_fraction"] > 0.9 and cover["kl_to_uniform"] < 0.25, cover
 
 
 def test_random_walk_with_as_many_interactions_stays_in_the_start_room(compact) -> None:
