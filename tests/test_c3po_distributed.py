@@ -223,7 +223,7 @@ def test_distributed_run_agrees_through_an_anneal_stops_together_and_resumes_exa
         assert t["write_error"] == ("OSError" if f["rank"] == 0 else "RuntimeError"), t
     # rank 0 alone wrote the files
     assert sorted(os.listdir(os.path.join(out, "straight"))) == ["checkpoint.pt", "config.json", "metrics.csv",
-                                                                  "policy.pt"]
+                                                                  "policy.pt", "training.png"]
     rows = open(os.path.join(out, "straight", "metrics.csv")).read().splitlines()
     assert len(rows) == 1 + CFG.total_env_steps // CFG.log_every
 
@@ -269,7 +269,7 @@ def test_cli_train_under_torchrun_writes_once(tmp_path) -> None:
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env)
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
     assert proc.stdout.count("C3PO on maze") == 1 and "on 2 processes" in proc.stdout
-    assert sorted(os.listdir(out)) == ["checkpoint.pt", "config.json", "metrics.csv", "policy.pt"]
+    assert sorted(os.listdir(out)) == ["checkpoint.pt", "config.json", "metrics.csv", "policy.pt", "training.png"]
     assert len(open(out / "metrics.csv").read().splitlines()) == 3
 
 
