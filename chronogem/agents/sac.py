@@ -554,11 +554,11 @@ class GraphedUpdate:
         return self._static
 
     def _capture(self, static: dict[str, Tensor]) -> None:
-        # Autograd's gradient-accumulator nodes remember the stream they were first used on; one left from
-        # an update run on the default stream before (measured: H100, torch 2.11, after eager and
-        # reduce-overhead updates of the same learner) makes the capture fail ("operation would make the
-        # legacy stream depend on a capturing blocking stream"). Newer torch can redirect such stale streams
-        # to the capturing one (pytorch/pytorch#180090); where it cannot, build the learner fresh.
+        # Autograd's gradient-accumulator nodes can hold a stale stream from earlier use. On an H100 with
+        # torch 2.11, a capture after eager and reduce-overhead updates of the same learner on the default
+        # stream failed ("operation would make the legacy stream depend on a capturing blocking stream"),
+        # most likely for this reason. Newer torch can redirect such stale streams to the capturing one
+        # (pytorch/pytorch#180090); where it cannot, capture a learner that has not stepped yet.
         override = getattr(torch.autograd.graph, "set_override_stale_capture_stream", None)
         if override is not None:
             override(True)
