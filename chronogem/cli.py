@@ -22,7 +22,7 @@ from typing import Any
 
 # Per-env defaults on top of ExplorerConfig's (which are the paper's for the bodies).
 ENV_DEFAULTS: dict[str, dict[str, Any]] = {
-    # CPU-sized (about 6 to 8 minutes on 2 cores), chosen by measurement on the default layout (README,
+    # CPU-sized (8.5 minutes on 2 cores at T = 1000), chosen by measurement on the default layout (README,
     # benchmarks/results/explore_maze_cpu/): fitting the flow 4 epochs per step instead of 1 stops the
     # population swinging between rooms, systematic resampling and bounded log-weights stop it collapsing;
     # T = 1000 is the paper's horizon.
