@@ -690,5 +690,6 @@ def write_report(out: str, results: dict[str, Any]) -> None:
 __all__ = ["BODY_EPS_RANGE", "EPS_RANGE", "EvalConfig", "EvalInputs", "GoalPolicyFn", "REPORT_FILES", "auc",
            "check_policy_env", "compare_eval_sets", "cross_validate", "default_eps_range", "entropy_weights",
            "eps_grid", "evaluate_policy", "evaluate_success", "ewga", "make_evaluator", "plot_ewga",
-           "plot_success_curves", "plot_training_curves", "read_training_metrics", "prepare_inputs", "report_table", "rollout_distances", "run_cross_validation",
-           "success_curve", "summarize_distances", "training_settings", "write_report"]
+           "plot_success_curves", "plot_training_curves", "prepare_inputs", "read_training_metrics", "report_table",
+           "rollout_distances", "run_cross_validation", "success_curve", "summarize_distances", "training_settings",
+           "write_report"]

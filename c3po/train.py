@@ -780,8 +780,8 @@ def train(env: str, goals: str | GoalSet, out: str, config: C3POConfig = C3POCon
     return trainer
 
 
-__all__ = ["C3POConfig", "COMPILE_MODES", "GRAPH_MODES", "RESUMABLE_FIELDS", "Trainer", "check_config", "compiled_update", "config_from_dict",
-           "goal_split", "load_checkpoint", "policy_state", "read_checkpoint_config", "sac_config", "train"]
+__all__ = ["C3POConfig", "COMPILE_MODES", "GRAPH_MODES", "RESUMABLE_FIELDS", "Trainer", "check_config",
+           "compiled_update", "config_from_dict", "goal_split", "load_checkpoint", "policy_state", "read_checkpoint_config", "sac_config", "train"]
 
 
 # -- checkpoints across processes ------------------------------------------------------------------------

@@ -12,11 +12,11 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from chronogem import envs
-from chronogem.envs.maze import Maze, MazeConfig
+from chronogem.envs.maze import COLLISIONS, Maze, MazeConfig
 
 MAZE = Maze()
-OTHER = Maze(MazeConfig(collision="stop" if MAZE.config.collision == "stay" else "stay"))  # the other rule
-_MOVES = {m.config.collision: jax.jit(m.move) for m in (MAZE, OTHER)}
+RULES = {c: MAZE if c == MAZE.config.collision else Maze(MazeConfig(collision=c)) for c in COLLISIONS}
+_MOVES = {c: jax.jit(m.move) for c, m in RULES.items()}
 _move = _MOVES[MAZE.config.collision]
 _WALLS = np.asarray(MAZE.walls, np.float64)
 
@@ -50,7 +50,7 @@ def near_wall_point(draw: st.DrawFn) -> tuple[float, float]:
     return float(np.clip(x, -100, 100)), float(np.clip(y, -100, 100))
 
 
-def _check_move(x: float, y: float, dx: float, dy: float, collision: str = "stop") -> None:
+def _check_move(x: float, y: float, dx: float, dy: float, collision: str) -> None:
     p = np.asarray([[x, y]], np.float32)
     if bool(MAZE.in_wall(p)[0]):
         return  # only free points are states of the maze
@@ -63,21 +63,21 @@ def _check_move(x: float, y: float, dx: float, dy: float, collision: str = "stop
         assert np.array_equal(q, p) or np.allclose(q, p + d, atol=1e-6), (p, d, q)
 
 
-@pytest.mark.parametrize("collision", ["stop", "stay"])
+@pytest.mark.parametrize("collision", COLLISIONS)
 @settings(max_examples=300, deadline=None)
 @given(x=coord, y=coord, dx=unit, dy=unit)
 def test_a_move_never_crosses_a_wall(collision: str, x: float, y: float, dx: float, dy: float) -> None:
     _check_move(x, y, dx, dy, collision)
 
 
-@pytest.mark.parametrize("collision", ["stop", "stay"])
+@pytest.mark.parametrize("collision", COLLISIONS)
 @settings(max_examples=300, deadline=None)
 @given(p=near_wall_point(), dx=unit, dy=unit)
 def test_a_move_near_a_wall_never_crosses_it(collision: str, p: tuple[float, float], dx: float, dy: float) -> None:
     _check_move(p[0], p[1], dx, dy, collision)
 
 
-@pytest.mark.parametrize("collision", ["stop", "stay"])
+@pytest.mark.parametrize("collision", COLLISIONS)
 def test_a_move_along_a_wall_face_into_its_corner_stops(collision: str) -> None:
     """Found by the property test: from the corridor's mouth (-10, -89), on the plane of the wall's face,
     a move up must stop short of the wall's corner at (-10, -88) (or, under "stay", not be taken)."""
@@ -110,18 +110,15 @@ def test_top_left_room_is_reachable() -> None:
     assert MAZE.config.rooms[int(MAZE.room_index(end[None])[0])][0] == "top_left"
 
 
-@pytest.mark.parametrize("collision", ["stop", "stay"])
+@pytest.mark.parametrize("collision", COLLISIONS)
 def test_walls_block_a_straight_dash(collision: str) -> None:
     """Heading straight left from the start (steps of 1) hits the 20-unit wall: "stop" ends just short of
     it, "stay" at the last point from which a whole step still fits (x = 11: the wall's face is closed)."""
-    env = MAZE if MAZE.config.collision == collision else OTHER
-    end = _scripted_path(env, [(-50.0, 0.0)], max_steps=200)
+    end = _scripted_path(RULES[collision], [(-50.0, 0.0)], max_steps=200)
     if collision == "stop":
         assert 10.0 < end[0] < 10.01 and abs(end[1]) < 1e-4
     else:
         assert end[0] == pytest.approx(11.0, abs=1e-4) and abs(end[1]) < 1e-4
-    with pytest.raises(ValueError, match="collision"):
-        Maze(MazeConfig(collision="slide"))
 
 
 def test_random_walk_rarely_leaves_the_start_room() -> None:
@@ -142,6 +139,8 @@ def test_user_layout_and_bad_layouts() -> None:
         Maze(MazeConfig(start=(0.0, 0.0)))
     with pytest.raises(ValueError, match="min < max"):
         Maze(MazeConfig(walls=((1.0, 0.0, 0.0, 1.0),)))
+    with pytest.raises(ValueError, match="collision"):
+        Maze(MazeConfig(collision="slide"))
 
 
 def test_noisy_start_stays_free() -> None:

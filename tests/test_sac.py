@@ -255,7 +255,7 @@ def test_compiled_update_matches_eager() -> None:
         torch.testing.assert_close(u, t, rtol=1e-4, atol=1e-5)
 
 
-def test_graphed_update_needs_a_gpu_and_one_process() -> None:
+def test_graphed_update_needs_a_gpu_and_compile_modes_are_checked() -> None:
     with pytest.raises(ValueError, match="GPU"):
         _sac().graphed_update()
     with pytest.raises(ValueError, match="compile_mode"):

@@ -7,8 +7,8 @@ ever crosses a wall. The paper does not say which; the choice matters to ChronoG
 blocked move lands on the same line just off the wall's face (on the point of a corner), so blocked
 candidates pile up there. A smooth density model cannot see such a concentration, so it does not
 down-weight it, and the population collapses onto walls and corners. Measured on the default layout at
-N = 2048 (benchmarks/results/explore_maze_cpu/): under "stop" no run reached the top-left room; under
-"stay" most did.
+N = 2048 (benchmarks/results/explore_maze_cpu/collision_study_session4.md): under "stop" no run reached
+the top-left room; under "stay" 4 of 6 did.
 
 The default layout follows the paper's figure: a large start room on the right, a narrow corridor into a
 second room at the bottom left, and a second narrow corridor up into the top-left room.
@@ -62,6 +62,9 @@ COMPACT_LAYOUT = dict(
            ("top_left", (-20.0, 6.0, 10.0, 36.0))),
     start=(35.0, -15.0),
 )
+
+# What a blocked move does (MazeConfig.collision).
+COLLISIONS = ("stay", "stop")
 
 # How far short of a wall a blocked move stops. Much larger than float32 rounding at |x| = 100
 # (about 8e-6), so the stopped point is strictly outside the wall.
@@ -125,8 +128,8 @@ class Maze:
         for w in walls:
             if len(w) != 4 or not (w[0] < w[2] and w[1] < w[3]):
                 raise ValueError(f"maze: a wall must be (x_min, y_min, x_max, y_max) with min < max, got {w}")
-        if config.collision not in ("stop", "stay"):
-            raise ValueError(f"maze: collision must be 'stop' or 'stay', got {config.collision!r}")
+        if config.collision not in COLLISIONS:
+            raise ValueError(f"maze: collision must be one of {COLLISIONS}, got {config.collision!r}")
         self.config = config
         self.walls = np.asarray(walls + _BORDER, np.float32).reshape(-1, 4)
         self.action_low = -np.ones(2, np.float32)
@@ -164,11 +167,10 @@ class Maze:
         first wall entered."""
         walls = jnp.asarray(self.walls)
         t_hit = jnp.min(_segment_entry(pos, delta, walls[:, :2], walls[:, 2:]), axis=-1)
-        length = jnp.linalg.norm(delta, axis=-1)
-        backoff = _BACKOFF / jnp.maximum(length, 1e-12)
         if self.config.collision == "stay":
             t = jnp.where(jnp.isinf(t_hit), 1.0, 0.0)
         else:
+            backoff = _BACKOFF / jnp.maximum(jnp.linalg.norm(delta, axis=-1), 1e-12)
             t = jnp.where(jnp.isinf(t_hit), 1.0, jnp.clip(t_hit - backoff, 0.0, 1.0))
         return pos + t[:, None] * delta
 
