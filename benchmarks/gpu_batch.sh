@@ -7,8 +7,10 @@
 #
 #   bash benchmarks/gpu_batch.sh STAGE [STAGE...]    # stages run in the order given
 #   throughput    env_throughput (BODIES="hopper walker2d" to pick bodies, THROUGHPUT_ARGS for more options)
-#   bodies        ChronoGEM walker2d at N = 2^14 and humanoid at N = 2^12, K = 64 (with goal sets and heatmaps)
-#   density       the density selection study (3 envs), then density speed on ant rollouts
+#   bodies        ChronoGEM walker2d at N = 2^14 and humanoid at N = HUMANOID_N (default 2^12), K = 64 (with goal
+#                 sets and heatmaps); the stages walker2d and humanoid run one of them
+#   density       the density selection study (3 envs), then density speed on ant rollouts (the stages
+#                 density_selection and density_speed run one of them)
 #   compare       chronogem compare (ChronoGEM, random walk, RND, SMM) on COMPARE_BODIES (default "hopper ant"),
 #                 N = COMPARE_N (default 4096), K = 4, T = 128, 2 seeds; resumable: unpack an earlier tarball
 #                 into runs/gpu and set COMPARE_FROM=runs/gpu to continue it
@@ -18,7 +20,10 @@
 #   c3po_train    C3PO on hopper: ChronoGEM goals, then random-walk goals, TRAIN_S seconds each (default 250)
 #   c3po_eval     cross-validation of the two hopper policies (POLICIES: folder holding c3po_hopper_*/policy.pt,
 #                 default runs/gpu, which is git-ignored: pass it to the device as a carried path), renderings,
-#                 zero-shot imitation
+#                 zero-shot imitation (the stage imitate runs the imitation alone)
+#
+# Every job's results are packed as soon as it ends, so a call that the device tool cuts off still brings
+# back the jobs that finished.
 set -u
 OUT=${OUT:-gpu_out}
 mkdir -p "$OUT/r"
@@ -29,6 +34,14 @@ job() {  # job SECONDS NAME COMMAND...: run with a limit, log to $OUT/r/NAME.log
     # SIGINT first: the C3PO trainer checkpoints and writes its policy on it; KILL 20 s later if need be.
     timeout -s INT -k 20 "$limit" "$@" > "$OUT/r/$name.log" 2>&1
     echo "[$(date +%T)] $name rc=$?"
+    pack
+}
+pack() {  # everything so far into $OUT/results.tgz.partNN, so that a call cut off by the device tool's own
+    # limit still brings back every job that finished (parts built aside, then moved in)
+    nvidia-smi --query-gpu=name --format=csv,noheader > "$OUT/r/device.txt" 2>&1
+    rm -rf "$OUT/.pack" && mkdir -p "$OUT/.pack" && tar czf "$OUT/.pack/r.tgz" -C "$OUT/r" . \
+        && split -b 4M -d "$OUT/.pack/r.tgz" "$OUT/.pack/results.tgz.part" && rm -f "$OUT/.pack/r.tgz" \
+        && rm -f "$OUT"/results.tgz.part* && mv "$OUT"/.pack/results.tgz.part* "$OUT/" && rm -rf "$OUT/.pack"
 }
 R=$OUT/r
 HG=benchmarks/results/explore_scale_hopper_gpu_tempered_goals.npz  # ChronoGEM, N = 2^14, H200
@@ -39,17 +52,19 @@ train() {  # train NAME GOALS: c3po train on hopper, stopped by SIGINT after TRA
         --no-checkpoint-replay --no-tensorboard --log-every 50000 --eval-every 250000 --no-progress
     rm -f "$R/c3po_hopper_$1/checkpoint.pt"  # without the replay it cannot resume exactly; policy.pt is kept
 }
-[ $# -gt 0 ] || { echo "usage: $0 throughput|bodies|density|c3po|c3po_train ..." >&2; exit 2; }
+[ $# -gt 0 ] || { echo "usage: $0 STAGE... (stages: see the head of this file)" >&2; exit 2; }
 for stage in "$@"; do
 case "$stage" in
   throughput) job 560 env_throughput python benchmarks/env_throughput.py --no-ablation --out "$R" \
                 --bodies ${BODIES:-hopper walker2d halfcheetah ant humanoid} --log2-batches 10 14 17 19 ${THROUGHPUT_ARGS:-} ;;
-  bodies)
-    job 180 walker2d $E --env walker2d --num-states 16384
-    job 300 humanoid $E --env humanoid --num-states 4096 ;;
-  density)
-    job 380 density_selection python benchmarks/density_selection.py --batch-size 2048 --envs maze hopper ant --out "$R"
-    job 200 density_speed python benchmarks/density_speed.py --out "$R" --variants "nflows eager" "zuko compiled" ;;
+  bodies|walker2d) job 180 walker2d $E --env walker2d --num-states 16384 ;;&
+  bodies|humanoid) job "${HUMANOID_S:-300}" humanoid $E --env humanoid --num-states "${HUMANOID_N:-4096}" ;;&
+  bodies|walker2d|humanoid) ;;
+  density|density_selection)
+    job 380 density_selection python benchmarks/density_selection.py --batch-size 2048 --envs maze hopper ant --out "$R" ;;&
+  density|density_speed)
+    job 200 density_speed python benchmarks/density_speed.py --out "$R" --variants "nflows eager" "zuko compiled" ;;&
+  density|density_selection|density_speed) ;;
   compare)
     for b in ${COMPARE_BODIES:-hopper ant}; do
       [ -n "${COMPARE_FROM:-}" ] && [ -d "$COMPARE_FROM/compare_$b" ] && cp -r "$COMPARE_FROM/compare_$b" "$R/"
@@ -64,7 +79,9 @@ case "$stage" in
   c3po)
     # The whole-update CUDA graph against eager on the GPU (pytest comes in the wheelhouse), then the speeds.
     job 150 graph_test python -m pytest -q tests/test_sac.py -k graphed
-    job 420 c3po_speed python benchmarks/c3po_speed.py --precisions tf32 --out "$R" ;;
+    # cuda-graph-compiled last: a failed capture leaves the CUDA RNG unusable for the variants after it
+    job "${SPEED_S:-420}" c3po_speed python benchmarks/c3po_speed.py --precisions tf32 --out "$R" \
+        --modes cuda-graph eager default reduce-overhead cuda-graph-compiled ;;
   c3po_train)
     train chronogem "$HG"
     train random_walk "$RG" ;;
@@ -77,16 +94,18 @@ case "$stage" in
       job 120 "render_$m" python -m c3po.cli render --env hopper --policy "$P/c3po_hopper_$m" --goals "$HG" \
           --out "$R/render_hopper_$m"
     done
-    job 360 imitate python -m c3po.cli imitate --env hopper --policy "$P/c3po_hopper_chronogem" \
+    ;;&
+  c3po_eval|imitate)
+    P=${POLICIES:-runs/gpu}
+    job "${IMITATE_S:-360}" imitate python -m c3po.cli imitate --env hopper --policy "$P/c3po_hopper_chronogem" \
         --policy "$P/c3po_hopper_random_walk" --train-expert-steps "${EXPERT_STEPS:-300000}" --no-progress \
         --out "$R/imitate_hopper" ;;
-  *) echo "unknown stage $stage: use throughput|bodies|density|compare|maze|c3po|c3po_train|c3po_eval" >&2; exit 2 ;;
+  *) echo "unknown stage $stage: see the head of this file for the stages" >&2; exit 2 ;;
 esac
 done
-nvidia-smi --query-gpu=name --format=csv,noheader > "$R/device.txt" 2>&1
 # The device tool brings back no file above a few MB (a 23 MB results.tgz of two policies was lost that
 # way): the tarball travels in 4 MB parts; on return, `cat results.tgz.part* | tar xz -C DEST`.
-tar czf "$R.tgz" -C "$R" . && split -b 4M -d "$R.tgz" "$OUT/results.tgz.part" && rm -f "$R.tgz"
+pack
 for f in "$R"/*.log; do echo "== $f"; tail -c 400 "$f"; echo; done
 rm -rf "$R"
 ls -la "$OUT"
