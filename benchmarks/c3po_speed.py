@@ -227,31 +227,32 @@ def main() -> None:
     sample = lambda: trainer.buffer.sample(config.batch_size, trainer.generator)  # noqa: E731
     updates: dict[str, dict[str, Any]] = {}
     loops: dict[str, dict[str, Any]] = {}
-    variants: dict[str, tuple[str, Callable]] = {}
+    host: dict[str, dict[str, str]] = {}
     for precision in args.precisions:
         if device.type == "cuda":
             torch.set_float32_matmul_precision(PRECISIONS[precision])
         torch._dynamo.reset()
-        round_fns = {}
         for mode in args.modes:
             name = f"{mode}, {precision}"
             try:
                 fn = trainer.sac.update if mode == "eager" else compiled_update(trainer.sac, mode)
                 updates[name] = _time_updates(fn, sample, device, iters["warmup"], iters["update"])
-                round_fns[name] = fn
                 print(f"update {name}: {updates[name]['updates_per_s']:.1f} updates/s "
                       f"(first call {updates[name]['first_call_s']:.1f} s)", flush=True)
             except Exception as err:  # a compile mode that fails on this device/version is a result too
                 updates[name] = {"error": f"{type(err).__name__}: {str(err).splitlines()[0][:500]}"}
                 print(f"update {name}: FAILED {updates[name]['error']}", flush=True)
                 traceback.print_exc()
-        for name, fn in round_fns.items():
+                continue
+            # The loop right after its update: a failed capture of a later variant leaves the CUDA RNG
+            # unusable ("Offset increment outside graph capture"), which measured on an H100 cost every loop.
             trainer.update_fn = fn
             try:
                 loops[name] = _time_loop(trainer, iters["warmup"], iters["loop"])
-                variants[name] = (precision, fn)
                 print(f"loop {name}: {loops[name]['env_steps_per_s']:.0f} env steps/s, "
                       f"{loops[name]['updates_per_s']:.1f} updates/s", flush=True)
+                host[name] = _host_wait_check(trainer, 2)  # 4. host waits, each variant after its loop
+                print(f"host waits ({name}): {host[name]}", flush=True)
             except Exception as err:
                 loops[name] = {"error": f"{type(err).__name__}: {str(err).splitlines()[0][:500]}"}
     # Speed-ups against eager at the same precision, and against the reference: eager in full float32.
@@ -262,16 +263,6 @@ def main() -> None:
             r["speedup_vs_eager"] = r["updates_per_s"] / same
         if reference and "updates_per_s" in r:
             r["speedup_vs_reference"] = r["updates_per_s"] / reference
-
-    # 4. host waits, with the fastest working variant
-    best = max((m for m in loops if "updates_per_s" in loops[m]), key=lambda m: loops[m]["updates_per_s"], default=None)
-    host = {}
-    if best is not None:
-        precision, trainer.update_fn = variants[best]
-        if device.type == "cuda":
-            torch.set_float32_matmul_precision(PRECISIONS[precision])
-        host = {"variant": best, **_host_wait_check(trainer, 2)}
-        print(f"host waits ({best}): {host}", flush=True)
 
     result = {
         "device": device_name(), "torch_device": str(device), "torch": torch.__version__, "jax": jax.__version__,

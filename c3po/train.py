@@ -55,7 +55,8 @@ from c3po.evaluate import evaluate_success, make_evaluator
 from c3po.goals import GoalTask, default_fall_height
 from c3po.policy import POLICY_FILE, POLICY_FORMAT
 from chronogem import envs
-from chronogem.agents.sac import SAC, Collector, ReplayBuffer, SACConfig, uniform_policy
+from chronogem.agents.sac import (GRAPH_MODES, SAC, UPDATE_MODES, Collector, ReplayBuffer, SACConfig, fast_update,
+                                  uniform_policy)
 from chronogem.dataset import GoalSet, load_goals, split
 from chronogem.distributed import Dist, broadcast_module_
 from chronogem.files import atomic_file, tuplify, write_json
@@ -169,8 +170,11 @@ class C3POConfig:
 
     compile_mode: str = "reduce-overhead"
     """torch.compile mode: "default", "reduce-overhead" (CUDA graphs) or "max-autotune"; or the whole update
-    captured by hand in one CUDA graph, "cuda-graph" (eager kernels) or "cuda-graph-compiled". CUDA graphs
-    measured fastest (benchmarks/results/c3po_speed_gpu.md: 2.0x eager against 1.2x for "default")."""
+    captured by hand in one CUDA graph, "cuda-graph" (eager kernels) or "cuda-graph-compiled". On an H100 the
+    update alone ran 6.8x eager under "cuda-graph" and 2.9x under "reduce-overhead"
+    (benchmarks/results/c3po_speed_gpu_h100_tf32_cuda_graph.md). "reduce-overhead" stays the default until
+    the whole training loop has been measured with "cuda-graph" on a GPU; "reduce-overhead" has been, in
+    the hopper runs of benchmarks/results/c3po_train_hopper_gpu."""
 
     tf32: bool = True
     """On a GPU, let float32 matrix products use TF32 tensor cores (``torch.set_float32_matmul_precision
@@ -180,10 +184,8 @@ class C3POConfig:
     """Seed of torch, of the JAX keys and of the train/eval goal split."""
 
 
-# The ways to run the SAC update on a GPU: torch.compile's modes, and the whole update captured by hand
-# in one CUDA graph (of eager or of compiled kernels).
-GRAPH_MODES = ("cuda-graph", "cuda-graph-compiled")
-COMPILE_MODES = ("default", "reduce-overhead", "max-autotune") + GRAPH_MODES
+# The ways to run the SAC update on a GPU (the shared learner's UPDATE_MODES).
+COMPILE_MODES = UPDATE_MODES
 
 # Fields that may change when a run is resumed; every other field must match the checkpoint's.
 RESUMABLE_FIELDS = frozenset({"total_env_steps", "eval_every", "log_every", "checkpoint_every", "checkpoint_replay",
@@ -204,7 +206,8 @@ def sac_config(config: C3POConfig) -> SACConfig:
     return SACConfig(hidden=config.hidden, lr=config.lr, gamma=config.gamma, tau=config.tau,
                      batch_size=config.batch_size, buffer_size=config.buffer_size, init_alpha=config.init_alpha,
                      normalize_obs=config.normalize_obs, updates_per_step=config.updates_per_step,
-                     learning_starts=config.learning_starts, compile=config.compile, seed=config.seed)
+                     learning_starts=config.learning_starts, compile=config.compile, compile_mode=config.compile_mode,
+                     seed=config.seed)
 
 
 def load_checkpoint(path: str) -> dict[str, Any]:
@@ -730,25 +733,7 @@ class Trainer:
             raise error
 
 
-def compiled_update(sac: SAC, mode: str = "default") -> Callable[[dict[str, Tensor]], dict[str, Tensor]]:
-    """The learner's update under ``torch.compile`` with ``mode`` (``COMPILE_MODES``). With CUDA graphs
-    ("reduce-overhead") each call is marked as a new step, so replaying the graphs may overwrite the
-    previous call's outputs (the loop only keeps the latest losses) instead of raising. "cuda-graph" and
-    "cuda-graph-compiled" capture the whole update in one CUDA graph by hand (``SAC.graphed_update``), of
-    the eager or the compiled kernels."""
-    if mode not in COMPILE_MODES:
-        raise ValueError(f"compile_mode must be one of {COMPILE_MODES}, got {mode!r}")
-    if mode in GRAPH_MODES:
-        return sac.graphed_update(compiled=mode == "cuda-graph-compiled")
-    fn = sac.compiled_update(None if mode == "default" else mode)
-    if mode != "reduce-overhead":
-        return fn
-
-    def update(batch: dict[str, Tensor]) -> dict[str, Tensor]:
-        torch.compiler.cudagraph_mark_step_begin()
-        return fn(batch)
-
-    return update
+compiled_update = fast_update  # c3po's name for the shared learner's accelerated update
 
 
 def _next_multiple(value: int, every: int) -> int:

@@ -25,6 +25,8 @@ from chronogem.agents import (
     SACConfig,
     Task,
     evaluate,
+    fast_update,
+    learner_update,
     polyak_update,
     train,
     uniform_policy,
@@ -258,6 +260,12 @@ def test_compiled_update_matches_eager() -> None:
 def test_graphed_update_needs_a_gpu_and_compile_modes_are_checked() -> None:
     with pytest.raises(ValueError, match="GPU"):
         _sac().graphed_update()
+    with pytest.raises(ValueError, match="compile_mode"):
+        SAC(OBS_DIM, ACTION_DIM, LOW, HIGH, dataclasses.replace(SMALL, compile_mode="graphs"))
+    with pytest.raises(ValueError, match="compile_mode"):
+        fast_update(_sac(), "graphs")
+    sac = _sac()  # on a CPU the training loops run the eager update whatever the mode
+    assert learner_update(sac) == sac.update
     with pytest.raises(ValueError, match="compile_mode"):
         from c3po.train import C3POConfig, check_config
 

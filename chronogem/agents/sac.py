@@ -87,8 +87,16 @@ class SACConfig:
     """Transitions collected (with uniform random actions) before the first update."""
 
     compile: bool = True
-    """torch.compile the update when the learner sits on a GPU (on a CPU the update stays eager: the
-    compilation costs more than it saves on the small networks it would speed up)."""
+    """Accelerate the update (``compile_mode``) when the learner sits on a GPU (on a CPU the update stays
+    eager: compilation costs more than it saves on the small networks it would speed up)."""
+
+    compile_mode: str = "cuda-graph"
+    """How the update is accelerated on a GPU (``UPDATE_MODES``): a torch.compile mode ("default",
+    "reduce-overhead", "max-autotune"), or the whole update captured by hand in one CUDA graph, of eager
+    kernels ("cuda-graph") or of compiled ones ("cuda-graph-compiled"). At C3PO's sizes on an H100 the
+    hand capture ran the update 6.8x faster than eager, "reduce-overhead" 2.9x, "default" 1.6x
+    (benchmarks/results/c3po_speed_gpu_h100_tf32_cuda_graph.md); the small networks of the baselines and
+    experts are even more bound by kernel launches, which the capture removes."""
 
     seed: int = 0
     """Seed of torch (initialisation, exploration noise, minibatches) and of the collector's JAX key."""
@@ -374,6 +382,8 @@ class SAC:
                  action_high: np.ndarray | Tensor, config: SACConfig = SACConfig(),
                  device: torch.device | str | None = None,
                  grad_mean: Callable[[Tensor], Tensor] | None = None):
+        if config.compile_mode not in UPDATE_MODES:
+            raise ValueError(f"SACConfig.compile_mode must be one of {UPDATE_MODES}, got {config.compile_mode!r}")
         self.config = config
         self.grad_mean = grad_mean
         """Data-parallel learning: the element-wise mean over processes (``Dist.mean``) applied to each
@@ -510,6 +520,40 @@ class SAC:
         self.critic_optimizer.load_state_dict(state["critic_optimizer"])
         self.alpha_optimizer.load_state_dict(state["alpha_optimizer"])
         self.obs_norm.load_state_dict(state["obs_norm"])
+
+
+# The ways to run the update on a GPU: torch.compile's modes, and the whole update captured by hand in one
+# CUDA graph (of eager or of compiled kernels).
+GRAPH_MODES = ("cuda-graph", "cuda-graph-compiled")
+UPDATE_MODES = ("default", "reduce-overhead", "max-autotune") + GRAPH_MODES
+
+
+def fast_update(sac: SAC, mode: str = "default") -> Callable[[dict[str, Tensor]], dict[str, Tensor]]:
+    """The learner's update accelerated with ``mode`` (``UPDATE_MODES``). Under "reduce-overhead" each call
+    is marked as a new step, so replaying torch's CUDA graphs may overwrite the previous call's outputs
+    (training loops keep only the latest losses) instead of raising. "cuda-graph" and
+    "cuda-graph-compiled" capture the whole update in one CUDA graph by hand (``SAC.graphed_update``)."""
+    if mode not in UPDATE_MODES:
+        raise ValueError(f"compile_mode must be one of {UPDATE_MODES}, got {mode!r}")
+    if mode in GRAPH_MODES:
+        return sac.graphed_update(compiled=mode == "cuda-graph-compiled")
+    fn = sac.compiled_update(None if mode == "default" else mode)
+    if mode != "reduce-overhead":
+        return fn
+
+    def update(batch: dict[str, Tensor]) -> dict[str, Tensor]:
+        torch.compiler.cudagraph_mark_step_begin()
+        return fn(batch)
+
+    return update
+
+
+def learner_update(sac: SAC) -> Callable[[dict[str, Tensor]], dict[str, Tensor]]:
+    """The update a training loop calls: ``fast_update`` with ``config.compile_mode`` on a GPU when
+    ``config.compile`` is on, else the eager ``SAC.update``."""
+    if sac.config.compile and sac.device.type == "cuda":
+        return fast_update(sac, sac.config.compile_mode)
+    return sac.update
 
 
 class GraphedUpdate:
@@ -872,7 +916,7 @@ def train(
     torch.manual_seed(config.seed)
     generator = torch.Generator(device=device).manual_seed(config.seed)
     sac = SAC(task.obs_dim, task.action_dim, task.action_low, task.action_high, config, device)
-    update = sac.compiled_update() if config.compile and device.type == "cuda" else sac.update
+    update = learner_update(sac)
     buffer = ReplayBuffer(min(config.buffer_size, max(total_env_steps, num_envs)), task.obs_dim,
                           task.action_dim, device)
     collector = Collector(task, num_envs, episode_length, jax.random.key(config.seed), device)

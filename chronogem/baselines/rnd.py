@@ -53,6 +53,7 @@ from chronogem.agents.sac import (
     SACConfig,
     Task,
     finite_rows,
+    learner_update,
     mlp,
     uniform_policy,
 )
@@ -262,7 +263,7 @@ def train_intrinsic(task: Task, bonus: Bonus, config: SACConfig, *, num_envs: in
     if train_steps % num_envs:
         raise ValueError(f"train_steps ({train_steps}) must be a multiple of num_envs ({num_envs})")
     sac = SAC(task.obs_dim, task.action_dim, task.action_low, task.action_high, config, device)
-    update = sac.compiled_update() if config.compile and device.type == "cuda" else sac.update
+    update = learner_update(sac)
     buffer = ReplayBuffer(min(config.buffer_size, max(train_steps, num_envs)), task.obs_dim, task.action_dim, device)
     collector = Collector(task, num_envs, episode_length, jax.random.key(seed), device)
     generator = torch.Generator(device=device).manual_seed(seed)
