@@ -11,9 +11,10 @@
 #                 sets and heatmaps); the stages walker2d and humanoid run one of them
 #   density       the density selection study (3 envs), then density speed on ant rollouts (the stages
 #                 density_selection and density_speed run one of them)
-#   compare       chronogem compare (ChronoGEM, random walk, RND, SMM) on COMPARE_BODIES (default "hopper ant"),
-#                 N = COMPARE_N (default 4096), K = 4, T = 128, 2 seeds; resumable: unpack an earlier tarball
-#                 into runs/gpu and set COMPARE_FROM=runs/gpu to continue it
+#   compare       chronogem compare (ChronoGEM, random walk, RND, SMM) on COMPARE_BODIES (default "hopper
+#                 walker2d halfcheetah ant"), N = COMPARE_N (default 2048), K = 4, T = 128, 2 seeds, each body
+#                 under COMPARE_S seconds; resumable: unpack an earlier tarball into runs/gpu, carry it, and
+#                 set COMPARE_FROM=runs/gpu to continue (runs/gpu/compare_hopper holds session 5's part)
 #   maze          ChronoGEM on the default maze at N = 2^14, T = 1000 (systematic, capped, 4 epochs per step)
 #   c3po          the CUDA-graph update's GPU test; SAC/C3PO update rates at TF32, hand-captured CUDA graph
 #                 first, then eager and compiled (pytest, pluggy, iniconfig, packaging, pygments: in the wheelhouse)
@@ -66,10 +67,10 @@ case "$stage" in
     job 200 density_speed python benchmarks/density_speed.py --out "$R" --variants "nflows eager" "zuko compiled" ;;&
   density|density_selection|density_speed) ;;
   compare)
-    for b in ${COMPARE_BODIES:-hopper ant}; do
+    for b in ${COMPARE_BODIES:-hopper walker2d halfcheetah ant}; do
       [ -n "${COMPARE_FROM:-}" ] && [ -d "$COMPARE_FROM/compare_$b" ] && cp -r "$COMPARE_FROM/compare_$b" "$R/"
       job "${COMPARE_S:-280}" "compare_$b" python -m chronogem.cli compare --env "$b" --seeds 2 \
-          --num-states "${COMPARE_N:-4096}" --no-progress --out "$R/compare_$b"
+          --num-states "${COMPARE_N:-2048}" --no-progress --out "$R/compare_$b"
     done ;;
   maze)
     job 560 maze python -m chronogem.cli explore --env maze --num-states 16384 --horizon 1000 --fit-epochs 4 \
