@@ -21,7 +21,8 @@
 #   c3po_train    C3PO on hopper: ChronoGEM goals, then random-walk goals, TRAIN_S seconds each (default 250)
 #   c3po_eval     cross-validation of the two hopper policies (POLICIES: folder holding c3po_hopper_*/policy.pt,
 #                 default runs/gpu, which is git-ignored: pass it to the device as a carried path), renderings,
-#                 zero-shot imitation (the stage imitate runs the imitation alone)
+#                 zero-shot imitation (the stage imitate runs the imitation alone; EXPERT=DIR reuses an expert,
+#                 e.g. benchmarks/results/imitate_hopper_cpu/expert, instead of training one)
 #
 # Every job's results are packed as soon as it ends, so a call that the device tool cuts off still brings
 # back the jobs that finished.
@@ -99,7 +100,8 @@ case "$stage" in
   c3po_eval|imitate)
     P=${POLICIES:-runs/gpu}
     job "${IMITATE_S:-360}" imitate python -m c3po.cli imitate --env hopper --policy "$P/c3po_hopper_chronogem" \
-        --policy "$P/c3po_hopper_random_walk" --train-expert-steps "${EXPERT_STEPS:-300000}" --no-progress \
+        --policy "$P/c3po_hopper_random_walk" \
+        $([ -n "${EXPERT:-}" ] && echo "--expert $EXPERT" || echo "--train-expert-steps ${EXPERT_STEPS:-300000}") --no-progress \
         --out "$R/imitate_hopper" ;;
   *) echo "unknown stage $stage: see the head of this file for the stages" >&2; exit 2 ;;
 esac
