@@ -56,7 +56,7 @@ from c3po.goals import GoalTask, default_fall_height
 from c3po.policy import POLICY_FILE, POLICY_FORMAT
 from chronogem import envs
 from chronogem.agents.sac import (GRAPH_MODES, SAC, UPDATE_MODES, Collector, ReplayBuffer, SACConfig, fast_update,
-                                  uniform_policy)
+                                  learner_update, uniform_policy)
 from chronogem.dataset import GoalSet, load_goals, split
 from chronogem.distributed import Dist, broadcast_module_
 from chronogem.files import atomic_file, tuplify, write_json
@@ -436,10 +436,7 @@ class Trainer:
         if self.device.type == "cuda":
             # Before compiling: the compiled kernels follow the precision in force when they are traced.
             torch.set_float32_matmul_precision("high" if config.tf32 else "highest")
-        if config.compile and self.device.type == "cuda":
-            self.update_fn = compiled_update(self.sac, config.compile_mode)
-        else:
-            self.update_fn = self.sac.update
+        self.update_fn = learner_update(self.sac)  # sac_config(config) carries compile and compile_mode
 
     def _check_resumable(self, saved: dict[str, Any], config: C3POConfig, overrides: dict[str, Any],
                          train_goals: Tensor) -> None:
