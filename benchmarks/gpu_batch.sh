@@ -14,7 +14,8 @@
 #   compare       chronogem compare (ChronoGEM, random walk, RND, SMM) on COMPARE_BODIES (default "hopper
 #                 walker2d halfcheetah ant"), N = COMPARE_N (default 2048), K = 4, T = 128, 2 seeds, each body
 #                 under COMPARE_S seconds; resumable: unpack an earlier tarball into runs/gpu, carry it, and
-#                 set COMPARE_FROM=runs/gpu to continue (runs/gpu/compare_hopper holds session 5's part)
+#                 set COMPARE_FROM=runs/gpu to continue; COMPARE_PARALLEL=1 runs the bodies at once,
+#                 COMPARE_SEEDS seeds (default 2), COMPARE_ARGS more options (e.g. --learner-compile-mode eager)
 #   maze          ChronoGEM on the default maze at N = 2^14, T = 1000 (systematic, capped, 4 epochs per step)
 #   c3po          the CUDA-graph update's GPU test; SAC/C3PO update rates at TF32, hand-captured CUDA graph
 #                 first, then eager and compiled (pytest, pluggy, iniconfig, packaging, pygments: in the wheelhouse)
@@ -39,7 +40,11 @@ job() {  # job SECONDS NAME COMMAND...: run with a limit, log to $OUT/r/NAME.log
     pack
 }
 pack() {  # everything so far into $OUT/results.tgz.partNN, so that a call cut off by the device tool's own
-    # limit still brings back every job that finished (parts built aside, then moved in)
+    # limit still brings back every job that finished (parts built aside, then moved in; one pack at a
+    # time when jobs run in parallel)
+    if command -v flock > /dev/null && [ -z "${PACK_LOCKED:-}" ]; then
+        ( flock 9; PACK_LOCKED=1 pack ) 9> "$OUT/.pack.lock"; return
+    fi
     nvidia-smi --query-gpu=name --format=csv,noheader > "$OUT/r/device.txt" 2>&1
     rm -rf "$OUT/.pack" && mkdir -p "$OUT/.pack" && tar czf "$OUT/.pack/r.tgz" -C "$OUT/r" . \
         && split -b 4M -d "$OUT/.pack/r.tgz" "$OUT/.pack/results.tgz.part" && rm -f "$OUT/.pack/r.tgz" \
@@ -68,11 +73,16 @@ case "$stage" in
     job 200 density_speed python benchmarks/density_speed.py --out "$R" --variants "nflows eager" "zuko compiled" ;;&
   density|density_selection|density_speed) ;;
   compare)
+    # COMPARE_PARALLEL=1: the bodies at once, one process each (small N leaves the GPU mostly idle between
+    # kernel launches, and the host has 16 cores), all under one COMPARE_S limit.
     for b in ${COMPARE_BODIES:-hopper walker2d halfcheetah ant}; do
       [ -n "${COMPARE_FROM:-}" ] && [ -d "$COMPARE_FROM/compare_$b" ] && cp -r "$COMPARE_FROM/compare_$b" "$R/"
-      job "${COMPARE_S:-280}" "compare_$b" python -m chronogem.cli compare --env "$b" --seeds 2 \
-          --num-states "${COMPARE_N:-2048}" --no-progress --out "$R/compare_$b"
-    done ;;
+      cmd=(python -m chronogem.cli compare --env "$b" --seeds "${COMPARE_SEEDS:-2}" --num-states "${COMPARE_N:-2048}"
+           --no-progress --out "$R/compare_$b" ${COMPARE_ARGS:-})
+      if [ -n "${COMPARE_PARALLEL:-}" ]; then job "${COMPARE_S:-280}" "compare_$b" "${cmd[@]}" & else
+        job "${COMPARE_S:-280}" "compare_$b" "${cmd[@]}"; fi
+    done
+    wait ;;
   maze)
     job 560 maze python -m chronogem.cli explore --env maze --num-states 16384 --horizon 1000 --fit-epochs 4 \
         --density-hparams hidden_features=32,num_layers=3,backend=zuko \
@@ -111,4 +121,5 @@ done
 pack
 for f in "$R"/*.log; do echo "== $f"; tail -c 400 "$f"; echo; done
 rm -rf "$R"
+rm -f "$OUT/.pack.lock"
 ls -la "$OUT"

@@ -204,7 +204,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
         return 2
     entropy = EntropyConfig() if args.entropy_epochs is None else EntropyConfig(epochs=args.entropy_epochs)
     config = CompareConfig(env=args.env, methods=methods, seeds=args.seeds, interactions=args.interactions,
-                           entropy=entropy)
+                           entropy=entropy, learner_compile_mode=args.learner_compile_mode)
     overrides = dict(_parse_pairs(args.env_overrides)) if args.env_overrides else {}
     summary = run_compare(config, args.out, explore_config(args.env, args), env_overrides=overrides,
                           progress=not args.no_progress)
@@ -215,6 +215,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from chronogem.compare import LEARNER_MODES
     from chronogem.envs import NAMES
     from chronogem.explorer import ExplorerConfig
 
@@ -248,6 +249,9 @@ def build_parser() -> argparse.ArgumentParser:
     cp.add_argument("--entropy-epochs", type=int, default=None, help="epochs of the entropy estimate's fit")
     cp.add_argument("--env-overrides", default="", metavar="NAME=VALUE,...",
                     help="overrides passed to chronogem.envs.make")
+    cp.add_argument("--learner-compile-mode", default=None, choices=LEARNER_MODES,
+                    help="how RND's and SMM's SAC update is accelerated on a GPU (default: the baselines' own, "
+                    "a hand-captured CUDA graph)")
     cp.add_argument("--out", default="runs/compare", help="output folder (goal sets, metrics, table, plots)")
     cp.add_argument("--no-progress", action="store_true", help="no progress bars")
     _add_config_options(cp, ExplorerConfig)

@@ -16,6 +16,7 @@ import dataclasses
 import json
 import math
 import os
+import time
 from typing import Any, Callable
 
 import numpy as np
@@ -24,6 +25,8 @@ from chronogem.files import write_json, write_text
 from chronogem.metrics import EntropyConfig
 
 METHODS = ("chronogem", "random", "rnd", "smm")
+# How RND's and SMM's SAC update may run: chronogem.agents.sac.UPDATE_MODES, or "eager" (no acceleration).
+LEARNER_MODES = ("eager", "default", "reduce-overhead", "max-autotune", "cuda-graph", "cuda-graph-compiled")
 PLANAR = ("hopper", "walker2d", "halfcheetah")  # bodies that move along x only
 
 # The fixed grid of each env's coverage: (extent (x0, x1, y0, y1), cell). The maze is its square; the
@@ -62,6 +65,11 @@ class CompareConfig:
     """Goal sets larger than this are measured on a random subset of this size (the estimate's cost grows
     with the states; its noise is reported)."""
 
+    learner_compile_mode: str | None = None
+    """How RND's and SMM's SAC update is accelerated on a GPU (``LEARNER_MODES``: "eager" or one of
+    chronogem.agents.sac.UPDATE_MODES); None keeps the baselines' own default ("cuda-graph"). A way out
+    should the CUDA graph misbehave somewhere."""
+
 
 def dataset_path(out: str, method: str, seed: int) -> str:
     return os.path.join(out, "goals", f"{method}_seed{seed}.npz")
@@ -96,24 +104,37 @@ def _run_random(path: str, env_name: str, env: Any, seed: int, interactions: int
     save_random_walk(path, env_name, state, cfg, env_overrides=env_overrides)
 
 
+def learned_config(kind: str, explorer_config: Any, seed: int, compile_mode: str | None = None) -> Any:
+    """RND's or SMM's config for one seed of the comparison: ChronoGEM's horizon as the episode length,
+    ChronoGEM's N as the number of final states, and ``compile_mode`` (if given) for its SAC update."""
+    from chronogem import baselines
+
+    config_cls = {"rnd": baselines.RNDConfig, "smm": baselines.SMMConfig}[kind]
+    fields = {f.name for f in dataclasses.fields(config_cls)}
+    values: dict[str, Any] = {"seed": seed}
+    for name, value in (("episode_length", explorer_config.horizon), ("num_states", explorer_config.num_states)):
+        if name in fields:
+            values[name] = value
+    cfg = config_cls(**values)
+    if compile_mode is not None:
+        if compile_mode not in LEARNER_MODES:
+            raise ValueError(f"learner compile mode must be one of {LEARNER_MODES}, got {compile_mode!r}")
+        sac = (dataclasses.replace(cfg.sac, compile=False) if compile_mode == "eager"
+               else dataclasses.replace(cfg.sac, compile_mode=compile_mode))
+        cfg = dataclasses.replace(cfg, sac=sac)
+    return cfg
+
+
 def _run_learned(kind: str) -> Runner:
-    """RND or SMM: a SAC policy trained on an intrinsic reward for the budget, with ChronoGEM's horizon as
-    the episode length and ChronoGEM's N as the number of final states."""
+    """RND or SMM: a SAC policy trained on an intrinsic reward for the budget (``learned_config``)."""
 
     def run(path: str, env_name: str, env: Any, seed: int, interactions: int, explorer_config: Any,
-            progress: bool, env_overrides: dict) -> None:
+            progress: bool, env_overrides: dict, compile_mode: str | None = None) -> None:
         from chronogem import baselines
 
-        config_cls, goals_fn, save_fn = {
-            "rnd": (baselines.RNDConfig, baselines.rnd_goals, baselines.save_rnd),
-            "smm": (baselines.SMMConfig, baselines.smm_goals, baselines.save_smm),
-        }[kind]
-        fields = {f.name for f in dataclasses.fields(config_cls)}
-        values: dict[str, Any] = {"seed": seed}
-        for name, value in (("episode_length", explorer_config.horizon), ("num_states", explorer_config.num_states)):
-            if name in fields:
-                values[name] = value
-        cfg = config_cls(**values)
+        goals_fn, save_fn = {"rnd": (baselines.rnd_goals, baselines.save_rnd),
+                             "smm": (baselines.smm_goals, baselines.save_smm)}[kind]
+        cfg = learned_config(kind, explorer_config, seed, compile_mode)
         state, info = goals_fn(env, cfg, interactions=interactions, progress=progress)
         save_fn(path, env_name, state, cfg, info)
 
@@ -182,25 +203,36 @@ def run_compare(config: CompareConfig, out: str, explorer_config: Any, env_overr
     from chronogem.dataset import load_goals
 
     check_methods(config.methods)
+    if config.learner_compile_mode is not None:
+        learned_config("rnd", explorer_config, 0, config.learner_compile_mode)  # a bad mode fails before any run
     if config.seeds < 1:
         raise ValueError(f"seeds must be >= 1, got {config.seeds}")
     env_overrides = dict(env_overrides or {})
     env = envs.make(config.env, **env_overrides)
     budget = config.interactions or explorer_config.num_states * explorer_config.branching * explorer_config.horizon
-    jobs = [(m, s) for m in config.methods for s in range(config.seeds)]
+    # Seed-major: every method's seed 0 before any seed 1, so that a run cut short still compares them all.
+    jobs = [(m, s) for s in range(config.seeds) for m in config.methods]
     records: dict[str, list[dict]] = {m: [] for m in config.methods}
     for method, seed in tqdm(jobs, desc=f"compare {config.env}", disable=not progress):
         data = dataset_path(out, method, seed)
+        run_s = None
         if not os.path.exists(data):
             log(f"{method} seed {seed}: running ({budget} interactions)")
             os.makedirs(os.path.dirname(data), exist_ok=True)
-            RUNNERS[method](data, config.env, env, seed, budget, explorer_config, progress, env_overrides)
+            extra = {"compile_mode": config.learner_compile_mode} if method in ("rnd", "smm") else {}
+            t0 = time.perf_counter()
+            RUNNERS[method](data, config.env, env, seed, budget, explorer_config, progress, env_overrides, **extra)
+            run_s = time.perf_counter() - t0
+            log(f"{method} seed {seed}: {run_s:.1f} s")
         mpath = metrics_path(out, method, seed)
         if os.path.exists(mpath):
             with open(mpath) as f:
                 record = json.load(f)
         else:
+            t0 = time.perf_counter()
             record = {"method": method, "seed": seed, **measure(load_goals(data, env=config.env), env, config.env, config)}
+            # wall seconds of the run (None when its goal set came from an earlier run) and of the metrics
+            record.update(run_wall_s=run_s, measure_wall_s=time.perf_counter() - t0)
             write_json(mpath, record, default=float)
         records[method].append(record)
     summary = summarize(config, records, budget)
@@ -218,7 +250,7 @@ def _mean_std(values: list[float]) -> tuple[float, float]:
 def summarize(config: CompareConfig, records: dict[str, list[dict]], budget: int) -> dict[str, Any]:
     """Mean and spread (sample standard deviation over seeds) of each metric per method, and the ordering
     of the methods by mean entropy."""
-    keys = ["entropy", "grid_occupied", "grid_kl_to_uniform_occupied"]
+    keys = ["entropy", "grid_occupied", "grid_kl_to_uniform_occupied", "run_wall_s"]
     if config.env == "maze":
         keys += ["free_visited_fraction", "free_kl_to_uniform"]
     if config.env in PLANAR:
@@ -264,11 +296,13 @@ def write_report(out: str, config: CompareConfig, env: Any, records: dict[str, l
     if config.env in PLANAR:
         header += ["occupied x bins"]
         extra = ["x_occupied"]
+    header += ["wall time per run (s)"]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for method, row in summary["methods"].items():
         cells = [method] + [_pm(*row[k]) for k in ["entropy", "grid_occupied", "grid_kl_to_uniform_occupied"] + extra]
         if config.env == "maze":
             cells += [_pm(*row["room_shares"][r]) for r in rooms]
+        cells.append(_pm(*row["run_wall_s"]))
         lines.append("| " + " | ".join(cells) + " |")
     extent, cell = GRIDS[config.env]
     text = (f"# Exploration comparison on {config.env}\n\nDevice: **{summary['device']}**. {config.seeds} seed(s) per method, "

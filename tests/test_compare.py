@@ -84,3 +84,39 @@ def test_cli_rejects_unknown_env_and_method(capsys) -> None:
     assert "valid names" in capsys.readouterr().err
     assert main(["compare", "--methods", "chronogem,ppo"]) == 2
     assert "valid: chronogem" in capsys.readouterr().err
+
+
+def test_seed_zero_of_every_method_runs_first(tmp_path, monkeypatch) -> None:
+    """A comparison cut short still holds one seed of each method: seeds are the outer loop."""
+    calls = []
+
+    class Stop(Exception):
+        pass
+
+    def record(path, env_name, env, seed, *args, **kwargs):
+        calls.append((os.path.basename(path), seed))
+        if len(calls) == 3:
+            raise Stop
+
+    monkeypatch.setattr(compare, "RUNNERS", {m: record for m in compare.METHODS})
+    monkeypatch.setattr(compare, "measure", lambda *args: {})  # nothing was written to measure
+    monkeypatch.setattr("chronogem.dataset.load_goals", lambda *args, **kwargs: None)
+    cfg = CompareConfig(env="maze", methods=("chronogem", "random", "rnd"), seeds=2, entropy=TINY_ENTROPY)
+    with pytest.raises(Stop):
+        run_compare(cfg, str(tmp_path), TINY_EXPLORER, env_overrides=COMPACT_LAYOUT, progress=False,
+                    log=lambda s: None)
+    assert calls == [("chronogem_seed0.npz", 0), ("random_seed0.npz", 0), ("rnd_seed0.npz", 0)]
+
+
+def test_learner_compile_mode_reaches_the_baselines_sac(tmp_path) -> None:
+    from chronogem.agents.sac import UPDATE_MODES
+
+    assert set(compare.LEARNER_MODES) == {"eager", *UPDATE_MODES}
+    for kind in ("rnd", "smm"):
+        cfg = compare.learned_config(kind, TINY_EXPLORER, seed=3, compile_mode="reduce-overhead")
+        assert (cfg.sac.compile_mode, cfg.seed, cfg.episode_length, cfg.num_states) == ("reduce-overhead", 3, 20, 128)
+        assert compare.learned_config(kind, TINY_EXPLORER, seed=0).sac.compile_mode == "cuda-graph"
+        assert compare.learned_config(kind, TINY_EXPLORER, seed=0, compile_mode="eager").sac.compile is False
+    with pytest.raises(ValueError, match="compile mode"):
+        run_compare(CompareConfig(learner_compile_mode="fast"), str(tmp_path), TINY_EXPLORER)
+    assert not os.listdir(tmp_path)  # nothing ran
