@@ -36,8 +36,10 @@ job() {  # job SECONDS NAME COMMAND...: run with a limit, log to $OUT/r/NAME.log
     echo "[$(date +%T)] $name (limit ${limit}s)"
     # SIGINT first: the C3PO trainer checkpoints and writes its policy on it; KILL 20 s later if need be.
     timeout -s INT -k 20 "$limit" "$@" > "$OUT/r/$name.log" 2>&1
-    echo "[$(date +%T)] $name rc=$?"
+    local rc=$?
+    echo "[$(date +%T)] $name rc=$rc"
     pack
+    return $rc
 }
 pack() {  # everything so far into $OUT/results.tgz.partNN, so that a call cut off by the device tool's own
     # limit still brings back every job that finished (parts built aside, then moved in; one pack at a
@@ -73,6 +75,11 @@ case "$stage" in
     job 200 density_speed python benchmarks/density_speed.py --out "$R" --variants "nflows eager" "zuko compiled" ;;&
   density|density_selection|density_speed) ;;
   compare)
+    # First the GPU tests of the CUDA-graph update inside the training loops (RND's and SMM's among them);
+    # if they fail, the baselines' SAC runs eager rather than not at all.
+    job 240 graph_test_loops python -m pytest -q tests/test_sac.py tests/test_baselines.py -k graphed \
+        || COMPARE_ARGS="--learner-compile-mode eager ${COMPARE_ARGS:-}"
+    echo "compare options: ${COMPARE_ARGS:-}"
     # COMPARE_PARALLEL=1: the bodies at once, one process each (small N leaves the GPU mostly idle between
     # kernel launches, and the host has 16 cores), all under one COMPARE_S limit.
     for b in ${COMPARE_BODIES:-hopper walker2d halfcheetah ant}; do
@@ -90,7 +97,7 @@ case "$stage" in
     rm -f "$R/explore_maze_gpu/goals.npz" ;;  # ancestry of 16384 x 1000 steps: too big to bring back
   c3po)
     # The whole-update CUDA graph against eager on the GPU (pytest comes in the wheelhouse), then the speeds.
-    job 150 graph_test python -m pytest -q tests/test_sac.py -k graphed
+    job 240 graph_test python -m pytest -q tests/test_sac.py tests/test_baselines.py -k graphed
     # cuda-graph-compiled last: a failed capture leaves the CUDA RNG unusable for the variants after it
     job "${SPEED_S:-420}" c3po_speed python benchmarks/c3po_speed.py --precisions tf32 --out "$R" \
         --modes cuda-graph eager default reduce-overhead cuda-graph-compiled ;;

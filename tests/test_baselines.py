@@ -317,6 +317,29 @@ def test_rnd_and_smm_spread_wider_than_a_random_walk_with_the_same_budget() -> N
     walkers) 4.5-4.7 and 58-68 cells, the same SAC with RND's reward scaled to zero (seeds 0-2) 3.7-5.5 and
     29-50 cells; SMM (seeds 0-5) 13.5-28.5 but only 40-75 cells (it commits to a few far places). At
     T = 64 one SMM seed of three ended against a wall (tests keep seed 0, which spreads at T = 32)."""
+    _spread_wider_than_a_random_walk()
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="CUDA graphs need a GPU (run on the device machine)")
+def test_graphed_rnd_and_smm_spread_wider_than_a_random_walk_on_a_gpu(monkeypatch) -> None:
+    """The same learning signal on the GPU, where RND's and SMM's SAC replays its update as one CUDA graph
+    between JAX's env steps and the bonus' own (eager) updates."""
+    from chronogem.agents import sac as sac_module
+    from chronogem.baselines import rnd as rnd_module
+
+    made = []
+
+    def spy(learner):
+        made.append(real(learner))
+        return made[-1]
+
+    real = sac_module.learner_update
+    monkeypatch.setattr(rnd_module, "learner_update", spy)
+    _spread_wider_than_a_random_walk()
+    assert len(made) == 3 and all(isinstance(u, sac_module.GraphedUpdate) and u.graph is not None for u in made)
+
+
+def _spread_wider_than_a_random_walk() -> None:
     maze = envs.make("maze")
     sac = dataclasses.replace(SAC_SMALL, updates_per_step=1.0)
     common = dict(num_states=N, episode_length=T, sac=sac, log_every=TRAIN // 4)

@@ -385,9 +385,31 @@ def test_sac_learns_to_reach_a_point_in_the_maze() -> None:
     """Dense reward -||pos - target|| to a point 10 away in the start room. Measured on this CPU: a uniform
     random policy scores about -305 per 30-step episode, the best possible about -30; trained for 6000
     transitions (16 envs, 1500 updates, about 15 s) SAC scored -45 with seed 0 and -53 to -62 with seeds 1-3."""
+    _learns_to_reach_a_point("cpu")
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="CUDA graphs need a GPU (run on the device machine)")
+def test_graphed_training_loop_learns_on_a_gpu(monkeypatch) -> None:
+    """The same task on the GPU, where ``train`` replays the whole update as one CUDA graph between JAX's
+    steps of the envs (DLPack hand-overs, the collector's own random draws): it must learn as eager does."""
+    from chronogem.agents import sac as sac_module
+
+    made = []
+
+    def spy(learner):
+        made.append(real(learner))
+        return made[-1]
+
+    real = sac_module.learner_update
+    monkeypatch.setattr(sac_module, "learner_update", spy)
+    _learns_to_reach_a_point("cuda")
+    assert len(made) == 1 and isinstance(made[0], sac_module.GraphedUpdate) and made[0].graph is not None
+
+
+def _learns_to_reach_a_point(device: str) -> None:
     task = CountingTask(envs.make("maze"))
     records = []
-    sac, history = train(task, LEARN, total_env_steps=6000, num_envs=16, episode_length=EPISODE,
+    sac, history = train(task, LEARN, total_env_steps=6000, num_envs=16, episode_length=EPISODE, device=device,
                          progress=False, log_every=1000, callback=lambda r, _: records.append(r["env_steps"]))
     assert task.traces == {"reset": 2, "step": 1}, "the training loop retraced the jitted env functions"
     assert [h["env_steps"] for h in history] == records and len(records) == 6 and records[-1] == 6000
