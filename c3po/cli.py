@@ -337,6 +337,9 @@ def cmd_render(args: argparse.Namespace) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    import chronogem
+
+    chronogem.enable_compilation_cache()  # MJX compiles once per machine, not once per run
     return args.func(args)
 
 

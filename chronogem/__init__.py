@@ -19,6 +19,33 @@ if not any(v in _os.environ for v in _JAX_MEMORY_VARIABLES):
 
 __version__ = "0.1.0"
 
+CACHE_VARIABLE = "CHRONOGEM_JAX_CACHE"
+
+
+def enable_compilation_cache(path: str | None = None) -> str | None:
+    """Turn on JAX's persistent compilation cache, so that MJX's tens of seconds of compilation per model
+    and batch shape are paid once per machine rather than once per run (a comparison runs the same
+    env step for every method and seed). The folder is ``path``, else ``$CHRONOGEM_JAX_CACHE``, else
+    ``$XDG_CACHE_HOME/chronogem/jax`` (``~/.cache/chronogem/jax``); ``CHRONOGEM_JAX_CACHE=off`` turns it
+    off, and a cache folder the user gave JAX already (``JAX_COMPILATION_CACHE_DIR``) is kept. Returns the
+    folder in use, or None. The command-line tools call this; library users opt in."""
+    import jax
+
+    if path is None and _os.environ.get(CACHE_VARIABLE, "").lower() in ("off", "0", "false", "none"):
+        return None
+    if path is None and _os.environ.get("JAX_COMPILATION_CACHE_DIR"):
+        return _os.environ["JAX_COMPILATION_CACHE_DIR"]
+    base = _os.environ.get("XDG_CACHE_HOME") or _os.path.join(_os.path.expanduser("~"), ".cache")
+    folder = path or _os.environ.get(CACHE_VARIABLE) or _os.path.join(base, "chronogem", "jax")
+    try:
+        _os.makedirs(folder, exist_ok=True)
+    except OSError:  # a read-only home: run without the cache rather than fail
+        return None
+    jax.config.update("jax_compilation_cache_dir", folder)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    return folder
+
+
 from chronogem import bridge, envs  # noqa: E402  (the memory setting must precede JAX's import)
 
-__all__ = ["bridge", "envs", "__version__"]
+__all__ = ["bridge", "envs", "enable_compilation_cache", "__version__"]

@@ -262,6 +262,9 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    import chronogem
+
+    chronogem.enable_compilation_cache()  # MJX compiles once per machine, not once per run
     return args.func(args)
 
 

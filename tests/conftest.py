@@ -5,6 +5,7 @@ seconds per model on a small CPU."""
 from __future__ import annotations
 
 import dataclasses
+import os
 from typing import Callable
 
 import jax
@@ -20,7 +21,9 @@ NUM = 4  # batch size of the env contract tests: small, but more than one so bat
 def pytest_configure(config: pytest.Config) -> None:
     cache_dir = config.cache.mkdir("jax-compilation-cache") if config.cache else None
     if cache_dir is not None:
-        jax.config.update("jax_compilation_cache_dir", str(cache_dir))
+        # the command-line tools that tests run in this process turn the cache on there too (CACHE_VARIABLE)
+        os.environ[chronogem.CACHE_VARIABLE] = str(cache_dir)
+        chronogem.enable_compilation_cache(str(cache_dir))
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 
 

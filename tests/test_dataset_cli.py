@@ -97,3 +97,28 @@ def test_explore_command_rejects_unknown_names(tmp_path, capsys) -> None:
     assert "unknown env 'pong'" in capsys.readouterr().err
     assert main(["explore", "--density", "kde", "--out", str(tmp_path)]) == 2
     assert "unknown density model" in capsys.readouterr().err
+
+
+def test_compilation_cache_folder_follows_the_user(tmp_path, monkeypatch) -> None:
+    """The command-line tools' persistent JAX cache: an explicit folder wins, ``CHRONOGEM_JAX_CACHE=off``
+    turns it off, a folder given to JAX directly is kept, and by default it lives under the user's cache."""
+    import jax
+
+    import chronogem
+
+    before = jax.config.jax_compilation_cache_dir
+    try:
+        monkeypatch.setenv(chronogem.CACHE_VARIABLE, "off")
+        assert chronogem.enable_compilation_cache() is None
+        assert jax.config.jax_compilation_cache_dir == before
+        monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", str(tmp_path / "jax_own"))
+        monkeypatch.delenv(chronogem.CACHE_VARIABLE)
+        assert chronogem.enable_compilation_cache() == str(tmp_path / "jax_own")
+        monkeypatch.delenv("JAX_COMPILATION_CACHE_DIR")
+        monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+        assert chronogem.enable_compilation_cache() == str(tmp_path / "xdg" / "chronogem" / "jax")
+        assert os.path.isdir(tmp_path / "xdg" / "chronogem" / "jax")
+        assert chronogem.enable_compilation_cache(str(tmp_path / "mine")) == str(tmp_path / "mine")
+        assert jax.config.jax_compilation_cache_dir == str(tmp_path / "mine")
+    finally:
+        jax.config.update("jax_compilation_cache_dir", before)
