@@ -66,3 +66,24 @@ def one_torch_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(before)
+
+
+@pytest.fixture
+def spy_learner_update(monkeypatch):
+    """``install(module)`` replaces ``module.learner_update`` (the name a training loop calls) by a spy and
+    returns the list of every update it hands out, to check that the loop ran the one it should."""
+    from chronogem.agents import sac
+
+    real = sac.learner_update
+
+    def install(module) -> list:
+        made: list = []
+
+        def spy(learner):
+            made.append(real(learner))
+            return made[-1]
+
+        monkeypatch.setattr(module, "learner_update", spy)
+        return made
+
+    return install

@@ -321,20 +321,13 @@ def test_rnd_and_smm_spread_wider_than_a_random_walk_with_the_same_budget() -> N
 
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="CUDA graphs need a GPU (run on the device machine)")
-def test_graphed_rnd_and_smm_spread_wider_than_a_random_walk_on_a_gpu(monkeypatch) -> None:
+def test_graphed_rnd_and_smm_spread_wider_than_a_random_walk_on_a_gpu(spy_learner_update) -> None:
     """The same learning signal on the GPU, where RND's and SMM's SAC replays its update as one CUDA graph
     between JAX's env steps and the bonus' own (eager) updates."""
     from chronogem.agents import sac as sac_module
     from chronogem.baselines import rnd as rnd_module
 
-    made = []
-
-    def spy(learner):
-        made.append(real(learner))
-        return made[-1]
-
-    real = sac_module.learner_update
-    monkeypatch.setattr(rnd_module, "learner_update", spy)
+    made = spy_learner_update(rnd_module)
     _spread_wider_than_a_random_walk()
     assert len(made) == 3 and all(isinstance(u, sac_module.GraphedUpdate) and u.graph is not None for u in made)
 

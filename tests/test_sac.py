@@ -381,27 +381,24 @@ EPISODE = 30
 LEARN = dataclasses.replace(SMALL, gamma=0.9, lr=1e-3, init_alpha=0.1, learning_starts=500, updates_per_step=4.0)
 
 
-def test_sac_learns_to_reach_a_point_in_the_maze() -> None:
+def test_sac_learns_to_reach_a_point_in_the_maze(spy_learner_update) -> None:
     """Dense reward -||pos - target|| to a point 10 away in the start room. Measured on this CPU: a uniform
     random policy scores about -305 per 30-step episode, the best possible about -30; trained for 6000
     transitions (16 envs, 1500 updates, about 15 s) SAC scored -45 with seed 0 and -53 to -62 with seeds 1-3."""
+    from chronogem.agents import sac as sac_module
+
+    made = spy_learner_update(sac_module)
     _learns_to_reach_a_point("cpu")
+    assert len(made) == 1 and made[0].__func__ is SAC.update  # on a CPU the loop runs the eager update
 
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="CUDA graphs need a GPU (run on the device machine)")
-def test_graphed_training_loop_learns_on_a_gpu(monkeypatch) -> None:
+def test_graphed_training_loop_learns_on_a_gpu(spy_learner_update) -> None:
     """The same task on the GPU, where ``train`` replays the whole update as one CUDA graph between JAX's
     steps of the envs (DLPack hand-overs, the collector's own random draws): it must learn as eager does."""
     from chronogem.agents import sac as sac_module
 
-    made = []
-
-    def spy(learner):
-        made.append(real(learner))
-        return made[-1]
-
-    real = sac_module.learner_update
-    monkeypatch.setattr(sac_module, "learner_update", spy)
+    made = spy_learner_update(sac_module)
     _learns_to_reach_a_point("cuda")
     assert len(made) == 1 and isinstance(made[0], sac_module.GraphedUpdate) and made[0].graph is not None
 
