@@ -250,8 +250,8 @@ def build_parser() -> argparse.ArgumentParser:
     cp.add_argument("--env-overrides", default="", metavar="NAME=VALUE,...",
                     help="overrides passed to chronogem.envs.make")
     cp.add_argument("--learner-compile-mode", default=None, choices=LEARNER_MODES,
-                    help="how RND's and SMM's SAC update is accelerated on a GPU (default: the baselines' own, "
-                    "a hand-captured CUDA graph)")
+                    help="how RND's and SMM's SAC update is accelerated on a GPU; unset: the baselines' own, "
+                    "a hand-captured CUDA graph")
     cp.add_argument("--out", default="runs/compare", help="output folder (goal sets, metrics, table, plots)")
     cp.add_argument("--no-progress", action="store_true", help="no progress bars")
     _add_config_options(cp, ExplorerConfig)
