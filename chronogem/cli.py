@@ -204,7 +204,8 @@ def cmd_compare(args: argparse.Namespace) -> int:
         return 2
     entropy = EntropyConfig() if args.entropy_epochs is None else EntropyConfig(epochs=args.entropy_epochs)
     config = CompareConfig(env=args.env, methods=methods, seeds=args.seeds, interactions=args.interactions,
-                           entropy=entropy, learner_compile_mode=args.learner_compile_mode)
+                           entropy=entropy, learner_compile_mode=args.learner_compile_mode,
+                           measure_states=args.measure_states)
     overrides = dict(_parse_pairs(args.env_overrides)) if args.env_overrides else {}
     summary = run_compare(config, args.out, explore_config(args.env, args), env_overrides=overrides,
                           progress=not args.no_progress)
@@ -247,6 +248,9 @@ def build_parser() -> argparse.ArgumentParser:
     cp.add_argument("--interactions", type=int, default=None,
                     help="environment steps per baseline (default: ChronoGEM's K*N*T)")
     cp.add_argument("--entropy-epochs", type=int, default=None, help="epochs of the entropy estimate's fit")
+    cp.add_argument("--measure-states", type=int, default=None,
+                    help="states of each goal set the metrics see (a fixed random subset of a larger set, so every "
+                    "method is measured at one size); unset: ChronoGEM's N")
     cp.add_argument("--env-overrides", default="", metavar="NAME=VALUE,...",
                     help="overrides passed to chronogem.envs.make")
     cp.add_argument("--learner-compile-mode", default=None, choices=LEARNER_MODES,

@@ -3,7 +3,8 @@
 Every method gets the same number of environment steps (ChronoGEM's K*N*T unless the user sets a
 budget) and writes a goal set in chronogem.dataset's format under ``OUT/goals/METHOD_seedS.npz``; each
 goal set is then measured with the same metrics (the held-out cross-entropy upper bound of the entropy,
-with one model size for every method, and the root's coverage of a fixed grid) into
+with one model size for every method, and the root's coverage of a fixed grid), on the same number of
+states for every method (ChronoGEM's N unless set; a fixed random subset of a larger set), into
 ``OUT/metrics/METHOD_seedS.json``. Both steps are resumable: a goal set or a metrics file that is already
 there is not recomputed. The report is ``OUT/table.md`` and ``OUT/summary.json`` (mean and spread over
 seeds), ``OUT/entropy_box.png`` and ``OUT/heatmaps.png`` (seed 0 of each method on one colour scale;
@@ -61,8 +62,14 @@ class CompareConfig:
     entropy: EntropyConfig = EntropyConfig()
     """The entropy estimate's density model and fit, the same for every method."""
 
+    measure_states: int | None = None
+    """States of each goal set that the metrics see, so that every method is measured at the same size
+    (the random walk spends the budget on budget // T walkers, 4x ChronoGEM's N at K = 4, and a density
+    fitted on more states gives a tighter, lower entropy bound and more occupied cells): larger sets are
+    measured on a random subset of this size. None: ChronoGEM's N."""
+
     entropy_max_states: int = 2**14
-    """Goal sets larger than this are measured on a random subset of this size (the estimate's cost grows
+    """At most this many states are measured, whatever ``measure_states`` says (the estimate's cost grows
     with the states; its noise is reported)."""
 
     learner_compile_mode: str | None = None
@@ -152,22 +159,33 @@ def check_methods(methods: tuple[str, ...]) -> None:
 
 
 # -- measuring ---------------------------------------------------------------------------------------------
-def measure(goals: Any, env: Any, env_name: str, config: CompareConfig) -> dict[str, Any]:
-    """The metrics of one goal set (chronogem.dataset.GoalSet): entropy upper bound of the observations,
+def measure_subset(n: int, limit: int, seed: int = 0) -> np.ndarray:
+    """Indices of the states a goal set of ``n`` is measured on: all of them if ``n <= limit``, else
+    ``limit`` drawn without replacement (fixed seed, so a re-measurement gives the same subset)."""
+    if limit < 1:
+        raise ValueError(f"states to measure must be >= 1, got {limit}")
+    if n <= limit:
+        return np.arange(n)
+    return np.sort(np.random.default_rng(seed).choice(n, size=limit, replace=False))
+
+
+def measure(goals: Any, env: Any, env_name: str, config: CompareConfig,
+            num_states: int | None = None) -> dict[str, Any]:
+    """The metrics of one goal set (chronogem.dataset.GoalSet) on at most ``num_states`` of its states
+    (``measure_subset``; None: ``config.entropy_max_states``): entropy upper bound of the observations,
     grid coverage of the root, and for the maze the share of each room and of the free cells visited."""
     import jax.numpy as jnp
-    import torch
 
     from chronogem import metrics
 
-    obs = goals.obs.float()
-    if obs.shape[0] > config.entropy_max_states:
-        pick = torch.randperm(obs.shape[0], generator=torch.Generator().manual_seed(0))[:config.entropy_max_states]
-        obs = obs[pick]
-    record: dict[str, Any] = {"num_states": int(goals.obs.shape[0]), "interactions": goals.meta.get("interactions")}
+    limit = min(config.entropy_max_states, num_states or config.entropy_max_states)
+    pick = measure_subset(int(goals.obs.shape[0]), limit)
+    obs = goals.obs.float()[pick]
+    record: dict[str, Any] = {"num_states": int(goals.obs.shape[0]), "measured_states": len(pick),
+                              "interactions": goals.meta.get("interactions")}
     ent = metrics.entropy_upper_bound(obs, config.entropy)
     record.update(entropy=ent["cross_entropy"], entropy_se=ent["standard_error"])
-    xy = _root_xy(goals, env)
+    xy = _root_xy(goals, env)[pick]
     extent, cell = GRIDS[env_name]
     cov = metrics.coverage(xy, extent, cell)
     record.update({f"grid_{k}": v for k, v in cov.items()})
@@ -210,6 +228,7 @@ def run_compare(config: CompareConfig, out: str, explorer_config: Any, env_overr
     env_overrides = dict(env_overrides or {})
     env = envs.make(config.env, **env_overrides)
     budget = config.interactions or explorer_config.num_states * explorer_config.branching * explorer_config.horizon
+    measured = config.measure_states or explorer_config.num_states  # every method at one size
     # Seed-major: every method's seed 0 before any seed 1, so that a run cut short still compares them all.
     jobs = [(m, s) for s in range(config.seeds) for m in config.methods]
     records: dict[str, list[dict]] = {m: [] for m in config.methods}
@@ -230,12 +249,14 @@ def run_compare(config: CompareConfig, out: str, explorer_config: Any, env_overr
                 record = json.load(f)
         else:
             t0 = time.perf_counter()
-            record = {"method": method, "seed": seed, **measure(load_goals(data, env=config.env), env, config.env, config)}
+            goals = load_goals(data, env=config.env)
+            record = {"method": method, "seed": seed, **measure(goals, env, config.env, config, measured)}
             # wall seconds of the run (None when its goal set came from an earlier run) and of the metrics
             record.update(run_wall_s=run_s, measure_wall_s=time.perf_counter() - t0)
             write_json(mpath, record, default=float)
         records[method].append(record)
     summary = summarize(config, records, budget)
+    summary["measured_states"] = min(measured, config.entropy_max_states)
     write_report(out, config, env, records, summary)
     return summary
 
@@ -307,6 +328,8 @@ def write_report(out: str, config: CompareConfig, env: Any, records: dict[str, l
     extent, cell = GRIDS[config.env]
     text = (f"# Exploration comparison on {config.env}\n\nDevice: **{summary['device']}**. {config.seeds} seed(s) per method, "
             f"{summary['interactions_per_method']} environment steps each; mean ± standard deviation over seeds. "
+            f"Every set is measured on {summary['measured_states']} of its states (a fixed random subset of a larger "
+            f"set), so that all methods are compared at one size. "
             f"Entropy: held-out cross-entropy of a {config.entropy.density} {dict(config.entropy.hparams)} fitted on "
             f"{config.entropy.train_fraction:.0%} of each goal set (an upper bound of the entropy, same model for every "
             f"method). Grid: cells of {cell} over {extent}.\n\n" + "\n".join(lines) + "\n\n"
@@ -316,9 +339,9 @@ def write_report(out: str, config: CompareConfig, env: Any, records: dict[str, l
                           {m: [r["entropy"] for r in recs] for m, recs in records.items()},
                           f"{config.env}: entropy upper bound per seed (nats)")
     panels = []
-    for method in records:
+    for method in records:  # the states the metrics saw, so that the pictures compare sets of one size
         goals = load_goals(dataset_path(out, method, 0), env=config.env)
-        panels.append((method, _root_xy(goals, env)))
+        panels.append((method, _root_xy(goals, env)[measure_subset(len(goals), summary["measured_states"])]))
     plots.heatmap_grid(os.path.join(out, "heatmaps.png"), panels, extent, cell,
                        walls=np.asarray(env.walls) if config.env == "maze" else None)
     if config.env in PLANAR:

@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import os
 
+import numpy as np
 import pytest
 
 from chronogem import compare
@@ -56,6 +57,28 @@ def test_report_files_and_summary(compared) -> None:
         assert sum(shares) == pytest.approx(1.0, abs=1e-6)
     seeds = [json.load(open(compare.metrics_path(out, "random", s)))["seed"] for s in range(2)]
     assert seeds == [0, 1]
+
+
+def test_every_method_is_measured_on_the_same_number_of_states(compared) -> None:
+    """The random walk holds budget // T = 512 states, ChronoGEM N = 128: both are measured on 128."""
+    out, cfg, summary = compared
+    walk = json.load(open(compare.metrics_path(out, "random", 0)))
+    chrono = json.load(open(compare.metrics_path(out, "chronogem", 0)))
+    assert (walk["num_states"], walk["measured_states"]) == (512, 128)
+    assert (chrono["num_states"], chrono["measured_states"]) == (128, 128)
+    assert summary["measured_states"] == 128 and "measured on 128 of its states" in open(f"{out}/table.md").read()
+    # the room shares are over the measured states: multiples of 1/128
+    shares = np.array(list(walk["room_shares"].values())) * 128
+    np.testing.assert_allclose(shares, shares.round(), atol=1e-6)
+
+
+def test_measure_subset_is_all_or_a_fixed_distinct_sample() -> None:
+    np.testing.assert_array_equal(compare.measure_subset(5, 8), np.arange(5))
+    pick = compare.measure_subset(1000, 100)
+    assert len(pick) == len(np.unique(pick)) == 100 and pick.max() < 1000 and (np.diff(pick) > 0).all()
+    np.testing.assert_array_equal(pick, compare.measure_subset(1000, 100))
+    with pytest.raises(ValueError):
+        compare.measure_subset(10, 0)
 
 
 def test_finished_runs_are_not_recomputed(compared, monkeypatch) -> None:
