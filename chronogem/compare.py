@@ -86,6 +86,10 @@ def metrics_path(out: str, method: str, seed: int) -> str:
     return os.path.join(out, "metrics", f"{method}_seed{seed}.json")
 
 
+def timing_path(out: str, method: str, seed: int) -> str:
+    return os.path.join(out, "goals", f"{method}_seed{seed}.timing.json")
+
+
 # -- running the methods -------------------------------------------------------------------------------------
 Runner = Callable[..., None]  # (path, env_name, env, seed, interactions, explorer_config, progress) -> None
 
@@ -234,7 +238,6 @@ def run_compare(config: CompareConfig, out: str, explorer_config: Any, env_overr
     records: dict[str, list[dict]] = {m: [] for m in config.methods}
     for method, seed in tqdm(jobs, desc=f"compare {config.env}", disable=not progress):
         data = dataset_path(out, method, seed)
-        run_s = None
         if not os.path.exists(data):
             log(f"{method} seed {seed}: running ({budget} interactions)")
             os.makedirs(os.path.dirname(data), exist_ok=True)
@@ -243,6 +246,8 @@ def run_compare(config: CompareConfig, out: str, explorer_config: Any, env_overr
             RUNNERS[method](data, config.env, env, seed, budget, explorer_config, progress, env_overrides, **extra)
             run_s = time.perf_counter() - t0
             log(f"{method} seed {seed}: {run_s:.1f} s")
+            # beside the goal set, so that a later re-measurement still knows what the run cost, and where
+            write_json(timing_path(out, method, seed), {"run_wall_s": run_s, "device": device_name()})
         mpath = metrics_path(out, method, seed)
         if os.path.exists(mpath):
             with open(mpath) as f:
@@ -251,8 +256,13 @@ def run_compare(config: CompareConfig, out: str, explorer_config: Any, env_overr
             t0 = time.perf_counter()
             goals = load_goals(data, env=config.env)
             record = {"method": method, "seed": seed, **measure(goals, env, config.env, config, measured)}
-            # wall seconds of the run (None when its goal set came from an earlier run) and of the metrics
-            record.update(run_wall_s=run_s, measure_wall_s=time.perf_counter() - t0)
+            # wall seconds of the run (None when it was not timed) and of the metrics
+            timing = {}
+            if os.path.exists(timing_path(out, method, seed)):
+                with open(timing_path(out, method, seed)) as f:
+                    timing = json.load(f)
+            record.update(run_wall_s=timing.get("run_wall_s"), run_device=timing.get("device"),
+                          measure_wall_s=time.perf_counter() - t0)
             write_json(mpath, record, default=float)
         records[method].append(record)
     summary = summarize(config, records, budget)
