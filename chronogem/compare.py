@@ -202,6 +202,9 @@ def measure(goals: Any, env: Any, env_name: str, config: CompareConfig,
         h = metrics.x_histogram(xy[:, 0], bins=int((extent[1] - extent[0]) / cell), range=(extent[0], extent[1]))
         record.update({f"x_{k}": v for k, v in h.items() if k not in ("counts", "edges")})
     record["root_xy_std"] = xy.std(0).tolist()
+    # RMS distance of the roots to their mean: how far the set reaches, which occupied cells undercount
+    # when states clump (ChronoGEM's share ancestors at small N)
+    record["root_spread"] = float(np.sqrt(xy.var(0).sum()))
     return record
 
 
@@ -281,7 +284,7 @@ def _mean_std(values: list[float]) -> tuple[float, float]:
 def summarize(config: CompareConfig, records: dict[str, list[dict]], budget: int) -> dict[str, Any]:
     """Mean and spread (sample standard deviation over seeds) of each metric per method, and the ordering
     of the methods by mean entropy."""
-    keys = ["entropy", "grid_occupied", "grid_kl_to_uniform_occupied", "run_wall_s"]
+    keys = ["entropy", "grid_occupied", "grid_kl_to_uniform_occupied", "root_spread", "run_wall_s"]
     if config.env == "maze":
         keys += ["free_visited_fraction", "free_kl_to_uniform"]
     if config.env in PLANAR:
@@ -327,13 +330,13 @@ def write_report(out: str, config: CompareConfig, env: Any, records: dict[str, l
     if config.env in PLANAR:
         header += ["occupied x bins"]
         extra = ["x_occupied"]
-    header += ["wall time per run (s)"]
+    header += ["root spread (RMS)", "wall time per run (s)"]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for method, row in summary["methods"].items():
         cells = [method] + [_pm(*row[k]) for k in ["entropy", "grid_occupied", "grid_kl_to_uniform_occupied"] + extra]
         if config.env == "maze":
             cells += [_pm(*row["room_shares"][r]) for r in rooms]
-        cells.append(_pm(*row["run_wall_s"]))
+        cells += [_pm(*row["root_spread"]), _pm(*row["run_wall_s"])]
         lines.append("| " + " | ".join(cells) + " |")
     extent, cell = GRIDS[config.env]
     text = (f"# Exploration comparison on {config.env}\n\nDevice: **{summary['device']}**. {config.seeds} seed(s) per method, "

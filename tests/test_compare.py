@@ -67,6 +67,8 @@ def test_every_method_is_measured_on_the_same_number_of_states(compared) -> None
     assert (walk["num_states"], walk["measured_states"]) == (512, 128)
     assert (chrono["num_states"], chrono["measured_states"]) == (128, 128)
     assert chrono["run_wall_s"] > 0 and chrono["run_device"].startswith("CPU")  # from the run's timing file
+    std = np.array(walk["root_xy_std"])
+    assert walk["root_spread"] == pytest.approx(float(np.sqrt((std ** 2).sum())))
     assert summary["measured_states"] == 128 and "measured on 128 of its states" in open(f"{out}/table.md").read()
     # the room shares are over the measured states: multiples of 1/128
     shares = np.array(list(walk["room_shares"].values())) * 128
