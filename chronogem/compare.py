@@ -188,7 +188,8 @@ def measure(goals: Any, env: Any, env_name: str, config: CompareConfig,
     record: dict[str, Any] = {"num_states": int(goals.obs.shape[0]), "measured_states": len(pick),
                               "interactions": goals.meta.get("interactions")}
     ent = metrics.entropy_upper_bound(obs, config.entropy)
-    record.update(entropy=ent["cross_entropy"], entropy_se=ent["standard_error"])
+    record.update(entropy=ent["cross_entropy"], entropy_se=ent["standard_error"], entropy_dims=ent["dims"],
+                  entropy_constant_axes=ent["constant_axes"])
     xy = _root_xy(goals, env)[pick]
     extent, cell = GRIDS[env_name]
     cov = metrics.coverage(xy, extent, cell)
@@ -297,9 +298,11 @@ def summarize(config: CompareConfig, records: dict[str, list[dict]], budget: int
             row["room_shares"] = {name: _mean_std([r["room_shares"][name] for r in recs]) for name in rooms}
         methods[method] = row
     order = sorted(methods, key=lambda m: -methods[m]["entropy"][0])
+    # Bounds over different coordinates (a set constant where another varies) do not compare: say so.
+    dims = sorted({r.get("entropy_dims") for recs in records.values() for r in recs} - {None})
     return {"env": config.env, "device": device_name(), "seeds": config.seeds, "interactions_per_method": budget,
             "entropy_model": dataclasses.asdict(config.entropy), "methods": methods,
-            "ordering_by_entropy": order}
+            "ordering_by_entropy": order, "entropy_dims": dims}
 
 
 def device_name() -> str:
@@ -342,7 +345,7 @@ def write_report(out: str, config: CompareConfig, env: Any, records: dict[str, l
     text = (f"# Exploration comparison on {config.env}\n\nDevice: **{summary['device']}**. {config.seeds} seed(s) per method, "
             f"{summary['interactions_per_method']} environment steps each; mean ± standard deviation over seeds. "
             f"Every set is measured on {summary['measured_states']} of its states (a fixed random subset of a larger "
-            f"set), so that all methods are compared at one size. "
+            f"set), so that all methods are compared at one size. " + _dims_text(summary["entropy_dims"]) +
             f"Entropy: held-out cross-entropy of a {config.entropy.density} {dict(config.entropy.hparams)} fitted on "
             f"{config.entropy.train_fraction:.0%} of each goal set (an upper bound of the entropy, same model for every "
             f"method). Grid: cells of {cell} over {extent}.\n\n" + "\n".join(lines) + "\n\n"
@@ -360,6 +363,15 @@ def write_report(out: str, config: CompareConfig, env: Any, records: dict[str, l
     if config.env in PLANAR:
         plots.x_histograms(os.path.join(out, "x_hist.png"), {m: xy[:, 0] for m, xy in panels},
                            title=f"{config.env}: root x of the goal sets (seed 0)")
+
+
+def _dims_text(dims: list[int]) -> str:
+    if len(dims) == 1:
+        return f"The entropy is over the {dims[0]} coordinates that vary (constant ones left out). "
+    if not dims:
+        return ""
+    return (f"**Warning: the sets' entropies are over different numbers of varying coordinates ({dims}); "
+            "those bounds do not compare.** ")
 
 
 def _pm(mean: float, std: float) -> str:

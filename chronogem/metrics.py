@@ -71,6 +71,21 @@ class EntropyConfig:
     seed: int = 0
     """Seed of the train/held-out split, the model's initialisation and the minibatch order."""
 
+    drop_constant_axes: bool = True
+    """Leave out coordinates that take one value over the whole set (up to 1e-6 of their magnitude), such
+    as the planar bodies' y coordinates. Such a coordinate has no density: the model's standardisation
+    divides it by ~0 and puts an arbitrarily tall spike there, which adds the same arbitrary constant to
+    every method's bound (hopper's 4 of 12 constant coordinates took its bounds to about -52 nats) and
+    makes exp(entropy) weights such as EWGA's meaningless. The bound is then over the varying coordinates
+    (``dims`` in the result)."""
+
+
+def constant_axes(x: torch.Tensor, rel_tol: float = 1e-6) -> torch.Tensor:
+    """(d,) bool: the columns of ``x`` (n, d) whose range is within ``rel_tol`` of their magnitude (at
+    least 1)."""
+    span = x.max(0).values - x.min(0).values
+    return span <= rel_tol * x.abs().max(0).values.clamp(min=1.0)
+
 
 def entropy_upper_bound(states: Any, config: EntropyConfig = EntropyConfig(),
                         device: str | torch.device | None = None) -> dict[str, float]:
@@ -82,8 +97,9 @@ def entropy_upper_bound(states: Any, config: EntropyConfig = EntropyConfig(),
     of the held-out mean).
 
     Returns ``cross_entropy``, ``standard_error``, ``train_cross_entropy`` (the same on the train part: far
-    below ``cross_entropy`` means overfitting), ``num_train`` and ``num_held_out``. ``device`` defaults to
-    the states' own. Torch's global random state is left untouched."""
+    below ``cross_entropy`` means overfitting), ``num_train``, ``num_held_out``, ``dims`` (coordinates
+    modelled) and ``constant_axes`` (the indices left out, see ``EntropyConfig.drop_constant_axes``).
+    ``device`` defaults to the states' own. Torch's global random state is left untouched."""
     from chronogem import density
 
     x = torch.as_tensor(states)
@@ -99,6 +115,14 @@ def entropy_upper_bound(states: Any, config: EntropyConfig = EntropyConfig(),
     x = x.to(torch.float32)
     if not torch.isfinite(x).all():
         raise ValueError(f"states hold NaN or inf ({int((~torch.isfinite(x)).any(1).sum())} of {n} rows)")
+    dropped: list[int] = []
+    if config.drop_constant_axes:
+        constant = constant_axes(x)
+        if constant.all():
+            raise ValueError(f"every one of the {x.shape[1]} coordinates is constant over the {n} states: "
+                             "a single point has no finite entropy to bound")
+        dropped = torch.nonzero(constant).flatten().tolist()
+        x = x[:, ~constant]
     device = torch.device(device) if device is not None else x.device
     perm = torch.randperm(n, generator=torch.Generator().manual_seed(config.seed))
     x = x.to(device)
@@ -120,6 +144,8 @@ def entropy_upper_bound(states: Any, config: EntropyConfig = EntropyConfig(),
         "train_cross_entropy": float(-density.log_prob_batched(model, train).mean()),
         "num_train": num_train,
         "num_held_out": n - num_train,
+        "dims": int(x.shape[1]),
+        "constant_axes": dropped,
     }
 
 

@@ -50,6 +50,7 @@ def test_report_files_and_summary(compared) -> None:
     table = open(os.path.join(out, "table.md")).read()
     assert "chronogem" in table and "random" in table and "share in top_left" in table
     assert set(summary["ordering_by_entropy"]) == {"chronogem", "random"}
+    assert summary["entropy_dims"] == [2] and "over the 2 coordinates that vary" in table
     for method, row in summary["methods"].items():
         mean, std = row["entropy"]
         assert mean == mean and std >= 0  # finite mean, a spread over the two seeds

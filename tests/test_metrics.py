@@ -48,6 +48,24 @@ def test_gaussian_bound_matches_the_closed_form_entropy() -> None:
     assert r["standard_error"] == pytest.approx(math.sqrt(1.5 / 20000), rel=0.1)
 
 
+def test_constant_coordinates_are_left_out_of_the_bound() -> None:
+    """A 2-D Gaussian with constant columns inserted (a planar body's y coordinates): the bound is the
+    2-D Gaussian's closed-form entropy, over 2 dims; with the option off it is swamped by the spikes."""
+    g = torch.Generator().manual_seed(3)
+    a = torch.tensor([[1.0, 0.0], [0.6, 0.7]])
+    xy = torch.randn(20000, 2, generator=g) @ a.T
+    states = torch.stack([xy[:, 0], torch.full((20000,), 0.25), xy[:, 1], torch.zeros(20000)], 1)
+    true_entropy = 0.5 * torch.logdet(2 * math.pi * math.e * (a @ a.T)).item()
+    config = EntropyConfig(density="gaussian", hparams=(), epochs=15, batch_size=512, lr=2e-2)
+    r = entropy_upper_bound(states, config)
+    assert (r["dims"], r["constant_axes"]) == (2, [1, 3])
+    assert abs(r["cross_entropy"] - true_entropy) < 0.05, (r, true_entropy)
+    kept = entropy_upper_bound(states, dataclasses.replace(config, drop_constant_axes=False))
+    assert kept["dims"] == 4 and kept["constant_axes"] == [] and kept["cross_entropy"] < true_entropy - 5
+    with pytest.raises(ValueError, match="every one of the 2 coordinates is constant"):
+        entropy_upper_bound(torch.ones(100, 2), config)
+
+
 def test_entropy_bound_is_reproducible_and_leaves_torch_rng_alone() -> None:
     states = torch.randn(400, 2, generator=torch.Generator().manual_seed(2))
     config = EntropyConfig(density="gaussian", hparams=(), epochs=2, batch_size=64, lr=1e-2, train_fraction=0.75)

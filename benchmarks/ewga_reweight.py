@@ -1,0 +1,92 @@
+"""Re-weight a finished `c3po evaluate` run: the EWGA of its AUC matrix with the entropies of its evaluation
+sets estimated again by the current ``chronogem.metrics.entropy_upper_bound`` (for instance after constant
+coordinates were left out of the estimate), without the policies, which need not be at hand any more.
+
+    python benchmarks/ewga_reweight.py benchmarks/results/c3po_eval_hopper/results.json \
+        --out benchmarks/results/c3po_eval_hopper/ewga_reweighted
+
+Writes OUT.md and OUT.json: old and new entropies, weights and EWGA per policy, with the AUCs unchanged.
+The entropy states are chosen as `c3po evaluate` chose them (the run's ``entropy_of``: the whole goal
+file, or the evaluation split, subsampled to ``entropy_max_states`` with the same seed).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import sys
+
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+from chronogem.files import write_json, write_text  # noqa: E402
+
+
+def entropy_states(results: dict, name: str):
+    from c3po.evaluate import EvalConfig, _goal_array, _subsample
+    from chronogem.dataset import load_goals, split
+
+    cfg = results["config"]
+    goals = load_goals(results["sources"][name], env=results["env"])
+    if cfg["entropy_of"] == "file" or cfg.get("whole_file"):
+        chosen = goals
+    else:
+        _, chosen = split(goals, cfg["num_train_goals"], cfg["num_eval_goals"], seed=cfg["split_seed"])
+    return _subsample(_goal_array(chosen), cfg.get("entropy_max_states", EvalConfig.entropy_max_states))
+
+
+def main(argv: list[str] | None = None) -> int:
+    from c3po.evaluate import ewga, entropy_weights
+    from chronogem.metrics import EntropyConfig, entropy_upper_bound
+
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("results", help="results.json of a `c3po evaluate` run")
+    parser.add_argument("--out", required=True, help="output path without extension (OUT.md, OUT.json)")
+    args = parser.parse_args(argv)
+    with open(args.results) as f:
+        results = json.load(f)
+    ent_cfg = dict(results["config"]["entropy"])
+    ent_cfg["hparams"] = tuple(tuple(p) for p in ent_cfg["hparams"])
+    known = {f.name for f in dataclasses.fields(EntropyConfig)}
+    config = EntropyConfig(**{k: v for k, v in ent_cfg.items() if k in known})  # the current defaults fill in
+    sets = results["eval_sets"]
+    fits = {s: entropy_upper_bound(entropy_states(results, s), config) for s in sets}
+    new_h = [fits[s]["cross_entropy"] for s in sets]
+    old_h = [results["entropy"][s] for s in sets]
+    auc = np.asarray(results["auc"])
+    per_seed = np.asarray(results["auc_per_seed"])  # (P, S, seeds)
+    new_ewga = ewga(auc, new_h)
+    new_ewga_seeds = np.stack([ewga(per_seed[..., k], new_h) for k in range(per_seed.shape[-1])], -1)
+    out = {"source": args.results, "eval_sets": sets, "policies": results["policies"], "auc": auc.tolist(),
+           "entropy_config": dataclasses.asdict(config),
+           "entropy_old": old_h, "entropy_new": new_h, "entropy_new_se": [fits[s]["standard_error"] for s in sets],
+           "dims": [fits[s]["dims"] for s in sets], "constant_axes": [fits[s]["constant_axes"] for s in sets],
+           "weights_old": entropy_weights(old_h).tolist(), "weights_new": entropy_weights(new_h).tolist(),
+           "ewga_old": results["ewga"], "ewga_new": new_ewga.tolist(),
+           "ewga_new_std": new_ewga_seeds.std(-1, ddof=1).tolist()}
+    lines = [f"# EWGA of `{args.results}` re-weighted\n",
+             f"The AUC matrix is the run's ({results['env']}, device of the run: {results.get('device')}); the "
+             f"entropies of the evaluation sets are estimated again with `{config.density}` "
+             f"{dict(config.hparams)}, constant coordinates left out: {out['dims']} coordinates modelled, "
+             f"{[len(c) for c in out['constant_axes']]} left out.\n",
+             "| evaluation set | entropy before (nats) | entropy now (nats) | weight before | weight now |",
+             "|---|---|---|---|---|"]
+    for i, s in enumerate(sets):
+        lines.append(f"| {s} | {old_h[i]:.3g} | {new_h[i]:.3g} ± {out['entropy_new_se'][i]:.2g} | "
+                     f"{out['weights_old'][i]:.3g} | {out['weights_new'][i]:.3g} |")
+    lines += ["", "| policy | " + " | ".join(f"AUC on {s}" for s in sets) + " | EWGA before | EWGA now |",
+              "|---|" + "---|" * (len(sets) + 2)]
+    for p, name in enumerate(results["policies"]):
+        lines.append(f"| {name} | " + " | ".join(f"{a:.3g}" for a in auc[p]) +
+                     f" | {results['ewga'][p]:.3g} | {new_ewga[p]:.3g} ± {out['ewga_new_std'][p]:.2g} |")
+    write_json(args.out + ".json", out, default=float)
+    write_text(args.out + ".md", "\n".join(lines) + "\n")
+    print("\n".join(lines))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
