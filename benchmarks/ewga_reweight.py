@@ -25,22 +25,26 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 from chronogem.files import write_json, write_text  # noqa: E402
 
 
-def entropy_states(results: dict, name: str):
-    from c3po.evaluate import EvalConfig, _goal_array, _subsample
-    from chronogem.dataset import load_goals, split
+def eval_config(results: dict):
+    """The run's EvalConfig (its entropy estimate rebuilt with the current defaults for fields it predates)."""
+    from c3po.evaluate import EvalConfig
+    from chronogem.metrics import EntropyConfig
 
-    cfg = results["config"]
-    goals = load_goals(results["sources"][name], env=results["env"])
-    if cfg["entropy_of"] == "file" or cfg.get("whole_file"):
-        chosen = goals
-    else:
-        _, chosen = split(goals, cfg["num_train_goals"], cfg["num_eval_goals"], seed=cfg["split_seed"])
-    return _subsample(_goal_array(chosen), cfg.get("entropy_max_states", EvalConfig.entropy_max_states))
+    def known(cls, values):
+        names = {f.name for f in dataclasses.fields(cls)}
+        return {k: v for k, v in values.items() if k in names}
+
+    cfg = dict(results["config"])
+    ent = dict(cfg["entropy"], hparams=tuple(tuple(p) for p in cfg["entropy"]["hparams"]))
+    cfg["entropy"] = EntropyConfig(**known(EntropyConfig, ent))
+    cfg["seeds"] = tuple(cfg["seeds"])
+    return EvalConfig(**known(EvalConfig, cfg))
 
 
 def main(argv: list[str] | None = None) -> int:
-    from c3po.evaluate import ewga, entropy_weights
-    from chronogem.metrics import EntropyConfig, entropy_upper_bound
+    from c3po.evaluate import entropy_weights, evaluation_states, ewga
+    from chronogem.dataset import load_goals
+    from chronogem.metrics import entropy_upper_bound
 
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("results", help="results.json of a `c3po evaluate` run")
@@ -48,12 +52,12 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     with open(args.results) as f:
         results = json.load(f)
-    ent_cfg = dict(results["config"]["entropy"])
-    ent_cfg["hparams"] = tuple(tuple(p) for p in ent_cfg["hparams"])
-    known = {f.name for f in dataclasses.fields(EntropyConfig)}
-    config = EntropyConfig(**{k: v for k, v in ent_cfg.items() if k in known})  # the current defaults fill in
+    run_config = eval_config(results)
+    config = run_config.entropy
     sets = results["eval_sets"]
-    fits = {s: entropy_upper_bound(entropy_states(results, s), config) for s in sets}
+    states = {s: evaluation_states(load_goals(results["sources"][s], env=results["env"]), run_config)[1]
+              for s in sets}
+    fits = {s: entropy_upper_bound(states[s], config) for s in sets}
     new_h = [fits[s]["cross_entropy"] for s in sets]
     old_h = [results["entropy"][s] for s in sets]
     auc = np.asarray(results["auc"])

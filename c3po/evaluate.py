@@ -332,6 +332,20 @@ def _subsample(x: Tensor, limit: int) -> Tensor:
     return x[torch.randperm(x.shape[0], generator=torch.Generator().manual_seed(0))[:limit]]
 
 
+def evaluation_states(source: Any, config: EvalConfig) -> tuple[Tensor, Tensor]:
+    """(goals, entropy states) of one evaluation set: of a GoalSet, its evaluation split (all of it with
+    ``config.whole_file``); of a tensor or array, all of it. The entropy is measured on those goals, or
+    with ``config.entropy_of`` = "file" on the whole set, at most ``config.entropy_max_states`` of them."""
+    if isinstance(source, GoalSet):
+        chosen = source if config.whole_file else split(source, config.num_train_goals, config.num_eval_goals,
+                                                        config.split_seed)[1]
+        whole = _goal_array(source)
+    else:
+        chosen = whole = _goal_array(source)
+    goals = _goal_array(chosen)
+    return goals, _subsample(goals if config.entropy_of == "eval" else whole, config.entropy_max_states)
+
+
 def prepare_inputs(env: str, policies: Mapping[str, str | GoalPolicyFn], eval_sets: Mapping[str, Any],
                    config: EvalConfig = EvalConfig(), env_overrides: dict[str, Any] | None = None,
                    device: torch.device | str | None = None) -> EvalInputs:
@@ -380,18 +394,11 @@ def prepare_inputs(env: str, policies: Mapping[str, str | GoalPolicyFn], eval_se
             if source.env != env:
                 raise ValueError(f"evaluation set {name!r} is for env {source.env!r}, not {env!r}")
             overrides.append((f"evaluation set {name!r}", source.meta.get("env_overrides") or {}))
-            try:
-                chosen = source if config.whole_file else split(source, config.num_train_goals,
-                                                                config.num_eval_goals, config.split_seed)[1]
-            except ValueError as err:
-                raise ValueError(f"evaluation set {name!r} ({sources[name]}): {err} (set the split's sizes, or "
-                                 "evaluate on the whole file)") from err
-            whole = _goal_array(source)
-        else:
-            chosen = whole = _goal_array(source)
-        goals[name] = _goal_array(chosen)
-        entropy_states[name] = _subsample(goals[name] if config.entropy_of == "eval" else whole,
-                                          config.entropy_max_states)
+        try:
+            goals[name], entropy_states[name] = evaluation_states(source, config)
+        except ValueError as err:
+            raise ValueError(f"evaluation set {name!r} ({sources[name]}): {err} (set the split's sizes, or "
+                             "evaluate on the whole file)") from err
         obs_dims.add(goals[name].shape[1])
     if len(obs_dims) > 1:
         raise ValueError(f"policies and goal sets disagree on the observation size: {sorted(obs_dims)}")

@@ -233,10 +233,13 @@ def run_compare(config: CompareConfig, out: str, explorer_config: Any, env_overr
         learned_config("rnd", explorer_config, 0, config.learner_compile_mode)  # a bad mode fails before any run
     if config.seeds < 1:
         raise ValueError(f"seeds must be >= 1, got {config.seeds}")
+    if config.measure_states is not None and config.measure_states < 1:
+        raise ValueError(f"measure_states must be >= 1, got {config.measure_states}")
     env_overrides = dict(env_overrides or {})
     env = envs.make(config.env, **env_overrides)
     budget = config.interactions or explorer_config.num_states * explorer_config.branching * explorer_config.horizon
-    measured = config.measure_states or explorer_config.num_states  # every method at one size
+    # every method at one size
+    measured = min(config.measure_states or explorer_config.num_states, config.entropy_max_states)
     # Seed-major: every method's seed 0 before any seed 1, so that a run cut short still compares them all.
     jobs = [(m, s) for s in range(config.seeds) for m in config.methods]
     records: dict[str, list[dict]] = {m: [] for m in config.methods}
@@ -269,8 +272,7 @@ def run_compare(config: CompareConfig, out: str, explorer_config: Any, env_overr
                           measure_wall_s=time.perf_counter() - t0)
             write_json(mpath, record, default=float)
         records[method].append(record)
-    summary = summarize(config, records, budget)
-    summary["measured_states"] = min(measured, config.entropy_max_states)
+    summary = summarize(config, records, budget, measured)
     write_report(out, config, env, records, summary)
     return summary
 
@@ -282,9 +284,10 @@ def _mean_std(values: list[float]) -> tuple[float, float]:
     return float(v.mean()), float(v.std(ddof=1)) if v.size > 1 else 0.0
 
 
-def summarize(config: CompareConfig, records: dict[str, list[dict]], budget: int) -> dict[str, Any]:
+def summarize(config: CompareConfig, records: dict[str, list[dict]], budget: int,
+              measured_states: int) -> dict[str, Any]:
     """Mean and spread (sample standard deviation over seeds) of each metric per method, and the ordering
-    of the methods by mean entropy."""
+    of the methods by mean entropy; ``measured_states``: how many states of each set were measured."""
     keys = ["entropy", "grid_occupied", "grid_kl_to_uniform_occupied", "root_spread", "run_wall_s"]
     if config.env == "maze":
         keys += ["free_visited_fraction", "free_kl_to_uniform"]
@@ -302,7 +305,7 @@ def summarize(config: CompareConfig, records: dict[str, list[dict]], budget: int
     dims = sorted({r.get("entropy_dims") for recs in records.values() for r in recs} - {None})
     return {"env": config.env, "device": device_name(), "seeds": config.seeds, "interactions_per_method": budget,
             "entropy_model": dataclasses.asdict(config.entropy), "methods": methods,
-            "ordering_by_entropy": order, "entropy_dims": dims}
+            "ordering_by_entropy": order, "entropy_dims": dims, "measured_states": measured_states}
 
 
 def device_name() -> str:

@@ -101,6 +101,8 @@ def test_finished_runs_are_not_recomputed(compared, monkeypatch) -> None:
 def test_bad_methods_are_a_clear_error(tmp_path) -> None:
     with pytest.raises(ValueError, match="unknown method"):
         run_compare(CompareConfig(methods=("chronogem", "ppo")), str(tmp_path), TINY_EXPLORER)
+    with pytest.raises(ValueError, match="measure_states"):
+        run_compare(CompareConfig(measure_states=0), str(tmp_path), TINY_EXPLORER)
     assert not os.listdir(tmp_path)  # nothing ran
 
 
