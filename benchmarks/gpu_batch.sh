@@ -15,7 +15,8 @@
 #                 walker2d halfcheetah ant"), N = COMPARE_N (default 2048), K = 4, T = 128, 2 seeds, each body
 #                 under COMPARE_S seconds; resumable: unpack an earlier tarball into runs/gpu, carry it, and
 #                 set COMPARE_FROM=runs/gpu to continue; COMPARE_PARALLEL=1 runs the bodies at once,
-#                 COMPARE_SEEDS seeds (default 2), COMPARE_ARGS more options (e.g. --learner-compile-mode eager)
+#                 COMPARE_SEEDS seeds (default 2), COMPARE_ARGS more options (e.g. --learner-compile-mode eager),
+#                 COMPARE_GRAPH_TEST=0 skips the CUDA-graph loop tests run first
 #   maze          ChronoGEM on the default maze at N = 2^14, T = 1000 (systematic, capped, 4 epochs per step)
 #   c3po          the CUDA-graph update's GPU test; SAC/C3PO update rates at TF32, hand-captured CUDA graph
 #                 first, then eager and compiled (pytest, pluggy, iniconfig, packaging, pygments: in the wheelhouse)
@@ -76,9 +77,12 @@ case "$stage" in
   density|density_selection|density_speed) ;;
   compare)
     # First the GPU tests of the CUDA-graph update inside the training loops (RND's and SMM's among them);
-    # if they fail, the baselines' SAC runs eager rather than not at all.
-    job 240 graph_test_loops python -m pytest -q tests/test_sac.py tests/test_baselines.py -k graphed \
-        || COMPARE_ARGS="--learner-compile-mode eager ${COMPARE_ARGS:-}"
+    # if they fail, the baselines' SAC runs eager rather than not at all. COMPARE_GRAPH_TEST=0 skips them
+    # (a resumed call on a machine where they already ran: pass its outcome through COMPARE_ARGS).
+    if [ "${COMPARE_GRAPH_TEST:-1}" != 0 ]; then
+      job 240 graph_test_loops python -m pytest -q tests/test_sac.py tests/test_baselines.py -k graphed \
+          || COMPARE_ARGS="--learner-compile-mode eager ${COMPARE_ARGS:-}"
+    fi
     echo "compare options: ${COMPARE_ARGS:-}"
     # COMPARE_PARALLEL=1: the bodies at once, one process each (small N leaves the GPU mostly idle between
     # kernel launches, and the host has 16 cores), all under one COMPARE_S limit.
