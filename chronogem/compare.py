@@ -303,9 +303,32 @@ def summarize(config: CompareConfig, records: dict[str, list[dict]], budget: int
     order = sorted(methods, key=lambda m: -methods[m]["entropy"][0])
     # Bounds over different coordinates (a set constant where another varies) do not compare: say so.
     dims = sorted({r.get("entropy_dims") for recs in records.values() for r in recs} - {None})
+    entropies = {m: [r["entropy"] for r in recs] for m, recs in records.items()}
+    verdict = paper_ordering(entropies) if {"chronogem", "random"} <= set(entropies) else None
     return {"env": config.env, "device": device_name(), "seeds": config.seeds, "interactions_per_method": budget,
             "entropy_model": dataclasses.asdict(config.entropy), "methods": methods,
-            "ordering_by_entropy": order, "entropy_dims": dims, "measured_states": measured_states}
+            "ordering_by_entropy": order, "paper_ordering": verdict, "entropy_dims": dims,
+            "measured_states": measured_states}
+
+
+def paper_ordering(entropies: dict[str, list[float]], best: str = "chronogem", worst: str = "random") -> dict[str, Any]:
+    """Whether one env's per-seed entropies ``{method: [nats per seed]}`` follow the paper's ordering
+    (``best`` highest, ``worst`` lowest), by the means and by the seeds: ``*_separated`` also asks that
+    every seed of ``best`` lie above every seed of the others (of ``worst``: below), which with a handful of
+    seeds is the honest version of "clearly". ``gap_nats``: best's mean minus the runner-up's."""
+    missing = [m for m in (best, worst) if not entropies.get(m)]
+    if missing:
+        raise ValueError(f"no entropies for {missing}; have {sorted(entropies)}")
+    means = {m: float(np.mean(v)) for m, v in entropies.items() if v}
+    order = sorted(means, key=lambda m: -means[m])
+    others = [m for m in means if m != best]
+    rest = [m for m in means if m != worst]
+    return {"ordering": order,
+            "best_highest": order[0] == best,
+            "best_separated": bool(others) and min(entropies[best]) > max(max(entropies[m]) for m in others),
+            "worst_lowest": order[-1] == worst,
+            "worst_separated": bool(rest) and max(entropies[worst]) < min(min(entropies[m]) for m in rest),
+            "gap_nats": means[best] - max((means[m] for m in others), default=math.nan)}
 
 
 def device_name() -> str:
@@ -352,7 +375,8 @@ def write_report(out: str, config: CompareConfig, env: Any, records: dict[str, l
             f"Entropy: held-out cross-entropy of a {config.entropy.density} {dict(config.entropy.hparams)} fitted on "
             f"{config.entropy.train_fraction:.0%} of each goal set (an upper bound of the entropy, same model for every "
             f"method). Grid: cells of {cell} over {extent}.\n\n" + "\n".join(lines) + "\n\n"
-            f"Ordering by entropy: {' > '.join(summary['ordering_by_entropy'])}.\n")
+            f"Ordering by entropy: {' > '.join(summary['ordering_by_entropy'])}.\n"
+            + (f"\nThe paper's ordering: {ordering_text(summary['paper_ordering'])}\n" if summary.get("paper_ordering") else ""))
     write_text(os.path.join(out, "table.md"), text)
     plots.entropy_boxplot(os.path.join(out, "entropy_box.png"),
                           {m: [r["entropy"] for r in recs] for m, recs in records.items()},
@@ -366,6 +390,18 @@ def write_report(out: str, config: CompareConfig, env: Any, records: dict[str, l
     if config.env in PLANAR:
         plots.x_histograms(os.path.join(out, "x_hist.png"), {m: xy[:, 0] for m, xy in panels},
                            title=f"{config.env}: root x of the goal sets (seed 0)")
+
+
+def ordering_text(verdict: dict[str, Any]) -> str:
+    """``paper_ordering``'s verdict in words."""
+    def part(name: str, place: str, on_mean: bool, separated: bool) -> str:
+        if not on_mean:
+            return f"{name} is not {place}"
+        return f"{name} {place}" + (" on every seed" if separated else " on the mean only (seeds overlap)")
+
+    return (part("ChronoGEM", "highest", verdict["best_highest"], verdict["best_separated"]) + "; "
+            + part("the random walk", "lowest", verdict["worst_lowest"], verdict["worst_separated"])
+            + f" (ChronoGEM's mean minus the best other: {verdict['gap_nats']:+.3g} nats).")
 
 
 def _dims_text(dims: list[int]) -> str:

@@ -58,6 +58,27 @@ def test_report_files_and_summary(compared) -> None:
         assert sum(shares) == pytest.approx(1.0, abs=1e-6)
     seeds = [json.load(open(compare.metrics_path(out, "random", s)))["seed"] for s in range(2)]
     assert seeds == [0, 1]
+    verdict = summary["paper_ordering"]  # the table states it in words
+    assert verdict["ordering"] == summary["ordering_by_entropy"] and "The paper's ordering: " in table
+
+
+def test_paper_ordering_by_means_and_by_seeds() -> None:
+    clear = compare.paper_ordering({"chronogem": [5.0, 6.0], "rnd": [3.0, 4.0], "random": [1.0, 2.0]})
+    assert clear["ordering"] == ["chronogem", "rnd", "random"]
+    assert clear["best_highest"] and clear["best_separated"] and clear["worst_lowest"] and clear["worst_separated"]
+    assert clear["gap_nats"] == pytest.approx(2.0)
+    # first on the mean, but one seed below another method's seed: not separated
+    overlap = compare.paper_ordering({"chronogem": [2.5, 9.5], "smm": [3.0, 4.0], "random": [3.5, 0.5]})
+    assert overlap["best_highest"] and not overlap["best_separated"]
+    assert overlap["worst_lowest"] and not overlap["worst_separated"]
+    text = compare.ordering_text(overlap)
+    assert "ChronoGEM highest on the mean only" in text and "random walk lowest on the mean only" in text
+    # a random walk above ChronoGEM: neither holds, and the gap is negative
+    flipped = compare.paper_ordering({"chronogem": [1.0], "random": [2.0]})
+    assert not flipped["best_highest"] and not flipped["worst_lowest"] and flipped["gap_nats"] == pytest.approx(-1.0)
+    assert "ChronoGEM is not highest" in compare.ordering_text(flipped)
+    with pytest.raises(ValueError, match="random"):
+        compare.paper_ordering({"chronogem": [1.0], "rnd": [0.5]})
 
 
 def test_every_method_is_measured_on_the_same_number_of_states(compared) -> None:
