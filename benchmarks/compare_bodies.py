@@ -5,7 +5,7 @@ bound per env (mean ± standard deviation over seeds) and whether the paper's or
     python benchmarks/compare_bodies.py runs/gpu/compare_hopper runs/gpu/compare_ant ... \
         --out benchmarks/results/compare_bodies_gpu
 
-Writes OUT.md, OUT.json and OUT.png (one panel per env: every seed as a dot, the mean as a bar). Reads
+Writes OUT.md, OUT.json and OUT.png (one panel per env: every seed as a dot, the mean as a line). Reads
 each folder's metrics/METHOD_seedS.json and summary.json, so it also works on a comparison cut short
 (whatever seeds finished; the table says how many each method has).
 """
@@ -57,14 +57,15 @@ def plot(path: str, runs: list[dict]) -> None:
         methods = list(run["entropies"])
         for i, m in enumerate(methods):
             v = run["entropies"][m]
-            ax.bar(i, np.mean(v), color="tab:orange" if m == "chronogem" else "tab:gray", alpha=0.5)
+            # the mean as a short thick line (bars from 0 would mislead: entropies here are often negative)
+            ax.hlines(np.mean(v), i - 0.3, i + 0.3, colors="tab:orange" if m == "chronogem" else "tab:gray", lw=4)
             ax.plot([i] * len(v), v, "k.", ms=6)
         ax.set_xticks(range(len(methods)), methods, rotation=30)
         ax.set_title(run["env"])
         ax.set_ylabel("entropy upper bound (nats)")
         lo = min(min(v) for v in run["entropies"].values())
         hi = max(max(v) for v in run["entropies"].values())
-        ax.set_ylim(lo - 0.15 * (hi - lo + 1e-9), hi + 0.15 * (hi - lo + 1e-9))  # bars start off-axis: the gaps show
+        ax.set_ylim(lo - 0.15 * (hi - lo + 1e-9), hi + 0.15 * (hi - lo + 1e-9))
     fig.tight_layout()
     tmp = path + ".tmp.png"
     fig.savefig(tmp, dpi=110)
