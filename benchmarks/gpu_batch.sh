@@ -19,12 +19,16 @@
 #                 COMPARE_GRAPH_TEST=0 skips the CUDA-graph loop tests run first
 #   maze          ChronoGEM on the default maze at N = 2^14, T = 1000 (systematic, capped, 4 epochs per step)
 #   c3po          the CUDA-graph update's GPU test; SAC/C3PO update rates at TF32, hand-captured CUDA graph
-#                 first, then eager and compiled (pytest, pluggy, iniconfig, packaging, pygments: in the wheelhouse)
+#                 first, then eager and compiled
 #   c3po_train    C3PO on hopper: ChronoGEM goals, then random-walk goals, TRAIN_S seconds each (default 250)
 #   c3po_eval     cross-validation of the two hopper policies (POLICIES: folder holding c3po_hopper_*/policy.pt,
 #                 default runs/gpu, which is git-ignored: pass it to the device as a carried path), renderings,
 #                 zero-shot imitation (the stage imitate runs the imitation alone; EXPERT=DIR reuses an expert,
 #                 e.g. benchmarks/results/imitate_hopper_cpu/expert, instead of training one)
+#
+# The wheelhouse needs, beside the script's defaults: zuko (the default NSF backend of the entropy estimate
+# and of the bodies' explorers) and pytest, pluggy, iniconfig, packaging, pygments (the GPU tests):
+#   ../shared/scripts/gpu_wheelhouse.sh .whl zuko pytest pluggy iniconfig packaging pygments
 #
 # Every job's results are packed as soon as it ends, so a call that the device tool cuts off still brings
 # back the jobs that finished.
@@ -86,7 +90,12 @@ case "$stage" in
     echo "compare options: ${COMPARE_ARGS:-}"
     # COMPARE_PARALLEL=1: the bodies at once, one process each (small N leaves the GPU mostly idle between
     # kernel launches, and the host has 16 cores), all under one COMPARE_S limit.
-    for b in ${COMPARE_BODIES:-hopper walker2d halfcheetah ant}; do
+    bodies=(${COMPARE_BODIES:-hopper walker2d halfcheetah ant})
+    # In parallel, each process gets its share of the host's cores for torch's and XLA's CPU threads: four
+    # processes with a thread per core each were still fitting their first entropy estimate after 400 s
+    # (H200 host, 16 cores; the estimate now fits on the GPU as well).
+    [ -n "${COMPARE_PARALLEL:-}" ] && export OMP_NUM_THREADS=$(( $(nproc) / ${#bodies[@]} > 0 ? $(nproc) / ${#bodies[@]} : 1 ))
+    for b in "${bodies[@]}"; do
       [ -n "${COMPARE_FROM:-}" ] && [ -d "$COMPARE_FROM/compare_$b" ] && cp -r "$COMPARE_FROM/compare_$b" "$R/"
       cmd=(python -m chronogem.cli compare --env "$b" --seeds "${COMPARE_SEEDS:-2}" --num-states "${COMPARE_N:-2048}"
            --no-progress --out "$R/compare_$b" ${COMPARE_ARGS:-})

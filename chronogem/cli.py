@@ -205,7 +205,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
     entropy = EntropyConfig() if args.entropy_epochs is None else EntropyConfig(epochs=args.entropy_epochs)
     config = CompareConfig(env=args.env, methods=methods, seeds=args.seeds, interactions=args.interactions,
                            entropy=entropy, learner_compile_mode=args.learner_compile_mode,
-                           measure_states=args.measure_states)
+                           measure_states=args.measure_states, measure_device=args.measure_device)
     overrides = dict(_parse_pairs(args.env_overrides)) if args.env_overrides else {}
     summary = run_compare(config, args.out, explore_config(args.env, args), env_overrides=overrides,
                           progress=not args.no_progress)
@@ -251,6 +251,9 @@ def build_parser() -> argparse.ArgumentParser:
     cp.add_argument("--measure-states", type=int, default=None,
                     help="states of each goal set the metrics see (a fixed random subset of a larger set, so every "
                     "method is measured at one size); unset: ChronoGEM's N")
+    cp.add_argument("--measure-device", default=None,
+                    help="torch device of the entropy estimate's fit (e.g. cpu, cuda:0); unset: the GPU if torch "
+                    "sees one, else the CPU")
     cp.add_argument("--env-overrides", default="", metavar="NAME=VALUE,...",
                     help="overrides passed to chronogem.envs.make")
     cp.add_argument("--learner-compile-mode", default=None, choices=LEARNER_MODES,

@@ -72,6 +72,12 @@ class CompareConfig:
     """At most this many states are measured, whatever ``measure_states`` says (the estimate's cost grows
     with the states; its noise is reported)."""
 
+    measure_device: str | None = None
+    """Device of the entropy estimate's fit: None picks the GPU when torch sees one, else the CPU. Fitted
+    on the host CPU of a GPU machine (16 cores), four comparisons run in parallel were all still fitting
+    their first set's estimate after 400 s, while one comparison alone there had measured four sets
+    within a 280 s job."""
+
     learner_compile_mode: str | None = None
     """How RND's and SMM's SAC update is accelerated on a GPU (``LEARNER_MODES``: "eager" or one of
     chronogem.agents.sac.UPDATE_MODES); None keeps the baselines' own default ("cuda-graph"). A way out
@@ -187,7 +193,7 @@ def measure(goals: Any, env: Any, env_name: str, config: CompareConfig,
     obs = goals.obs.float()[pick]
     record: dict[str, Any] = {"num_states": int(goals.obs.shape[0]), "measured_states": len(pick),
                               "interactions": goals.meta.get("interactions")}
-    ent = metrics.entropy_upper_bound(obs, config.entropy)
+    ent = metrics.entropy_upper_bound(obs, config.entropy, device=measure_device(config))
     record.update(entropy=ent["cross_entropy"], entropy_se=ent["standard_error"], entropy_dims=ent["dims"],
                   entropy_constant_axes=ent["constant_axes"])
     xy = _root_xy(goals, env)[pick]
@@ -207,6 +213,25 @@ def measure(goals: Any, env: Any, env_name: str, config: CompareConfig,
     # when states clump (ChronoGEM's share ancestors at small N)
     record["root_spread"] = float(np.sqrt(xy.var(0).sum()))
     return record
+
+
+def measure_device(config: CompareConfig) -> str:
+    """Where the entropy estimate is fitted (``CompareConfig.measure_device``)."""
+    import torch
+
+    if config.measure_device is not None:
+        return config.measure_device
+    return "cuda" if torch.cuda.is_available() else "cpu"
+
+
+def check_measure_device(config: CompareConfig) -> None:
+    """A measurement device torch cannot use is an error before any run, not after the first one."""
+    import torch
+
+    try:
+        torch.empty(1, device=measure_device(config))
+    except (RuntimeError, AssertionError) as err:
+        raise ValueError(f"measure_device {config.measure_device!r} is not usable here: {err}") from err
 
 
 def _root_xy(goals: Any, env: Any) -> np.ndarray:
@@ -235,6 +260,7 @@ def run_compare(config: CompareConfig, out: str, explorer_config: Any, env_overr
         raise ValueError(f"seeds must be >= 1, got {config.seeds}")
     if config.measure_states is not None and config.measure_states < 1:
         raise ValueError(f"measure_states must be >= 1, got {config.measure_states}")
+    check_measure_device(config)
     env_overrides = dict(env_overrides or {})
     env = envs.make(config.env, **env_overrides)
     budget = config.interactions or explorer_config.num_states * explorer_config.branching * explorer_config.horizon

@@ -106,6 +106,21 @@ def test_measure_subset_is_all_or_a_fixed_distinct_sample() -> None:
         compare.measure_subset(10, 0)
 
 
+def test_measurement_device_defaults_to_the_gpu_and_a_bad_one_fails_before_any_run(tmp_path, monkeypatch) -> None:
+    import torch
+
+    assert compare.measure_device(CompareConfig()) == ("cuda" if torch.cuda.is_available() else "cpu")
+    assert compare.measure_device(CompareConfig(measure_device="cpu")) == "cpu"
+
+    def fail(*args, **kwargs):
+        raise AssertionError("a method ran although the measurement device is unusable")
+
+    monkeypatch.setattr(compare, "RUNNERS", {m: fail for m in compare.METHODS})
+    cfg = CompareConfig(env="maze", methods=("random",), seeds=1, measure_device="no-such-device")
+    with pytest.raises(ValueError, match="no-such-device"):
+        run_compare(cfg, str(tmp_path), TINY_EXPLORER, env_overrides=COMPACT_LAYOUT, progress=False, log=lambda s: None)
+
+
 def test_finished_runs_are_not_recomputed(compared, monkeypatch) -> None:
     out, cfg, _ = compared
 
