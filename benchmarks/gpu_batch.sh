@@ -16,7 +16,8 @@
 #                 under COMPARE_S seconds; resumable: unpack an earlier tarball into runs/gpu, carry it, and
 #                 set COMPARE_FROM=runs/gpu to continue; COMPARE_PARALLEL=1 runs the bodies at once,
 #                 COMPARE_SEEDS seeds (default 2), COMPARE_ARGS more options (e.g. --learner-compile-mode eager),
-#                 COMPARE_GRAPH_TEST=0 skips the CUDA-graph loop tests run first
+#                 COMPARE_GRAPH_TEST=0 skips the CUDA-graph loop tests run first, COMPARE_DENSITY ChronoGEM's
+#                 density options (default: a small NSF, see the stage)
 #   maze          ChronoGEM on the default maze at N = 2^14, T = 1000 (systematic, capped, 4 epochs per step)
 #   c3po          the CUDA-graph update's GPU test; SAC/C3PO update rates at TF32, hand-captured CUDA graph
 #                 first, then eager and compiled
@@ -91,6 +92,10 @@ case "$stage" in
     # COMPARE_PARALLEL=1: the bodies at once, one process each (small N leaves the GPU mostly idle between
     # kernel launches, and the host has 16 cores), all under one COMPARE_S limit.
     bodies=(${COMPARE_BODIES:-hopper walker2d halfcheetah ant})
+    # ChronoGEM's density at this N: the CPU comparison's small NSF at lr 1e-3, minibatch 256 (32 updates a
+    # step at N = 2^11, K = 4). The defaults are the paper's (8 x 512, lr 3e-5, minibatch 2048), which at
+    # N = 2^11 get 4 updates a step where the paper's N = 2^17 gets 256. COMPARE_DENSITY overrides.
+    SMALL_N_DENSITY="--density-hparams hidden_features=64,num_layers=4,backend=zuko --lr 1e-3 --batch-size 256"
     # In parallel, each process gets its share of the host's cores for torch's and XLA's CPU threads: four
     # processes with a thread per core each were still fitting their first entropy estimate after 400 s
     # (H200 host, 16 cores; the estimate now fits on the GPU as well).
@@ -98,7 +103,7 @@ case "$stage" in
     for b in "${bodies[@]}"; do
       [ -n "${COMPARE_FROM:-}" ] && [ -d "$COMPARE_FROM/compare_$b" ] && cp -r "$COMPARE_FROM/compare_$b" "$R/"
       cmd=(python -m chronogem.cli compare --env "$b" --seeds "${COMPARE_SEEDS:-2}" --num-states "${COMPARE_N:-2048}"
-           --no-progress --out "$R/compare_$b" ${COMPARE_ARGS:-})
+           ${COMPARE_DENSITY:-$SMALL_N_DENSITY} --no-progress --out "$R/compare_$b" ${COMPARE_ARGS:-})
       if [ -n "${COMPARE_PARALLEL:-}" ]; then job "${COMPARE_S:-280}" "compare_$b" "${cmd[@]}" & else
         job "${COMPARE_S:-280}" "compare_$b" "${cmd[@]}"; fi
     done
