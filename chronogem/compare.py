@@ -8,7 +8,7 @@ states for every method (ChronoGEM's N unless set; a fixed random subset of a la
 ``OUT/metrics/METHOD_seedS.json``. Both steps are resumable: a goal set or a metrics file that is already
 there is not recomputed. The report is ``OUT/table.md`` and ``OUT/summary.json`` (mean and spread over
 seeds), ``OUT/entropy_box.png`` and ``OUT/heatmaps.png`` (seed 0 of each method on one colour scale;
-the maze with its walls, the bodies from above), plus ``OUT/x_hist.png`` for the planar bodies.
+the maze with its walls, the bodies from above, zoomed to where their roots are), plus ``OUT/x_hist.png`` for the planar bodies.
 """
 
 from __future__ import annotations
@@ -411,8 +411,10 @@ def write_report(out: str, config: CompareConfig, env: Any, records: dict[str, l
     for method in records:  # the states the metrics saw, so that the pictures compare sets of one size
         goals = load_goals(dataset_path(out, method, 0), env=config.env)
         panels.append((method, _root_xy(goals, env)[measure_subset(len(goals), summary["measured_states"])]))
-    plots.heatmap_grid(os.path.join(out, "heatmaps.png"), panels, extent, cell,
-                       walls=np.asarray(env.walls) if config.env == "maze" else None)
+    if config.env == "maze":  # the whole maze, walls drawn
+        plots.heatmap_grid(os.path.join(out, "heatmaps.png"), panels, extent, cell, walls=np.asarray(env.walls))
+    else:  # the bodies: zoomed to where the roots are (at small N and T they cover a few cells of GRIDS)
+        plots.heatmap_grid(os.path.join(out, "heatmaps.png"), panels, *view_extent([xy for _, xy in panels], extent))
     if config.env in PLANAR:
         plots.x_histograms(os.path.join(out, "x_hist.png"), {m: xy[:, 0] for m, xy in panels},
                            title=f"{config.env}: root x of the goal sets (seed 0)")
@@ -428,6 +430,27 @@ def ordering_text(verdict: dict[str, Any]) -> str:
     return (part("ChronoGEM", "highest", verdict["best_highest"], verdict["best_separated"]) + "; "
             + part("the random walk", "lowest", verdict["worst_lowest"], verdict["worst_separated"])
             + f" (ChronoGEM's mean minus the best other: {verdict['gap_nats']:+.3g} nats).")
+
+
+def view_extent(xys: list[np.ndarray], extent: tuple[float, float, float, float], cells_across: int = 80,
+                margin: float = 0.1) -> tuple[tuple[float, float, float, float], float]:
+    """The square a heatmap of the point sets ``xys`` [(n, 2), ...] shows, and its cell: the smallest square
+    around every point, widened by ``margin`` of its side on each edge, cut into ``cells_across`` cells a
+    side, and kept inside ``extent`` (the fixed grid the metrics count on). The pictures then show the sets'
+    shape whatever their reach; the occupied-cell counts stay on the fixed grid."""
+    pts = np.concatenate([np.asarray(xy, np.float64).reshape(-1, 2) for xy in xys])
+    pts = pts[np.isfinite(pts).all(1)]
+    if pts.size == 0:
+        raise ValueError("view_extent: no finite points")
+    x0, x1, y0, y1 = extent
+    lo, hi = pts.min(0), pts.max(0)
+    full = min(x1 - x0, y1 - y0)
+    side = min(max(float((hi - lo).max()) * (1 + 2 * margin), 1e-3 * full), full)
+    centre = (lo + hi) / 2
+    # shift the square back inside the fixed extent where it pokes out
+    cx = float(np.clip(centre[0], x0 + side / 2, x1 - side / 2))
+    cy = float(np.clip(centre[1], y0 + side / 2, y1 - side / 2))
+    return (cx - side / 2, cx + side / 2, cy - side / 2, cy + side / 2), side / cells_across
 
 
 def _dims_text(dims: list[int]) -> str:

@@ -121,6 +121,22 @@ def test_measurement_device_defaults_to_the_gpu_and_a_bad_one_fails_before_any_r
         run_compare(cfg, str(tmp_path), TINY_EXPLORER, env_overrides=COMPACT_LAYOUT, progress=False, log=lambda s: None)
 
 
+def test_view_extent_is_a_square_around_every_point_inside_the_grid() -> None:
+    grid = (-40.0, 40.0, -40.0, 40.0)
+    planar = [np.array([[-0.1, 0.0], [0.2, 0.0]]), np.array([[0.05, 0.0]])]  # y constant, as on hopper
+    (x0, x1, y0, y1), cell = compare.view_extent(planar, grid)
+    assert x1 - x0 == pytest.approx(y1 - y0) == pytest.approx(0.3 * 1.2)
+    assert x0 < -0.1 and x1 > 0.2 and y0 < 0.0 < y1 and cell == pytest.approx((x1 - x0) / 80)
+    # a set reaching past the grid's edge: the view is the grid, not beyond it
+    (x0, x1, y0, y1), _ = compare.view_extent([np.array([[-39.0, 0.0], [45.0, 3.0]])], grid)
+    assert (x0, x1, y0, y1) == pytest.approx(grid)
+    # near an edge the square shifts inside
+    (x0, x1, _, _), _ = compare.view_extent([np.array([[38.0, 0.0], [39.9, 1.0]])], grid)
+    assert x1 == pytest.approx(40.0) and x0 < 38.0
+    with pytest.raises(ValueError):
+        compare.view_extent([np.full((3, 2), np.nan)], grid)
+
+
 def test_finished_runs_are_not_recomputed(compared, monkeypatch) -> None:
     out, cfg, _ = compared
 
