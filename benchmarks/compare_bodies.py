@@ -22,6 +22,7 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
+from chronogem import plots  # noqa: E402
 from chronogem.compare import METHODS, ordering_text, paper_ordering  # noqa: E402
 from chronogem.files import write_json, write_text  # noqa: E402
 
@@ -44,33 +45,6 @@ def load_run(folder: str) -> dict:
     return {"env": summary["env"], "device": summary["device"], "measured_states": summary["measured_states"],
             "interactions": summary["interactions_per_method"], "entropy_dims": summary.get("entropy_dims"),
             "entropies": {m: [e for _, e in sorted(entropies[m])] for m in order}}
-
-
-def plot(path: str, runs: list[dict]) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(1, len(runs), figsize=(3.2 * len(runs), 3.2), squeeze=False)
-    for ax, run in zip(axes[0], runs):
-        methods = list(run["entropies"])
-        for i, m in enumerate(methods):
-            v = run["entropies"][m]
-            # the mean as a short thick line (bars from 0 would mislead: entropies here are often negative)
-            ax.hlines(np.mean(v), i - 0.3, i + 0.3, colors="tab:orange" if m == "chronogem" else "tab:gray", lw=4)
-            ax.plot([i] * len(v), v, "k.", ms=6)
-        ax.set_xticks(range(len(methods)), methods, rotation=30)
-        ax.set_title(run["env"])
-        ax.set_ylabel("entropy upper bound (nats)")
-        lo = min(min(v) for v in run["entropies"].values())
-        hi = max(max(v) for v in run["entropies"].values())
-        ax.set_ylim(lo - 0.15 * (hi - lo + 1e-9), hi + 0.15 * (hi - lo + 1e-9))
-    fig.tight_layout()
-    tmp = path + ".tmp.png"
-    fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    os.replace(tmp, path)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -97,7 +71,7 @@ def main(argv: list[str] | None = None) -> int:
             + "\n")
     write_text(args.out + ".md", text)
     write_json(args.out + ".json", runs, default=float)
-    plot(args.out + ".png", runs)
+    plots.entropy_panels(args.out + ".png", {r["env"]: r["entropies"] for r in runs})
     print(text)
     return 0
 

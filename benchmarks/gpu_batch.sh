@@ -96,13 +96,13 @@ case "$stage" in
     # step at N = 2^11, K = 4). The defaults are the paper's (8 x 512, lr 3e-5, minibatch 2048), which at
     # N = 2^11 get 4 updates a step where the paper's N = 2^17 gets 256. COMPARE_DENSITY overrides.
     SMALL_N_DENSITY="--density-hparams hidden_features=64,num_layers=4,backend=zuko --lr 1e-3 --batch-size 256"
-    # In parallel, each process gets its share of the host's cores for torch's and XLA's CPU threads: four
+    # In parallel, each process gets its share of the host's cores for torch's CPU threads: four
     # processes with a thread per core each were still fitting their first entropy estimate after 400 s
     # (H200 host, 16 cores; the estimate now fits on the GPU as well).
-    [ -n "${COMPARE_PARALLEL:-}" ] && export OMP_NUM_THREADS=$(( $(nproc) / ${#bodies[@]} > 0 ? $(nproc) / ${#bodies[@]} : 1 ))
+    threads=$(nproc); [ -n "${COMPARE_PARALLEL:-}" ] && threads=$(( threads / ${#bodies[@]} > 0 ? threads / ${#bodies[@]} : 1 ))
     for b in "${bodies[@]}"; do
       [ -n "${COMPARE_FROM:-}" ] && [ -d "$COMPARE_FROM/compare_$b" ] && cp -r "$COMPARE_FROM/compare_$b" "$R/"
-      cmd=(python -m chronogem.cli compare --env "$b" --seeds "${COMPARE_SEEDS:-2}" --num-states "${COMPARE_N:-2048}"
+      cmd=(env OMP_NUM_THREADS="$threads" python -m chronogem.cli compare --env "$b" --seeds "${COMPARE_SEEDS:-2}" --num-states "${COMPARE_N:-2048}"
            ${COMPARE_DENSITY:-$SMALL_N_DENSITY} --no-progress --out "$R/compare_$b" ${COMPARE_ARGS:-})
       if [ -n "${COMPARE_PARALLEL:-}" ]; then job "${COMPARE_S:-280}" "compare_$b" "${cmd[@]}" & else
         job "${COMPARE_S:-280}" "compare_$b" "${cmd[@]}"; fi

@@ -8,7 +8,8 @@ states for every method (ChronoGEM's N unless set; a fixed random subset of a la
 ``OUT/metrics/METHOD_seedS.json``. Both steps are resumable: a goal set or a metrics file that is already
 there is not recomputed. The report is ``OUT/table.md`` and ``OUT/summary.json`` (mean and spread over
 seeds), ``OUT/entropy_box.png`` and ``OUT/heatmaps.png`` (seed 0 of each method on one colour scale;
-the maze with its walls, the bodies from above, zoomed to where their roots are), plus ``OUT/x_hist.png`` for the planar bodies.
+the maze with its walls, the bodies from above, zoomed to where their roots are), plus
+``OUT/x_hist.png`` for the planar bodies.
 """
 
 from __future__ import annotations
@@ -75,8 +76,8 @@ class CompareConfig:
     measure_device: str | None = None
     """Device of the entropy estimate's fit: None picks the GPU when torch sees one, else the CPU. Fitted
     on the host CPU of a GPU machine (16 cores), four comparisons run in parallel were all still fitting
-    their first set's estimate after 400 s, while one comparison alone there had measured four sets
-    within a 280 s job."""
+    their first set's estimate after 400 s (H200 host), while one comparison alone on an H100 host had
+    measured four sets within a 280 s job."""
 
     learner_compile_mode: str | None = None
     """How RND's and SMM's SAC update is accelerated on a GPU (``LEARNER_MODES``: "eager" or one of

@@ -165,3 +165,27 @@ def x_histograms(path: str, xs: dict[str, np.ndarray], bins: int = 60, title: st
     fig.tight_layout()
     save_png(fig, path)
     plt.close(fig)
+
+
+def entropy_panels(path: str, panels: dict[str, dict[str, list[float]]]) -> None:
+    """One panel per env of ``panels`` = {env: {method: [entropy per seed]}}: every seed as a dot and the
+    mean as a short thick line (ChronoGEM's in orange). Lines, not bars from 0: these entropies are often
+    negative, and each panel's axis spans only its own values so that the gaps show."""
+    if not panels:
+        raise ValueError("entropy_panels: no panels to draw")
+    plt = _pyplot()
+    fig, axes = plt.subplots(1, len(panels), figsize=(3.2 * len(panels), 3.2), squeeze=False)
+    for ax, (env, entropies) in zip(axes[0], panels.items()):
+        for i, (method, v) in enumerate(entropies.items()):
+            ax.hlines(np.mean(v), i - 0.3, i + 0.3, colors="tab:orange" if method == "chronogem" else "tab:gray", lw=4)
+            ax.plot([i] * len(v), v, "k.", ms=6)
+        ax.set_xticks(range(len(entropies)), list(entropies), rotation=30)
+        ax.set_title(env)
+        ax.set_ylabel("entropy upper bound (nats)")
+        lo = min(min(v) for v in entropies.values())
+        hi = max(max(v) for v in entropies.values())
+        pad = 0.15 * (hi - lo) + 1e-6
+        ax.set_ylim(lo - pad, hi + pad)
+    fig.tight_layout()
+    save_png(fig, path)
+    plt.close(fig)

@@ -137,6 +137,16 @@ def test_view_extent_is_a_square_around_every_point_inside_the_grid() -> None:
         compare.view_extent([np.full((3, 2), np.nan)], grid)
 
 
+def test_entropy_panels_draw_one_png_and_refuse_nothing_to_draw(tmp_path) -> None:
+    from chronogem import plots
+
+    path = str(tmp_path / "bodies.png")
+    plots.entropy_panels(path, {"hopper": {"chronogem": [-17.0, -18.0], "random": [-19.0]}, "ant": {"random": [1.0]}})
+    assert open(path, "rb").read(8) == b"\x89PNG\r\n\x1a\n" and not os.path.exists(path + ".tmp.png")
+    with pytest.raises(ValueError):
+        plots.entropy_panels(path, {})
+
+
 def test_finished_runs_are_not_recomputed(compared, monkeypatch) -> None:
     out, cfg, _ = compared
 
