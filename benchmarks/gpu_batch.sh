@@ -17,7 +17,8 @@
 #                 set COMPARE_FROM=runs/gpu to continue; COMPARE_PARALLEL=1 runs the bodies at once,
 #                 COMPARE_SEEDS seeds (default 2), COMPARE_ARGS more options (e.g. --learner-compile-mode eager),
 #                 COMPARE_GRAPH_TEST=0 skips the CUDA-graph loop tests run first, COMPARE_DENSITY ChronoGEM's
-#                 density options (default: a small NSF, see the stage)
+#                 density options (default: a small NSF, see the stage); the goal sets are not packed
+#                 (PACK_EXCLUDE, default "*.npz" in this stage: tar patterns to leave out)
 #   maze          ChronoGEM on the default maze at N = 2^14, T = 1000 (systematic, capped, 4 epochs per step)
 #   c3po          the CUDA-graph update's GPU test; SAC/C3PO update rates at TF32, hand-captured CUDA graph
 #                 first, then eager and compiled
@@ -54,7 +55,10 @@ pack() {  # everything so far into $OUT/results.tgz.partNN, so that a call cut o
         ( flock 9; PACK_LOCKED=1 pack ) 9> "$OUT/.pack.lock"; return
     fi
     nvidia-smi --query-gpu=name --format=csv,noheader > "$OUT/r/device.txt" 2>&1
-    rm -rf "$OUT/.pack" && mkdir -p "$OUT/.pack" && tar czf "$OUT/.pack/r.tgz" -C "$OUT/r" . \
+    # PACK_EXCLUDE: tar patterns left out of the parts (read, not globbed here)
+    local pats=() excl=() p; read -r -a pats <<< "${PACK_EXCLUDE:-}"
+    for p in "${pats[@]}"; do excl+=(--exclude="$p"); done
+    rm -rf "$OUT/.pack" && mkdir -p "$OUT/.pack" && tar czf "$OUT/.pack/r.tgz" "${excl[@]}" -C "$OUT/r" . \
         && split -b 4M -d "$OUT/.pack/r.tgz" "$OUT/.pack/results.tgz.part" && rm -f "$OUT/.pack/r.tgz" \
         && rm -f "$OUT"/results.tgz.part* && mv "$OUT"/.pack/results.tgz.part* "$OUT/" && rm -rf "$OUT/.pack"
 }
@@ -89,6 +93,10 @@ case "$stage" in
           || COMPARE_ARGS="--learner-compile-mode eager ${COMPARE_ARGS:-}"
     fi
     echo "compare options: ${COMPARE_ARGS:-}"
+    # The goal sets stay on the machine (OUT/r/compare_BODY/goals/*.npz): at N = 2^11 the 32 sets of four
+    # bodies come to about 250 MB, and a call brings back at most 8 files of 16 MB. Their timing files
+    # and everything measured on them come back. PACK_EXCLUDE="" packs them too.
+    PACK_EXCLUDE=${PACK_EXCLUDE-*.npz}
     # COMPARE_PARALLEL=1: the bodies at once, one process each (small N leaves the GPU mostly idle between
     # kernel launches, and the host has 16 cores), all under one COMPARE_S limit.
     bodies=(${COMPARE_BODIES:-hopper walker2d halfcheetah ant})
