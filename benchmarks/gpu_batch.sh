@@ -153,6 +153,8 @@ done
 # way): the tarball travels in 4 MB parts; on return, `cat results.tgz.part* | tar xz -C DEST`.
 pack
 for f in "$R"/*.log; do echo "== $f"; tail -c 400 "$f"; echo; done
-rm -rf "$R"
+# KEEP=DIR: the results stay on the machine there (goal sets included) instead of being deleted, so that a
+# next call on the still-warm machine can resume from them (COMPARE_FROM=DIR)
+if [ -n "${KEEP:-}" ]; then rm -rf "$KEEP" && mkdir -p "$(dirname "$KEEP")" && mv "$R" "$KEEP"; else rm -rf "$R"; fi
 rm -f "$OUT/.pack.lock"
 ls -la "$OUT"

@@ -5,11 +5,13 @@ budget) and writes a goal set in chronogem.dataset's format under ``OUT/goals/ME
 goal set is then measured with the same metrics (the held-out cross-entropy upper bound of the entropy,
 with one model size for every method, and the root's coverage of a fixed grid), on the same number of
 states for every method (ChronoGEM's N unless set; a fixed random subset of a larger set), into
-``OUT/metrics/METHOD_seedS.json``. Both steps are resumable: a goal set or a metrics file that is already
-there is not recomputed. The report is ``OUT/table.md`` and ``OUT/summary.json`` (mean and spread over
-seeds), ``OUT/entropy_box.png`` and ``OUT/heatmaps.png`` (seed 0 of each method on one colour scale;
-the maze with its walls, the bodies from above, zoomed to where their roots are), plus
-``OUT/x_hist.png`` for the planar bodies.
+``OUT/metrics/METHOD_seedS.json``, with the measured states' root positions beside it
+(``METHOD_seedS.roots.npy``, (n, 2)). Both steps are resumable: a goal set or a metrics file that is
+already there is not recomputed, and a run whose metrics are there is not rerun even when its goal set is
+gone (goal sets are large: a GPU run may keep only the metrics). The report is ``OUT/table.md`` and
+``OUT/summary.json`` (mean and spread over seeds), ``OUT/entropy_box.png`` and ``OUT/heatmaps.png`` (the
+lowest seed of each method whose roots are at hand, on one colour scale; the maze with its walls, the
+bodies from above, zoomed to where their roots are), plus ``OUT/x_hist.png`` for the planar bodies.
 """
 
 from __future__ import annotations
@@ -91,6 +93,11 @@ def dataset_path(out: str, method: str, seed: int) -> str:
 
 def metrics_path(out: str, method: str, seed: int) -> str:
     return os.path.join(out, "metrics", f"{method}_seed{seed}.json")
+
+
+def roots_path(out: str, method: str, seed: int) -> str:
+    """(n, 2) float64 root positions of the states the metrics of that run measured (the heatmaps' data)."""
+    return os.path.join(out, "metrics", f"{method}_seed{seed}.roots.npy")
 
 
 def timing_path(out: str, method: str, seed: int) -> str:
@@ -209,11 +216,41 @@ def measure(goals: Any, env: Any, env_name: str, config: CompareConfig,
     if env_name in PLANAR:
         h = metrics.x_histogram(xy[:, 0], bins=int((extent[1] - extent[0]) / cell), range=(extent[0], extent[1]))
         record.update({f"x_{k}": v for k, v in h.items() if k not in ("counts", "edges")})
+    record["root_xy"] = xy  # (n, 2): run_compare stores it beside the metrics, not in their JSON
     record["root_xy_std"] = xy.std(0).tolist()
     # RMS distance of the roots to their mean: how far the set reaches, which occupied cells undercount
     # when states clump (ChronoGEM's share ancestors at small N)
     record["root_spread"] = float(np.sqrt(xy.var(0).sum()))
     return record
+
+
+def save_roots(path: str, xy: np.ndarray) -> None:
+    """Write (n, 2) root positions atomically (``roots_path``)."""
+    from chronogem.files import atomic_write
+
+    xy = np.asarray(xy, np.float64)
+    if xy.ndim != 2 or xy.shape[1] != 2:
+        raise ValueError(f"root positions must be (n, 2), got shape {xy.shape}")
+    atomic_write(path, lambda tmp: np.save(tmp, xy), suffix=".npy")
+
+
+def heatmap_roots(out: str, config: CompareConfig, env: Any, measured_states: int) -> list[tuple[str, int, np.ndarray]]:
+    """(method, seed, (n, 2) roots) for each method's heatmap panel: its lowest seed whose measured roots
+    were stored (``roots_path``), else whose goal set is still there (the same subset the metrics saw); a
+    method with neither is left out of the pictures (its metrics still count in the table)."""
+    from chronogem.dataset import load_goals
+
+    panels = []
+    for method in config.methods:
+        for seed in range(config.seeds):
+            if os.path.exists(roots_path(out, method, seed)):
+                panels.append((method, seed, np.load(roots_path(out, method, seed))))
+                break
+            if os.path.exists(dataset_path(out, method, seed)):
+                goals = load_goals(dataset_path(out, method, seed), env=config.env)
+                panels.append((method, seed, _root_xy(goals, env)[measure_subset(len(goals), measured_states)]))
+                break
+    return panels
 
 
 def measure_device(config: CompareConfig) -> str:
@@ -272,7 +309,8 @@ def run_compare(config: CompareConfig, out: str, explorer_config: Any, env_overr
     records: dict[str, list[dict]] = {m: [] for m in config.methods}
     for method, seed in tqdm(jobs, desc=f"compare {config.env}", disable=not progress):
         data = dataset_path(out, method, seed)
-        if not os.path.exists(data):
+        mpath = metrics_path(out, method, seed)
+        if not os.path.exists(data) and not os.path.exists(mpath):
             log(f"{method} seed {seed}: running ({budget} interactions)")
             os.makedirs(os.path.dirname(data), exist_ok=True)
             extra = {"compile_mode": config.learner_compile_mode} if method in ("rnd", "smm") else {}
@@ -282,7 +320,6 @@ def run_compare(config: CompareConfig, out: str, explorer_config: Any, env_overr
             log(f"{method} seed {seed}: {run_s:.1f} s")
             # beside the goal set, so that a later re-measurement still knows what the run cost, and where
             write_json(timing_path(out, method, seed), {"run_wall_s": run_s, "device": device_name()})
-        mpath = metrics_path(out, method, seed)
         if os.path.exists(mpath):
             with open(mpath) as f:
                 record = json.load(f)
@@ -290,6 +327,9 @@ def run_compare(config: CompareConfig, out: str, explorer_config: Any, env_overr
             t0 = time.perf_counter()
             goals = load_goals(data, env=config.env)
             record = {"method": method, "seed": seed, **measure(goals, env, config.env, config, measured)}
+            xy = record.pop("root_xy", None)
+            if xy is not None:  # a measure that gives no roots leaves the pictures to the goal set
+                save_roots(roots_path(out, method, seed), xy)
             # wall seconds of the run (None when it was not timed) and of the metrics
             timing = {}
             if os.path.exists(timing_path(out, method, seed)):
@@ -373,7 +413,6 @@ def device_name() -> str:
 def write_report(out: str, config: CompareConfig, env: Any, records: dict[str, list[dict]],
                  summary: dict[str, Any]) -> None:
     from chronogem import plots
-    from chronogem.dataset import load_goals
 
     write_json(os.path.join(out, "summary.json"), summary, default=float)
     header = ["method", "entropy upper bound (nats)", "occupied grid cells", "KL to uniform (occupied)"]
@@ -408,17 +447,18 @@ def write_report(out: str, config: CompareConfig, env: Any, records: dict[str, l
     plots.entropy_boxplot(os.path.join(out, "entropy_box.png"),
                           {m: [r["entropy"] for r in recs] for m, recs in records.items()},
                           f"{config.env}: entropy upper bound per seed (nats)")
-    panels = []
-    for method in records:  # the states the metrics saw, so that the pictures compare sets of one size
-        goals = load_goals(dataset_path(out, method, 0), env=config.env)
-        panels.append((method, _root_xy(goals, env)[measure_subset(len(goals), summary["measured_states"])]))
+    # the states the metrics saw, so that the pictures compare sets of one size
+    found = heatmap_roots(out, config, env, summary["measured_states"])
+    if not found:
+        return
+    panels = [(m if s == 0 else f"{m} (seed {s})", xy) for m, s, xy in found]
     if config.env == "maze":  # the whole maze, walls drawn
         plots.heatmap_grid(os.path.join(out, "heatmaps.png"), panels, extent, cell, walls=np.asarray(env.walls))
     else:  # the bodies: zoomed to where the roots are (at small N and T they cover a few cells of GRIDS)
         plots.heatmap_grid(os.path.join(out, "heatmaps.png"), panels, *view_extent([xy for _, xy in panels], extent))
     if config.env in PLANAR:
         plots.x_histograms(os.path.join(out, "x_hist.png"), {m: xy[:, 0] for m, xy in panels},
-                           title=f"{config.env}: root x of the goal sets (seed 0)")
+                           title=f"{config.env}: root x of the goal sets (seed 0 unless named)")
 
 
 def ordering_text(verdict: dict[str, Any]) -> str:

@@ -9,7 +9,7 @@ import os
 import numpy as np
 import pytest
 
-from chronogem import compare
+from chronogem import compare, envs
 from chronogem.compare import CompareConfig, run_compare
 from chronogem.dataset import load_goals
 from chronogem.envs.maze import COMPACT_LAYOUT
@@ -158,6 +158,37 @@ def test_finished_runs_are_not_recomputed(compared, monkeypatch) -> None:
     before = os.path.getmtime(compare.dataset_path(out, "chronogem", 0))
     run_compare(cfg, out, TINY_EXPLORER, env_overrides=COMPACT_LAYOUT, progress=False, log=lambda s: None)
     assert os.path.getmtime(compare.dataset_path(out, "chronogem", 0)) == before
+
+
+def test_metrics_without_goal_sets_resume_and_draw_from_the_stored_roots(compared, tmp_path, monkeypatch) -> None:
+    """A GPU run may bring back only the metrics (goal sets are large): such runs are not rerun, and the
+    heatmaps come from the roots stored beside the metrics, which are the measured subset's."""
+    import shutil
+
+    out, cfg, summary = compared
+    for method in cfg.methods:
+        xy = np.load(compare.roots_path(out, method, 0))
+        goals = load_goals(compare.dataset_path(out, method, 0), env="maze")
+        pick = compare.measure_subset(len(goals), summary["measured_states"])
+        assert xy.shape == (len(pick), 2)
+        np.testing.assert_allclose(xy, goals.physics["pos"].numpy().astype(np.float64)[pick], atol=1e-6)
+    copy = str(tmp_path / "metrics_only")
+    shutil.copytree(out, copy)
+    shutil.rmtree(os.path.join(copy, "goals"))
+    os.remove(compare.roots_path(copy, "random", 0))  # measured before roots were stored: seed 1 is drawn
+
+    def fail(*args, **kwargs):
+        raise AssertionError("a measured run was rerun")
+
+    monkeypatch.setattr(compare, "RUNNERS", {m: fail for m in compare.METHODS})
+    monkeypatch.setattr(compare, "measure", fail)
+    os.remove(os.path.join(copy, "heatmaps.png"))
+    again = run_compare(cfg, copy, TINY_EXPLORER, env_overrides=COMPACT_LAYOUT, progress=False, log=lambda s: None)
+    assert again["methods"] == summary["methods"]
+    assert os.path.getsize(os.path.join(copy, "heatmaps.png")) > 0
+    env = envs.make("maze", **COMPACT_LAYOUT)
+    found = compare.heatmap_roots(copy, cfg, env, summary["measured_states"])
+    assert [(m, s) for m, s, _ in found] == [("chronogem", 0), ("random", 1)]
 
 
 def test_bad_methods_are_a_clear_error(tmp_path) -> None:
