@@ -18,7 +18,8 @@
 #                 COMPARE_SEEDS seeds (default 2), COMPARE_ARGS more options (e.g. --learner-compile-mode eager),
 #                 COMPARE_GRAPH_TEST=0 skips the CUDA-graph loop tests run first, COMPARE_DENSITY ChronoGEM's
 #                 density options (default: a small NSF, see the stage); the goal sets are not packed
-#                 (PACK_EXCLUDE, default "*.npz" in this stage: tar patterns to leave out)
+#                 (PACK_EXCLUDE, default "*.npz" in this stage: tar patterns to leave out); KEEP=DIR keeps
+#                 all results on the machine in DIR for a resumed call (COMPARE_FROM=DIR) on it while warm
 #   maze          ChronoGEM on the default maze at N = 2^14, T = 1000 (systematic, capped, 4 epochs per step)
 #   c3po          the CUDA-graph update's GPU test; SAC/C3PO update rates at TF32, hand-captured CUDA graph
 #                 first, then eager and compiled
@@ -93,9 +94,9 @@ case "$stage" in
           || COMPARE_ARGS="--learner-compile-mode eager ${COMPARE_ARGS:-}"
     fi
     echo "compare options: ${COMPARE_ARGS:-}"
-    # The goal sets stay on the machine (OUT/r/compare_BODY/goals/*.npz): at N = 2^11 the 32 sets of four
-    # bodies come to about 250 MB, and a call brings back at most 8 files of 16 MB. Their timing files
-    # and everything measured on them come back. PACK_EXCLUDE="" packs them too.
+    # The goal sets stay on the machine (OUT/r/compare_BODY/goals/*.npz; KEEP=DIR keeps them after the
+    # call): at N = 2^11 one call's sets came to 44 MB, and a call brings back at most 8 files, 64 MB in
+    # all. Their timing files and everything measured on them come back. PACK_EXCLUDE="" packs them too.
     PACK_EXCLUDE=${PACK_EXCLUDE-*.npz}
     # COMPARE_PARALLEL=1: the bodies at once, one process each (small N leaves the GPU mostly idle between
     # kernel launches, and the host has 16 cores), all under one COMPARE_S limit.

@@ -372,7 +372,9 @@ def summarize(config: CompareConfig, records: dict[str, list[dict]], budget: int
     dims = sorted({r.get("entropy_dims") for recs in records.values() for r in recs} - {None})
     entropies = {m: [r["entropy"] for r in recs] for m, recs in records.items()}
     verdict = paper_ordering(entropies) if {"chronogem", "random"} <= set(entropies) else None
-    return {"env": config.env, "device": device_name(), "seeds": config.seeds, "interactions_per_method": budget,
+    devices = run_devices(records)
+    return {"env": config.env, "device": devices_text(devices), "run_devices": devices,
+            "report_device": device_name(), "seeds": config.seeds, "interactions_per_method": budget,
             "entropy_model": dataclasses.asdict(config.entropy), "methods": methods,
             "ordering_by_entropy": order, "paper_ordering": verdict, "entropy_dims": dims,
             "measured_states": measured_states}
@@ -396,6 +398,25 @@ def paper_ordering(entropies: dict[str, list[float]], best: str = "chronogem", w
             "worst_lowest": order[-1] == worst,
             "worst_separated": bool(rest) and max(entropies[worst]) < min(min(entropies[m]) for m in rest),
             "gap_nats": means[best] - max((means[m] for m in others), default=math.nan)}
+
+
+def run_devices(records: dict[str, list[dict]]) -> dict[str, int]:
+    """How many runs each device ran (the ``run_device`` of their timing files; "unrecorded" where a
+    run's timing is gone). A comparison resumed on another machine mixes devices: its wall times then
+    compare only between runs of one device."""
+    counts: dict[str, int] = {}
+    for recs in records.values():
+        for r in recs:
+            name = r.get("run_device") or "unrecorded"
+            counts[name] = counts.get(name, 0) + 1
+    return counts
+
+
+def devices_text(devices: dict[str, int]) -> str:
+    """``run_devices`` in words: the device alone when every run had it, else each with its run count."""
+    if len(devices) == 1:
+        return next(iter(devices))
+    return "; ".join(f"{name}: {n} run{'s' if n != 1 else ''}" for name, n in sorted(devices.items(), key=lambda kv: -kv[1]))
 
 
 def device_name() -> str:
@@ -434,7 +455,10 @@ def write_report(out: str, config: CompareConfig, env: Any, records: dict[str, l
         cells += [_pm(*row["root_spread"]), _pm(*row["run_wall_s"])]
         lines.append("| " + " | ".join(cells) + " |")
     extent, cell = GRIDS[config.env]
-    text = (f"# Exploration comparison on {config.env}\n\nDevice: **{summary['device']}**. {config.seeds} seed(s) per method, "
+    mixed = len(summary.get("run_devices", {})) > 1
+    text = (f"# Exploration comparison on {config.env}\n\nDevice: **{summary['device']}**"
+            + (" (the wall times compare only between runs of one device; each run's is in metrics/)" if mixed else "")
+            + f". {config.seeds} seed(s) per method, "
             f"{summary['interactions_per_method']} environment steps each; mean ± standard deviation over seeds. "
             f"Every set is measured on {summary['measured_states']} of its states (a fixed random subset of a larger "
             f"set), so that all methods are compared at one size. " + _dims_text(summary["entropy_dims"]) +

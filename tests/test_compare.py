@@ -242,3 +242,13 @@ def test_learner_compile_mode_reaches_the_baselines_sac(tmp_path) -> None:
     with pytest.raises(ValueError, match="compile mode"):
         run_compare(CompareConfig(learner_compile_mode="fast"), str(tmp_path), TINY_EXPLORER)
     assert not os.listdir(tmp_path)  # nothing ran
+
+
+def test_run_devices_name_a_mixed_comparison() -> None:
+    """A comparison resumed on another machine says which device ran how many runs."""
+    one = {"a": [{"run_device": "H100"}, {"run_device": "H100"}]}
+    assert compare.run_devices(one) == {"H100": 2} and compare.devices_text(compare.run_devices(one)) == "H100"
+    mixed = {"a": [{"run_device": "H200"}, {"run_device": "H100"}], "b": [{"run_device": "H100"}, {}]}
+    counts = compare.run_devices(mixed)
+    assert counts == {"H200": 1, "H100": 2, "unrecorded": 1}
+    assert compare.devices_text(counts) == "H100: 2 runs; H200: 1 run; unrecorded: 1 run"
