@@ -17,9 +17,11 @@ from chronogem.metrics import free_space_coverage
 
 # Fitted close to convergence each step (8 epochs) and tempered (density^-0.5): measured on this layout,
 # 1 epoch swings the population into one room and temperature 1 piles it up along the walls
-# (benchmarks/results/maze_explorer_study.md).
+# (benchmarks/results/maze_explorer_study.md). The zuko NSF (same size) takes 120 s here where nflows took
+# 200 s of the suite's 15 minutes.
 CONFIG = ExplorerConfig(num_states=1024, branching=4, horizon=200, resampling="systematic", fit_epochs=8,
-                        temperature=0.5, max_log_weight_ratio=3.0, density_hparams=(("hidden_features", 64), ("num_layers", 4)),
+                        temperature=0.5, max_log_weight_ratio=3.0,
+                        density_hparams=(("hidden_features", 64), ("num_layers", 4), ("backend", "zuko")),
                         lr=1e-3, batch_size=2048, seed=0, min_ess_fraction=None)  # exact weights, as measured
 CELL = 5.0
 
@@ -37,7 +39,8 @@ def test_chronogem_fills_every_room(compact) -> None:
     cover = free_space_coverage(xy, compact.free_cell_mask(CELL), (-100, 100, -100, 100), CELL)
     print("room shares", shares, "coverage", cover)
     assert shares["top_left"] > 0.15 and min(shares.values()) > 0.15, shares
-    # measured under collision="stay" (the default): 0.99, 0.13; under "stop": 1.0, 0.08
+    # measured with the zuko NSF under collision="stay" (the default): 1.0, 0.076 (seed 1: 0.99, 0.21);
+    # earlier with nflows: 0.99, 0.13, and under "stop": 1.0, 0.08
     assert cover["visited_fraction"] > 0.9 and cover["kl_to_uniform"] < 0.25, cover
 
 
