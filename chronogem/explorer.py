@@ -17,6 +17,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+import warnings
 from typing import TYPE_CHECKING, Callable, Literal
 
 import jax
@@ -154,6 +155,31 @@ class ExploreResult:
     interactions: int  # environment steps actually taken: K * N * T
 
 
+# Below this many minibatch updates per step the flow barely moves from one step to the next. The paper's
+# settings give 256 at its N = 2^17 (N*K = 2^19 candidates, minibatch 2048); at N = 2^11 they give 4, and
+# the GPU comparison's stats showed 60 ms fits: a barely trained density.
+FEW_FIT_UPDATES = 8
+
+
+def fit_updates_per_step(config: ExplorerConfig) -> int:
+    """Minibatch updates of the density per step: fit_epochs passes over the N*K candidates in minibatches
+    of batch_size (a last partial minibatch is dropped, at least one a pass; chronogem.density.minibatches).
+    Data-parallel runs split each minibatch across processes, so the count is the same."""
+    return config.fit_epochs * max(1, config.num_states * config.branching // config.batch_size)
+
+
+def few_updates_warning(config: ExplorerConfig) -> str | None:
+    """A warning when the density gets fewer than FEW_FIT_UPDATES updates a step, else None."""
+    updates = fit_updates_per_step(config)
+    if updates >= FEW_FIT_UPDATES:
+        return None
+    return (f"ChronoGEM fits its density with {updates} minibatch update(s) a step (N*K = "
+            f"{config.num_states * config.branching} candidates, batch_size {config.batch_size}, fit_epochs "
+            f"{config.fit_epochs}, lr {config.lr:g}): the flow will stay barely trained. The defaults are the "
+            f"paper's for N = 2^17 (256 updates a step); at this N lower batch_size or raise fit_epochs and lr "
+            f"(for example --batch-size 256 --lr 1e-3).")
+
+
 def weight_exponent(log_prob: torch.Tensor, allowed: torch.Tensor, config: ExplorerConfig) -> torch.Tensor:
     """The exponent beta of this step's weights density^-beta: ``temperature``, or lower under adaptive
     tempering (``min_ess_fraction``). A 0-d tensor on the weights' device."""
@@ -240,6 +266,10 @@ class Explorer:
             raise ValueError("num_states, branching and horizon must all be >= 1")
         if config.resampling not in ("multinomial", "systematic"):
             raise ValueError(f"resampling must be 'multinomial' or 'systematic', got {config.resampling!r}")
+        if config.batch_size < 1 or config.fit_epochs < 1:
+            raise ValueError(f"batch_size and fit_epochs must be >= 1, got {config.batch_size} and {config.fit_epochs}")
+        if (message := few_updates_warning(config)) is not None:
+            warnings.warn(message, stacklevel=2)
         from chronogem.distributed import shard
 
         self.env = env

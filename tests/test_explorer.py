@@ -13,8 +13,8 @@ from scipy import stats
 
 from chronogem import density, envs
 from chronogem.envs.core import State
-from chronogem.explorer import (Explorer, ExplorerConfig, ess, log_weights, replay, resample, tempered_exponent,
-                                torso_above, weight_exponent)
+from chronogem.explorer import (Explorer, ExplorerConfig, ess, fit_updates_per_step, log_weights, replay, resample,
+                                tempered_exponent, torso_above, weight_exponent)
 
 TINY = dict(density_hparams=(("hidden_features", 16), ("num_layers", 2)), lr=1e-3, batch_size=256)
 
@@ -202,6 +202,28 @@ def test_bad_config_is_a_clear_error() -> None:
         Explorer(env, ExplorerConfig(num_states=0, **TINY))
     with pytest.raises(ValueError, match="unknown density model"):
         Explorer(env, ExplorerConfig(density="kde"))
+
+
+def test_few_density_updates_a_step_are_warned_about() -> None:
+    """The paper's density settings give 256 updates a step at its N = 2^17 and 4 at N = 2^11, where the
+    flow stays barely trained: the explorer says so when it is built, and not for the maze's main job."""
+    assert fit_updates_per_step(ExplorerConfig()) == 2**19 // 2**11
+    assert fit_updates_per_step(ExplorerConfig(num_states=2**11)) == 4
+    assert fit_updates_per_step(ExplorerConfig(num_states=100, branching=3, batch_size=256, fit_epochs=2)) == 2
+    env = envs.make("maze")
+    small = dict(density_hparams=(("hidden_features", 16), ("num_layers", 2)))
+    with pytest.warns(UserWarning, match="4 minibatch update"):
+        Explorer(env, ExplorerConfig(num_states=2**11, **small))
+    import warnings
+
+    from chronogem.cli import ENV_DEFAULTS
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        Explorer(env, ExplorerConfig(**{**ENV_DEFAULTS["maze"], **small}))  # 16 updates a step
+        Explorer(env, ExplorerConfig(num_states=2**11, batch_size=256, lr=1e-3, **small))  # the GPU comparison's
+    with pytest.raises(ValueError, match="batch_size and fit_epochs"):
+        Explorer(env, ExplorerConfig(batch_size=0, **small))
 
 
 def test_default_density_is_zukos_nsf_at_paper_size_and_runs() -> None:
