@@ -96,7 +96,8 @@ case "$stage" in
     echo "compare options: ${COMPARE_ARGS:-}"
     # The goal sets stay on the machine (OUT/r/compare_BODY/goals/*.npz; KEEP=DIR keeps them after the
     # call): at N = 2^11 one call's sets came to 44 MB, and a call brings back at most 8 files, 64 MB in
-    # all. Their timing files and everything measured on them come back. PACK_EXCLUDE="" packs them too.
+    # all. Their timing files and everything measured on them come back. PACK_EXCLUDE="" packs them too;
+    # the default holds for the stages after this one in the same call as well.
     PACK_EXCLUDE=${PACK_EXCLUDE-*.npz}
     # COMPARE_PARALLEL=1: the bodies at once, one process each (small N leaves the GPU mostly idle between
     # kernel launches, and the host has 16 cores), all under one COMPARE_S limit.

@@ -157,15 +157,18 @@ class ExploreResult:
 
 # Below this many minibatch updates per step the flow barely moves from one step to the next. The paper's
 # settings give 256 at its N = 2^17 (N*K = 2^19 candidates, minibatch 2048); at N = 2^11 they give 4, and
-# the GPU comparison's stats showed 60 ms fits: a barely trained density.
+# session 7's GPU attempt recorded fits of about 60 ms a step there
+# (benchmarks/results/compare_bodies_gpu_attempt_h200/): a barely trained density.
 FEW_FIT_UPDATES = 8
 
 
 def fit_updates_per_step(config: ExplorerConfig) -> int:
     """Minibatch updates of the density per step: fit_epochs passes over the N*K candidates in minibatches
-    of batch_size (a last partial minibatch is dropped, at least one a pass; chronogem.density.minibatches).
-    Data-parallel runs split each minibatch across processes, so the count is the same."""
-    return config.fit_epochs * max(1, config.num_states * config.branching // config.batch_size)
+    of batch_size (chronogem.density.base.num_minibatches). Data-parallel runs split each minibatch across
+    processes, so the count is the same."""
+    from chronogem.density.base import num_minibatches
+
+    return config.fit_epochs * num_minibatches(config.num_states * config.branching, config.batch_size)
 
 
 def few_updates_warning(config: ExplorerConfig) -> str | None:

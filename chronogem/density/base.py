@@ -157,11 +157,16 @@ def _data_parallel_step(model: DensityModel, optimizer: torch.optim.Optimizer, b
     return flat[-2] / count
 
 
+def num_minibatches(n: int, batch_size: int) -> int:
+    """How many minibatches ``minibatches`` gives for ``n`` rows: whole ones only, at least one."""
+    return max(1, n // batch_size)
+
+
 def minibatches(n: int, batch_size: int, device: torch.device, generator: torch.Generator | None) -> Iterator[torch.Tensor]:
     """Index tensors of shuffled minibatches covering ``n`` rows once; the last, shorter one is dropped
     unless it is the only one (so every step has the same shape, which compiled steps need)."""
     perm = torch.randperm(n, device=device, generator=generator)
-    steps = max(1, n // batch_size)
+    steps = num_minibatches(n, batch_size)
     for i in range(steps):
         yield perm[i * batch_size : (i + 1) * batch_size]
 
