@@ -1,45 +1,46 @@
-"""C3PO speed at the paper's sizes, side by side in one run: the SAC update eager vs compiled, the collector
-alone, and the whole training loop, with the device name.
+"""C3PO's training iteration at the paper's sizes, every update mode side by side in one run, with the device.
 
-    python benchmarks/c3po_speed.py --out benchmarks/results                 # GPU: hopper, 1024 actors, 4 x 1024
-    python benchmarks/c3po_speed.py --goals runs/hopper/goals.npz --out ...  # on a ChronoGEM goal set
-    python benchmarks/c3po_speed.py --small --out /tmp/c3po_speed            # CPU smoke test, tiny sizes
+    python benchmarks/c3po_speed.py --out benchmarks/results/c3po_speed_gpu      # GPU: hopper, then walker2d, ant
+    python benchmarks/c3po_speed.py --baseline-root .old --out ...               # and the loop of another checkout
+    python benchmarks/c3po_speed.py --small --out /tmp/c3po_speed                # CPU smoke test, tiny sizes
 
-Without ``--goals`` the goals are random-walk final states (chronogem.baselines.random_walk_goals, horizon
-128): the speed does not depend on which goals are pursued. Measured, each after its own warm-up (compilation
-never counts), synchronising with ``torch.cuda.synchronize`` and ``jax.block_until_ready``:
+Each variant (env, update mode, precision) runs in a fresh process, so that one variant's CUDA graphs,
+compiled kernels or a failed capture cannot touch the next. In each, after its own warm-up (compilation and
+graph capture never count), synchronising with ``torch.cuda.synchronize`` and ``jax.block_until_ready``:
 
-1. the SAC update on batches from a filled replay buffer: eager, ``torch.compile`` (default mode),
-   ``torch.compile(mode="reduce-overhead")`` (CUDA graphs between the optimiser steps' graph breaks) and the
-   whole update captured by hand in one CUDA graph, of eager or of compiled kernels (``SAC.graphed_update``),
-   each in full float32 and with TF32 matmuls (``--precisions``); a variant that fails is recorded with its
-   error;
-2. the collector alone (uniform random actions, then the policy acting): env steps per second;
-3. the full C3PO iteration (collect, curriculum, store, ``updates_per_step`` updates) with each update
-   variant that worked: env steps and updates per second;
-4. whether the loop waits on the host: a few steady-state iterations under
-   ``torch.cuda.set_sync_debug_mode("error")`` (any torch host synchronisation raises) and
-   ``jax.transfer_guard("disallow")`` (any implicit host <-> device transfer in JAX raises).
+1. the collector alone, the policy acting: env steps per second (the env side's share of an iteration);
+2. the full C3PO iteration (``Trainer.step``: act, env step, the iteration's updates, rewards, curriculum,
+   replay): env steps and updates per second;
+3. the updates alone (``Loop.run_updates`` with the iteration's 32 updates, sampling included): updates per
+   second, and the achieved TFLOP/s of the matrix products (their FLOPs counted on one eager update by
+   ``torch.utils.flop_counter``);
+4. whether an iteration waits on the host: two iterations under ``torch.cuda.set_sync_debug_mode("error")``.
 
-Writes ``OUT/c3po_speed_TAG.json`` and ``.md`` (TAG: gpu or cpu, or ``--tag``).
+``--baseline-root DIR`` also times the loop of the checkout in DIR (its own benchmarks/c3po_speed.py with its
+default update mode), as the reference of the speed-ups. Paper sizes: 1024 envs, batch 1024, 4 x 1024
+networks, 32 updates per vectorised step. Goals: ``--goals`` for the first env, else random-walk final
+states (the speed does not depend on which goals are pursued).
+
+Writes OUT/c3po_speed.json, .md and .png (env steps per second of every variant).
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import os
+import subprocess
 import sys
 import tempfile
 import time
-import traceback
-from typing import Any, Callable
+from typing import Any
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, ROOT)
 
-
-# Names of torch.set_float32_matmul_precision's settings (they only matter on a GPU).
-PRECISIONS = {"fp32": "highest", "tf32": "high"}
+DEFAULT_VARIANTS = ["hopper:cuda-graph:tf32", "hopper:cuda-graph-compiled:tf32", "hopper:cuda-graph:bf16",
+                    "hopper:reduce-overhead:tf32", "walker2d:cuda-graph:tf32", "ant:cuda-graph:tf32"]
 
 
 def _sync(device: Any) -> None:
@@ -49,258 +50,231 @@ def _sync(device: Any) -> None:
         torch.cuda.synchronize(device)
 
 
-def _time_updates(update: Callable, sample: Callable, device: Any, warmup: int, iters: int) -> dict[str, float]:
-    """Seconds of the first call (compilation), then updates per second over ``iters`` after ``warmup``."""
-    t0 = time.perf_counter()
-    update(sample())
-    _sync(device)
-    first = time.perf_counter() - t0
-    for _ in range(warmup):
-        update(sample())
-    _sync(device)
-    batches = [sample() for _ in range(iters)]  # sampling is timed separately, in the loop measurement
-    _sync(device)
-    t0 = time.perf_counter()
-    for b in batches:
-        out = update(b)
-    _sync(device)
-    dt = time.perf_counter() - t0
-    return {"first_call_s": first, "updates_per_s": iters / dt, "ms_per_update": 1e3 * dt / iters,
-            "critic_loss": float(out["critic_loss"])}
-
-
-def _time_collect(trainer: Any, policy: Callable, warmup: int, iters: int) -> dict[str, float]:
-    import jax
-
-    collector = trainer.collector
-    for _ in range(warmup):
-        collector.collect(policy)
-    jax.block_until_ready(collector.state)
-    _sync(trainer.device)
-    t0 = time.perf_counter()
-    for _ in range(iters):
-        collector.collect(policy)
-    jax.block_until_ready(collector.state)
-    _sync(trainer.device)
-    dt = time.perf_counter() - t0
-    return {"env_steps_per_s": collector.num_envs * iters / dt, "ms_per_step": 1e3 * dt / iters}
-
-
-def _time_loop(trainer: Any, warmup: int, iters: int) -> dict[str, float]:
-    import jax
-
-    for _ in range(warmup):
-        trainer.step()
-    jax.block_until_ready(trainer.collector.state)
-    _sync(trainer.device)
-    steps0, updates0 = trainer.env_steps, trainer.updates
-    t0 = time.perf_counter()
-    for _ in range(iters):
-        trainer.step()
-    jax.block_until_ready(trainer.collector.state)
-    _sync(trainer.device)
-    dt = time.perf_counter() - t0
-    return {"env_steps_per_s": (trainer.env_steps - steps0) / dt, "updates_per_s": (trainer.updates - updates0) / dt,
-            "ms_per_iteration": 1e3 * dt / iters}
-
-
-def _host_wait_check(trainer: Any, iters: int) -> dict[str, str]:
-    """Run ``iters`` iterations with torch's sync debug mode at "error" and JAX's transfer guard at
-    "disallow"; report "none" or the error each raised."""
-    import jax
-    import torch
-
-    out = {}
-    if trainer.device.type == "cuda":
-        torch.cuda.set_sync_debug_mode("error")
-        try:
-            for _ in range(iters):
-                trainer.step()
-            _sync(trainer.device)
-            out["torch_host_sync"] = "none"
-        except Exception as err:  # the first synchronising op raises; record which
-            out["torch_host_sync"] = f"{type(err).__name__}: {str(err).splitlines()[0][:300]}"
-        finally:
-            torch.cuda.set_sync_debug_mode("default")
-    else:
-        out["torch_host_sync"] = "not applicable (CPU)"
-    try:
-        with jax.transfer_guard("disallow"):
-            for _ in range(iters):
-                trainer.step()
-        out["jax_implicit_transfer"] = "none"
-    except Exception as err:
-        out["jax_implicit_transfer"] = f"{type(err).__name__}: {str(err).splitlines()[0][:300]}"
-    return out
-
-
 def _goal_set(env_name: str, env: Any, path: str | None, num: int, seed: int) -> Any:
     import torch
 
+    from chronogem import bridge
     from chronogem.baselines import RandomWalkConfig, random_walk_goals
     from chronogem.dataset import GoalSet, load_goals
 
     if path:
         return load_goals(path, env=env_name)
     state, info = random_walk_goals(env, RandomWalkConfig(num_states=num, horizon=128, seed=seed))
-    import numpy as np
+    return GoalSet(bridge.to_torch(state.obs).cpu().to(torch.float32), {}, {"env": env_name, "method": "random_walk",
+                                                                             **info})
 
-    return GoalSet(torch.as_tensor(np.array(state.obs)), {}, {"env": env_name, "method": "random_walk", **info})
+
+def _config(small: bool, mode: str, precision: str) -> Any:
+    from c3po.train import C3POConfig
+
+    config = C3POConfig()
+    if small:
+        config = dataclasses.replace(config, num_envs=16, batch_size=64, hidden=(32, 32), learning_starts=64,
+                                     buffer_size=4096, updates_per_step=4.0, num_train_goals=64, num_eval_goals=8)
+    return dataclasses.replace(config, total_env_steps=2**62, eval_every=0, log_every=2**62, checkpoint_every=0,
+                               checkpoint_replay=False, tensorboard=False, update_mode=mode, precision=precision)
 
 
-def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--env", default="hopper", help="a registered env (default hopper)")
-    p.add_argument("--goals", default=None, help="goal dataset for --env (default: random-walk final states)")
-    p.add_argument("--out", default="benchmarks/results", help="folder of the JSON and markdown results")
-    p.add_argument("--tag", default=None, help="file name tag (default: gpu or cpu)")
-    p.add_argument("--small", action="store_true", help="tiny sizes for a CPU smoke test")
-    p.add_argument("--modes", nargs="+", default=["cuda-graph", "eager", "default", "reduce-overhead"],
-                   help="update variants, measured in this order on one learner: eager, torch.compile modes, the "
-                        "update captured whole in one CUDA graph (cuda-graph: eager kernels, cuda-graph-compiled: "
-                        "compiled ones; GPU only). A hand capture goes first: once the learner has stepped on the "
-                        "default stream, capturing it may fail (measured on torch 2.11), and a failed capture "
-                        "leaves the CUDA RNG unusable for the variants after it")
-    p.add_argument("--update-iters", type=int, default=None, help="timed updates per variant")
-    p.add_argument("--collect-iters", type=int, default=None, help="timed collector steps")
-    p.add_argument("--precisions", nargs="+", choices=sorted(PRECISIONS), default=["fp32", "tf32"],
-                   help="float32 matmul precisions to measure, the first is the reference (default: fp32 tf32)")
-    p.add_argument("--loop-iters", type=int, default=None, help="timed training iterations per variant")
-    args = p.parse_args()
+def _timed(fn: Any, iters: int, device: Any, state: Any) -> float:
+    """Seconds per call of ``fn`` over ``iters`` calls, synchronised before and after."""
+    import jax
 
+    jax.block_until_ready(state())
+    _sync(device)
+    t0 = time.perf_counter()
+    for _ in range(iters):
+        fn()
+    jax.block_until_ready(state())
+    _sync(device)
+    return (time.perf_counter() - t0) / iters
+
+
+def _update_flops(trainer: Any) -> int:
+    """FLOPs of one SAC update at the trainer's sizes (matrix products, as torch's counter counts them)."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    sample = trainer.buffer.sample(trainer.local_batch, trainer.generator)
+    with FlopCounterMode(display=False) as counter:
+        trainer.sac.update(sample)
+    return int(counter.get_total_flops())
+
+
+def worker(env_name: str, mode: str, precision: str, goals: str | None, small: bool, iters: int) -> dict[str, Any]:
+    """One variant, measured in this process (see the module docstring)."""
     import jax
     import torch
 
     import c3po  # noqa: F401  (imports chronogem first: JAX's memory setting)
-    from benchmarks.common import device_name, markdown_table, write_atomic, write_json
-    from c3po.train import C3POConfig, Trainer, compiled_update
+    from benchmarks.common import device_name
+    from c3po.train import Trainer
     from chronogem import envs
-    from chronogem.agents import uniform_policy
 
-    paper = C3POConfig()
-    if args.small:
-        config = dataclasses.replace(paper, num_envs=16, batch_size=64, hidden=(32, 32), learning_starts=64,
-                                     buffer_size=4096, updates_per_step=2.0, num_train_goals=64, num_eval_goals=8)
-        iters = dict(update=20, collect=10, loop=5, warmup=5)
-    else:
-        config = paper
-        iters = dict(update=100, collect=100, loop=10, warmup=5)
-    iters["update"] = args.update_iters or iters["update"]
-    iters["collect"] = args.collect_iters or iters["collect"]
-    iters["loop"] = args.loop_iters or iters["loop"]
-    config = dataclasses.replace(config, total_env_steps=2**62, eval_every=0, log_every=2**62, checkpoint_every=0,
-                                 checkpoint_replay=False, tensorboard=False, compile=False)
-    if args.small:
-        torch.set_num_threads(1)  # tiny networks: intra-op threads cost more than they give (tests/test_sac.py)
+    config = _config(small, mode, precision)
+    env = envs.make(env_name)
+    goal_set = _goal_set(env_name, env, goals, config.num_train_goals + config.num_eval_goals, config.seed)
+    trainer = Trainer(env_name, goal_set, tempfile.mkdtemp(prefix="c3po_speed_"), config)
+    loop, device = trainer.loop, trainer.device
+    state = lambda: trainer.collector.state  # noqa: E731
+    out: dict[str, Any] = {"env": env_name, "mode": loop.mode, "precision": precision, "device": device_name(),
+                           "torch": torch.__version__, "jax": jax.__version__}
 
-    t_start = time.perf_counter()
-    env = envs.make(args.env)
     t0 = time.perf_counter()
-    goals = _goal_set(args.env, env, args.goals, config.num_train_goals + config.num_eval_goals, config.seed)
-    goal_s = time.perf_counter() - t0
+    policy = trainer.policy
+    for _ in range(5):  # the collector's compilation
+        trainer.collector.collect(policy)
+    out["collector_compile_s"] = time.perf_counter() - t0
+    dt = _timed(lambda: trainer.collector.collect(policy), iters, device, state)
+    out["collector_env_steps_per_s"] = config.num_envs / dt
+
+    while not loop.learning():  # fill the replay to the first update (random actions, no updates)
+        trainer.step()
     t0 = time.perf_counter()
-    trainer = Trainer(args.env, goals, tempfile.mkdtemp(prefix="c3po_speed_"), config)
-    build_s = time.perf_counter() - t0
-    device = trainer.device
-    print(f"{device_name()}; torch on {device}; {args.env}: {config.num_envs} envs, batch {config.batch_size}, "
-          f"hidden {config.hidden}, {config.updates_per_step:g} updates per step", flush=True)
+    for _ in range(5):  # eager warm-up updates, then the capture or compilation
+        trainer.step()
+    _sync(device)
+    out["warmup_s"] = time.perf_counter() - t0
+    updates0, steps0 = trainer.updates, trainer.env_steps
+    dt = _timed(trainer.step, iters, device, state)
+    out["loop_env_steps_per_s"] = (trainer.env_steps - steps0) / (dt * iters)
+    out["loop_updates_per_s"] = (trainer.updates - updates0) / (dt * iters)
+    out["ms_per_iteration"] = 1e3 * dt
 
-    # 2. the collector alone (its compilation happens in the first warm-up steps)
+    block = max(1, int(config.updates_per_step))
+    dt = _timed(lambda: loop.run_updates(block), max(iters // 2, 2), device, state)
+    out["updates_per_s"] = block / dt
+    out["ms_per_update"] = 1e3 * dt / block
+    out["gflop_per_update"] = _update_flops(trainer) / 1e9
+    out["tflop_per_s"] = out["gflop_per_update"] * out["updates_per_s"] / 1e3
+
+    if device.type == "cuda":
+        torch.cuda.set_sync_debug_mode("error")
+        try:
+            for _ in range(2):
+                trainer.step()
+            _sync(device)
+            out["host_sync"] = "none"
+        except Exception as err:  # the first synchronising op raises; record which
+            out["host_sync"] = f"{type(err).__name__}: {str(err).splitlines()[0][:300]}"
+        finally:
+            torch.cuda.set_sync_debug_mode("default")
+    out["loss_finite"] = bool(all(torch.isfinite(v).item() for v in loop.losses.values()))
+    return out
+
+
+def baseline(root: str, goals: str | None, out: str, iters: int, small: bool) -> dict[str, Any]:
+    """The loop of the checkout in ``root``, timed by its own benchmark script (its loop table's first row)."""
+    parts = os.path.join(out, "parts", "baseline")
+    cmd = [sys.executable, os.path.join(root, "benchmarks", "c3po_speed.py"), "--out", parts, "--tag", "baseline",
+           "--modes", "reduce-overhead", "--precisions", "tf32", "--loop-iters", str(iters)]
+    cmd += ["--small"] if small else []
+    cmd += ["--goals", goals] if goals else []
+    proc = subprocess.run(cmd, cwd=root, capture_output=True, text=True)
+    log = proc.stdout + proc.stderr
+    path = os.path.join(parts, "c3po_speed_baseline.json")
+    if proc.returncode or not os.path.exists(path):
+        return {"error": f"exit {proc.returncode}: {log.strip().splitlines()[-1] if log.strip() else ''}"[:500]}
+    saved = json.load(open(path))
+    name, loop = next(iter(saved["loop"].items()))
+    return {"env": saved["env"], "mode": f"reference loop ({name})", "precision": "tf32", "device": saved["device"],
+            "loop_env_steps_per_s": loop.get("env_steps_per_s"), "loop_updates_per_s": loop.get("updates_per_s"),
+            "ms_per_iteration": loop.get("ms_per_iteration"), "error": loop.get("error"),
+            "updates_per_s": saved["update"].get(name, {}).get("updates_per_s"),
+            "collector_env_steps_per_s": saved["collector"]["policy_acting"]["env_steps_per_s"]}
+
+
+def _run_worker(variant: str, args: argparse.Namespace, first_env: str) -> dict[str, Any]:
+    env, mode, precision = variant.split(":")
+    path = os.path.join(args.out, "parts", variant.replace(":", "_") + ".json")
+    cmd = [sys.executable, os.path.abspath(__file__), "--worker", variant, "--json", path, "--iters", str(args.iters)]
+    cmd += ["--small"] if args.small else []
+    cmd += ["--goals", args.goals] if args.goals and env == first_env else []
     t0 = time.perf_counter()
-    random = uniform_policy(trainer.task.action_low, trainer.task.action_high, device)
-    collect_random = _time_collect(trainer, random, iters["warmup"], iters["collect"])
-    collect_compile_s = time.perf_counter() - t0
-    collect_policy = _time_collect(trainer, trainer.policy, iters["warmup"], iters["collect"])
-    print(f"collector: random actions {collect_random['env_steps_per_s']:.0f} env steps/s, policy acting "
-          f"{collect_policy['env_steps_per_s']:.0f}", flush=True)
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    sys.stdout.write(proc.stdout)
+    if proc.returncode or not os.path.exists(path):
+        tail = (proc.stdout + proc.stderr).strip().splitlines()
+        return {"env": env, "mode": mode, "precision": precision, "error": (tail[-1] if tail else "")[:500]}
+    result = json.load(open(path))
+    result["process_s"] = time.perf_counter() - t0
+    return result
 
-    # fill the replay buffer to the first update
-    while trainer.buffer.offered < config.learning_starts:
-        batch = trainer.collector.collect(random)
-        trainer.buffer.add(batch["obs"], batch["action"], batch["reward"], batch["next_obs"], batch["terminated"],
-                           keep=batch["keep"])
-        trainer.sac.obs_norm.update(batch["obs"])
 
-    # 1. and 3.: the update alone, then the whole iteration, for each precision and update variant. The
-    # precision is set before anything of its round compiles (compiled kernels keep the precision they were
-    # traced with) and dynamo's caches are reset between rounds.
-    sample = lambda: trainer.buffer.sample(config.batch_size, trainer.generator)  # noqa: E731
-    updates: dict[str, dict[str, Any]] = {}
-    loops: dict[str, dict[str, Any]] = {}
-    host: dict[str, dict[str, str]] = {}
-    for precision in args.precisions:
-        if device.type == "cuda":
-            torch.set_float32_matmul_precision(PRECISIONS[precision])
-        torch._dynamo.reset()
-        for mode in args.modes:
-            name = f"{mode}, {precision}"
-            try:
-                fn = trainer.sac.update if mode == "eager" else compiled_update(trainer.sac, mode)
-                updates[name] = _time_updates(fn, sample, device, iters["warmup"], iters["update"])
-                print(f"update {name}: {updates[name]['updates_per_s']:.1f} updates/s "
-                      f"(first call {updates[name]['first_call_s']:.1f} s)", flush=True)
-            except Exception as err:  # a compile mode that fails on this device/version is a result too
-                updates[name] = {"error": f"{type(err).__name__}: {str(err).splitlines()[0][:500]}"}
-                print(f"update {name}: FAILED {updates[name]['error']}", flush=True)
-                traceback.print_exc()
-                continue
-            # The loop right after its update: a failed capture of a later variant leaves the CUDA RNG
-            # unusable ("Offset increment outside graph capture"), which measured on an H100 cost every loop.
-            trainer.update_fn = fn
-            try:
-                loops[name] = _time_loop(trainer, iters["warmup"], iters["loop"])
-                print(f"loop {name}: {loops[name]['env_steps_per_s']:.0f} env steps/s, "
-                      f"{loops[name]['updates_per_s']:.1f} updates/s", flush=True)
-                host[name] = _host_wait_check(trainer, 2)  # 4. host waits, each variant after its loop
-                print(f"host waits ({name}): {host[name]}", flush=True)
-            except Exception as err:
-                loops[name] = {"error": f"{type(err).__name__}: {str(err).splitlines()[0][:500]}"}
-    # Speed-ups against eager at the same precision, and against the reference: eager in full float32.
-    reference = updates.get(f"eager, {args.precisions[0]}", {}).get("updates_per_s")
-    for name, r in updates.items():
-        same = updates.get(f"eager, {name.split(', ')[1]}", {}).get("updates_per_s")
-        if same and "updates_per_s" in r:
-            r["speedup_vs_eager"] = r["updates_per_s"] / same
-        if reference and "updates_per_s" in r:
-            r["speedup_vs_reference"] = r["updates_per_s"] / reference
+def _report(rows: list[dict[str, Any]], out: str, small: bool) -> None:
+    from benchmarks.common import markdown_table, write_atomic, write_json
+    from chronogem.plots import bar_chart
 
-    result = {
-        "device": device_name(), "torch_device": str(device), "torch": torch.__version__, "jax": jax.__version__,
-        "env": args.env, "goals": args.goals or "random-walk final states (horizon 128)", "small": args.small,
-        "config": {k: v for k, v in dataclasses.asdict(config).items()
-                   if k in ("num_envs", "batch_size", "hidden", "updates_per_step", "episode_length", "buffer_size",
-                            "learning_starts")},
-        "iterations": iters, "goal_generation_s": goal_s, "trainer_build_s": build_s,
-        "collector_first_steps_s": collect_compile_s,
-        "collector": {"random_actions": collect_random, "policy_acting": collect_policy},
-        "update": updates, "loop": loops, "host_waits": host, "wall_s": time.perf_counter() - t_start,
-    }
-    tag = args.tag or ("cpu" if jax.devices()[0].platform == "cpu" else "gpu") + ("_small" if args.small else "")
-    os.makedirs(args.out, exist_ok=True)
-    write_json(os.path.join(args.out, f"c3po_speed_{tag}.json"), result)
-    md = [f"# C3PO speed: {args.env}, {device_name()}\n",
-          f"{config.num_envs} envs, batch {config.batch_size}, networks {config.hidden}, "
-          f"{config.updates_per_step:g} updates per vectorised step; torch {torch.__version__}, jax {jax.__version__}. "
-          f"Goals: {result['goals']}.\n",
-          "## SAC update\n",
-          f"Precisions: fp32 is torch's default float32 matmul precision (\"highest\"), tf32 is \"high\" "
-          f"(TF32 tensor cores; C3POConfig.tf32). x eager: against eager at the same precision; x reference: "
-          f"against eager {args.precisions[0]}.\n",
-          markdown_table(["variant", "updates/s", "ms/update", "x eager", "x reference", "first call s", "error"],
-                         [[m, r.get("updates_per_s", ""), r.get("ms_per_update", ""), r.get("speedup_vs_eager", ""),
-                           r.get("speedup_vs_reference", ""), r.get("first_call_s", ""), r.get("error", "")]
-                          for m, r in updates.items()]),
-          "## Collector alone\n",
-          markdown_table(["actions", "env steps/s", "ms/step"],
-                         [["uniform random", collect_random["env_steps_per_s"], collect_random["ms_per_step"]],
-                          ["policy", collect_policy["env_steps_per_s"], collect_policy["ms_per_step"]]]),
-          "## Full training iteration\n",
-          markdown_table(["update variant", "env steps/s", "updates/s", "ms/iteration", "error"],
-                         [[m, r.get("env_steps_per_s", ""), r.get("updates_per_s", ""), r.get("ms_per_iteration", ""),
-                           r.get("error", "")] for m, r in loops.items()]),
-          "## Host waits in the loop\n", "\n".join(f"- {k}: {v}" for k, v in host.items()) + "\n"]
-    write_atomic(os.path.join(args.out, f"c3po_speed_{tag}.md"), "\n".join(md))
-    print(f"wrote {os.path.join(args.out, f'c3po_speed_{tag}.json')} and .md ({result['wall_s']:.0f} s)")
+    devices = sorted({r["device"] for r in rows if r.get("device")})
+    reference = {r["env"]: r["loop_env_steps_per_s"] for r in rows
+                 if str(r.get("mode", "")).startswith("reference") and r.get("loop_env_steps_per_s")}
+    for r in rows:
+        ref = reference.get(r["env"])
+        if ref and r.get("loop_env_steps_per_s"):
+            r["x_reference"] = r["loop_env_steps_per_s"] / ref
+    write_json(os.path.join(out, "c3po_speed.json"), {"devices": devices, "small": small, "rows": rows})
+    keys = ["env", "mode", "precision", "loop_env_steps_per_s", "loop_updates_per_s", "ms_per_iteration",
+            "x_reference", "updates_per_s", "ms_per_update", "tflop_per_s", "collector_env_steps_per_s",
+            "host_sync", "error"]
+    header = ["env", "update mode", "precision", "iteration: env steps/s", "iteration: updates/s", "ms/iteration",
+              "x reference loop", "updates alone: /s", "ms/update", "TFLOP/s", "collector alone: env steps/s",
+              "host syncs", "error"]
+    sizes = "16 envs, batch 64, 2 x 32 networks, 4 updates per step" if small else \
+        "1024 envs, batch 1024, 4 x 1024 networks, 32 updates per vectorised step"
+    md = [f"# C3PO training iteration: {', '.join(devices) or 'no device'}\n",
+          f"{sizes}. Each row is a fresh process; the reference loop is another checkout's, timed by its own "
+          f"script. TFLOP/s counts the matrix products of the updates alone.\n",
+          markdown_table(header, [[r.get(k, "") if r.get(k) is not None else "" for k in keys] for r in rows])]
+    write_atomic(os.path.join(out, "c3po_speed.md"), "\n".join(md))
+    done = [r for r in rows if r.get("loop_env_steps_per_s")]
+    if done:
+        bar_chart(os.path.join(out, "c3po_speed.png"), [f"{r['env']}\n{r['mode']}\n{r['precision']}" for r in done],
+                  [r["loop_env_steps_per_s"] for r in done], ylabel="env steps / s (full iteration)",
+                  title=f"C3PO iteration, {', '.join(devices)}")
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--variants", nargs="+", default=None,
+                   help="ENV:MODE:PRECISION each (default: " + " ".join(DEFAULT_VARIANTS) + "; --small: hopper "
+                        "eager)")
+    p.add_argument("--goals", default=None, help="goal dataset of the first variant's env (default: random walk)")
+    p.add_argument("--baseline-root", default=None, help="a checkout whose loop is timed as the reference")
+    p.add_argument("--out", default="benchmarks/results/c3po_speed", help="results folder")
+    p.add_argument("--small", action="store_true", help="tiny sizes for a CPU smoke test")
+    p.add_argument("--iters", type=int, default=20, help="timed iterations per measurement")
+    p.add_argument("--worker", default=None, help=argparse.SUPPRESS)
+    p.add_argument("--json", default=None, help=argparse.SUPPRESS)
+    args = p.parse_args()
+
+    if args.worker:
+        env, mode, precision = args.worker.split(":")
+        if args.small:
+            import torch
+
+            torch.set_num_threads(1)  # tiny networks: intra-op threads cost more than they give
+        result = worker(env, mode, precision, args.goals, args.small, args.iters)
+        from benchmarks.common import write_json
+
+        write_json(args.json, result)
+        print(f"{args.worker}: {result['loop_env_steps_per_s']:.0f} env steps/s, {result['loop_updates_per_s']:.0f} "
+              f"updates/s in the iteration; updates alone {result['updates_per_s']:.0f}/s "
+              f"({result['tflop_per_s']:.1f} TFLOP/s); collector alone {result['collector_env_steps_per_s']:.0f}",
+              flush=True)
+        return
+
+    variants = args.variants or (["hopper:eager:fp32"] if args.small else DEFAULT_VARIANTS)
+    os.makedirs(os.path.join(args.out, "parts"), exist_ok=True)
+    rows: list[dict[str, Any]] = []
+    first_env = variants[0].split(":")[0]
+    if args.baseline_root:
+        rows.append(baseline(os.path.abspath(args.baseline_root), args.goals, args.out, args.iters, args.small))
+        print(f"reference loop: {rows[-1]}", flush=True)
+        _report(rows, args.out, args.small)
+    for variant in variants:
+        rows.append(_run_worker(variant, args, first_env))
+        if "error" in rows[-1] and not rows[-1].get("loop_env_steps_per_s"):
+            print(f"{variant}: FAILED {rows[-1]['error']}", flush=True)
+        _report(rows, args.out, args.small)  # after every variant: a run cut short keeps what it measured
+    print(open(os.path.join(args.out, "c3po_speed.md")).read())
 
 
 if __name__ == "__main__":

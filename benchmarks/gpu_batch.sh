@@ -21,8 +21,14 @@
 #                 (PACK_EXCLUDE, default "*.npz" in this stage: tar patterns to leave out); KEEP=DIR keeps
 #                 all results on the machine in DIR for a resumed call (COMPARE_FROM=DIR) on it while warm
 #   maze          ChronoGEM on the default maze at N = 2^14, T = 1000 (systematic, capped, 4 epochs per step)
-#   c3po          the CUDA-graph update's GPU test; SAC/C3PO update rates at TF32, hand-captured CUDA graph
-#                 first, then eager and compiled
+#   c3po          the GPU tests of the graphed updates and loops, then benchmarks/c3po_speed.py: every update mode of
+#                 the training iteration at the paper's sizes (hopper, walker2d, ant), beside the loop of the
+#                 checkout carried in BASELINE_ROOT (default .old, if there: `git archive REV chronogem c3po
+#                 benchmarks/c3po_speed.py benchmarks/common.py | tar -x -C .old`, carried with .whl)
+#   c3po_long     C3PO on LONG_GOALS (default hopper's ChronoGEM set) for LONG_S seconds (default 540) into
+#                 LONG_DIR/LONG_NAME (default /tmp/c3po_long/hopper, kept on the machine), resuming from the
+#                 checkpoint there, replay included; call it again on the warm machine to train on. Only the
+#                 metrics, curves, config and policy.pt come back (a paper-size checkpoint is ~0.4 GB)
 #   c3po_train    C3PO on hopper: ChronoGEM goals, then random-walk goals, TRAIN_S seconds each (default 250)
 #   c3po_eval     cross-validation of the two hopper policies (POLICIES: folder holding c3po_hopper_*/policy.pt,
 #                 default runs/gpu, which is git-ignored: pass it to the device as a carried path), renderings,
@@ -124,11 +130,19 @@ case "$stage" in
         --no-progress --out "$R/explore_maze_gpu"
     rm -f "$R/explore_maze_gpu/goals.npz" ;;  # ancestry of 16384 x 1000 steps: too big to bring back
   c3po)
-    # The whole-update CUDA graph against eager on the GPU (pytest comes in the wheelhouse), then the speeds.
-    job 240 graph_test python -m pytest -q tests/test_sac.py tests/test_baselines.py -k graphed
-    # cuda-graph-compiled last: a failed capture leaves the CUDA RNG unusable for the variants after it
-    job "${SPEED_S:-420}" c3po_speed python benchmarks/c3po_speed.py --precisions tf32 --out "$R" \
-        --modes cuda-graph eager default reduce-overhead cuda-graph-compiled ;;
+    job 300 graph_tests python -m pytest -q -rs tests/test_sac.py tests/test_baselines.py tests/test_c3po.py -k "gpu or cuda"
+    base=${BASELINE_ROOT:-.old}; [ -d "$base/c3po" ] && base_arg=(--baseline-root "$base") || base_arg=()
+    job "${SPEED_S:-420}" c3po_speed python benchmarks/c3po_speed.py --goals "$HG" "${base_arg[@]}" --out "$R/c3po_speed" \
+        ${SPEED_ARGS:-} ;;
+  c3po_long)
+    name=${LONG_NAME:-hopper}; D=${LONG_DIR:-/tmp/c3po_long}/$name
+    resume=(); [ -f "$D/checkpoint.pt" ] && resume=(--resume)
+    job "${LONG_S:-540}" "long_$name" python -m c3po.cli train --env "${LONG_ENV:-hopper}" --goals "${LONG_GOALS:-$HG}" \
+        --out "$D" "${resume[@]}" --eval-every "${LONG_EVAL:-1000000}" --log-every 250000 --checkpoint-every 0 \
+        --no-tensorboard --no-progress ${LONG_ARGS:-}
+    mkdir -p "$R/long_$name"
+    for f in metrics.csv training.png config.json policy.pt; do [ -f "$D/$f" ] && cp "$D/$f" "$R/long_$name/"; done
+    pack ;;
   c3po_train)
     train chronogem "$HG"
     train random_walk "$RG" ;;

@@ -38,7 +38,7 @@ from torch import Tensor
 
 from c3po.goals import GoalTask, body_points, goal_distance
 from c3po.policy import GoalPolicy, load_policy
-from chronogem.agents.sac import Collector, Policy
+from chronogem.agents import Collector, Policy
 from chronogem.dataset import GoalSet, load_goals, split
 from chronogem.envs import Env
 from chronogem.files import tuplify, write_text

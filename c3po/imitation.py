@@ -13,7 +13,7 @@ The pieces:
   by forward kinematics from qpos. Difference from gymnasium, because the physics state does not carry
   the contact forces: ant's and humanoid's contact costs (5e-4 and 5e-7 x squared clipped external contact
   forces) are left out.
-- ``train_expert``: the shared SAC (``chronogem.agents.sac.train``) on ``ForwardTask``, the env seen the way
+- ``train_expert``: the shared SAC (``chronogem.agents.train``) on ``ForwardTask``, the env seen the way
   gymnasium's policies see it (joint positions without the ground position, joint velocities, and the last
   step's x velocity) with that reward, terminating when unhealthy as gymnasium does.
 - ``expert_trajectory``: one deterministic demonstration of 300 steps.
@@ -51,7 +51,7 @@ from torch import Tensor, nn
 
 from c3po.goals import body_points, goal_distance, goal_layout
 from chronogem import bridge, envs
-from chronogem.agents.sac import Actor, RunningNorm, SACConfig
+from chronogem.agents import Actor, RunningNorm, SACConfig, train
 from chronogem.envs import Env, State
 from chronogem.files import atomic_write, load_torch, write_text
 
@@ -341,10 +341,8 @@ def train_expert(env: Env | str, config: ExpertConfig = ExpertConfig(), steps: i
                  out: str | None = None, device: torch.device | str | None = None, progress: bool = True,
                  env_overrides: dict[str, Any] | None = None) -> ExpertPolicy:
     """Train a forward-reward expert on ``env`` (an env, or a name built with ``env_overrides``) with
-    ``chronogem.agents.sac.train`` for ``steps`` transitions (default ``config.total_env_steps``); saved
+    ``chronogem.agents.train`` for ``steps`` transitions (default ``config.total_env_steps``); saved
     to ``out`` if given."""
-    from chronogem.agents.sac import train
-
     if isinstance(env, str):
         env = envs.make(env, **(env_overrides or {}))
     task = ForwardTask(env, terminate_when_unhealthy=config.terminate_when_unhealthy)

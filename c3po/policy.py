@@ -13,7 +13,7 @@ from typing import Any
 import torch
 from torch import Tensor, nn
 
-from chronogem.agents.sac import Actor, RunningNorm
+from chronogem.agents import Actor, RunningNorm
 from chronogem.files import load_torch
 
 POLICY_FILE = "policy.pt"

@@ -55,8 +55,8 @@ from c3po.evaluate import evaluate_success, make_evaluator
 from c3po.goals import GoalTask, default_fall_height
 from c3po.policy import POLICY_FILE, POLICY_FORMAT
 from chronogem import envs
-from chronogem.agents.sac import (GRAPH_MODES, SAC, UPDATE_MODES, Collector, ReplayBuffer, SACConfig, fast_update,
-                                  learner_update, uniform_policy)
+from chronogem import bridge
+from chronogem.agents import AUTO, PRECISIONS, SAC, UPDATE_MODES, Collector, Loop, ReplayBuffer, SACConfig
 from chronogem.dataset import GoalSet, load_goals, split
 from chronogem.distributed import Dist, broadcast_module_
 from chronogem.files import atomic_file, tuplify, write_json
@@ -165,35 +165,39 @@ class C3POConfig:
     tensorboard: bool = True
     """Also write metrics as TensorBoard events (if TensorBoard is installed)."""
 
-    compile: bool = True
-    """torch.compile the SAC update when learning on a GPU (on a CPU it stays eager)."""
+    update_mode: str = AUTO
+    """How the SAC updates run (``chronogem.agents.UPDATE_MODES``): auto is cuda-graph on a GPU (an
+    iteration's 32 updates, replay sampling included, replayed as one CUDA graph), eager on a CPU and with
+    several processes."""
 
-    compile_mode: str = "reduce-overhead"
-    """torch.compile mode: "default", "reduce-overhead" (CUDA graphs) or "max-autotune"; or the whole update
-    captured by hand in one CUDA graph, "cuda-graph" (eager kernels) or "cuda-graph-compiled". On an H100 the
-    update alone ran 6.8x eager under "cuda-graph" and 2.9x under "reduce-overhead"
-    (benchmarks/results/c3po_speed_gpu_h100_tf32_cuda_graph.md). "reduce-overhead" stays the default until
-    the whole training loop has been measured with "cuda-graph" on a GPU; "reduce-overhead" has been, in
-    the hopper runs of benchmarks/results/c3po_train_hopper_gpu."""
-
-    tf32: bool = True
-    """On a GPU, let float32 matrix products use TF32 tensor cores (``torch.set_float32_matmul_precision
-    ("high")``; a process-wide setting). False keeps full float32 ("highest", torch's default)."""
+    precision: str = "tf32"
+    """Matrix-product arithmetic of the networks on a GPU: fp32, tf32 (TF32 tensor cores) or bf16 (autocast,
+    float32 weights). A process-wide torch setting (``chronogem.agents.PRECISIONS``)."""
 
     seed: int = 0
     """Seed of torch, of the JAX keys and of the train/eval goal split."""
 
 
-# The ways to run the SAC update on a GPU (the shared learner's UPDATE_MODES).
-COMPILE_MODES = UPDATE_MODES
-
 # Fields that may change when a run is resumed; every other field must match the checkpoint's.
 RESUMABLE_FIELDS = frozenset({"total_env_steps", "eval_every", "log_every", "checkpoint_every", "checkpoint_replay",
-                              "tensorboard", "compile", "compile_mode", "tf32"})
+                              "tensorboard", "update_mode", "precision"})
+
+
+def _migrate(values: dict[str, Any]) -> dict[str, Any]:
+    """Config dicts saved with the older fields compile, compile_mode and tf32 (all resumable), in the
+    current ones."""
+    values = dict(values)
+    compile_on, mode, tf32 = values.pop("compile", None), values.pop("compile_mode", None), values.pop("tf32", None)
+    if mode is not None and "update_mode" not in values:
+        values["update_mode"] = "eager" if compile_on is False else {"default": "compile"}.get(mode, mode)
+    if tf32 is not None and "precision" not in values:
+        values["precision"] = "tf32" if tf32 else "fp32"
+    return values
 
 
 def config_from_dict(values: dict[str, Any]) -> C3POConfig:
     """A C3POConfig from ``dataclasses.asdict`` output (lists back to tuples); unknown keys are an error."""
+    values = _migrate(values)
     names = {f.name for f in dataclasses.fields(C3POConfig)}
     unknown = sorted(set(values) - names)
     if unknown:
@@ -206,8 +210,8 @@ def sac_config(config: C3POConfig) -> SACConfig:
     return SACConfig(hidden=config.hidden, lr=config.lr, gamma=config.gamma, tau=config.tau,
                      batch_size=config.batch_size, buffer_size=config.buffer_size, init_alpha=config.init_alpha,
                      normalize_obs=config.normalize_obs, updates_per_step=config.updates_per_step,
-                     learning_starts=config.learning_starts, compile=config.compile, compile_mode=config.compile_mode,
-                     seed=config.seed)
+                     learning_starts=config.learning_starts, update_mode=config.update_mode,
+                     precision=config.precision, seed=config.seed)
 
 
 def load_checkpoint(path: str) -> dict[str, Any]:
@@ -260,8 +264,10 @@ def check_config(config: C3POConfig) -> None:
         raise ValueError(f"buffer_size {config.buffer_size} is smaller than one step of {config.num_envs} envs")
     if min(config.log_every, config.eval_every, config.checkpoint_every) < 0 or config.log_every == 0:
         raise ValueError("log_every must be >= 1, eval_every and checkpoint_every >= 0")
-    if config.compile_mode not in COMPILE_MODES:
-        raise ValueError(f"C3POConfig.compile_mode must be one of {COMPILE_MODES}, got {config.compile_mode!r}")
+    if config.update_mode not in (AUTO,) + UPDATE_MODES:
+        raise ValueError(f"C3POConfig.update_mode must be one of {(AUTO,) + UPDATE_MODES}, got {config.update_mode!r}")
+    if config.precision not in PRECISIONS:
+        raise ValueError(f"C3POConfig.precision must be one of {PRECISIONS}, got {config.precision!r}")
 
 
 @contextlib.contextmanager
@@ -285,23 +291,6 @@ def _deferred_interrupt() -> Iterator[Callable[[], bool]]:
     finally:
         for sig, old in previous.items():
             signal.signal(sig, old)
-
-
-class _EpisodeSums:
-    """Sums over episodes finished since the last record, on the device: return, length, count, successes."""
-
-    def __init__(self, device: torch.device):
-        self.sums = torch.zeros(4, dtype=torch.float64, device=device)
-
-    def add(self, batch: dict[str, Tensor]) -> None:
-        done = batch["episode_done"]
-        self.sums += torch.stack([batch["episode_return"].sum(), batch["episode_length"].sum(), done.sum(),
-                                  (batch["terminated"] & done).sum()]).to(torch.float64)
-
-    def take(self) -> Tensor:
-        sums = self.sums.clone()
-        self.sums.zero_()
-        return sums
 
 
 LOSSES = ("critic_loss", "actor_loss", "alpha_loss", "alpha", "q", "entropy")
@@ -360,10 +349,9 @@ class Trainer:
         self.train_goals = train_goals.obs.to(torch.float32).cpu()  # (num_train_goals, obs_dim)
         self.eval_goals = eval_goals.obs.to(torch.float32).cpu()  # (num_eval_goals, obs_dim)
 
-        platform = jax.devices()[0].platform
-        self.device = torch.device(device or ("cuda" if platform == "gpu" and torch.cuda.is_available() else "cpu"))
+        self.device = bridge.learner_device(device)
         torch.manual_seed(config.seed)  # the same on every process: identical networks from the start
-        self.generator = torch.Generator(device=self.device).manual_seed(self._stream_seed(config.seed))
+        generator = torch.Generator(device=self.device).manual_seed(self._stream_seed(config.seed))
         self.env = envs.make(env, **overrides)
         self.fall_height = default_fall_height(env, config.fall_height)
         self.curriculum = Curriculum(config.initial_eps, config.eps_threshold, config.eps_multiplier,
@@ -373,24 +361,20 @@ class Trainer:
         self.sac = SAC(self.task.obs_dim, self.task.action_dim, self.task.action_low, self.task.action_high,
                        sac_config(config), self.device, grad_mean=dist.mean if dist is not None else None)
         if dist is not None:  # identical already (same seed); made certain, since every step assumes it
-            broadcast_module_(self._modules(), dist)
+            broadcast_module_(self.sac.modules(), dist)
             # From here on each process draws its own actions and policy noise.
             torch.manual_seed(self._stream_seed(config.seed, salt=-1))
-        self.buffer = ReplayBuffer(local_buffer, self.task.obs_dim, self.task.action_dim, self.device)
+        buffer = ReplayBuffer(local_buffer, self.task.obs_dim, self.task.action_dim, self.device)
         key_collect, self._key_eval = jax.random.split(jax.random.key(config.seed))
         if dist is not None:  # each process's actors start from their own states
             key_collect = jax.random.fold_in(key_collect, self.rank)
-        self.collector = Collector(self.task, local_envs, config.episode_length, key_collect, self.device)
-        self._random_policy = uniform_policy(self.task.action_low, self.task.action_high, self.device)
+        collector = Collector(self.task, local_envs, config.episode_length, key_collect, self.device)
+        self.loop = Loop(self.sac, buffer, collector, local_batch, generator, world=self.world, reduce=self._reduce,
+                         reward_scale=config.reward_scale)
+        self.buffer, self.collector, self.generator = buffer, collector, generator
         self._evaluator: Collector | None = None
-        self._set_update(config)
-        self.episodes = _EpisodeSums(self.device)
-        self.losses: dict[str, Tensor] = {}
         self._eval_result: dict[str, Tensor] | None = None
 
-        self.env_steps = 0
-        self.updates = 0
-        self.update_budget = 0.0
         self.next_log = config.log_every
         self.next_eval = config.eval_every
         self.next_checkpoint = config.checkpoint_every
@@ -420,23 +404,11 @@ class Trainer:
         a single-process run), distinct per process otherwise (``salt`` starts new streams on resume)."""
         return seed if self.world == 1 and salt == 0 else int(hash((seed, self.rank, self.world, salt)) % 2**62)
 
-    def _modules(self) -> list[torch.nn.Module]:
-        """Everything the processes must hold identically: networks, temperature, normaliser."""
-        sac = self.sac
-        holder = torch.nn.Module()
-        holder.log_alpha = sac.log_alpha
-        return [sac.actor, sac.critic, sac.target_critic, sac.obs_norm, holder]
-
-    def _offered(self) -> int:
-        """Transitions offered to the replay so far on all processes (each offers num_envs/W per step)."""
-        return self.buffer.offered * self.world
-
-    def _set_update(self, config: C3POConfig) -> None:
-        # ``update_fn`` is the SAC update in use (eager or compiled); benchmarks swap it to compare.
-        if self.device.type == "cuda":
-            # Before compiling: the compiled kernels follow the precision in force when they are traced.
-            torch.set_float32_matmul_precision("high" if config.tf32 else "highest")
-        self.update_fn = learner_update(self.sac)  # sac_config(config) carries compile and compile_mode
+    # The loop's counters, read and restored through the trainer.
+    env_steps = property(lambda self: self.loop.env_steps, lambda self, v: setattr(self.loop, "env_steps", v))
+    updates = property(lambda self: self.loop.updates, lambda self, v: setattr(self.loop, "updates", v))
+    update_budget = property(lambda self: self.loop.update_budget,
+                             lambda self, v: setattr(self.loop, "update_budget", v))
 
     def _check_resumable(self, saved: dict[str, Any], config: C3POConfig, overrides: dict[str, Any],
                          train_goals: Tensor) -> None:
@@ -489,26 +461,12 @@ class Trainer:
         return self.sac.act(obs)
 
     def step(self) -> dict[str, Tensor]:
-        """One iteration: a transition from every env, the curriculum, the replay buffer, the updates.
-        Returns the collected batch. No host synchronisation."""
-        cfg = self.config
-        # Random actions until the first update; a run resumed without its replay buffer keeps acting with
-        # its policy while the buffer refills.
-        acting = self.updates > 0 or self._offered() >= cfg.learning_starts
-        batch = self.collector.collect(self.policy if acting else self._random_policy)
+        """One iteration: ``Loop.step`` (a transition from every env, the replay, the updates), then the
+        curriculum folds in the episodes that finished. Returns the collected batch. No host
+        synchronisation."""
+        batch = self.loop.step()
         # Success is the only termination, so a finished episode succeeded iff it terminated.
         self.curriculum.update(batch["terminated"], batch["episode_done"], reduce=self._reduce)
-        self.sac.obs_norm.update(batch["obs"], reduce=self._reduce)
-        self.buffer.add(batch["obs"], batch["action"], batch["reward"] * cfg.reward_scale, batch["next_obs"],
-                        batch["terminated"], keep=batch["keep"])
-        self.episodes.add(batch)
-        self.env_steps += cfg.num_envs
-        if self._offered() >= cfg.learning_starts:
-            self.update_budget += cfg.updates_per_step
-            while self.update_budget >= 1.0:
-                self.losses = self.update_fn(self.buffer.sample(self.local_batch, self.generator))
-                self.update_budget -= 1.0
-                self.updates += 1
         return batch
 
     def run(self, progress: bool = True,
@@ -591,11 +549,11 @@ class Trainer:
         the history, the CSV and TensorBoard, and return it."""
         cur = self.curriculum
         # Episode sums and the divergence count are per process: summed (rate, eps, anneals are global).
-        counts = torch.cat([self.episodes.take(), self.collector.diverged.double()[None]])
+        counts = torch.cat([self.loop.episodes.take(), self.collector.diverged.double()[None]])
         if self._reduce is not None:
             counts = self._reduce(counts)
         parts = [counts[:4], torch.stack([cur.rate.double(), cur.eps.double(), cur.anneals.double(), counts[4]])]
-        losses = (torch.stack([self.losses[n].double() for n in LOSSES]) if self.losses else
+        losses = (torch.stack([self.loop.losses[n].double() for n in LOSSES]) if self.loop.losses else
                   torch.full((len(LOSSES),), math.nan, dtype=torch.float64, device=self.device))
         if self.dist is not None:  # each process's last minibatch: their mean is the global batch's
             losses = self.dist.mean(losses)
@@ -647,7 +605,7 @@ class Trainer:
             rng["cuda"] = torch.cuda.get_rng_state(self.device)
         buffer = self.buffer.state_dict() if self.config.checkpoint_replay else None
         collector = self.collector.state_dict()
-        sums = self.episodes.sums.clone()
+        sums = self.loop.episodes.sums.clone()
         if self.dist is not None:
             rng = {k: self.dist.gather_host(v) for k, v in rng.items()}  # per process, in rank order
             buffer = _gather_buffer(buffer, self.dist) if buffer is not None else None
@@ -682,7 +640,7 @@ class Trainer:
                 self.buffer.load_state_dict(_deal_buffer(saved["buffer"], self.rank, self.world, self.buffer.capacity))
             self.collector.load_state_dict(_collector_share(saved["collector"], self.rank, self.world))
             sums = saved["episode_sums"] if self.is_main else torch.zeros_like(saved["episode_sums"])
-            self.episodes.sums.copy_(sums.to(self.device))
+            self.loop.episodes.sums.copy_(sums.to(self.device))
             c = saved["counters"]
             self.env_steps, self.updates = int(c["env_steps"]), int(c["updates"])
             self.update_budget = float(c["update_budget"])
@@ -730,9 +688,6 @@ class Trainer:
             raise error
 
 
-compiled_update = fast_update  # c3po's name for the shared learner's accelerated update
-
-
 def _next_multiple(value: int, every: int) -> int:
     """The smallest multiple of ``every`` above ``value``."""
     return (value // every + 1) * every
@@ -762,8 +717,7 @@ def train(env: str, goals: str | GoalSet, out: str, config: C3POConfig = C3POCon
     return trainer
 
 
-__all__ = ["C3POConfig", "COMPILE_MODES", "GRAPH_MODES", "RESUMABLE_FIELDS", "Trainer", "check_config",
-           "compiled_update", "config_from_dict", "goal_split", "load_checkpoint", "policy_state", "read_checkpoint_config", "sac_config", "train"]
+__all__ = ["C3POConfig", "RESUMABLE_FIELDS", "Trainer", "check_config", "config_from_dict", "goal_split", "load_checkpoint", "policy_state", "read_checkpoint_config", "sac_config", "train"]
 
 
 # -- checkpoints across processes ------------------------------------------------------------------------

@@ -43,6 +43,25 @@ def _tensor_to_jax(t: Any) -> jax.Array:
     return jax.dlpack.from_dlpack(t)
 
 
+def learner_device(device: torch.device | str | None = None) -> torch.device:
+    """Where torch learns: ``device`` if given (an error naming it when torch cannot use it), else the GPU
+    when JAX simulates on one (DLPack then shares the memory), else the CPU."""
+    if device is None:
+        on_gpu = jax.devices()[0].platform == "gpu" and torch.cuda.is_available()
+        return torch.device("cuda" if on_gpu else "cpu")
+    try:
+        chosen = torch.device(device)
+    except (RuntimeError, TypeError) as err:
+        raise ValueError(f"device {device!r} is not a torch device ({err})") from None
+    if chosen.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError(f"device {str(device)!r}: this torch build sees no CUDA GPU")
+    if chosen.type == "cuda" and chosen.index is not None and chosen.index >= torch.cuda.device_count():
+        raise ValueError(f"device {str(device)!r}: only {torch.cuda.device_count()} CUDA device(s) here")
+    if chosen.type not in ("cpu", "cuda"):
+        raise ValueError(f"device {str(device)!r}: only cpu and cuda devices are supported")
+    return chosen
+
+
 def to_torch(tree: PyTree) -> PyTree:
     """Every JAX array leaf of ``tree`` as a torch tensor on the same device, sharing its memory."""
     return jax.tree_util.tree_map(_array_to_torch, tree)

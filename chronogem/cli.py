@@ -204,7 +204,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
         return 2
     entropy = EntropyConfig() if args.entropy_epochs is None else EntropyConfig(epochs=args.entropy_epochs)
     config = CompareConfig(env=args.env, methods=methods, seeds=args.seeds, interactions=args.interactions,
-                           entropy=entropy, learner_compile_mode=args.learner_compile_mode,
+                           entropy=entropy, learner_update_mode=args.learner_update_mode,
                            measure_states=args.measure_states, measure_device=args.measure_device)
     overrides = dict(_parse_pairs(args.env_overrides)) if args.env_overrides else {}
     summary = run_compare(config, args.out, explore_config(args.env, args), env_overrides=overrides,
@@ -216,7 +216,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from chronogem.compare import LEARNER_MODES
+    from chronogem.agents import AUTO, UPDATE_MODES
     from chronogem.envs import NAMES
     from chronogem.explorer import ExplorerConfig
 
@@ -256,9 +256,9 @@ def build_parser() -> argparse.ArgumentParser:
                     "sees one, else the CPU")
     cp.add_argument("--env-overrides", default="", metavar="NAME=VALUE,...",
                     help="overrides passed to chronogem.envs.make")
-    cp.add_argument("--learner-compile-mode", default=None, choices=LEARNER_MODES,
-                    help="how RND's and SMM's SAC update is accelerated on a GPU; unset: the baselines' own, "
-                    "a hand-captured CUDA graph")
+    cp.add_argument("--learner-update-mode", default=None, choices=(AUTO,) + UPDATE_MODES,
+                    help="how RND's and SMM's SAC updates run; unset: the baselines' own (auto: one CUDA graph "
+                    "per iteration on a GPU, eager on a CPU)")
     cp.add_argument("--out", default="runs/compare", help="output folder (goal sets, metrics, table, plots)")
     cp.add_argument("--no-progress", action="store_true", help="no progress bars")
     _add_config_options(cp, ExplorerConfig)

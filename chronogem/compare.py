@@ -29,8 +29,6 @@ from chronogem.files import write_json, write_text
 from chronogem.metrics import EntropyConfig
 
 METHODS = ("chronogem", "random", "rnd", "smm")
-# How RND's and SMM's SAC update may run: chronogem.agents.sac.UPDATE_MODES, or "eager" (no acceleration).
-LEARNER_MODES = ("eager", "default", "reduce-overhead", "max-autotune", "cuda-graph", "cuda-graph-compiled")
 PLANAR = ("hopper", "walker2d", "halfcheetah")  # bodies that move along x only
 
 # The fixed grid of each env's coverage: (extent (x0, x1, y0, y1), cell). The maze is its square; the
@@ -81,10 +79,9 @@ class CompareConfig:
     their first set's estimate after 400 s (H200 host), while one comparison alone on an H100 host had
     measured four sets within a 280 s job."""
 
-    learner_compile_mode: str | None = None
-    """How RND's and SMM's SAC update is accelerated on a GPU (``LEARNER_MODES``: "eager" or one of
-    chronogem.agents.sac.UPDATE_MODES); None keeps the baselines' own default ("cuda-graph"). A way out
-    should the CUDA graph misbehave somewhere."""
+    learner_update_mode: str | None = None
+    """How RND's and SMM's SAC updates run (``chronogem.agents.UPDATE_MODES`` or "auto"); None keeps the
+    baselines' own setting ("auto": cuda-graph on a GPU). A way out should the CUDA graph misbehave."""
 
 
 def dataset_path(out: str, method: str, seed: int) -> str:
@@ -129,9 +126,9 @@ def _run_random(path: str, env_name: str, env: Any, seed: int, interactions: int
     save_random_walk(path, env_name, state, cfg, env_overrides=env_overrides)
 
 
-def learned_config(kind: str, explorer_config: Any, seed: int, compile_mode: str | None = None) -> Any:
+def learned_config(kind: str, explorer_config: Any, seed: int, update_mode: str | None = None) -> Any:
     """RND's or SMM's config for one seed of the comparison: ChronoGEM's horizon as the episode length,
-    ChronoGEM's N as the number of final states, and ``compile_mode`` (if given) for its SAC update."""
+    ChronoGEM's N as the number of final states, and ``update_mode`` (if given) for its SAC updates."""
     from chronogem import baselines
 
     config_cls = {"rnd": baselines.RNDConfig, "smm": baselines.SMMConfig}[kind]
@@ -141,12 +138,8 @@ def learned_config(kind: str, explorer_config: Any, seed: int, compile_mode: str
         if name in fields:
             values[name] = value
     cfg = config_cls(**values)
-    if compile_mode is not None:
-        if compile_mode not in LEARNER_MODES:
-            raise ValueError(f"learner compile mode must be one of {LEARNER_MODES}, got {compile_mode!r}")
-        sac = (dataclasses.replace(cfg.sac, compile=False) if compile_mode == "eager"
-               else dataclasses.replace(cfg.sac, compile_mode=compile_mode))
-        cfg = dataclasses.replace(cfg, sac=sac)
+    if update_mode is not None:
+        cfg = dataclasses.replace(cfg, sac=dataclasses.replace(cfg.sac, update_mode=update_mode))
     return cfg
 
 
@@ -154,12 +147,12 @@ def _run_learned(kind: str) -> Runner:
     """RND or SMM: a SAC policy trained on an intrinsic reward for the budget (``learned_config``)."""
 
     def run(path: str, env_name: str, env: Any, seed: int, interactions: int, explorer_config: Any,
-            progress: bool, env_overrides: dict, compile_mode: str | None = None) -> None:
+            progress: bool, env_overrides: dict, update_mode: str | None = None) -> None:
         from chronogem import baselines
 
         goals_fn, save_fn = {"rnd": (baselines.rnd_goals, baselines.save_rnd),
                              "smm": (baselines.smm_goals, baselines.save_smm)}[kind]
-        cfg = learned_config(kind, explorer_config, seed, compile_mode)
+        cfg = learned_config(kind, explorer_config, seed, update_mode)
         state, info = goals_fn(env, cfg, interactions=interactions, progress=progress)
         save_fn(path, env_name, state, cfg, info)
 
@@ -292,8 +285,8 @@ def run_compare(config: CompareConfig, out: str, explorer_config: Any, env_overr
     from chronogem.dataset import load_goals
 
     check_methods(config.methods)
-    if config.learner_compile_mode is not None:
-        learned_config("rnd", explorer_config, 0, config.learner_compile_mode)  # a bad mode fails before any run
+    if config.learner_update_mode is not None:
+        learned_config("rnd", explorer_config, 0, config.learner_update_mode)  # a bad mode fails before any run
     if config.seeds < 1:
         raise ValueError(f"seeds must be >= 1, got {config.seeds}")
     if config.measure_states is not None and config.measure_states < 1:
@@ -313,7 +306,7 @@ def run_compare(config: CompareConfig, out: str, explorer_config: Any, env_overr
         if not os.path.exists(data) and not os.path.exists(mpath):
             log(f"{method} seed {seed}: running ({budget} interactions)")
             os.makedirs(os.path.dirname(data), exist_ok=True)
-            extra = {"compile_mode": config.learner_compile_mode} if method in ("rnd", "smm") else {}
+            extra = {"update_mode": config.learner_update_mode} if method in ("rnd", "smm") else {}
             t0 = time.perf_counter()
             RUNNERS[method](data, config.env, env, seed, budget, explorer_config, progress, env_overrides, **extra)
             run_s = time.perf_counter() - t0

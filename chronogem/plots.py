@@ -189,3 +189,19 @@ def entropy_panels(path: str, panels: dict[str, dict[str, list[float]]]) -> None
     fig.tight_layout()
     save_png(fig, path)
     plt.close(fig)
+
+
+def bar_chart(path: str, labels: list[str], values: list[float], ylabel: str, title: str) -> None:
+    """One labelled bar per value, the value written above it (benchmark speeds)."""
+    if len(labels) != len(values) or not labels:
+        raise ValueError(f"bar_chart: {len(labels)} labels for {len(values)} values")
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(max(4.0, 1.2 * len(labels) + 1.5), 4.0))
+    bars = ax.bar(range(len(values)), values, color="C0")
+    ax.bar_label(bars, labels=[f"{v:.3g}" for v in values], fontsize=7)
+    ax.set_xticks(range(len(labels)), labels, fontsize=6)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title, fontsize=9)
+    fig.tight_layout()
+    save_png(fig, path)
+    plt.close(fig)

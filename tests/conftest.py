@@ -69,21 +69,17 @@ def one_torch_thread():
 
 
 @pytest.fixture
-def spy_learner_update(monkeypatch):
-    """``install(module)`` replaces ``module.learner_update`` (the name a training loop calls) by a spy and
-    returns the list of every update it hands out, to check that the loop ran the one it should."""
-    from chronogem.agents import sac
+def spy_updates(monkeypatch):
+    """Every update runner the training loop builds (``chronogem.agents.loop.make_updates``), in a list, to
+    check that a loop ran the mode it should."""
+    from chronogem.agents import loop
 
-    real = sac.learner_update
+    made: list = []
+    real = loop.make_updates
 
-    def install(module) -> list:
-        made: list = []
+    def spy(*args, **kwargs):
+        made.append(real(*args, **kwargs))
+        return made[-1]
 
-        def spy(learner):
-            made.append(real(learner))
-            return made[-1]
-
-        monkeypatch.setattr(module, "learner_update", spy)
-        return made
-
-    return install
+    monkeypatch.setattr(loop, "make_updates", spy)
+    return made

@@ -267,7 +267,8 @@ def test_baseline_on_the_maze_counts_every_step_compiles_once_and_is_reproducibl
     assert counting.traces == {"reset": 3, "step": 2}, "a JAX function was traced more than once"
     history = info["history"]
     assert [h["env_steps"] for h in history] == [512, 1024, 1360]
-    assert history[-1]["updates"] == 1360 // 16 - 512 // 16 + 1
+    # one update a step from the first step that starts with 512 transitions stored (the 33rd of 85)
+    assert history[-1]["updates"] == 1360 // 16 - 512 // 16
     for key in ("final_reward_mean", "final_reward_std", "final_reward_min", "final_reward_max"):
         assert math.isfinite(info[key]), key
     # RND rolls out its final policy; SMM the mixture of its past ones (85 iterations, 8 snapshots)
@@ -321,15 +322,14 @@ def test_rnd_and_smm_spread_wider_than_a_random_walk_with_the_same_budget() -> N
 
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="CUDA graphs need a GPU (run on the device machine)")
-def test_graphed_rnd_and_smm_spread_wider_than_a_random_walk_on_a_gpu(spy_learner_update) -> None:
-    """The same learning signal on the GPU, where RND's and SMM's SAC replays its update as one CUDA graph
-    between JAX's env steps and the bonus' own (eager) updates."""
-    from chronogem.agents import sac as sac_module
-    from chronogem.baselines import rnd as rnd_module
+def test_graphed_rnd_and_smm_spread_wider_than_a_random_walk_on_a_gpu(spy_updates) -> None:
+    """The same learning signal on the GPU, where RND's and SMM's SAC replays each iteration's updates, the
+    relabelling by the current bonus included, as one CUDA graph between JAX's env steps and the bonus' own
+    (eager) updates."""
+    from chronogem.agents import GraphedUpdates
 
-    made = spy_learner_update(rnd_module)
     _spread_wider_than_a_random_walk()
-    assert len(made) == 3 and all(isinstance(u, sac_module.GraphedUpdate) and u.graph is not None for u in made)
+    assert len(spy_updates) == 3 and all(isinstance(u, GraphedUpdates) and u.graphs for u in spy_updates)
 
 
 def _spread_wider_than_a_random_walk() -> None:
@@ -361,7 +361,7 @@ def _spread_wider_than_a_random_walk() -> None:
 
 
 def test_historical_averaging_deals_episodes_to_frozen_past_policies() -> None:
-    from chronogem.agents.sac import SAC, SACConfig
+    from chronogem.agents import SAC, SACConfig
     from chronogem.baselines.rnd import frozen_policy, mixture_policy
 
     constant = [lambda obs, c=c: torch.full((obs.shape[0], 1), float(c)) for c in range(3)]

@@ -401,15 +401,19 @@ LEARN = C3POConfig(total_env_steps=8000, num_envs=16, episode_length=30, batch_s
                    log_every=2000, checkpoint_every=0, reward_scale=0.01, tensorboard=False)
 
 
-def test_c3po_learns_to_reach_maze_goals(tmp_path) -> None:
+@pytest.mark.parametrize("device", ["cpu", pytest.param("cuda", marks=pytest.mark.skipif(
+    not torch.cuda.is_available(), reason="CUDA graphs need a GPU (run on the device machine)"))])
+def test_c3po_learns_to_reach_maze_goals(tmp_path, device: str) -> None:
     """128 training goals uniform within 10 of the start, 32 others for evaluation, episodes of 30 steps
     (a goal 10 away needs at least 8). Success at the fixed threshold eps = 1 (within 1 unit). Measured on
     this CPU: a uniform random policy reaches 3% of the evaluation goals (3-12% with the splits of seeds
     1-3); after 8000 transitions (16 envs,
     about 1900 updates, 13-17 s) the deterministic policy reached all of them with seeds 0-3, and the
-    curriculum had annealed eps from 4 to 0.24-0.35."""
+    curriculum had annealed eps from 4 to 0.24-0.35. On a GPU the loop replays each iteration's updates
+    as one CUDA graph and must learn the same."""
     goals = _goal_file(os.path.join(tmp_path, "goals.npz"))
-    trainer = Trainer("maze", goals, os.path.join(tmp_path, "run"), LEARN)
+    trainer = Trainer("maze", goals, os.path.join(tmp_path, "run"), LEARN, device=device)
+    assert trainer.loop.mode == ("cuda-graph" if device == "cuda" else "eager")
     history = trainer.run(progress=False)
     key, eps = jax.random.key(7), (1.0, 4.0)
     random_policy = uniform_policy(trainer.task.action_low, trainer.task.action_high)

@@ -54,7 +54,7 @@ def _row_noise(t: torch.Tensor) -> torch.Tensor:
 def _check_sac(dist) -> dict:
     """Updates with the gradients averaged over processes, each on its slice of a batch, equal updates on
     the whole batch in one process; the normaliser merged over processes equals the one-process merge."""
-    from chronogem.agents.sac import SAC, SACConfig
+    from chronogem.agents import SAC, SACConfig
     from chronogem.distributed import parameters_agree
 
     per, obs_dim, act_dim = 16, 4, 2
@@ -164,14 +164,14 @@ def _check_training(dist, out: str, goals: str) -> dict:
     return {
         "env_steps": straight.env_steps, "updates": straight.updates, "local_envs": straight.collector.num_envs,
         "eps": float(straight.curriculum.eps), "anneals": int(straight.curriculum.anneals),
-        "agree": parameters_agree(torch.nn.ModuleList(straight._modules()), dist),
+        "agree": parameters_agree(torch.nn.ModuleList(straight.sac.modules()), dist),
         "stopped_at": stopped_at, "resumed_at": resumed_at,
         "exact_resume": a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a),
         "history_len": len(second.history),
         "actions_differ": all(not torch.equal(firsts[0], firsts[r]) for r in range(1, dist.world)),
         "evaluated": all(math.isfinite(r.get("eval_success@4", math.nan)) for r in straight.history[1::2]),
         "grown_from": grown_from, "grown_to": grown.env_steps,
-        "grown_agree": parameters_agree(torch.nn.ModuleList(grown._modules()), dist),
+        "grown_agree": parameters_agree(torch.nn.ModuleList(grown.sac.modules()), dist),
         "start_error": start_error, "write_error": write_error,
     }
 

@@ -230,17 +230,13 @@ def test_seed_zero_of_every_method_runs_first(tmp_path, monkeypatch) -> None:
     assert calls == [("chronogem_seed0.npz", 0), ("random_seed0.npz", 0), ("rnd_seed0.npz", 0)]
 
 
-def test_learner_compile_mode_reaches_the_baselines_sac(tmp_path) -> None:
-    from chronogem.agents.sac import UPDATE_MODES
-
-    assert set(compare.LEARNER_MODES) == {"eager", *UPDATE_MODES}
+def test_learner_update_mode_reaches_the_baselines_sac(tmp_path) -> None:
     for kind in ("rnd", "smm"):
-        cfg = compare.learned_config(kind, TINY_EXPLORER, seed=3, compile_mode="reduce-overhead")
-        assert (cfg.sac.compile_mode, cfg.seed, cfg.episode_length, cfg.num_states) == ("reduce-overhead", 3, 20, 128)
-        assert compare.learned_config(kind, TINY_EXPLORER, seed=0).sac.compile_mode == "cuda-graph"
-        assert compare.learned_config(kind, TINY_EXPLORER, seed=0, compile_mode="eager").sac.compile is False
-    with pytest.raises(ValueError, match="compile mode"):
-        run_compare(CompareConfig(learner_compile_mode="fast"), str(tmp_path), TINY_EXPLORER)
+        cfg = compare.learned_config(kind, TINY_EXPLORER, seed=3, update_mode="reduce-overhead")
+        assert (cfg.sac.update_mode, cfg.seed, cfg.episode_length, cfg.num_states) == ("reduce-overhead", 3, 20, 128)
+        assert compare.learned_config(kind, TINY_EXPLORER, seed=0).sac.update_mode == "auto"
+    with pytest.raises(ValueError, match="update_mode"):
+        run_compare(CompareConfig(learner_update_mode="fast"), str(tmp_path), TINY_EXPLORER)
     assert not os.listdir(tmp_path)  # nothing ran
 
 

@@ -24,7 +24,7 @@ import torch
 from c3po import imitation as im
 from c3po import render
 from chronogem import envs
-from chronogem.agents.sac import Actor, RunningNorm, SACConfig
+from chronogem.agents import Actor, RunningNorm, SACConfig
 
 
 # --------------------------------------------------------------------------------------------------------

@@ -24,11 +24,15 @@ from chronogem.agents import (
     RunningNorm,
     SACConfig,
     Task,
+    EagerUpdates,
+    GraphedUpdates,
+    Loop,
+    build_loop,
     evaluate,
-    fast_update,
-    learner_update,
+    make_updates,
     polyak_update,
-    train,
+    resolve_update_mode,
+    run_loop,
     uniform_policy,
 )
 
@@ -257,46 +261,88 @@ def test_compiled_update_matches_eager() -> None:
         torch.testing.assert_close(u, t, rtol=1e-4, atol=1e-5)
 
 
-def test_graphed_update_needs_a_gpu_and_compile_modes_are_checked() -> None:
+def test_update_modes_are_checked_and_resolved_per_device() -> None:
+    with pytest.raises(ValueError, match="update_mode"):
+        dataclasses.replace(SMALL, update_mode="graphs")
+    with pytest.raises(ValueError, match="update mode"):
+        resolve_update_mode("graphs", torch.device("cpu"))
+    cpu, gpu = torch.device("cpu"), torch.device("cuda")
+    assert [resolve_update_mode(m, cpu) for m in ("auto", "compile", "cuda-graph")] == ["eager"] * 3
+    assert resolve_update_mode("auto", gpu) == "cuda-graph"
+    assert resolve_update_mode("auto", gpu, data_parallel=True) == "eager"
+    with pytest.raises(ValueError, match="several processes"):
+        resolve_update_mode("cuda-graph", gpu, data_parallel=True)
+    sac = _sac()
+    buffer = ReplayBuffer(64, OBS_DIM, ACTION_DIM)
     with pytest.raises(ValueError, match="GPU"):
-        _sac().graphed_update()
-    with pytest.raises(ValueError, match="compile_mode"):
-        SAC(OBS_DIM, ACTION_DIM, LOW, HIGH, dataclasses.replace(SMALL, compile_mode="graphs"))
-    with pytest.raises(ValueError, match="compile_mode"):
-        fast_update(_sac(), "graphs")
-    sac = _sac()  # on a CPU the training loops run the eager update whatever the mode
-    assert learner_update(sac) == sac.update
-    with pytest.raises(ValueError, match="compile_mode"):
+        make_updates(sac, buffer, 8, None, "cuda-graph")
+    assert isinstance(make_updates(sac, buffer, 8, None, "eager"), EagerUpdates)
+    with pytest.raises(ValueError, match="update_mode"):
         from c3po.train import C3POConfig, check_config
 
-        check_config(C3POConfig(compile_mode="cudagraph"))
+        check_config(C3POConfig(update_mode="cudagraph"))
+
+
+def _filled(device: str, seed: int = 0) -> tuple[SAC, ReplayBuffer, torch.Generator]:
+    """A learner and a buffer holding 512 transitions, built identically for every ``seed``."""
+    torch.manual_seed(0)
+    sac = SAC(OBS_DIM, ACTION_DIM, LOW, HIGH, SMALL, device=device)
+    sac.obs_norm.update(_batch(seed=100)["obs"].to(device))
+    buffer = ReplayBuffer(1024, OBS_DIM, ACTION_DIM, device)
+    for i in range(2):
+        b = {k: v.to(device) for k, v in _batch(seed=i).items()}
+        buffer.add(b["obs"], b["action"], b["reward"], b["next_obs"], b["terminated"])
+    return sac, buffer, torch.Generator(device=device).manual_seed(seed)
+
+
+def test_eager_updates_sample_the_buffer_and_relabel_each_minibatch() -> None:
+    """n updates draw n minibatches from the generator, each rewritten by ``relabel`` before its update:
+    the same as sampling and updating by hand."""
+    seen = []
+
+    def relabel(batch):
+        seen.append(batch["obs"].shape)
+        return {**batch, "reward": torch.zeros_like(batch["reward"])}
+
+    (a, buf_a, gen_a), (b, buf_b, gen_b) = _filled("cpu"), _filled("cpu")
+    torch.manual_seed(3)
+    out = make_updates(a, buf_a, 32, gen_a, "eager", relabel)(3)
+    torch.manual_seed(3)
+    for _ in range(3):
+        ref = b.update({**buf_b.sample(32, gen_b), "reward": torch.zeros(32)})
+    assert seen == [(32, OBS_DIM)] * 3
+    for k in ref:
+        torch.testing.assert_close(out[k], ref[k], msg=k)
+    for p, q in zip(a.critic.parameters(), b.critic.parameters()):
+        torch.testing.assert_close(p, q)
 
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="CUDA graphs need a GPU (run on the device machine)")
-@pytest.mark.parametrize("compiled", [False, True])
-def test_graphed_update_matches_eager_on_a_gpu(compiled: bool) -> None:
-    """The whole update captured in one CUDA graph and replayed computes eager's steps: same losses and
-    parameters over warm-up, capture and replays (the graph draws its noise from the same generator state)."""
+@pytest.mark.parametrize("mode", ["cuda-graph", "cuda-graph-compiled"])
+def test_graphed_updates_match_eager_on_a_gpu(mode: str) -> None:
+    """Blocks of updates captured in one CUDA graph, replay sampling and relabelling included, compute
+    eager's steps: the same losses and parameters over warm-up, capture and replays, blocks of 3 and single
+    updates mixed (the graphs draw from the same generator states as eager)."""
     import torch._inductor.config
 
-    learners = []
-    for _ in range(2):
-        torch.manual_seed(0)
-        sac = SAC(OBS_DIM, ACTION_DIM, LOW, HIGH, SMALL, device="cuda")
-        sac.obs_norm.update(_batch(seed=100)["obs"].cuda())
-        learners.append(sac)
-    eager, graphed = learners
-    step = graphed.graphed_update(compiled=compiled, warmup=2)
+    def relabel(batch):
+        return {**batch, "reward": batch["reward"] * 0.5}
+
+    (eager, buf_e, gen_e), (graphed, buf_g, gen_g) = _filled("cuda"), _filled("cuda")
+    run_e = make_updates(eager, buf_e, 64, gen_e, "eager", relabel)
+    run_g = make_updates(graphed, buf_g, 64, gen_g, mode, relabel, block=3)
+    assert isinstance(run_g, GraphedUpdates)
     with torch._inductor.config.patch(fallback_random=True):
-        for i in range(6):  # 2 warm-up calls, the capture (and its replay), 3 replays
-            batch = {k: v.cuda() for k, v in _batch(seed=i).items()}
+        for i, n in enumerate([3, 3, 3, 3, 4, 1, 3]):  # 3 warm-up calls, then captures and replays
+            for gen in (gen_e, gen_g):
+                gen.manual_seed(20 + i)
             torch.manual_seed(10 + i)
-            out_eager = eager.update(batch)
+            out_e = run_e(n)
             torch.manual_seed(10 + i)
-            out_graphed = step(batch)
-            for k in out_eager:
-                torch.testing.assert_close(out_graphed[k], out_eager[k].float(), rtol=1e-4, atol=1e-5, msg=f"{i} {k}")
-    assert step.graph is not None and step.calls == 6
+            out_g = run_g(n)
+            for k in out_e:
+                torch.testing.assert_close(out_g[k], out_e[k].float(), rtol=1e-4, atol=1e-5, msg=f"{i} {k}")
+    assert sorted(run_g.graphs) == [1, 3] and run_g.calls == 7
     for (n, p), q in zip(eager.actor.named_parameters(), graphed.actor.parameters()):
         torch.testing.assert_close(q, p, rtol=1e-4, atol=1e-5, msg=n)
     for t, u in zip(eager.target_critic.parameters(), graphed.target_critic.parameters()):
@@ -381,37 +427,36 @@ EPISODE = 30
 LEARN = dataclasses.replace(SMALL, gamma=0.9, lr=1e-3, init_alpha=0.1, learning_starts=500, updates_per_step=4.0)
 
 
-def test_sac_learns_to_reach_a_point_in_the_maze(spy_learner_update) -> None:
+def test_sac_learns_to_reach_a_point_in_the_maze() -> None:
     """Dense reward -||pos - target|| to a point 10 away in the start room. Measured on this CPU: a uniform
     random policy scores about -305 per 30-step episode, the best possible about -30; trained for 6000
     transitions (16 envs, 1500 updates, about 15 s) SAC scored -45 with seed 0 and -53 to -62 with seeds 1-3."""
-    from chronogem.agents import sac as sac_module
-
-    made = spy_learner_update(sac_module)
-    _learns_to_reach_a_point("cpu")
-    assert len(made) == 1 and made[0].__func__ is SAC.update  # on a CPU the loop runs the eager update
+    loop = _learns_to_reach_a_point("cpu")
+    assert loop.mode == "eager" and isinstance(loop.run_updates, EagerUpdates)  # a CPU runs eager
 
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="CUDA graphs need a GPU (run on the device machine)")
-def test_graphed_training_loop_learns_on_a_gpu(spy_learner_update) -> None:
-    """The same task on the GPU, where ``train`` replays the whole update as one CUDA graph between JAX's
-    steps of the envs (DLPack hand-overs, the collector's own random draws): it must learn as eager does."""
-    from chronogem.agents import sac as sac_module
+@pytest.mark.parametrize("precision", ["tf32", "bf16"])
+def test_graphed_training_loop_learns_on_a_gpu(precision: str) -> None:
+    """The same task on the GPU, where the loop replays each iteration's updates as one CUDA graph while
+    JAX steps the envs (DLPack hand-overs, the collector's own random draws): it must learn as eager does,
+    in TF32 and under bf16 autocast."""
+    loop = _learns_to_reach_a_point("cuda", precision)
+    assert loop.mode == "cuda-graph" and isinstance(loop.run_updates, GraphedUpdates)
+    assert sorted(loop.run_updates.graphs) == [4]
 
-    made = spy_learner_update(sac_module)
-    _learns_to_reach_a_point("cuda")
-    assert len(made) == 1 and isinstance(made[0], sac_module.GraphedUpdate) and made[0].graph is not None
 
-
-def _learns_to_reach_a_point(device: str) -> None:
+def _learns_to_reach_a_point(device: str, precision: str = "tf32") -> Loop:
     task = CountingTask(envs.make("maze"))
     records = []
-    sac, history = train(task, LEARN, total_env_steps=6000, num_envs=16, episode_length=EPISODE, device=device,
-                         progress=False, log_every=1000, callback=lambda r, _: records.append(r["env_steps"]))
+    torch.manual_seed(0)
+    loop = build_loop(task, dataclasses.replace(LEARN, precision=precision), 16, EPISODE, 6000, torch.device(device), 0)
+    history = run_loop(loop, 6000, progress=False, log_every=1000, callback=lambda r, _: records.append(r["env_steps"]))
+    sac = loop.sac
     assert task.traces == {"reset": 2, "step": 1}, "the training loop retraced the jitted env functions"
     assert [h["env_steps"] for h in history] == records and len(records) == 6 and records[-1] == 6000
-    # updates from the first step at which 500 transitions are in (the 32nd) to the last (the 375th)
-    assert history[-1]["updates"] == 4 * (6000 // 16 - math.ceil(500 / 16) + 1) and history[-1]["diverged"] == 0
+    # updates from the first step that starts with 500 transitions in (the 33rd) to the last (the 375th)
+    assert history[-1]["updates"] == 4 * (6000 // 16 - math.ceil(500 / 16)) and history[-1]["diverged"] == 0
     assert all(math.isfinite(h["critic_loss"]) for h in history[1:])
 
     # both policies from the same 64 starts, through one evaluation collector compiled once
@@ -423,3 +468,4 @@ def _learns_to_reach_a_point(device: str) -> None:
     assert random_return < -250
     assert trained_return > -120
     assert history[-1]["episode_return"] > -150  # the stochastic policy, during training
+    return loop

@@ -1,26 +1,26 @@
-"""Torch learners trained on batched JAX environments: the generic Soft Actor-Critic and its collector."""
+"""Torch learners trained on batched JAX environments: the generic Soft Actor-Critic, its replay buffer,
+the parallel JAX collector and the one training loop they share.
 
-from chronogem.agents.sac import (
-    GRAPH_MODES,
-    SAC,
-    UPDATE_MODES,
-    Actor,
-    Collector,
-    Critic,
-    EnvTask,
-    ReplayBuffer,
-    RunningNorm,
-    SACConfig,
-    Task,
-    polyak_update,
-    evaluate,
-    fast_update,
-    learner_update,
-    train,
-    uniform_policy,
-)
+config.py     SACConfig, the update modes and precisions
+networks.py   RunningNorm, Actor, Critic
+replay.py     ReplayBuffer
+learner.py    SAC: the update over a batch of tensors
+updates.py    a loop iteration's updates in each mode (eager, compiled, captured in CUDA graphs)
+collector.py  Task, EnvTask, Collector (begin/finish of a vectorised env step), evaluate
+loop.py       Loop.step, the iteration every learner calls; train() for a plain task
+"""
+
+from chronogem.agents.collector import Collector, EnvTask, PendingStep, Policy, Task, evaluate, uniform_policy
+from chronogem.agents.config import AUTO, GRAPH_MODES, PRECISIONS, UPDATE_MODES, SACConfig, resolve_update_mode
+from chronogem.agents.learner import SAC, polyak_update
+from chronogem.agents.loop import EpisodeSums, Loop, build_loop, run_loop, train
+from chronogem.agents.networks import Actor, Critic, RunningNorm, mlp
+from chronogem.agents.replay import ReplayBuffer
+from chronogem.agents.updates import EagerUpdates, GraphedUpdates, make_updates
 
 __all__ = [
-    "GRAPH_MODES", "UPDATE_MODES", "Actor", "Collector", "Critic", "EnvTask", "ReplayBuffer", "RunningNorm", "SAC", "SACConfig", "Task", "evaluate",
-    "fast_update", "learner_update", "polyak_update", "train", "uniform_policy",
+    "AUTO", "GRAPH_MODES", "PRECISIONS", "UPDATE_MODES", "Actor", "Collector", "Critic", "EagerUpdates", "EnvTask",
+    "EpisodeSums", "GraphedUpdates", "Loop", "PendingStep", "Policy", "ReplayBuffer", "RunningNorm", "SAC",
+    "SACConfig", "Task", "build_loop", "evaluate", "make_updates", "mlp", "polyak_update", "resolve_update_mode",
+    "run_loop", "train", "uniform_policy",
 ]

@@ -37,26 +37,13 @@ import time
 from typing import Any, Protocol
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import torch
 from torch import Tensor, nn
 
 from chronogem import bridge
-from chronogem.agents.sac import (
-    SAC,
-    Collector,
-    EnvTask,
-    Policy,
-    ReplayBuffer,
-    RunningNorm,
-    SACConfig,
-    Task,
-    finite_rows,
-    learner_update,
-    mlp,
-    uniform_policy,
-)
+from chronogem.agents import SAC, EnvTask, Loop, Policy, RunningNorm, SACConfig, Task, build_loop, mlp
+from chronogem.agents.collector import step_observed
 from chronogem.envs import Env, State
 
 # SAC as the baselines run it: the usual MuJoCo settings, a replay ratio of one update per vectorised step
@@ -233,12 +220,11 @@ class _Interval:
             self.sums[k] = self.sums[k] + v if k in self.sums else v
         self.steps += 1
 
-    def take(self) -> tuple[list[str], Tensor, int]:
-        names = list(self.sums)
-        empty = torch.zeros(0, dtype=torch.float64, device=self.device)
-        values = torch.stack([self.sums[k] for k in names]) if names else empty
-        steps, self.sums, self.steps = self.steps, {}, 0
-        return names, values, steps
+    def take(self) -> dict[str, Tensor]:
+        """The means over the steps since the last take, as () tensors (nothing is read back)."""
+        means = {k: v / max(self.steps, 1) for k, v in self.sums.items()}
+        self.sums, self.steps = {}, 0
+        return means
 
 
 def train_intrinsic(task: Task, bonus: Bonus, config: SACConfig, *, num_envs: int, episode_length: int,
@@ -248,66 +234,45 @@ def train_intrinsic(task: Task, bonus: Bonus, config: SACConfig, *, num_envs: in
     """SAC on ``task`` with the reward of ``bonus``, for ``train_steps`` env steps (a multiple of
     ``num_envs``) in ``num_envs`` parallel envs with episodes of ``episode_length`` steps.
 
-    Each vectorised step collects one transition per env (uniform actions until ``config.learning_starts``
-    transitions are in), advances SAC's observation normaliser, stores the batch, lets the bonus learn from
-    the next observations, then runs ``config.updates_per_step`` SAC updates on average, each on a
-    minibatch whose rewards are recomputed by the current bonus. Every ``log_every`` env steps (and at the
-    end) the host reads the statistics back once into a history record: env_steps, updates,
-    intrinsic_reward (mean collected reward), the bonus' logged values (means), the last update's SAC
-    losses, diverged, time_s, steps_per_s. Torch must be seeded by the caller; ``seed`` gives the
-    minibatch generator and the collector's key. With ``snapshots`` = S > 0, frozen copies of the policy
-    are also taken at S evenly spaced points of training, the last one at its end (SMM's historical
-    averaging); returns the learner, the history and those snapshot policies."""
+    Each vectorised step is ``chronogem.agents.Loop.step``, with every minibatch relabelled by the current
+    bonus (inside the update, a captured graph included); then the bonus learns from the step's next
+    observations. Every ``log_every`` env steps (and at the end) the host reads the statistics back once
+    into a history record: env_steps, updates, intrinsic_reward (mean collected reward), the bonus' logged
+    values (means), the last update's SAC losses, diverged, time_s, steps_per_s. Torch must be seeded by
+    the caller; ``seed`` gives the minibatch generator and the collector's key. With ``snapshots`` = S > 0,
+    frozen copies of the policy are also taken at S evenly spaced points of training, the last one at its
+    end (SMM's historical averaging); returns the learner, the history and those snapshot policies."""
     from tqdm import tqdm
 
     if train_steps % num_envs:
         raise ValueError(f"train_steps ({train_steps}) must be a multiple of num_envs ({num_envs})")
-    sac = SAC(task.obs_dim, task.action_dim, task.action_low, task.action_high, config, device)
-    update = learner_update(sac)
-    buffer = ReplayBuffer(min(config.buffer_size, max(train_steps, num_envs)), task.obs_dim, task.action_dim, device)
-    collector = Collector(task, num_envs, episode_length, jax.random.key(seed), device)
-    generator = torch.Generator(device=device).manual_seed(seed)
-    random_policy = uniform_policy(task.action_low, task.action_high, device)
 
+    def relabel(sample: dict[str, Tensor]) -> dict[str, Tensor]:
+        return {**sample, "reward": bonus.reward(sample["next_obs"])}
+
+    loop = build_loop(task, config, num_envs, episode_length, min(config.buffer_size, max(train_steps, num_envs)),
+                      device, seed, relabel=relabel)
     history: list[dict[str, float]] = []
     interval = _Interval(device)
-    losses: dict[str, Tensor] = {}
-    env_steps, updates, update_budget, next_log = 0, 0, 0.0, log_every
+    next_log = log_every
     iterations = train_steps // num_envs
     # Snapshot after these iterations (1-based): the i-th of S evenly spaced points, the last one the end.
     snapshot_at = {max(1, round(iterations * (i + 1) / snapshots)) for i in range(snapshots)} if snapshots else set()
     frozen: list[Policy] = []
     start = time.perf_counter()
-    bar = tqdm(total=train_steps, desc=desc, unit="step", disable=not progress)
-    for it in range(1, iterations + 1):
-        learning = buffer.offered >= config.learning_starts
-        batch = collector.collect(sac.act if learning else random_policy)
-        sac.obs_norm.update(batch["obs"])
-        buffer.add(batch["obs"], batch["action"], batch["reward"], batch["next_obs"], batch["terminated"],
-                   keep=batch["keep"])
-        logged = bonus.update(batch["next_obs"], batch["keep"])
-        interval.add({"intrinsic_reward": masked_mean(batch["reward"], batch["keep"]), **logged})
-        env_steps += num_envs
-        bar.update(num_envs)
-
-        if buffer.offered >= config.learning_starts:
-            update_budget += config.updates_per_step
-            while update_budget >= 1.0:
-                sample = buffer.sample(config.batch_size, generator)
-                sample["reward"] = bonus.reward(sample["next_obs"])
-                losses = update(sample)
-                update_budget -= 1.0
-                updates += 1
-
-        if env_steps >= next_log or env_steps == train_steps:
-            next_log += log_every
-            record = _record(env_steps, updates, interval, collector, losses, time.perf_counter() - start)
-            history.append(record)
-            bar.set_postfix(r=f"{record['intrinsic_reward']:.3g}")
-        if it in snapshot_at:
-            frozen.append(frozen_policy(sac))
-    bar.close()
-    return sac, history, frozen
+    with tqdm(total=train_steps, desc=desc, unit="step", disable=not progress) as bar:
+        for it in range(1, iterations + 1):
+            batch = loop.step()
+            logged = bonus.update(batch["next_obs"], batch["keep"])
+            interval.add({"intrinsic_reward": masked_mean(batch["reward"], batch["keep"]), **logged})
+            bar.update(num_envs)
+            if loop.env_steps >= next_log or loop.env_steps == train_steps:
+                next_log += log_every
+                history.append(_record(loop, interval, time.perf_counter() - start))
+                bar.set_postfix(r=f"{history[-1]['intrinsic_reward']:.3g}")
+            if it in snapshot_at:
+                frozen.append(frozen_policy(loop.sac))
+    return loop.sac, history, frozen
 
 
 def frozen_policy(sac: SAC) -> Policy:
@@ -333,21 +298,13 @@ def mixture_policy(policies: list[Policy], num: int) -> Policy:
     return act
 
 
-def _record(env_steps: int, updates: int, interval: _Interval, collector: Collector, losses: dict[str, Tensor],
-            elapsed: float) -> dict[str, float]:
+def _record(loop: Loop, interval: _Interval, elapsed: float) -> dict[str, float]:
     """One history entry: the only place the training loop reads values back from the device (once)."""
-    names, sums, steps = interval.take()
-    loss_names = list(losses)
-    tail = [collector.diverged.reshape(1).to(torch.float64)]
-    if loss_names:
-        tail.append(torch.stack([losses[n].to(torch.float64) for n in loss_names]))
-    values = torch.cat([sums, *tail]).tolist()
-    record: dict[str, float] = {"env_steps": env_steps, "updates": updates}
-    record.update({n: v / max(steps, 1) for n, v in zip(names, values)})
-    record["diverged"] = int(values[len(names)])
-    record.update(zip(loss_names, values[len(names) + 1:]))
+    record = loop.read(interval.take())
+    for k in ("episode_return", "episode_length", "episodes", "terminated"):  # no episodes to speak of here
+        record.pop(k)
     record["time_s"] = elapsed
-    record["steps_per_s"] = env_steps / max(elapsed, 1e-9)
+    record["steps_per_s"] = loop.env_steps / max(elapsed, 1e-9)
     return record
 
 
@@ -359,7 +316,7 @@ def final_states(task: Task, policy: Policy, num: int, episode_length: int, key:
     state holds NaN/inf; kept, so the set has exactly ``num`` rows, and counted by the caller). The reset
     and the step are jitted once each; no host synchronisation until the caller reads the results."""
     reset = jax.jit(lambda k: task.reset(k, num))
-    step = jax.jit(lambda s, a: _step_checked(task, s, a))
+    step = jax.jit(lambda s, a: step_observed(task, s, a))
     # Committed to the device like every later state (those follow actions handed over by DLPack), so the
     # step sees one signature and compiles once.
     state = jax.device_put(reset(key), jax.devices()[0])
@@ -371,18 +328,6 @@ def final_states(task: Task, policy: Policy, num: int, episode_length: int, key:
         obs = bridge.to_torch(obs_j).to(device)
         diverged |= ~bridge.to_torch(finite_j).to(device)
     return state, obs, diverged
-
-
-def _step_checked(task: Task, state: Any, action: jax.Array) -> tuple[Any, jax.Array, jax.Array]:
-    state = task.step(state, action)
-    obs = task.observe(state)
-    return state, obs, finite_rows(state) & jnp.all(jnp.isfinite(obs), axis=1)
-
-
-def learner_device() -> torch.device:
-    """Where torch learns: the GPU when JAX simulates on one (DLPack then shares the memory), else the CPU."""
-    on_gpu = jax.devices()[0].platform == "gpu" and torch.cuda.is_available()
-    return torch.device("cuda" if on_gpu else "cpu")
 
 
 def run_intrinsic(task: Task, bonus: Bonus, sac_config: SACConfig, *, num_states: int, episode_length: int,
@@ -451,7 +396,7 @@ def rnd_goals(env: Env, config: RNDConfig = RNDConfig(), interactions: int | Non
     ``_std``, ``_min``, ``_max``), the training history and wall_s (compilation included)."""
     steps = training_steps(config.num_states, config.episode_length, config.num_envs, config.train_steps,
                            interactions)
-    device = learner_device()
+    device = bridge.learner_device()
     torch.manual_seed(config.seed)
     bonus = RND(env.obs_dim, config, device)
     state, _, info, _ = run_intrinsic(

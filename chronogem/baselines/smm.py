@@ -43,11 +43,10 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from chronogem import density
-from chronogem.agents.sac import EnvTask, RunningNorm, SACConfig, Task, mlp
+from chronogem import bridge, density
+from chronogem.agents import EnvTask, RunningNorm, SACConfig, Task, mlp
 from chronogem.baselines.rnd import (
     BASELINE_SAC,
-    learner_device,
     run_intrinsic,
     save_baseline,
     training_steps,
@@ -304,7 +303,8 @@ class SMM(nn.Module):
         if decay is not None:
             # The first step takes the NLL itself, not a decayed mix with the arbitrary 0 it starts from.
             w = 1.0 if self._density_steps == 0 else 1.0 - decay
-            self.baseline = torch.lerp(self.baseline, nll.detach().to(self.baseline.dtype), w)
+            # In place: a captured update graph reads the reward's centre at this address.
+            self.baseline.lerp_(nll.detach().to(self.baseline.dtype), w)
         self._density_steps += 1
 
 
@@ -333,7 +333,7 @@ def smm_goals(env: Env, config: SMMConfig = SMMConfig(), interactions: int | Non
     ``final_skill_counts`` (how many final states each skill produced)."""
     steps = training_steps(config.num_states, config.episode_length, config.num_envs, config.train_steps,
                            interactions)
-    device = learner_device()
+    device = bridge.learner_device()
     torch.manual_seed(config.seed)
     model = SMM(env.obs_dim, config, device)
     final, obs, info, _ = run_intrinsic(

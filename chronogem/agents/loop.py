@@ -1,0 +1,188 @@
+"""The one off-policy training loop: ``Loop.step`` is what C3PO's Trainer, RND, SMM and the imitation
+experts all call, each adding only what differs (their reward, curriculum or bonus) around it.
+
+One step: the policy acts (uniform random actions until learning starts) and the env step is dispatched
+to JAX; the iteration's gradient updates are queued on torch's stream, so that on a GPU the env step and
+the updates run at the same time; then the step is finished (rewards, resets), the observation
+normaliser advanced and the batch stored. The updates of a step therefore learn from the buffer as it was
+before the step's own transitions (one vectorised step behind), and act with the actor of the previous
+step's updates. No host synchronisation: the host reads the device only when the caller logs.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Callable
+
+import jax
+import torch
+from torch import Tensor
+
+from chronogem import bridge
+from chronogem.agents.collector import Collector, Policy, Task, uniform_policy
+from chronogem.agents.config import SACConfig, resolve_update_mode
+from chronogem.agents.learner import SAC, Losses
+from chronogem.agents.replay import ReplayBuffer
+from chronogem.agents.updates import Relabel, make_updates
+
+Reduce = Callable[[Tensor], Tensor]  # a sum over processes (chronogem.distributed.Dist.sum)
+
+
+class EpisodeSums:
+    """Sums over the episodes finished since the last ``take``, on the device: return, length, count,
+    and how many ended by termination (C3PO's successes)."""
+
+    NAMES = ("return", "length", "episodes", "terminated")
+
+    def __init__(self, device: torch.device):
+        self.sums = torch.zeros(len(self.NAMES), dtype=torch.float64, device=device)
+
+    def add(self, batch: dict[str, Tensor]) -> None:
+        done = batch["episode_done"]
+        self.sums += torch.stack([batch["episode_return"].sum(), batch["episode_length"].sum(), done.sum(),
+                                  (batch["terminated"] & done).sum()]).to(torch.float64)
+
+    def take(self) -> Tensor:
+        """(4,) the sums so far, and start again from zero."""
+        sums = self.sums.clone()
+        self.sums.zero_()
+        return sums
+
+
+class Loop:
+    """SAC, its replay buffer and a collector, stepped together (see the module docstring).
+
+    ``batch_size`` is this process's minibatch; with several processes (``world`` > 1, ``reduce`` their
+    sum) the normaliser merges every process's observations and learning starts once ``learning_starts``
+    transitions were offered on all of them together. ``relabel`` rewrites every sampled minibatch before
+    its update (inside a captured graph too, so it must not synchronise). ``reward_scale`` multiplies the
+    stored rewards."""
+
+    def __init__(self, sac: SAC, buffer: ReplayBuffer, collector: Collector, batch_size: int,
+                 generator: torch.Generator | None, *, relabel: Relabel | None = None, world: int = 1,
+                 reduce: Reduce | None = None, reward_scale: float = 1.0):
+        cfg = sac.config
+        self.sac, self.buffer, self.collector = sac, buffer, collector
+        self.world = world
+        self.reduce = reduce
+        self.reward_scale = reward_scale
+        self.mode = resolve_update_mode(cfg.update_mode, sac.device, data_parallel=sac.grad_mean is not None)
+        block = max(1, int(cfg.updates_per_step))
+        self.run_updates = make_updates(sac, buffer, batch_size, generator, self.mode, relabel, block)
+        self.random_policy = uniform_policy(collector.task.action_low, collector.task.action_high, sac.device)
+        self.episodes = EpisodeSums(sac.device)
+        self.losses: Losses = {}
+        self.env_steps = 0
+        """Transitions collected on all processes."""
+        self.updates = 0
+        self.update_budget = 0.0
+        """The fraction of an update carried over to the next step (fractional ``updates_per_step``)."""
+
+    def offered(self) -> int:
+        """Transitions offered to the replay so far on all processes."""
+        return self.buffer.offered * self.world
+
+    def learning(self) -> bool:
+        return self.offered() >= self.sac.config.learning_starts
+
+    def policy(self) -> Policy:
+        """Uniform random actions until the first update; the learner's stochastic policy from then on,
+        also while a run resumed without its replay refills the buffer."""
+        return self.sac.act if self.updates > 0 or self.learning() else self.random_policy
+
+    def due_updates(self) -> int:
+        """How many updates this step takes (``updates_per_step`` on average, once learning started)."""
+        if not self.learning():
+            return 0
+        self.update_budget += self.sac.config.updates_per_step
+        n = int(self.update_budget)
+        self.update_budget -= n
+        return n
+
+    def step(self) -> dict[str, Tensor]:
+        """One iteration (see the module docstring); returns the collected batch (``Collector.finish``)."""
+        pending = self.collector.begin(self.policy())
+        n = self.due_updates()
+        if n:
+            self.losses = self.run_updates(n)
+            self.updates += n
+        batch = self.collector.finish(pending)
+        self.sac.obs_norm.update(batch["obs"], reduce=self.reduce)
+        self.buffer.add(batch["obs"], batch["action"], batch["reward"] * self.reward_scale, batch["next_obs"],
+                        batch["terminated"], keep=batch["keep"])
+        self.episodes.add(batch)
+        self.env_steps += self.collector.num_envs * self.world
+        return batch
+
+    def read(self, extra: dict[str, Tensor] | None = None) -> dict[str, float]:
+        """The one host read of a log interval (one process): env_steps, updates, episode_return and
+        episode_length (means over episodes finished since the last read, NaN if none), episodes,
+        terminated, diverged, the last update's losses, and ``extra``'s () tensors."""
+        names = list(self.losses) + list(extra or {})
+        values = {**self.losses, **(extra or {})}
+        tail = [values[n].reshape(1).to(torch.float64) for n in names]
+        got = torch.cat([self.episodes.take(), self.collector.diverged.reshape(1).to(torch.float64), *tail]).tolist()
+        total_return, total_length, count, terminated, diverged = got[:5]
+        record: dict[str, float] = {
+            "env_steps": self.env_steps, "updates": self.updates,
+            "episode_return": total_return / count if count else math.nan,
+            "episode_length": total_length / count if count else math.nan,
+            "episodes": int(count), "terminated": int(terminated), "diverged": int(diverged),
+        }
+        record.update(zip(names, got[5:]))
+        return record
+
+
+def build_loop(task: Task, config: SACConfig, num_envs: int, episode_length: int, buffer_size: int,
+               device: torch.device, seed: int, relabel: Relabel | None = None) -> Loop:
+    """A one-process loop on ``task``: the learner, a buffer of ``buffer_size``, a collector keyed by
+    ``seed`` and the replay generator seeded with it."""
+    sac = SAC(task.obs_dim, task.action_dim, task.action_low, task.action_high, config, device)
+    buffer = ReplayBuffer(buffer_size, task.obs_dim, task.action_dim, device)
+    collector = Collector(task, num_envs, episode_length, jax.random.key(seed), device)
+    generator = torch.Generator(device=device).manual_seed(seed)
+    return Loop(sac, buffer, collector, config.batch_size, generator, relabel=relabel)
+
+
+def run_loop(loop: Loop, total_env_steps: int, progress: bool = True, log_every: int = 10_000,
+             callback: Callable[[dict[str, float], SAC], bool | None] | None = None,
+             desc: str = "SAC") -> list[dict[str, float]]:
+    """``loop.step`` until ``total_env_steps`` transitions. Every ``log_every`` transitions (and at the end)
+    the host reads the statistics back once and appends a record to the history (``Loop.read`` plus wall
+    time and steps per second). ``callback`` gets each record and the learner; returning True stops."""
+    from tqdm import tqdm  # (the progress bar only where there is a loop to show)
+
+    history: list[dict[str, float]] = []
+    next_log = loop.env_steps + log_every
+    start = time.perf_counter()
+    with tqdm(total=total_env_steps, initial=loop.env_steps, desc=desc, unit="step", disable=not progress) as bar:
+        while loop.env_steps < total_env_steps:
+            loop.step()
+            bar.update(loop.collector.num_envs * loop.world)
+            if loop.env_steps >= next_log or loop.env_steps >= total_env_steps:
+                next_log += log_every
+                record = loop.read()
+                record["time_s"] = time.perf_counter() - start
+                record["steps_per_s"] = loop.env_steps / max(record["time_s"], 1e-9)
+                history.append(record)
+                bar.set_postfix(ret=f"{record['episode_return']:.3g}", q=f"{record.get('q', math.nan):.3g}")
+                if callback is not None and callback(record, loop.sac):
+                    break
+    return history
+
+
+def train(task: Task, config: SACConfig, total_env_steps: int, num_envs: int, episode_length: int,
+          device: torch.device | str | None = None, progress: bool = True, log_every: int = 10_000,
+          callback: Callable[[dict[str, float], SAC], bool | None] | None = None,
+          ) -> tuple[SAC, list[dict[str, float]]]:
+    """Train SAC on ``task`` with ``num_envs`` parallel envs for ``total_env_steps`` transitions:
+    ``build_loop`` then ``run_loop``. ``device`` is where torch learns (``bridge.learner_device``). Torch
+    is seeded here, from ``config.seed``."""
+    if total_env_steps < 1 or num_envs < 1:
+        raise ValueError(f"train: total_env_steps and num_envs must be >= 1, got {total_env_steps}, {num_envs}")
+    device = bridge.learner_device(device)
+    torch.manual_seed(config.seed)
+    loop = build_loop(task, config, num_envs, episode_length, min(config.buffer_size, max(total_env_steps, num_envs)),
+                      device, config.seed)
+    return loop.sac, run_loop(loop, total_env_steps, progress, log_every, callback)

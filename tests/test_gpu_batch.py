@@ -1,0 +1,54 @@
+"""benchmarks/gpu_batch.sh's c3po_long stage, chained on the CPU as it is on a GPU machine: each call trains
+under a time limit (SIGINT, then a checkpoint with the replay), the next call resumes from the checkpoint
+kept on the machine, and only metrics, curves, config and policy come back in the packed parts."""
+
+from __future__ import annotations
+
+import csv
+import io
+import os
+import subprocess
+import tarfile
+
+import numpy as np
+import pytest
+
+from chronogem import dataset
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+SMALL = ("--num-envs 8 --episode-length 10 --batch-size 32 --hidden 32,32 --learning-starts 64 --buffer-size 2000 "
+         "--updates-per-step 1 --num-train-goals 64 --num-eval-goals 16 --eval-eps 4,1 --success-window 16")
+
+
+def _call(tmp_path, n: int, goals: str, seconds: int) -> dict[str, bytes]:
+    out = tmp_path / f"out{n}"
+    env = {**os.environ, "OUT": str(out), "LONG_DIR": str(tmp_path / "machine"), "LONG_NAME": "maze",
+           "LONG_ENV": "maze", "LONG_GOALS": goals, "LONG_S": str(seconds), "LONG_EVAL": "400",
+           "LONG_ARGS": SMALL, "OMP_NUM_THREADS": "1"}
+    proc = subprocess.run(["bash", "benchmarks/gpu_batch.sh", "c3po_long"], cwd=ROOT, env=env, capture_output=True,
+                          text=True, timeout=seconds + 120)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    parts = sorted(p for p in os.listdir(out) if p.startswith("results.tgz.part"))
+    blob = b"".join((out / p).read_bytes() for p in parts)
+    with tarfile.open(fileobj=io.BytesIO(blob), mode="r:gz") as tar:
+        return {m.name.lstrip("./"): tar.extractfile(m).read() for m in tar.getmembers() if m.isfile()}
+
+
+def _steps(files: dict[str, bytes]) -> list[int]:
+    rows = list(csv.DictReader(io.StringIO(files["long_maze/metrics.csv"].decode())))
+    return [int(float(r["env_steps"])) for r in rows]
+
+
+@pytest.mark.skipif(os.name != "posix", reason="the stage is a bash script")
+def test_long_run_resumes_across_calls_and_brings_back_only_small_files(tmp_path) -> None:
+    goals = str(tmp_path / "goals.npz")
+    obs = np.random.default_rng(0).uniform(40, 60, size=(160, 2)).astype(np.float32)
+    dataset.save_goals(goals, env="maze", obs=obs, physics={"pos": obs}, method="test", config={}, seed=0,
+                       interactions=0)
+    first = _call(tmp_path, 1, goals, 25)
+    assert {"long_maze/metrics.csv", "long_maze/policy.pt", "long_maze/config.json"} <= set(first)
+    assert not any(name.endswith("checkpoint.pt") for name in first)  # it stays on the machine
+    assert (tmp_path / "machine" / "maze" / "checkpoint.pt").exists()
+    second = _call(tmp_path, 2, goals, 25)
+    a, b = _steps(first), _steps(second)
+    assert a and b[: len(a)] == a and b[-1] > a[-1]  # the second call continued the first's run
