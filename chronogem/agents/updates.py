@@ -85,7 +85,9 @@ class GraphedUpdates:
         self.fn = fn
         self.buffer = buffer
         self.batch_size = batch_size
-        self.generator = generator
+        # A torch without graph-safe generators (register_generator_state) samples the replay from the
+        # default CUDA generator, which every capture registers by itself.
+        self.generator = generator if hasattr(torch.cuda.CUDAGraph, "register_generator_state") else None
         self.relabel = relabel
         self.block = block
         self.warmup = warmup
