@@ -130,7 +130,7 @@ case "$stage" in
         --no-progress --out "$R/explore_maze_gpu"
     rm -f "$R/explore_maze_gpu/goals.npz" ;;  # ancestry of 16384 x 1000 steps: too big to bring back
   c3po)
-    job 300 graph_tests python -m pytest -q -rs tests/test_sac.py tests/test_baselines.py tests/test_c3po.py -k "gpu or cuda"
+    job "${GRAPH_TEST_S:-300}" graph_tests python -m pytest -q -rs -s tests/test_sac.py tests/test_baselines.py tests/test_c3po.py -k "gpu or cuda"
     base=${BASELINE_ROOT:-.old}; [ -d "$base/c3po" ] && base_arg=(--baseline-root "$base") || base_arg=()
     job "${SPEED_S:-420}" c3po_speed python benchmarks/c3po_speed.py --goals "$HG" "${base_arg[@]}" --out "$R/c3po_speed" \
         ${SPEED_ARGS:-} ;;
