@@ -27,7 +27,7 @@ from chronogem.files import write_json, write_text  # noqa: E402
 
 def eval_config(results: dict):
     """The run's EvalConfig (its entropy estimate rebuilt with the current defaults for fields it predates)."""
-    from c3po.evaluate import EvalConfig
+    from c3po.crossval import EvalConfig
     from chronogem.metrics import EntropyConfig
 
     def known(cls, values):
@@ -42,7 +42,8 @@ def eval_config(results: dict):
 
 
 def main(argv: list[str] | None = None) -> int:
-    from c3po.evaluate import entropy_weights, evaluation_states, ewga
+    from c3po.crossval import evaluation_states
+    from c3po.evaluate import entropy_weights, ewga
     from chronogem.dataset import load_goals
     from chronogem.metrics import entropy_upper_bound
 

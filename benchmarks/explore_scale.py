@@ -60,7 +60,7 @@ def main() -> None:
     import chronogem  # noqa: F401
     from benchmarks.common import device_name, markdown_table, write_atomic, write_json
     from chronogem import envs
-    from chronogem.cli import ENV_DEFAULTS, ENV_PRIORS
+    from chronogem.explorer import ENV_DEFAULTS, ENV_PRIORS
     from chronogem.explorer import Explorer, ExplorerConfig, torso_above
     from chronogem.plots import maze_heatmap, sky_view
 

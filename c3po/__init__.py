@@ -9,18 +9,9 @@ AUC, cross-validation across goal sets, EWGA) and the trained policy as a torch 
 import chronogem as _chronogem  # noqa: F401  (JAX's memory setting must precede any JAX import)
 
 from c3po.curriculum import Curriculum, curriculum_step  # noqa: E402
-from c3po.evaluate import (  # noqa: E402
-    EvalConfig,
-    auc,
-    cross_validate,
-    eps_grid,
-    evaluate_policy,
-    evaluate_success,
-    ewga,
-    make_evaluator,
-    success_curve,
-    write_report,
-)
+from c3po.crossval import EvalConfig, cross_validate  # noqa: E402
+from c3po.evaluate import auc, eps_grid, evaluate_policy, evaluate_success, ewga, make_evaluator, success_curve  # noqa: E402
+from c3po.report import write_report  # noqa: E402
 from c3po.goals import (  # noqa: E402
     FALL_HEIGHT,
     GoalLayout,
@@ -32,22 +23,17 @@ from c3po.goals import (  # noqa: E402
     goal_reward,
     success,
 )
+from c3po.expert import ExpertConfig, ExpertPolicy, ForwardReward, ForwardTask, forward_reward, load_expert  # noqa: E402
+from c3po.expert import train_expert  # noqa: E402
 from c3po.imitation import (  # noqa: E402
-    ExpertConfig,
-    ExpertPolicy,
-    ForwardReward,
-    ForwardTask,
     Imitation,
     Pursuit,
     Trajectory,
     expert_trajectory,
-    forward_reward,
     imitate,
     imitate_chronogem,
     imitation_table,
-    load_expert,
     pursue,
-    train_expert,
 )
 from c3po.policy import GoalPolicy, load_policy  # noqa: E402
 from c3po.render import goal_frames, policy_video, render_video  # noqa: E402  (light: mujoco loads on use)

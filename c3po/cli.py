@@ -10,7 +10,7 @@ fields listed in ``c3po.train.RESUMABLE_FIELDS``.
 
     c3po evaluate --env NAME --policies NAME=DIR,... --eval-goals NAME=FILE,... --out DIR [--seeds 3] [...]
 
-Cross-validation (``c3po.evaluate.cross_validate``): every policy on every evaluation goal set, written as
+Cross-validation (``c3po.crossval.cross_validate``): every policy on every evaluation goal set, written as
 ``table.md``, ``success_curves.png``, ``ewga.png`` and ``results.json`` under ``--out``. ``--eval-goals`` also
 takes the output folder of ``chronogem compare`` (every ``goals/METHOD_seedS.npz`` in it). Policies, goal
 files, their envs and env overrides are checked before anything is built or compiled (exit code 2).
@@ -25,59 +25,27 @@ import os
 import sys
 from typing import Any, Callable
 
-from chronogem.cli import field_docs
+import jax
+import numpy as np
+
+import chronogem
+from c3po.crossval import EvalConfig, compare_eval_sets, prepare_inputs, run_cross_validation, training_settings
+from c3po.evaluate import eps_grid
+from c3po.expert import GYM_REWARDS, ExpertConfig, load_expert, train_expert
+from c3po.imitation import (expert_trajectory, imitate, imitate_chronogem, imitation_table, save_trajectory,
+                            table_markdown, write_table)
+from c3po.report import plot_training_curves, report_table, write_report
+from c3po.policy import load_policy
+from c3po.render import policy_goal_frames, policy_video, render_video
+from c3po.train import C3POConfig, Trainer, read_checkpoint_config
+from chronogem import bridge, distributed, envs
+from chronogem.dataset import load_goals, split
+from chronogem.metrics import EntropyConfig
+from chronogem.options import add_config_options, given_fields, parse_pairs
 
 
-def _tuple_of(kind: Callable[[str], Any]) -> Callable[[str], tuple]:
-    def parse(text: str) -> tuple:
-        try:
-            return tuple(kind(v) for v in text.replace(" ", "").split(",") if v)
-        except ValueError as err:
-            raise argparse.ArgumentTypeError(f"expected comma-separated values, got {text!r}") from err
-    return parse
-
-
-def _optional_float(text: str) -> float | None:
-    return None if text.lower() == "none" else float(text)
-
-
-# The option parser of each annotation used in C3POConfig (annotations are strings: postponed evaluation).
-_PARSERS: dict[str, Callable[[str], Any]] = {
-    "int": int, "float": float, "str": str, "float | None": _optional_float,
-    "tuple[int, ...]": _tuple_of(int), "tuple[float, ...]": _tuple_of(float),
-}
-
-
-def add_config_options(parser: argparse.ArgumentParser, cls: type) -> None:
-    """One option per field of the dataclass ``cls``, default None (= not given), help from its docstring;
-    booleans get --name / --no-name, tuples take comma-separated values."""
-    docs = field_docs(cls)
-    for f in dataclasses.fields(cls):
-        flag = "--" + f.name.replace("_", "-")
-        default = ",".join(map(str, f.default)) if isinstance(f.default, tuple) else f.default
-        help_text = (docs.get(f.name, "") + f" (default: {default})").replace("%", "%%")
-        names = [flag, "--steps"] if f.name == "total_env_steps" else [flag]
-        if f.type == "bool":
-            parser.add_argument(*names, dest=f.name, action=argparse.BooleanOptionalAction, default=None,
-                                help=help_text)
-        elif f.type in _PARSERS:
-            parser.add_argument(*names, dest=f.name, type=_PARSERS[f.type], default=None, help=help_text)
-        else:  # a new field type must get a parser here, not be skipped silently
-            raise TypeError(f"no command-line parser for {cls.__name__}.{f.name}: {f.type}")
-
-
-def _parse_overrides(text: str) -> dict[str, Any]:
-    """'start_noise=0.5,iterations=4' -> {"start_noise": 0.5, "iterations": 4} (values as JSON if they parse)."""
-    out: dict[str, Any] = {}
-    for item in filter(None, (s.strip() for s in text.split(","))):
-        if "=" not in item:
-            raise argparse.ArgumentTypeError(f"expected name=value, got {item!r}")
-        k, v = item.split("=", 1)
-        try:
-            out[k.strip()] = json.loads(v)
-        except json.JSONDecodeError:
-            out[k.strip()] = v
-    return out
+def _overrides(text: str) -> dict[str, Any] | None:
+    return dict(parse_pairs(text)) if text else None
 
 
 def _error(message: str) -> int:
@@ -86,9 +54,6 @@ def _error(message: str) -> int:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    from chronogem import distributed, envs
-    from chronogem.dataset import load_goals
-
     if args.env not in envs.NAMES:
         return _error(f"unknown env {args.env!r}; valid names: {', '.join(envs.NAMES)}")
     try:  # everything about the goal file, before anything is built or compiled
@@ -101,22 +66,18 @@ def cmd_train(args: argparse.Namespace) -> int:
         return _train(args, goals, dist)
     finally:
         if dist is not None:
-            import torch.distributed
-
-            torch.distributed.destroy_process_group()
+            distributed.finish(dist)
 
 
 def _train(args: argparse.Namespace, goals: Any, dist: Any) -> int:
-    from c3po.train import C3POConfig, Trainer, read_checkpoint_config
-
     main = dist is None or dist.rank == 0
     say = print if main else (lambda *a, **k: None)
-    given = {f.name: getattr(args, f.name) for f in dataclasses.fields(C3POConfig) if getattr(args, f.name) is not None}
+    given = given_fields(args, C3POConfig)
     try:
         base = read_checkpoint_config(args.out) if args.resume else C3POConfig()
         config = dataclasses.replace(base, **given)
         trainer = Trainer(args.env, goals, args.out, config, resume=args.resume, device=args.device,
-                          env_overrides=_parse_overrides(args.env_overrides) if args.env_overrides else None, dist=dist)
+                          env_overrides=_overrides(args.env_overrides), dist=dist)
     except (FileNotFoundError, FileExistsError, ValueError, TypeError) as err:
         return _error(str(err)) if main else 2
     say(f"C3PO on {args.env}: {len(trainer.train_goals)} training goals, {config.num_envs} envs, "
@@ -165,18 +126,10 @@ def _from_training(given: Any, key: str, option: str, found: dict[str, dict[str,
 
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
-    from chronogem import envs
-
     if args.env not in envs.NAMES:
         return _error(f"unknown env {args.env!r}; valid names: {', '.join(envs.NAMES)}")
     if args.seeds < 1:
         return _error(f"--seeds must be >= 1, got {args.seeds}")
-
-    from c3po.evaluate import (EvalConfig, compare_eval_sets, eps_grid, plot_training_curves, prepare_inputs,
-                               report_table, run_cross_validation, training_settings, write_report)
-    from c3po.train import C3POConfig
-    from chronogem.metrics import EntropyConfig
-
     try:  # everything about the inputs, before anything is built or compiled
         policies = _named(args.policies, "--policies")
         eval_sets = _named(args.eval_goals, "--eval-goals", compare_eval_sets)
@@ -221,15 +174,12 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
-def build_parser() -> argparse.ArgumentParser:
-    from chronogem.envs import NAMES
-    from c3po.train import C3POConfig
+_NAMES = ", ".join(envs.NAMES)
 
-    parser = argparse.ArgumentParser(prog="c3po", description="C3PO: goal-conditioned SAC on a goal dataset "
-                                     "with the success-threshold curriculum.")
-    sub = parser.add_subparsers(dest="command", required=True)
+
+def _train_parser(sub: Any) -> None:
     tr = sub.add_parser("train", help="train a goal-reaching policy; writes checkpoints, metrics and policy.pt")
-    tr.add_argument("--env", required=True, help=f"environment, one of: {', '.join(NAMES)}")
+    tr.add_argument("--env", required=True, help=f"environment, one of: {_NAMES}")
     tr.add_argument("--goals", required=True, help="goal dataset (.npz written by `chronogem explore` or a baseline)")
     tr.add_argument("--out", required=True, help="run folder: checkpoint.pt, policy.pt, metrics.csv, tensorboard/")
     tr.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint")
@@ -237,12 +187,15 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--env-overrides", default="", metavar="NAME=VALUE,...",
                     help="env overrides (default: those the goal set was generated with; must agree with them)")
     tr.add_argument("--no-progress", action="store_true", help="no progress bar")
-    add_config_options(tr, C3POConfig)
+    add_config_options(tr, C3POConfig, aliases={"total_env_steps": ["--steps"]})
     tr.set_defaults(func=cmd_train)
 
+
+
+def _evaluate_parser(sub: Any) -> None:
     ev = sub.add_parser("evaluate", help="cross-validate policies on evaluation goal sets: success-vs-eps curves, "
                         "AUC matrix, EWGA")
-    ev.add_argument("--env", required=True, help=f"environment, one of: {', '.join(NAMES)}")
+    ev.add_argument("--env", required=True, help=f"environment, one of: {_NAMES}")
     ev.add_argument("--policies", required=True, metavar="NAME=DIR,...",
                     help="C3PO run folders (or policy.pt files), each with a name")
     ev.add_argument("--eval-goals", required=True, metavar="NAME=FILE,...",
@@ -273,10 +226,9 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--device", default=None, help="torch device (default: the GPU if JAX runs on one, else the CPU)")
     ev.set_defaults(func=cmd_evaluate)
 
-    from c3po.imitation import add_imitate_parser
 
-    add_imitate_parser(sub)
 
+def _render_parser(sub: Any) -> None:
     rd = sub.add_parser("render", help="pictures of a policy on a body: the frame closest to each of several "
                         "held-out goals with the goal pose in red (goal_frames.png), and a video of it reaching them "
                         "in turn")
@@ -289,22 +241,56 @@ def build_parser() -> argparse.ArgumentParser:
     rd.add_argument("--seed", type=int, default=0, help="env seed of the start state (default: 0)")
     rd.add_argument("--no-video", action="store_true", help="only the picture")
     rd.set_defaults(func=cmd_render)
+
+
+def _imitate_parser(sub: Any) -> None:
+    p = sub.add_parser(
+        "imitate", help="zero-shot imitation of a forward-reward expert (and of ChronoGEM trajectories)",
+        description="The C3PO policy pursues every N-th state of an expert's demonstration in turn; writes the "
+                    "paper's table (imitation.md, imitation.json), the demonstration, and videos.")
+    p.add_argument("--env", required=True, help=f"body, one of: {', '.join(GYM_REWARDS)}")
+    p.add_argument("--policy", required=True, action="append", metavar="DIR",
+                   help="C3PO run folder or policy.pt; repeat for several policies (the paper: 3 ChronoGEM seeds)")
+    expert = p.add_mutually_exclusive_group(required=True)
+    expert.add_argument("--expert", metavar="DIR", help="folder holding expert.pt (e.g. OUT/expert of an earlier run)")
+    expert.add_argument("--train-expert-steps", type=int, metavar="N",
+                        help="train the expert with SAC for N transitions first (saved under OUT/expert)")
+    p.add_argument("--expert-num-envs", type=int, default=ExpertConfig.num_envs,
+                   help=f"parallel envs of the expert's SAC (default: {ExpertConfig.num_envs})")
+    p.add_argument("--every", type=int, default=10, metavar="N",
+                   help="target every N-th demonstrated state (default: 10)")
+    p.add_argument("--seeds", type=int, default=3, help="env seeds per policy (default: 3)")
+    p.add_argument("--steps", type=int, default=300,
+                   help="length of the demonstration and of the imitation (default: 300)")
+    p.add_argument("--eps", type=float, default=None,
+                   help="move to the next target once within this squared distance (default: on the clock only)")
+    p.add_argument("--budget", type=int, default=None, help="steps per target at most (default: --every)")
+    p.add_argument("--goals", default=None, metavar="FILE",
+                   help="a ChronoGEM goal dataset saved with its ancestry: also imitate its trajectories")
+    p.add_argument("--trajectories", type=int, default=4, help="ChronoGEM trajectories to imitate (default: 4)")
+    p.add_argument("--goal-every", type=int, default=4, help="target every N-th state of those (default: 4)")
+    p.add_argument("--no-video", action="store_true", help="no videos")
+    p.add_argument("--device", default=None, help="torch device (default: the GPU if JAX runs on one, else the CPU)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar while the expert trains")
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    p.set_defaults(func=cmd_imitate)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="c3po", description="C3PO: goal-conditioned SAC on a goal dataset "
+                                     "with the success-threshold curriculum.")
+    sub = parser.add_subparsers(dest="command", required=True)
+    for add in (_train_parser, _evaluate_parser, _imitate_parser, _render_parser):
+        add(sub)
     return parser
 
 
 def cmd_render(args: argparse.Namespace) -> int:
-    from chronogem import envs
-    from chronogem.dataset import load_goals, split
-
     if args.env not in envs.NAMES or args.env == "maze":
         return _error(f"render needs a body, one of: {', '.join(n for n in envs.NAMES if n != 'maze')}")
     if args.num_goals < 1:
         return _error(f"--num-goals must be >= 1, got {args.num_goals}")
     try:
-        from c3po.evaluate import training_settings
-        from c3po.policy import load_policy
-        from c3po.train import C3POConfig
-
         policy = load_policy(args.policy)
         if policy.meta["env"] != args.env:
             raise ValueError(f"{args.policy} is a policy for {policy.meta['env']!r}, not {args.env!r}")
@@ -317,8 +303,6 @@ def cmd_render(args: argparse.Namespace) -> int:
             raise ValueError(f"{args.goals} holds no qpos for its goals: cannot draw their poses")
     except (FileNotFoundError, ValueError) as err:
         return _error(str(err))
-    from c3po.render import policy_goal_frames, policy_video
-
     env = envs.make(args.env, **dict(policy.meta.get("env_overrides") or {}))
     k = min(args.num_goals, len(held_out))
     goals = {"obs": held_out.obs[:k].numpy(), "qpos": held_out.physics["qpos"][:k].numpy()}
@@ -335,10 +319,94 @@ def cmd_render(args: argparse.Namespace) -> int:
     return 0
 
 
+def _imitation_policies(args: argparse.Namespace, device: Any) -> tuple[list[tuple[str, Any]], dict[str, Any]]:
+    """The --policy folders loaded, checked to be for --env and to share their env overrides."""
+    policies, overrides = [], None
+    for path in args.policy:
+        policy = load_policy(path, device)
+        if policy.meta.get("env") != args.env:
+            raise ValueError(f"{path}: this policy is for env {policy.meta.get('env')!r}, not {args.env!r}")
+        mine = dict(policy.meta.get("env_overrides") or {})
+        if overrides is not None and mine != overrides:
+            raise ValueError(f"{path}: env overrides {mine} differ from the first policy's {overrides}")
+        overrides = mine
+        policies.append((path, policy))
+    return policies, overrides or {}
+
+
+def _expert(args: argparse.Namespace, env: envs.Env, overrides: dict[str, Any], device: Any) -> Any:
+    """--expert loaded and checked against the policies' env, or an expert trained for --train-expert-steps."""
+    if args.expert is None:
+        config = ExpertConfig(num_envs=args.expert_num_envs)
+        return train_expert(env, config, args.train_expert_steps, out=os.path.join(args.out, "expert"),
+                            device=device, progress=not args.no_progress, env_overrides=overrides).to(device)
+    expert = load_expert(args.expert, device)
+    if expert.meta.get("env") != args.env or dict(expert.meta.get("env_overrides") or {}) != overrides:
+        raise ValueError(f"{args.expert}: the expert is for {expert.meta.get('env')!r} with overrides "
+                         f"{expert.meta.get('env_overrides')}, the policies for {args.env!r} with {overrides}")
+    return expert
+
+
+def _chronogem_imitation(args: argparse.Namespace, policy: Any, env: envs.Env) -> list[dict[str, Any]]:
+    goals = load_goals(args.goals, env=args.env, with_ancestry=True)
+    if goals.ancestry is None:
+        raise ValueError(f"{args.goals}: saved without its ancestry, so its trajectories cannot be rebuilt")
+    indices = np.unique(np.linspace(0, len(goals) - 1, max(1, args.trajectories)).round().astype(int)).tolist()
+    video = None if args.no_video else render_video
+    try:
+        return imitate_chronogem(policy, env, goals, indices, args.goal_every, args.eps, None, out=args.out, video=video)
+    except RuntimeError as err:  # no OpenGL backend: imitate without the videos
+        print(f"warning: {err}; ChronoGEM imitation without videos", file=sys.stderr)
+        return imitate_chronogem(policy, env, goals, indices, args.goal_every, args.eps, None, out=args.out)
+
+
+def _demo_videos(env: envs.Env, policy: Any, demo: Any, args: argparse.Namespace, seed: int) -> dict[str, str]:
+    """The demonstration alone, and the imitation of env seed ``seed`` with the demonstration as the ghost."""
+    run = imitate(policy, env, demo, args.every, args.eps, args.budget, seeds=(seed,))
+    return {"expert": render_video(env, demo.qpos, os.path.join(args.out, "expert.mp4")),
+            "imitation": render_video(env, run.pursuit.qpos[:, 0], os.path.join(args.out, "imitation.mp4"),
+                                      ghost_qpos=demo.qpos)}
+
+
+def cmd_imitate(args: argparse.Namespace) -> int:
+    """`c3po imitate`: see its parser. Returns the exit status."""
+    if args.env not in GYM_REWARDS:
+        return _error(f"no forward reward for env {args.env!r}; supported: {', '.join(GYM_REWARDS)}")
+    if args.every < 1 or args.every > args.steps or args.seeds < 1:
+        return _error(f"--every must be in [1, --steps={args.steps}] and --seeds >= 1")
+    try:
+        device = bridge.learner_device(args.device)
+        policies, overrides = _imitation_policies(args, device)
+        env = envs.make(args.env, **overrides)
+        expert = _expert(args, env, overrides, device)
+    except (FileNotFoundError, ValueError) as err:
+        return _error(str(err))
+    demo = expert_trajectory(expert, env, args.steps, seed=0)
+    save_trajectory(os.path.join(args.out, "expert_trajectory.npz"), demo)
+    seeds = tuple(range(args.seeds))
+    row = imitation_table(env, policies, demo, args.every, seeds, args.eps, args.budget)
+    extra: dict[str, Any] = {
+        "device": str(jax.devices()[0].device_kind), "expert_env_steps": expert.meta.get("total_env_steps"),
+        "policy_env_steps": {label: p.meta.get("env_steps") for label, p in policies},
+        "env_overrides": overrides, "expert_seed": 0, "seeds": list(seeds)}
+    if args.goals is not None:
+        try:
+            extra["chronogem"] = _chronogem_imitation(args, policies[0][1], env)
+        except (FileNotFoundError, ValueError) as err:
+            return _error(str(err))
+    if not args.no_video:
+        try:
+            extra["videos"] = _demo_videos(env, policies[0][1], demo, args, seeds[0])
+        except RuntimeError as err:
+            print(f"warning: no videos: {err}", file=sys.stderr)
+    write_table(args.out, [row], extra)
+    print(table_markdown([row]), end="")
+    print(f"wrote {args.out}")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    import chronogem
-
     chronogem.enable_compilation_cache()  # MJX compiles once per machine, not once per run
     return args.func(args)
 

@@ -107,12 +107,8 @@ Runner = Callable[..., None]  # (path, env_name, env, seed, interactions, explor
 
 def _run_chronogem(path: str, env_name: str, env: Any, seed: int, interactions: int, explorer_config: Any,
                    progress: bool, env_overrides: dict) -> None:
-    from chronogem.explorer import Explorer, save_result, torso_above
-    from chronogem.cli import ENV_PRIORS
-
     cfg = dataclasses.replace(explorer_config, seed=seed)
-    prior = torso_above(ENV_PRIORS[env_name]) if env_name in ENV_PRIORS else None
-    result = Explorer(env, cfg, prior=prior).run(progress=progress)
+    result = Explorer(env, cfg, prior=env_prior(env_name)).run(progress=progress)
     save_result(path, env_name, result, cfg, env_overrides=env_overrides, with_ancestry=True)
 
 

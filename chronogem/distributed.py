@@ -206,29 +206,6 @@ def gather_tree(tree: PyTree, dist: Dist, axis: int = 0) -> PyTree:
     return bridge.to_jax(jax.tree_util.tree_map(one, bridge.to_torch(tree)))
 
 
-def gather_result(result: Any, dist: Dist) -> Any:
-    """The global ExploreResult from each process's piece: the N final and initial states, the (N,)
-    global parents and the actions of every step in rank order, and the summed interaction count. The
-    step statistics are this process's (their weights/ESS fields are already global)."""
-    from chronogem.explorer import Ancestry, ExploreResult
-
-    anc = result.ancestry
-    parents = gather_tree(jax.numpy.stack(anc.parents, 1), dist)  # (N, T)
-    actions = gather_tree(jax.numpy.stack(anc.actions, 1), dist)  # (N, T, action_dim)
-    interactions = int(dist.sum(torch.tensor([result.interactions], dtype=torch.int64,
-                                             device=_device_of(parents)))[0])
-    return ExploreResult(
-        states=gather_tree(result.states, dist),
-        ancestry=Ancestry(initial=gather_tree(anc.initial, dist),
-                          parents=[parents[:, t] for t in range(parents.shape[1])],
-                          actions=[actions[:, t] for t in range(actions.shape[1])]),
-        stats=result.stats, interactions=interactions)
-
-
-def _device_of(x: jax.Array) -> torch.device:
-    return bridge.to_torch(x).device
-
-
 def broadcast_module_(modules: list[torch.nn.Module], dist: Dist, src: int = 0) -> None:
     """Make the parameters and buffers of ``modules`` those of process ``src``, in place (one flattened
     broadcast per dtype)."""
@@ -246,3 +223,8 @@ def parameters_agree(model: torch.nn.Module, dist: Dist) -> bool:
     flat = torch.cat([t.detach().reshape(-1).double() for t in list(model.parameters()) + list(model.buffers())])
     everyone = dist.gather(flat[None])
     return bool((everyone == everyone[0]).all())
+
+
+def finish(dist: Dist) -> None:
+    """Leave the process group (at the end of a command run under torchrun)."""
+    torch_dist.destroy_process_group()

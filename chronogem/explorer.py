@@ -18,18 +18,19 @@ import dataclasses
 import math
 import time
 import warnings
-from typing import TYPE_CHECKING, Callable, Literal
+from typing import Callable, Literal, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import torch
+from tqdm import tqdm
 
 from chronogem import bridge, density
+from chronogem.dataset import save_goals
+from chronogem.density.base import num_minibatches
+from chronogem.distributed import Dist, gather_scores, gather_tree, my_draws, shard, take_global
 from chronogem.envs import Env, State, replicate, rollout, take, uniform_actions
-
-if TYPE_CHECKING:
-    from chronogem.distributed import Dist
 
 Prior = Callable[[Env, State], jax.Array]  # (env, candidate states) -> (num,) bool, true = allowed
 
@@ -104,6 +105,32 @@ class ExplorerConfig:
     """Seed of the JAX key (reset, actions, resampling offsets) and of torch (model init, minibatches)."""
 
 
+# Per-env settings on top of ExplorerConfig's defaults (which are the paper's for the bodies).
+ENV_DEFAULTS: dict[str, dict[str, object]] = {
+    # CPU-sized (8.5 minutes on 2 cores at T = 1000), chosen by measurement on the default layout
+    # (benchmarks/results/explore_maze_cpu/, docs/maze.md): fitting the flow 4 epochs per step instead of 1
+    # stops the population swinging between rooms, systematic resampling and bounded log-weights stop it
+    # collapsing; T = 1000 is the paper's horizon.
+    "maze": dict(num_states=2048, branching=4, horizon=1000, resampling="systematic", max_log_weight_ratio=3.0,
+                 min_ess_fraction=None, fit_epochs=4, lr=1e-3, batch_size=2048,
+                 density_hparams=(("hidden_features", 32), ("num_layers", 3), ("backend", "nflows"))),
+    "humanoid": dict(num_states=2**15, branching=64),
+}
+ENV_PRIORS: dict[str, float] = {"humanoid": 0.8}  # minimum torso height (the paper's humanoid prior)
+
+
+def env_config(env_name: str, **given: object) -> ExplorerConfig:
+    """``env_name``'s ExplorerConfig: the defaults, then ``ENV_DEFAULTS[env_name]``, then ``given``."""
+    return ExplorerConfig(**{**ENV_DEFAULTS.get(env_name, {}), **given})
+
+
+def env_prior(env_name: str, min_torso_height: float | None = None) -> Prior | None:
+    """The prior of ``env_name``: a torso above ``min_torso_height`` if given (-inf or below -1e9: none),
+    else ``ENV_PRIORS``' height for the env, else none."""
+    height = min_torso_height if min_torso_height is not None else ENV_PRIORS.get(env_name)
+    return torso_above(height) if height is not None and height > -1e9 else None
+
+
 @dataclasses.dataclass
 class StepStats:
     """What one ChronoGEM step reports."""
@@ -119,6 +146,28 @@ class StepStats:
     score_s: float
     resample_s: float
     exponent: float = 1.0  # beta of the weights density^-beta (below temperature under adaptive tempering)
+    distinct: int = 0  # distinct candidates among the N survivors (resampling keeps copies)
+
+
+class _WeightSummary(NamedTuple):
+    """The numbers one step reads back to the host, in the order they are packed on the device."""
+
+    mean_log_prob: float
+    ess: float
+    max_weight: float
+    invalid: float
+    rejected: float
+    allowed: float
+    exponent: float
+
+    @staticmethod
+    def pack(log_prob: torch.Tensor, valid: torch.Tensor, allowed: torch.Tensor, logw: torch.Tensor,
+             beta: torch.Tensor) -> torch.Tensor:
+        w = torch.softmax(logw, 0)
+        vf = valid.float()
+        return torch.stack([(log_prob * vf).sum() / vf.sum().clamp(min=1), 1.0 / (w**2).sum(), w.max(),
+                            (~valid).sum().float(), (valid & ~allowed).sum().float(), allowed.sum().float(),
+                            beta.float()])
 
 
 @dataclasses.dataclass
@@ -157,8 +206,8 @@ class ExploreResult:
 
 # Below this many minibatch updates per step the flow barely moves from one step to the next. The paper's
 # settings give 256 at its N = 2^17 (N*K = 2^19 candidates, minibatch 2048); at N = 2^11 they give 4, and
-# session 7's GPU attempt recorded fits of about 60 ms a step there
-# (benchmarks/results/compare_bodies_gpu_attempt_h200/): a barely trained density.
+# fits of about 60 ms a step were measured there (benchmarks/results/compare_bodies_gpu_attempt_h200/): a
+# barely trained density.
 FEW_FIT_UPDATES = 8
 
 
@@ -166,8 +215,6 @@ def fit_updates_per_step(config: ExplorerConfig) -> int:
     """Minibatch updates of the density per step: fit_epochs passes over the N*K candidates in minibatches
     of batch_size (chronogem.density.base.num_minibatches). Data-parallel runs split each minibatch across
     processes, so the count is the same."""
-    from chronogem.density.base import num_minibatches
-
     return config.fit_epochs * num_minibatches(config.num_states * config.branching, config.batch_size)
 
 
@@ -273,14 +320,11 @@ class Explorer:
             raise ValueError(f"batch_size and fit_epochs must be >= 1, got {config.batch_size} and {config.fit_epochs}")
         if (message := few_updates_warning(config)) is not None:
             warnings.warn(message, stacklevel=2)
-        from chronogem.distributed import shard
-
         self.env = env
         self.config = config
         self.dist = dist
         self.prior = prior
-        platform = jax.devices()[0].platform
-        self.device = torch.device(device or ("cuda" if platform == "gpu" and torch.cuda.is_available() else "cpu"))
+        self.device = bridge.learner_device(device)
         torch.manual_seed(config.seed)
         self.generator = torch.Generator(device=self.device).manual_seed(config.seed)
         self.model = density.make(config.density, env.obs_dim, **dict(config.density_hparams),
@@ -319,15 +363,13 @@ class Explorer:
         log: Callable[[StepStats], None] | None = None,
         on_step: Callable[[int, State], None] | None = None,
     ) -> ExploreResult:
-        """Run the T steps. ``log`` receives each step's statistics, ``on_step`` each step's survivors
-        (step number, State); both run on the host after the step. With ``dist``, ``on_step`` sees this
-        process's N/W survivors, the statistics' weight fields are global (timings local), and the
-        returned result is the global one (N states, global ancestry, total interactions) on every process."""
-        from tqdm import tqdm
-
+        """Run the T steps (``step``). ``log`` receives each step's statistics, ``on_step`` each step's
+        survivors (step number, State); both run on the host after the step. With ``dist``, ``on_step``
+        sees this process's N/W survivors, the statistics' weight fields are global (timings local), and
+        the returned result is the global one (N states, global ancestry, total interactions) on every
+        process."""
         cfg = self.config
-        key = jax.random.key(cfg.seed)
-        key, key_reset = jax.random.split(key)
+        key, key_reset = jax.random.split(jax.random.key(cfg.seed))
         if self.dist is not None:  # each process its own states and actions, from the one seed
             key_reset = jax.random.fold_in(key_reset, self.dist.rank)
         # Committed to the device, like every later state (they come from indices handed over by DLPack,
@@ -335,79 +377,88 @@ class Explorer:
         state = jax.device_put(self._reset(key_reset), jax.devices()[0])
         ancestry = Ancestry(initial=state, parents=[], actions=[])
         stats: list[StepStats] = []
-        interactions = 0
-        bar = tqdm(range(cfg.horizon), desc=f"ChronoGEM {self.env.name}", disable=not progress)
-        for t in bar:
+        for t in (bar := tqdm(range(cfg.horizon), desc=f"ChronoGEM {self.env.name}", disable=not progress)):
             key, key_act = jax.random.split(key)
-            if self.dist is not None:
-                key_act = jax.random.fold_in(key_act, self.dist.rank)
-            t0 = time.perf_counter()
-            candidates, actions, valid, allowed = self._branch(state, key_act)
-            obs_t, valid_t, allowed_t = bridge.to_torch((candidates.obs, valid, allowed))
-            jax.block_until_ready(candidates.obs)
-            interactions += candidates.num
-            t1 = time.perf_counter()
-            density.fit(self.model, obs_t, mask=valid_t, epochs=cfg.fit_epochs, optimizer=self.optimizer,
-                        generator=self.generator, batch_size=self._batch_size,
-                        step_fn=self._fit_step if self.dist is None else None, reduce=self._reduce)
-            self._sync()
-            t2 = time.perf_counter()
-            with torch.no_grad():
-                safe = torch.where(valid_t[:, None], obs_t, self.model.loc.expand_as(obs_t))
-                log_prob = density.log_prob_batched(self.model, safe, cfg.score_chunk, fn=self._score)
-            self._sync()
-            t3 = time.perf_counter()
-            if self.dist is not None:  # from here on the weights are over all W*N*K candidates
-                from chronogem.distributed import gather_scores
-
-                log_prob, valid_t, allowed_t = gather_scores(log_prob, valid_t, allowed_t, self.dist)
-            beta = weight_exponent(log_prob, allowed_t, cfg)
-            logw = log_weights(log_prob, allowed_t, cfg, beta)
-            # One small host transfer per step, for the log line (and the all-excluded check).
-            w = torch.softmax(logw, 0)
-            vf = valid_t.float()
-            summary = torch.stack([
-                (log_prob * vf).sum() / vf.sum().clamp(min=1), 1.0 / (w**2).sum(), w.max(),
-                (~valid_t).sum().float(), (valid_t & ~allowed_t).sum().float(), allowed_t.sum().float(),
-                beta.float(),
-            ]).tolist()
-            if summary[5] == 0:
-                raise RuntimeError(
-                    f"ChronoGEM step {t + 1}: every one of the {log_prob.shape[0]} candidates was excluded "
-                    f"({int(summary[3])} diverged, {int(summary[4])} rejected by the prior); nothing to resample")
-            idx_t = resample(logw, cfg.num_states, cfg.resampling, self.generator)
-            if self.dist is None:
-                state, kept_actions, parents = self._take(candidates, actions, bridge.to_jax(idx_t.to(torch.int32)))
-            else:
-                state, kept_actions, parents = self._take_global(candidates, actions, idx_t)
-            jax.block_until_ready(state.obs)
-            t4 = time.perf_counter()
+            state, parents, kept_actions, s = self.step(state, key_act, t + 1)
             ancestry.parents.append(parents)
             ancestry.actions.append(kept_actions)
-
-            s = StepStats(t + 1, summary[0], summary[1], summary[2], int(summary[3]), int(summary[4]),
-                          t1 - t0, t2 - t1, t3 - t2, t4 - t3, exponent=summary[6])
             stats.append(s)
             bar.set_postfix(H=f"{-s.mean_log_prob:.2f}", ess=f"{s.ess:.0f}", beta=f"{s.exponent:.2g}", bad=s.invalid)
             if log is not None:
                 log(s)
             if on_step is not None:
                 on_step(t + 1, state)
+        interactions = cfg.horizon * shard(cfg.num_states, self.dist) * cfg.branching
         result = ExploreResult(states=state, ancestry=ancestry, stats=stats, interactions=interactions)
-        if self.dist is not None:
-            from chronogem.distributed import gather_result
+        return result if self.dist is None else gather_result(result, self.dist)
 
-            result = gather_result(result, self.dist)
-        return result
+    def step(self, state: State, key: jax.Array, step: int) -> tuple[State, jax.Array, jax.Array, StepStats]:
+        """One ChronoGEM step from this process's states: branch, fit, score, weigh, resample. Returns the
+        survivors, their parents' indices (N,) among ``state``'s rows (global ones with ``dist``), their
+        actions and the step's statistics (one small host read, plus timing synchronisations)."""
+        cfg = self.config
+        if self.dist is not None:
+            key = jax.random.fold_in(key, self.dist.rank)
+        t0 = time.perf_counter()
+        candidates, actions, valid, allowed = self._branch(state, key)
+        obs_t, valid_t, allowed_t = bridge.to_torch((candidates.obs, valid, allowed))
+        jax.block_until_ready(candidates.obs)
+        t1 = time.perf_counter()
+        density.fit(self.model, obs_t, mask=valid_t, epochs=cfg.fit_epochs, optimizer=self.optimizer,
+                    generator=self.generator, batch_size=self._batch_size,
+                    step_fn=self._fit_step if self.dist is None else None, reduce=self._reduce)
+        self._sync()
+        t2 = time.perf_counter()
+        with torch.no_grad():
+            safe = torch.where(valid_t[:, None], obs_t, self.model.loc.expand_as(obs_t))
+            log_prob = density.log_prob_batched(self.model, safe, cfg.score_chunk, fn=self._score)
+        self._sync()
+        t3 = time.perf_counter()
+        if self.dist is not None:  # from here on the weights are over all W*N*K candidates
+            log_prob, valid_t, allowed_t = gather_scores(log_prob, valid_t, allowed_t, self.dist)
+        beta = weight_exponent(log_prob, allowed_t, cfg)
+        logw = log_weights(log_prob, allowed_t, cfg, beta)
+        summary = _WeightSummary(*_WeightSummary.pack(log_prob, valid_t, allowed_t, logw, beta).tolist())
+        if summary.allowed == 0:
+            raise RuntimeError(
+                f"ChronoGEM step {step}: every one of the {log_prob.shape[0]} candidates was excluded "
+                f"({int(summary.invalid)} diverged, {int(summary.rejected)} rejected by the prior); nothing to "
+                f"resample")
+        idx_t = resample(logw, cfg.num_states, cfg.resampling, self.generator)
+        if self.dist is None:
+            state, kept_actions, parents = self._take(candidates, actions, bridge.to_jax(idx_t.to(torch.int32)))
+        else:
+            state, kept_actions, parents = self._take_global(candidates, actions, idx_t)
+        jax.block_until_ready(state.obs)
+        t4 = time.perf_counter()
+        stats = StepStats(step, summary.mean_log_prob, summary.ess, summary.max_weight, int(summary.invalid),
+                          int(summary.rejected), t1 - t0, t2 - t1, t3 - t2, t4 - t3, exponent=summary.exponent,
+                          distinct=int(torch.unique(idx_t).numel()))
+        return state, parents, kept_actions, stats
 
     def _take_global(self, candidates: State, actions: jax.Array, idx: torch.Tensor):
         """This process's survivors of the global draw ``idx`` (N,), fetched from their owners, their
         actions, and their parents as global indices among the previous step's N survivors."""
-        from chronogem.distributed import my_draws, take_global
-
         state, kept_actions = take_global((candidates, actions), idx, self.dist)
         parents = bridge.to_jax((my_draws(idx, self.dist) // self.config.branching).to(torch.int32))
         return state, kept_actions, parents
+
+
+def gather_result(result: ExploreResult, dist: Dist) -> ExploreResult:
+    """The global ExploreResult from each process's piece: the N final and initial states, the (N,)
+    global parents and the actions of every step in rank order, and the summed interaction count. The
+    step statistics are this process's (their weights/ESS fields are already global)."""
+    anc = result.ancestry
+    parents = gather_tree(jnp.stack(anc.parents, 1), dist)  # (N, T)
+    actions = gather_tree(jnp.stack(anc.actions, 1), dist)  # (N, T, action_dim)
+    device = bridge.to_torch(parents).device
+    interactions = int(dist.sum(torch.tensor([result.interactions], dtype=torch.int64, device=device))[0])
+    return ExploreResult(
+        states=gather_tree(result.states, dist),
+        ancestry=Ancestry(initial=gather_tree(anc.initial, dist),
+                          parents=[parents[:, t] for t in range(parents.shape[1])],
+                          actions=[actions[:, t] for t in range(actions.shape[1])]),
+        stats=result.stats, interactions=interactions)
 
 
 def torso_above(height: float) -> Prior:
@@ -434,8 +485,6 @@ _rollout = jax.jit(rollout, static_argnums=0)
 def save_result(path: str, env_name: str, result: ExploreResult, config: ExplorerConfig,
                 env_overrides: dict | None = None, with_ancestry: bool = True, extra: dict | None = None) -> None:
     """Write a run's final states (and its ancestry) as a goal dataset (chronogem.dataset)."""
-    from chronogem.dataset import save_goals
-
     anc = result.ancestry
     ancestry = None
     if with_ancestry:

@@ -71,7 +71,7 @@ def sky_view(path: str, xy: np.ndarray, title: str, cells: int = 64) -> None:
     plt.close(fig)
 
 
-def _pyplot():
+def pyplot():
     """matplotlib's pyplot on the Agg backend (files only, no display), imported when first drawn."""
     import matplotlib
 
@@ -86,7 +86,7 @@ def entropy_boxplot(path: str, entropies: dict[str, list[float]], title: str) ->
     (with a handful of seeds the box alone hides how few there are)."""
     if not entropies:
         raise ValueError("entropy_boxplot: no methods to draw")
-    plt = _pyplot()
+    plt = pyplot()
     names = list(entropies)
     values = [np.asarray(entropies[n], np.float64) for n in names]
     fig, ax = plt.subplots(figsize=(max(3.5, 1.1 * len(names) + 1.5), 4.0))
@@ -111,7 +111,7 @@ def heatmap_grid(path: str, panels: list[tuple[str, np.ndarray]], extent: tuple[
     ``maze_heatmap``; without them this is the bodies' sky view."""
     if not panels:
         raise ValueError("heatmap_grid: no panels to draw")
-    plt = _pyplot()
+    plt = pyplot()
     from matplotlib.patches import Rectangle
 
     x0, x1, y0, y1 = extent
@@ -146,7 +146,7 @@ def x_histograms(path: str, xs: dict[str, np.ndarray], bins: int = 60, title: st
     shared bins spanning every method's points; counts on a log scale so thin tails show."""
     if not xs:
         raise ValueError("x_histograms: no methods to draw")
-    plt = _pyplot()
+    plt = pyplot()
     arrays = {k: np.asarray(v, np.float64).ravel() for k, v in xs.items()}
     everything = np.concatenate([a[np.isfinite(a)] for a in arrays.values()])
     lo, hi = (float(everything.min()), float(everything.max())) if everything.size else (0.0, 1.0)
@@ -173,7 +173,7 @@ def entropy_panels(path: str, panels: dict[str, dict[str, list[float]]]) -> None
     negative, and each panel's axis spans only its own values so that the gaps show."""
     if not panels:
         raise ValueError("entropy_panels: no panels to draw")
-    plt = _pyplot()
+    plt = pyplot()
     fig, axes = plt.subplots(1, len(panels), figsize=(3.2 * len(panels), 3.2), squeeze=False)
     for ax, (env, entropies) in zip(axes[0], panels.items()):
         for i, (method, v) in enumerate(entropies.items()):
@@ -195,7 +195,7 @@ def bar_chart(path: str, labels: list[str], values: list[float], ylabel: str, ti
     """One labelled bar per value, the value written above it (benchmark speeds)."""
     if len(labels) != len(values) or not labels:
         raise ValueError(f"bar_chart: {len(labels)} labels for {len(values)} values")
-    plt = _pyplot()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(max(4.0, 1.2 * len(labels) + 1.5), 4.0))
     bars = ax.bar(range(len(values)), values, color="C0")
     ax.bar_label(bars, labels=[f"{v:.3g}" for v in values], fontsize=7)

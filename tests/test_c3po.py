@@ -21,7 +21,7 @@ from c3po.goals import GoalLayout, goal_layout
 from c3po.train import C3POConfig, Trainer, read_checkpoint_config
 from chronogem import dataset, envs
 from chronogem.agents import Collector, uniform_policy
-from chronogem.cli import field_docs
+from chronogem.options import field_docs
 
 START = np.array([50.0, 0.0], np.float32)  # the default maze's start point, in a 90 x 200 room
 

@@ -301,7 +301,7 @@ def test_a_single_process_checkpoint_of_format_1_still_resumes(tmp_path) -> None
 def test_replay_dealt_to_another_number_of_processes_keeps_age_order() -> None:
     """Wrapped rings are read oldest first and merged by age, so each new ring overwrites the oldest
     transitions first; every stored transition lands on exactly one process."""
-    from c3po.train import _deal_buffer
+    from c3po.checkpoint import _deal_buffer
 
     def segment(ages: list[int], written: int, capacity: int) -> dict:
         t = torch.tensor(ages, dtype=torch.float32)

@@ -10,7 +10,8 @@ import pytest
 import torch
 
 from chronogem import dataset
-from chronogem.cli import field_docs, main
+from chronogem.cli import main
+from chronogem.options import field_docs
 from chronogem.explorer import ExplorerConfig
 
 

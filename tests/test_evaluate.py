@@ -17,11 +17,11 @@ import pytest
 import torch
 
 import c3po
-from c3po import evaluate
+from c3po import crossval, evaluate, report
 from c3po.cli import main
 from c3po.train import C3POConfig, Trainer
 from chronogem import dataset, envs
-from chronogem.cli import field_docs
+from chronogem.options import field_docs
 from chronogem.envs import rollout
 from chronogem.envs.maze import COMPACT_LAYOUT
 from chronogem.metrics import EntropyConfig
@@ -209,13 +209,13 @@ def test_cross_validation_of_two_trained_policies_writes_the_report(trained, tmp
     policies = {"near": trained["near"], "wide": trained["wide"],
                 "still": lambda obs, goal: torch.zeros_like(obs)}
     eval_sets = {"near": trained["near_goals"], "wide": dataset.load_goals(trained["wide_goals"])}
-    inputs = evaluate.prepare_inputs("maze", policies, eval_sets, config)
+    inputs = crossval.prepare_inputs("maze", policies, eval_sets, config)
     # the evaluation split of each file is the one its training run held out
     trainer = Trainer("maze", trained["near_goals"], str(tmp_path / "again"), TINY)
     torch.testing.assert_close(inputs.eval_goals["near"], trainer.eval_goals)
     assert inputs.env_overrides["start"] == COMPACT_LAYOUT["start"]
     assert inputs.entropy_states["near"].shape == (TINY.num_eval_goals, 2)
-    whole = evaluate.prepare_inputs("maze", policies, eval_sets, dataclasses.replace(config, entropy_of="file"))
+    whole = crossval.prepare_inputs("maze", policies, eval_sets, dataclasses.replace(config, entropy_of="file"))
     assert whole.entropy_states["near"].shape == (80, 2) and whole.eval_goals["near"].shape == (16, 2)
 
     results = c3po.cross_validate(policies, eval_sets, "maze", config)
@@ -234,7 +234,7 @@ def test_cross_validation_of_two_trained_policies_writes_the_report(trained, tmp
 
     out = str(tmp_path / "report")
     c3po.write_report(out, results)
-    assert sorted(os.listdir(out)) == sorted(evaluate.REPORT_FILES)  # no temporary files left behind
+    assert sorted(os.listdir(out)) == sorted(report.REPORT_FILES)  # no temporary files left behind
     for png in ("success_curves.png", "ewga.png"):
         with open(os.path.join(out, png), "rb") as f:
             assert f.read(8) == b"\x89PNG\r\n\x1a\n"
@@ -253,7 +253,7 @@ def test_cli_evaluates_a_compare_folder_with_the_training_settings(trained, tmp_
     for method, run in (("chronogem", "wide"), ("random", "near")):
         with open(trained[f"{run}_goals"], "rb") as src, open(compare / "goals" / f"{method}_seed0.npz", "wb") as dst:
             dst.write(src.read())
-    assert list(evaluate.compare_eval_sets(str(compare))) == ["chronogem_seed0", "random_seed0"]
+    assert list(crossval.compare_eval_sets(str(compare))) == ["chronogem_seed0", "random_seed0"]
     out = str(tmp_path / "cli")
     code = main(["evaluate", "--env", "maze", "--policies", f"near={trained['near']},wide={trained['wide']}",
                  "--eval-goals", str(compare), "--out", out, "--seeds", "1", "--num-eps", "9",
@@ -266,21 +266,21 @@ def test_cli_evaluates_a_compare_folder_with_the_training_settings(trained, tmp_
     assert len(saved["eps"]) == 9 and saved["seeds"] == [0] and saved["entropy"]["random_seed0"] == 3.0
     assert np.asarray(saved["auc"]).shape == (2, 2)
     # policies given as run folders: their training curves come too
-    assert sorted(os.listdir(out)) == sorted(evaluate.REPORT_FILES + ("training_curves.png",))
+    assert sorted(os.listdir(out)) == sorted(report.REPORT_FILES + ("training_curves.png",))
     with open(os.path.join(out, "training_curves.png"), "rb") as f:
         assert f.read(8) == b"\x89PNG\r\n\x1a\n"
 
 
 def test_training_metrics_are_read_back_and_bad_files_are_clear_errors(trained, tmp_path) -> None:
-    m = evaluate.read_training_metrics(trained["near"])
+    m = report.read_training_metrics(trained["near"])
     assert m["env_steps"][-1] == TINY.total_env_steps and np.all(np.diff(m["env_steps"]) > 0)
     assert np.all((m["success_rate_running"] >= 0) & (m["success_rate_running"] <= 1))
     assert np.all(m["eps"] <= TINY.initial_eps)
     with pytest.raises(FileNotFoundError, match="no C3PO training metrics"):
-        evaluate.read_training_metrics(str(tmp_path))
+        report.read_training_metrics(str(tmp_path))
     (tmp_path / "metrics.csv").write_text("a,b\n1,2\n")
     with pytest.raises(ValueError, match="not a C3PO metrics file"):
-        evaluate.read_training_metrics(str(tmp_path))
+        report.read_training_metrics(str(tmp_path))
 
 
 def test_cli_errors_come_before_anything_is_built(trained, tmp_path, monkeypatch, capsys) -> None:

@@ -216,7 +216,7 @@ def test_few_density_updates_a_step_are_warned_about() -> None:
         Explorer(env, ExplorerConfig(num_states=2**11, **small))
     import warnings
 
-    from chronogem.cli import ENV_DEFAULTS
+    from chronogem.explorer import ENV_DEFAULTS
 
     with warnings.catch_warnings():
         warnings.simplefilter("error")

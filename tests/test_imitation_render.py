@@ -21,6 +21,7 @@ import numpy as np
 import pytest
 import torch
 
+from c3po import expert as ex
 from c3po import imitation as im
 from c3po import render
 from chronogem import envs
@@ -32,8 +33,8 @@ from chronogem.agents import Actor, RunningNorm, SACConfig
 # --------------------------------------------------------------------------------------------------------
 
 
-def _hopper_reward(dt: float = 0.048, scale: float = 0.1) -> im.ForwardReward:
-    return im.ForwardReward("hopper", im.GYM_REWARDS["hopper"], dt, -np.ones(3), np.ones(3), scale)
+def _hopper_reward(dt: float = 0.048, scale: float = 0.1) -> ex.ForwardReward:
+    return ex.ForwardReward("hopper", ex.GYM_REWARDS["hopper"], dt, -np.ones(3), np.ones(3), scale)
 
 
 def test_forward_reward_by_hand() -> None:
@@ -60,7 +61,7 @@ def test_forward_reward_by_hand() -> None:
         assert not bool(t["is_healthy"]) and t["healthy"].item() == 0.0
         assert t["reward"].item() == pytest.approx(0.06 / 0.048 - ctrl)
 
-    cheetah = im.ForwardReward("halfcheetah", im.GYM_REWARDS["halfcheetah"], 0.05, -np.ones(6), np.ones(6), 1.0)
+    cheetah = ex.ForwardReward("halfcheetah", ex.GYM_REWARDS["halfcheetah"], 0.05, -np.ones(6), np.ones(6), 1.0)
     q0, q1 = torch.zeros(1, 9), torch.zeros(1, 9)
     q1[0, 0], q1[0, 1] = 0.1, -5.0  # halfcheetah has no health test: any height is fine
     a = torch.full((1, 6), 0.5)
@@ -69,10 +70,10 @@ def test_forward_reward_by_hand() -> None:
 
 def test_forward_reward_of_the_env_uses_its_step() -> None:
     env = envs.make("hopper")
-    reward = im.forward_reward(env)
+    reward = ex.forward_reward(env)
     assert reward.dt == pytest.approx(0.002 * 4 * 6) and reward.action_scale == 0.1
     with pytest.raises(ValueError, match="no gymnasium forward reward for 'maze'"):
-        im.forward_reward(envs.make("maze"))
+        ex.forward_reward(envs.make("maze"))
 
 
 def test_forward_reward_matches_gymnasium_hopper(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -124,8 +125,8 @@ def test_forward_reward_matches_gymnasium_humanoid_up_to_its_contact_cost(monkey
     com_c = (mass[:, None] * data.xipos).sum(0) / mass.sum()
     com_ours = np.asarray(env.center_of_mass(jax.numpy.asarray(data.qpos[None], jax.numpy.float32)))[0]
     assert np.abs(com_ours - com_c).max() < 1e-5
-    spec = im.GYM_REWARDS["humanoid"]
-    reward = im.ForwardReward("humanoid", spec, gym.dt, env.action_low, env.action_high, 1.0, x_of=im.com_x(env))
+    spec = ex.GYM_REWARDS["humanoid"]
+    reward = ex.ForwardReward("humanoid", spec, gym.dt, env.action_low, env.action_high, 1.0, x_of=ex.com_x(env))
     ours = reward(torch.as_tensor(qpos)[None], torch.as_tensor(data.qpos.copy())[None],
                   torch.as_tensor(data.qvel.copy())[None], torch.as_tensor(ctrl)[None])
     # float32 kinematics (~1e-7 m on a position), divided by a 0.015 s step
@@ -134,7 +135,7 @@ def test_forward_reward_matches_gymnasium_humanoid_up_to_its_contact_cost(monkey
     assert ours["healthy"].item() == pytest.approx(info["reward_survive"])
     assert ours["reward"].item() == pytest.approx(total - info["reward_contact"], abs=5e-4)
     with pytest.raises(ValueError, match="centre of mass"):
-        im.ForwardReward("humanoid", spec, gym.dt, env.action_low, env.action_high, 1.0)
+        ex.ForwardReward("humanoid", spec, gym.dt, env.action_low, env.action_high, 1.0)
 
 
 # --------------------------------------------------------------------------------------------------------
@@ -148,7 +149,7 @@ def hopper() -> envs.Env:
 
 
 def _fixed_expert(env: envs.Env) -> Callable[[torch.Tensor], torch.Tensor]:
-    task = im.ForwardTask(env)
+    task = ex.ForwardTask(env)
     w = torch.randn(task.obs_dim, env.action_dim, generator=torch.Generator().manual_seed(0))
     return lambda obs: torch.tanh(obs @ w)
 
@@ -179,7 +180,7 @@ def test_oracle_imitation_earns_the_expert_return(hopper: envs.Env) -> None:
     np.testing.assert_array_equal(result.pursuit.target[:, 0], np.arange(60) // 5)
 
     # The expert's task sees the same transitions and gives the same rewards (the path SAC trains on).
-    task = im.ForwardTask(hopper, terminate_when_unhealthy=False)
+    task = ex.ForwardTask(hopper, terminate_when_unhealthy=False)
     nq, skip = hopper.mj_model.nq, task.skip
     velocity = np.diff(demo.qpos[:, 0]) / task.reward_fn.dt
     next_obs = np.concatenate([demo.qpos[1:, skip:], demo.qvel[1:], velocity[:, None]], 1)
@@ -199,15 +200,15 @@ def test_oracle_imitation_earns_the_expert_return(hopper: envs.Env) -> None:
 
 
 def test_train_expert_saves_and_loads(hopper: envs.Env, tmp_path: os.PathLike) -> None:
-    config = im.ExpertConfig(total_env_steps=32, num_envs=2, episode_length=8,
+    config = ex.ExpertConfig(total_env_steps=32, num_envs=2, episode_length=8,
                              sac=SACConfig(hidden=(16,), batch_size=8, learning_starts=16, updates_per_step=1.0))
-    expert = im.train_expert(hopper, config, out=str(tmp_path), progress=False)
-    loaded = im.load_expert(str(tmp_path))
-    obs = torch.randn(5, im.ForwardTask(hopper).obs_dim)
+    expert = ex.train_expert(hopper, config, out=str(tmp_path), progress=False)
+    loaded = ex.load_expert(str(tmp_path))
+    obs = torch.randn(5, ex.ForwardTask(hopper).obs_dim)
     torch.testing.assert_close(loaded(obs), expert(obs))
     assert loaded.meta["env"] == "hopper" and loaded.meta["total_env_steps"] == 32
     # The task terminates on gymnasium's health test: a fallen hopper ends its episode.
-    task = im.ForwardTask(hopper)
+    task = ex.ForwardTask(hopper)
     fallen = torch.zeros(1, task.obs_dim)  # height 0 < 0.7
     assert bool(task.reward(fallen, torch.zeros(1, 3), fallen)[1][0])
 
@@ -216,15 +217,15 @@ def test_expert_file_round_trip_without_training(tmp_path: os.PathLike) -> None:
     actor = Actor(12, 3, (8,), -torch.ones(3), torch.ones(3))
     norm = RunningNorm(12)
     norm.update(torch.randn(50, 12) * 3 + 1)
-    expert = im.ExpertPolicy(actor, norm, True, {"env": "hopper"})
-    im.save_expert(str(tmp_path), expert)
+    expert = ex.ExpertPolicy(actor, norm, True, {"env": "hopper"})
+    ex.save_expert(str(tmp_path), expert)
     obs = torch.randn(4, 12)
-    torch.testing.assert_close(im.load_expert(str(tmp_path))(obs), expert(obs))
+    torch.testing.assert_close(ex.load_expert(str(tmp_path))(obs), expert(obs))
     with pytest.raises(FileNotFoundError):
-        im.load_expert(str(tmp_path / "missing"))
-    (tmp_path / im.EXPERT_FILE).write_bytes(b"not a checkpoint")
+        ex.load_expert(str(tmp_path / "missing"))
+    (tmp_path / ex.EXPERT_FILE).write_bytes(b"not a checkpoint")
     with pytest.raises(ValueError, match="corrupt or unreadable expert"):
-        im.load_expert(str(tmp_path))
+        ex.load_expert(str(tmp_path))
 
 
 # --------------------------------------------------------------------------------------------------------
@@ -374,11 +375,9 @@ def test_videos_and_their_fallback(backend: str | None, hopper: envs.Env, tmp_pa
 
 
 def _parser() -> "argparse.ArgumentParser":
-    import argparse
+    from c3po.cli import build_parser
 
-    parser = argparse.ArgumentParser(prog="c3po")
-    im.add_imitate_parser(parser.add_subparsers(dest="command", required=True))
-    return parser
+    return build_parser()
 
 
 def _write_policy(path: os.PathLike, env: envs.Env) -> None:
@@ -420,8 +419,8 @@ def test_cli_imitate_end_to_end(hopper: envs.Env, backend: str | None, tmp_path:
     import json
 
     _write_policy(tmp_path / "policy", hopper)
-    task = im.ForwardTask(hopper)
-    im.save_expert(str(tmp_path / "expert"), im.ExpertPolicy(
+    task = ex.ForwardTask(hopper)
+    ex.save_expert(str(tmp_path / "expert"), ex.ExpertPolicy(
         Actor(task.obs_dim, 3, (16,), -torch.ones(3), torch.ones(3)), RunningNorm(task.obs_dim), True,
         {"env": "hopper", "env_overrides": {}, "total_env_steps": 0}))
     _write_chronogem_goals(tmp_path / "goals.npz", hopper)

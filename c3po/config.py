@@ -1,0 +1,171 @@
+"""C3PO's settings: the config dataclass, the fields a resumed run may change, and the SAC config it
+implies."""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+from chronogem.agents import AUTO, PRECISIONS, UPDATE_MODES, SACConfig
+
+
+@dataclasses.dataclass(frozen=True)
+class C3POConfig:
+    """C3PO's settings. The defaults are the paper's (its table "C3PO-SAC Hyperparameters") where it gives
+    one; the rest are documented choices."""
+
+    total_env_steps: int = 50_000_000
+    """Transitions to collect in all (all envs together); a resumed run continues up to this number."""
+
+    num_envs: int = 1024
+    """Parallel actors (the paper: 2^10)."""
+
+    episode_length: int = 128
+    """T: an episode ends on success or after this many steps (the paper: 128)."""
+
+    batch_size: int = 1024
+    """Transitions per gradient update (the paper: 1024)."""
+
+    gamma: float = 0.98
+    """Discount (the paper: 0.98)."""
+
+    lr: float = 3e-5
+    """Adam learning rate of the actor, the critics and the temperature (the paper: 3e-5)."""
+
+    tau: float = 0.005
+    """Polyak step of the target critics per update (not in the paper; SAC's usual value)."""
+
+    hidden: tuple[int, ...] = (1024, 1024, 1024, 1024)
+    """Hidden widths of the actor and of each critic (the paper: 4 x 1024)."""
+
+    normalize_obs: bool = True
+    """Standardise observations (and goals) with running statistics (the paper: true)."""
+
+    reward_scale: float = 1.0
+    """Multiplier of the stored rewards (the paper: 1)."""
+
+    init_alpha: float = 1.0
+    """Initial SAC temperature (learned towards an entropy of -action_dim)."""
+
+    learning_starts: int = 2**13
+    """Transitions collected with uniform random actions before the first update (the paper's minimum
+    replay size, 2^13)."""
+
+    buffer_size: int = 2**20
+    """Replay capacity in transitions, on the learner's device (the paper: 2^20)."""
+
+    updates_per_step: float = 32.0
+    """Gradient updates per vectorised step (one transition from each of ``num_envs`` envs). The paper's
+    "gradient updates per actor episode: 32 x episode length" read as: while the actors play one episode
+    (episode_length vectorised steps, all actors at once) the learner makes 32 x episode_length updates, i.e.
+    32 per vectorised step; with 1024 actors and batch 1024 each transition is sampled 32 times on average.
+    (Per single actor's episode it would be 32 updates per transition, 32 x 1024 per vectorised step.)"""
+
+    initial_eps: float = 1.0
+    """Starting success threshold on the squared distance max_i ||b_i - g_i||^2 (tolerant: every body
+    within 1 length unit of its goal position, 1 m for the bodies)."""
+
+    eps_threshold: float = 0.9
+    """eps is annealed when the running success rate exceeds this (the paper: 0.9)."""
+
+    eps_multiplier: float = 0.99
+    """eps <- eps_multiplier * eps at each anneal (the paper: 0.99)."""
+
+    success_window: float = 1024.0
+    """Running success rate: an exponential moving average with weight 1 / success_window per finished
+    episode (``c3po.curriculum``)."""
+
+    fall_height: float | None = None
+    """Torso height below which each step costs ``fall_penalty``; None: the env's default (humanoid 0.8,
+    the paper's prior; none for the other envs); inf or nan: no penalty."""
+
+    fall_penalty: float = 10.0
+    """Reward subtracted per step with the torso below ``fall_height``: the paper's "high penalty", ten
+    times the squared distance of a goal 1 m away, so staying up dominates reaching."""
+
+    num_train_goals: int = 4096
+    """Training goals drawn from the goal file (the paper: 4096)."""
+
+    num_eval_goals: int = 128
+    """Evaluation goals, disjoint from the training goals (the paper: 128)."""
+
+    eval_every: int = 1_000_000
+    """Evaluate the deterministic policy on every evaluation goal every this many transitions (0: never)."""
+
+    eval_eps: tuple[float, ...] = (1.0, 0.25, 0.1)
+    """Fixed thresholds the evaluation reports success at (fixed, unlike the curriculum's eps)."""
+
+    log_every: int = 100_000
+    """Write a metrics row (CSV, TensorBoard, progress bar) every this many transitions."""
+
+    checkpoint_every: int = 1_000_000
+    """Write a checkpoint every this many transitions (0: only at the end and on interrupt)."""
+
+    checkpoint_replay: bool = True
+    """Save the replay buffer in checkpoints (needed to resume exactly; up to a few GB at 2^20)."""
+
+    tensorboard: bool = True
+    """Also write metrics as TensorBoard events (if TensorBoard is installed)."""
+
+    update_mode: str = AUTO
+    """How the SAC updates run (``chronogem.agents.UPDATE_MODES``): auto is cuda-graph on a GPU (an
+    iteration's 32 updates, replay sampling included, replayed as one CUDA graph), eager on a CPU and with
+    several processes."""
+
+    precision: str = "tf32"
+    """Matrix-product arithmetic of the networks on a GPU: fp32, tf32 (TF32 tensor cores) or bf16 (autocast,
+    float32 weights). A process-wide torch setting (``chronogem.agents.PRECISIONS``)."""
+
+    seed: int = 0
+    """Seed of torch, of the JAX keys and of the train/eval goal split."""
+
+
+# Fields that may change when a run is resumed; every other field must match the checkpoint's.
+RESUMABLE_FIELDS = frozenset({"total_env_steps", "eval_every", "log_every", "checkpoint_every", "checkpoint_replay",
+                              "tensorboard", "update_mode", "precision"})
+
+
+def _migrate(values: dict[str, Any]) -> dict[str, Any]:
+    """Config dicts saved with the older fields compile, compile_mode and tf32 (all resumable), in the
+    current ones."""
+    values = dict(values)
+    compile_on, mode, tf32 = values.pop("compile", None), values.pop("compile_mode", None), values.pop("tf32", None)
+    if mode is not None and "update_mode" not in values:
+        values["update_mode"] = "eager" if compile_on is False else {"default": "compile"}.get(mode, mode)
+    if tf32 is not None and "precision" not in values:
+        values["precision"] = "tf32" if tf32 else "fp32"
+    return values
+
+
+def config_from_dict(values: dict[str, Any]) -> C3POConfig:
+    """A C3POConfig from ``dataclasses.asdict`` output (lists back to tuples); unknown keys are an error."""
+    values = _migrate(values)
+    names = {f.name for f in dataclasses.fields(C3POConfig)}
+    unknown = sorted(set(values) - names)
+    if unknown:
+        raise ValueError(f"unknown C3POConfig field(s) {unknown}")
+    return C3POConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in values.items()})
+
+
+def sac_config(config: C3POConfig) -> SACConfig:
+    """The shared SAC learner's config for a C3PO config."""
+    return SACConfig(hidden=config.hidden, lr=config.lr, gamma=config.gamma, tau=config.tau,
+                     batch_size=config.batch_size, buffer_size=config.buffer_size, init_alpha=config.init_alpha,
+                     normalize_obs=config.normalize_obs, updates_per_step=config.updates_per_step,
+                     learning_starts=config.learning_starts, update_mode=config.update_mode,
+                     precision=config.precision, seed=config.seed)
+
+
+def check_config(config: C3POConfig) -> None:
+    """Reject sizes the loop cannot run with."""
+    for name in ("num_envs", "episode_length", "batch_size", "buffer_size", "num_train_goals", "num_eval_goals"):
+        if getattr(config, name) < 1:
+            raise ValueError(f"C3POConfig.{name} must be >= 1, got {getattr(config, name)}")
+    if config.buffer_size < config.num_envs:
+        raise ValueError(f"buffer_size {config.buffer_size} is smaller than one step of {config.num_envs} envs")
+    if min(config.log_every, config.eval_every, config.checkpoint_every) < 0 or config.log_every == 0:
+        raise ValueError("log_every must be >= 1, eval_every and checkpoint_every >= 0")
+    if config.update_mode not in (AUTO,) + UPDATE_MODES:
+        raise ValueError(f"C3POConfig.update_mode must be one of {(AUTO,) + UPDATE_MODES}, got {config.update_mode!r}")
+    if config.precision not in PRECISIONS:
+        raise ValueError(f"C3POConfig.precision must be one of {PRECISIONS}, got {config.precision!r}")

@@ -1,0 +1,342 @@
+"""Forward-reward experts for zero-shot imitation: gymnasium's v5 forward-progress reward in torch, the
+task SAC trains on, and the trained expert policy on disk.
+
+- ``forward_reward(env)``: gymnasium's forward-progress reward of each body, computed in torch from two
+  consecutive physics states and the action: ``forward_reward_weight * x_velocity + healthy_reward *
+  is_healthy - ctrl_cost_weight * ||ctrl||^2`` (halfcheetah: no healthy term), with ``x_velocity = (x_after
+  - x_before) / dt``, x the root's ``qpos[0]`` and ``dt`` the env step's duration (timestep x frame_skip x
+  action_repeat). Health is gymnasium's test on the state after the step. ``ctrl`` is the control actually
+  applied (the clipped action times the env's ``action_scale``), which is what gymnasium's own env is
+  given as its action. Humanoid's x is that of its centre of mass (gymnasium's ``mass_center``), computed
+  by forward kinematics from qpos. Difference from gymnasium, because the physics state does not carry
+  the contact forces: ant's and humanoid's contact costs (5e-4 and 5e-7 x squared clipped external contact
+  forces) are left out.
+- ``train_expert``: the shared SAC loop (``chronogem.agents.train``) on ``ForwardTask``, the env seen the
+  way gymnasium's policies see it (joint positions without the ground position, joint velocities, and the
+  last step's x velocity) with that reward, terminating when unhealthy as gymnasium does.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+from typing import Any, Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import torch
+from torch import Tensor, nn
+
+from chronogem import bridge, envs
+from chronogem.agents import Actor, RunningNorm, SACConfig, train
+from chronogem.envs import Env
+from chronogem.files import atomic_write, load_torch
+
+EXPERT_FILE = "expert.pt"
+EXPERT_FORMAT = "c3po.expert/1"
+
+
+# --------------------------------------------------------------------------------------------------------
+# Gymnasium's forward reward
+# --------------------------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class GymReward:
+    """The constants of one body's gymnasium v5 reward and health test (gymnasium's defaults)."""
+
+    forward_weight: float
+    """forward_reward_weight: multiplier of the x velocity."""
+
+    ctrl_cost_weight: float
+    """ctrl_cost_weight: multiplier of the squared norm of the applied control."""
+
+    healthy_reward: float = 0.0
+    """Reward of every step that ends healthy."""
+
+    healthy_z: tuple[float, float] | None = None
+    """Range of the root's height ``qpos[z_index]`` for a healthy state; None: no height test."""
+
+    z_index: int = 1
+    """Index of the root's height in qpos."""
+
+    healthy_angle: tuple[float, float] | None = None
+    """Range of the torso's angle ``qpos[angle_index]``; None: no angle test."""
+
+    angle_index: int = 2
+    """Index of the torso's angle in qpos."""
+
+    healthy_state_range: tuple[float, float] | None = None
+    """Range of every entry of ``concat(qpos, qvel)[state_from:]``; None: no such test."""
+
+    state_from: int = 2
+    """First entry of the state vector that ``healthy_state_range`` covers."""
+
+    finite_state: bool = False
+    """Healthy requires every qpos and qvel entry finite (ant)."""
+
+    inclusive: bool = False
+    """Ranges are closed (ant's test) rather than open (hopper's and walker2d's)."""
+
+    excluded_positions: int = 1
+    """Leading qpos entries (the ground position) that gymnasium's observation leaves out: 1 for the planar
+    bodies (x), 2 for ant and humanoid (x, y)."""
+
+    x_from_com: bool = False
+    """The forward term follows the x of the centre of mass (humanoid) instead of the root's ``qpos[0]``."""
+
+    @property
+    def has_health(self) -> bool:
+        return (self.healthy_z is not None or self.healthy_angle is not None
+                or self.healthy_state_range is not None or self.finite_state)
+
+
+GYM_REWARDS: dict[str, GymReward] = {
+    "hopper": GymReward(1.0, 1e-3, healthy_reward=1.0, healthy_z=(0.7, math.inf), healthy_angle=(-0.2, 0.2),
+                        healthy_state_range=(-100.0, 100.0)),
+    "walker2d": GymReward(1.0, 1e-3, healthy_reward=1.0, healthy_z=(0.8, 2.0), healthy_angle=(-1.0, 1.0)),
+    "halfcheetah": GymReward(1.0, 0.1),
+    "ant": GymReward(1.0, 0.5, healthy_reward=1.0, healthy_z=(0.2, 1.0), z_index=2, finite_state=True,
+                     inclusive=True, excluded_positions=2),
+    "humanoid": GymReward(1.25, 0.1, healthy_reward=5.0, healthy_z=(1.0, 2.0), z_index=2, excluded_positions=2,
+                          x_from_com=True),
+}
+"""Gymnasium v5's reward constants per body (contact costs left out: see the module docstring)."""
+
+
+def _within(x: Tensor, bounds: tuple[float, float], inclusive: bool) -> Tensor:
+    lo, hi = bounds
+    return (x >= lo) & (x <= hi) if inclusive else (x > lo) & (x < hi)
+
+
+class ForwardReward:
+    """Gymnasium's reward of one body for this library's env step (see the module docstring). Torch tensors
+    with any leading batch shape."""
+
+    def __init__(self, name: str, spec: GymReward, dt: float, action_low: np.ndarray, action_high: np.ndarray,
+                 action_scale: float, x_of: Callable[[Tensor], Tensor] | None = None):
+        if spec.x_from_com and x_of is None:
+            raise ValueError(f"{name}: the forward term follows the centre of mass; pass x_of (see forward_reward)")
+        self.x_of = x_of if x_of is not None else (lambda qpos: qpos[..., 0])
+        """qpos (..., nq) -> the x (...,) whose velocity is rewarded: the root's qpos[0], or the centre of mass."""
+        self.name = name
+        self.spec = spec
+        self.dt = float(dt)
+        self.action_low = torch.as_tensor(np.asarray(action_low, np.float32))
+        self.action_high = torch.as_tensor(np.asarray(action_high, np.float32))
+        self.action_scale = float(action_scale)
+
+    def healthy(self, qpos: Tensor, qvel: Tensor) -> Tensor:
+        """(...,) bool gymnasium's health test of states (qpos (..., nq), qvel (..., nv))."""
+        s = self.spec
+        ok = torch.ones(qpos.shape[:-1], dtype=torch.bool, device=qpos.device)
+        if s.healthy_z is not None:
+            ok = ok & _within(qpos[..., s.z_index], s.healthy_z, s.inclusive)
+        if s.healthy_angle is not None:
+            ok = ok & _within(qpos[..., s.angle_index], s.healthy_angle, s.inclusive)
+        state = torch.cat([qpos, qvel], -1)
+        if s.healthy_state_range is not None:
+            ok = ok & _within(state[..., s.state_from:], s.healthy_state_range, s.inclusive).all(-1)
+        if s.finite_state:
+            ok = ok & torch.isfinite(state).all(-1)
+        return ok
+
+    def control(self, action: Tensor) -> Tensor:
+        """The control the env applies for ``action``: clipped to the bounds, times ``action_scale``."""
+        low, high = self.action_low.to(action.device), self.action_high.to(action.device)
+        return torch.clamp(action, low, high) * self.action_scale
+
+    def terms(self, x_velocity: Tensor, next_qpos: Tensor, next_qvel: Tensor, action: Tensor) -> dict[str, Tensor]:
+        """The reward of a step that moved the root at ``x_velocity`` (...,) and ended in (next_qpos,
+        next_qvel) under ``action`` (..., action_dim): ``reward`` and its terms ``forward``, ``healthy``
+        (the healthy reward earned), ``ctrl`` (the cost, subtracted), and ``is_healthy``."""
+        s = self.spec
+        is_healthy = self.healthy(next_qpos, next_qvel)
+        forward = s.forward_weight * x_velocity
+        healthy = s.healthy_reward * is_healthy.to(forward.dtype)
+        ctrl = s.ctrl_cost_weight * (self.control(action).to(forward.dtype) ** 2).sum(-1)
+        return {"reward": forward + healthy - ctrl, "forward": forward, "healthy": healthy, "ctrl": ctrl,
+                "is_healthy": is_healthy}
+
+    def __call__(self, qpos: Tensor, next_qpos: Tensor, next_qvel: Tensor, action: Tensor) -> dict[str, Tensor]:
+        """``terms`` of the step from ``qpos`` (..., nq) to (``next_qpos``, ``next_qvel``) under ``action``."""
+        x_velocity = (self.x_of(next_qpos) - self.x_of(qpos)) / self.dt
+        return self.terms(x_velocity, next_qpos, next_qvel, action)
+
+
+def forward_reward(env: Env | str) -> ForwardReward:
+    """Gymnasium's forward reward of a body (an env or a registered name, with this library's defaults) for
+    one step of that env."""
+    if isinstance(env, str):
+        env = envs.make(env)
+    if env.name not in GYM_REWARDS:
+        raise ValueError(f"no gymnasium forward reward for {env.name!r}; supported: {', '.join(GYM_REWARDS)}")
+    spec = GYM_REWARDS[env.name]
+    return ForwardReward(env.name, spec, env.control_dt, env.action_low, env.action_high, env.config.action_scale,
+                         x_of=com_x(env) if spec.x_from_com else None)
+
+
+def com_x(env: Env) -> Callable[[Tensor], Tensor]:
+    """qpos (..., nq) torch -> (...,) the x of ``env``'s centre of mass (JAX forward kinematics, jitted once,
+    through the bridge; float32)."""
+    fn = jax.jit(lambda q: env.center_of_mass(q)[:, 0])
+
+    def x_of(qpos: Tensor) -> Tensor:
+        flat = qpos.reshape(-1, qpos.shape[-1]).to(torch.float32).contiguous()
+        x = bridge.to_torch(fn(bridge.to_jax(flat)))
+        return x.to(device=qpos.device, dtype=qpos.dtype).reshape(qpos.shape[:-1])
+
+    return x_of
+
+
+# --------------------------------------------------------------------------------------------------------
+# The expert's task
+# --------------------------------------------------------------------------------------------------------
+
+
+class ForwardTask:
+    """A body as a ``chronogem.agents.Task`` for the forward reward. The policy observes gymnasium's view:
+    qpos without the ground position, qvel, and the x velocity of the last step (which the reward needs and
+    which carries no absolute position), (num, nq - excluded + nv + 1). Terminates when unhealthy if
+    ``terminate_when_unhealthy`` (gymnasium's default) and the body has a health test."""
+
+    def __init__(self, env: Env, reward: ForwardReward | None = None, terminate_when_unhealthy: bool = True):
+        self.env = env
+        self.reward_fn = reward or forward_reward(env)
+        self.terminate = terminate_when_unhealthy and self.reward_fn.spec.has_health
+        self.skip = self.reward_fn.spec.excluded_positions
+        self.nq, self.nv = env.mj_model.nq, env.mj_model.nv
+        self.obs_dim = self.nq - self.skip + self.nv + 1
+        self.action_dim = env.action_dim
+        self.action_low = np.asarray(env.action_low, np.float32)
+        self.action_high = np.asarray(env.action_high, np.float32)
+
+    def reset(self, key: jax.Array, num: int) -> dict[str, Any]:
+        state = self.env.reset(key, num)
+        return {"env": state, "x_velocity": jnp.zeros(num, jnp.float32)}
+
+    def step(self, state: dict[str, Any], action: jax.Array) -> dict[str, Any]:
+        nxt = self.env.step(state["env"], action)
+        if self.reward_fn.spec.x_from_com:
+            dx = self.env.center_of_mass(nxt.physics["qpos"])[:, 0] - self.env.center_of_mass(state["env"].physics["qpos"])[:, 0]
+        else:
+            dx = nxt.physics["qpos"][:, 0] - state["env"].physics["qpos"][:, 0]
+        return {"env": nxt, "x_velocity": dx / self.reward_fn.dt}
+
+    def observe(self, state: dict[str, Any]) -> jax.Array:
+        p = state["env"].physics
+        return jnp.concatenate([p["qpos"][:, self.skip:], p["qvel"], state["x_velocity"][:, None]], axis=1)
+
+    def split(self, obs: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """(qpos (num, nq) with zeros for the excluded entries, qvel (num, nv), x velocity (num,)) of
+        policy observations."""
+        k = self.nq - self.skip
+        qpos = torch.cat([torch.zeros(*obs.shape[:-1], self.skip, dtype=obs.dtype, device=obs.device),
+                          obs[..., :k]], -1)
+        return qpos, obs[..., k:k + self.nv], obs[..., -1]
+
+    def reward(self, obs: Tensor, action: Tensor, next_obs: Tensor) -> tuple[Tensor, Tensor]:
+        qpos, qvel, x_velocity = self.split(next_obs)
+        terms = self.reward_fn.terms(x_velocity, qpos, qvel, action)
+        terminated = ~terms["is_healthy"] if self.terminate else torch.zeros_like(terms["is_healthy"])
+        return terms["reward"], terminated
+
+
+# --------------------------------------------------------------------------------------------------------
+# The expert
+# --------------------------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class ExpertConfig:
+    """Training of a forward-reward expert with the shared SAC."""
+
+    total_env_steps: int = 1_000_000
+    """Transitions to collect in all (all envs together)."""
+
+    num_envs: int = 32
+    """Parallel envs."""
+
+    episode_length: int = 1000
+    """Steps before an episode is cut (gymnasium's time limit); it ends earlier when unhealthy."""
+
+    terminate_when_unhealthy: bool = True
+    """End an episode when the body is unhealthy (gymnasium's default)."""
+
+    sac: SACConfig = SACConfig(updates_per_step=8.0, learning_starts=10_000)
+    """The SAC learner: the usual MuJoCo settings, with 8 updates per vectorised step (a quarter of an
+    update per transition at 32 envs)."""
+
+
+class ExpertPolicy(nn.Module):
+    """ForwardTask observations (..., obs_dim) -> deterministic actions (..., action_dim)."""
+
+    def __init__(self, actor: Actor, obs_norm: RunningNorm, normalize_obs: bool, meta: dict[str, Any] | None = None):
+        super().__init__()
+        self.actor = actor
+        self.obs_norm = obs_norm
+        self.normalize_obs = normalize_obs
+        self.meta = dict(meta or {})
+        """env, env_overrides, total_env_steps, history."""
+
+    @torch.no_grad()
+    def forward(self, obs: Tensor) -> Tensor:
+        x = obs.to(device=self.actor.low.device, dtype=torch.float32)
+        z = self.obs_norm(x) if self.normalize_obs else x
+        return self.actor.deterministic(z).to(obs.device)
+
+
+def save_expert(path: str, expert: ExpertPolicy) -> None:
+    """Write ``expert`` to the folder ``path`` (``expert.pt``), atomically."""
+    a = expert.actor
+    state = {
+        "format": EXPERT_FORMAT, "obs_dim": a.net[0].in_features, "action_dim": a.action_dim,
+        "hidden": [m.out_features for m in a.net if isinstance(m, nn.Linear)][:-1],
+        "action_low": a.low.cpu(), "action_high": a.high.cpu(), "actor": a.state_dict(),
+        "obs_norm": expert.obs_norm.state_dict(), "obs_clip": expert.obs_norm.clip,
+        "normalize_obs": expert.normalize_obs, "meta": json.dumps(expert.meta, default=str),
+    }
+    atomic_write(os.path.join(path, EXPERT_FILE), lambda tmp: torch.save(state, tmp), ".pt")
+
+
+def load_expert(path: str, device: torch.device | str | None = None) -> ExpertPolicy:
+    """The expert saved by ``save_expert`` (``path``: its folder or its ``expert.pt``)."""
+    file = os.path.join(path, EXPERT_FILE) if os.path.isdir(path) else path
+    saved = load_torch(file, EXPERT_FORMAT, "expert")
+    actor = Actor(int(saved["obs_dim"]), int(saved["action_dim"]), tuple(saved["hidden"]), saved["action_low"],
+                  saved["action_high"])
+    actor.load_state_dict(saved["actor"])
+    norm = RunningNorm(int(saved["obs_dim"]), saved["obs_clip"])
+    norm.load_state_dict(saved["obs_norm"])
+    expert = ExpertPolicy(actor, norm, bool(saved["normalize_obs"]), json.loads(saved["meta"])).eval()
+    return expert.to(device) if device is not None else expert
+
+
+def train_expert(env: Env | str, config: ExpertConfig = ExpertConfig(), steps: int | None = None,
+                 out: str | None = None, device: torch.device | str | None = None, progress: bool = True,
+                 env_overrides: dict[str, Any] | None = None) -> ExpertPolicy:
+    """Train a forward-reward expert on ``env`` (an env, or a name built with ``env_overrides``) with
+    ``chronogem.agents.train`` for ``steps`` transitions (default ``config.total_env_steps``); saved
+    to ``out`` if given."""
+    if isinstance(env, str):
+        env = envs.make(env, **(env_overrides or {}))
+    task = ForwardTask(env, terminate_when_unhealthy=config.terminate_when_unhealthy)
+    total = int(steps if steps is not None else config.total_env_steps)
+    sac, history = train(task, config.sac, total, config.num_envs, config.episode_length, device=device,
+                         progress=progress, log_every=max(config.num_envs, total // 20))
+    meta = {"env": env.name, "env_overrides": env_overrides or {}, "total_env_steps": total,
+            "config": dataclasses.asdict(config), "history": history}
+    expert = ExpertPolicy(copy_module(sac.actor), copy_module(sac.obs_norm), config.sac.normalize_obs, meta).eval()
+    if out is not None:
+        save_expert(out, expert)
+    return expert
+
+
+def copy_module(module: nn.Module) -> nn.Module:
+    """A CPU copy of a module (the expert outlives its learner, whatever device that used)."""
+    import copy
+
+    return copy.deepcopy(module).cpu()
