@@ -8,7 +8,7 @@ from typing import Any, Callable
 
 def device_name() -> str:
     """A human-readable name of the accelerator JAX runs on (or the CPU)."""
-    from chronogem.compare import device_name as name
+    from chronogem.report import device_name as name
 
     return name()
 

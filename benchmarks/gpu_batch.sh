@@ -15,7 +15,7 @@
 #                 walker2d halfcheetah ant"), N = COMPARE_N (default 2048), K = 4, T = 128, 2 seeds, each body
 #                 under COMPARE_S seconds; resumable: unpack an earlier tarball into runs/gpu, carry it, and
 #                 set COMPARE_FROM=runs/gpu to continue; COMPARE_PARALLEL=1 runs the bodies at once,
-#                 COMPARE_SEEDS seeds (default 2), COMPARE_ARGS more options (e.g. --learner-compile-mode eager),
+#                 COMPARE_SEEDS seeds (default 2), COMPARE_ARGS more options (e.g. --learner-update-mode eager),
 #                 COMPARE_GRAPH_TEST=0 skips the CUDA-graph loop tests run first, COMPARE_DENSITY ChronoGEM's
 #                 density options (default: a small NSF, see the stage); the goal sets are not packed
 #                 (PACK_EXCLUDE, default "*.npz" in this stage: tar patterns to leave out); KEEP=DIR keeps
@@ -97,7 +97,7 @@ case "$stage" in
     # (a resumed call on a machine where they already ran: pass its outcome through COMPARE_ARGS).
     if [ "${COMPARE_GRAPH_TEST:-1}" != 0 ]; then
       job 240 graph_test_loops python -m pytest -q tests/test_sac.py tests/test_baselines.py -k graphed \
-          || COMPARE_ARGS="--learner-compile-mode eager ${COMPARE_ARGS:-}"
+          || COMPARE_ARGS="--learner-update-mode eager ${COMPARE_ARGS:-}"
     fi
     echo "compare options: ${COMPARE_ARGS:-}"
     # The goal sets stay on the machine (OUT/r/compare_BODY/goals/*.npz; KEEP=DIR keeps them after the

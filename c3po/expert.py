@@ -34,6 +34,7 @@ from chronogem import bridge, envs
 from chronogem.agents import Actor, RunningNorm, SACConfig, train
 from chronogem.envs import Env
 from chronogem.files import atomic_write, load_torch
+import copy
 
 EXPERT_FILE = "expert.pt"
 EXPERT_FORMAT = "c3po.expert/1"
@@ -337,6 +338,5 @@ def train_expert(env: Env | str, config: ExpertConfig = ExpertConfig(), steps: i
 
 def copy_module(module: nn.Module) -> nn.Module:
     """A CPU copy of a module (the expert outlives its learner, whatever device that used)."""
-    import copy
 
     return copy.deepcopy(module).cpu()

@@ -35,6 +35,10 @@ from typing import TYPE_CHECKING, Any, Callable, Sequence
 import numpy as np
 
 from chronogem.files import atomic_write
+import importlib
+import torch
+from c3po.goals import goal_distance
+from c3po.imitation import pursue
 
 if TYPE_CHECKING:  # mujoco is imported where it is used: importing c3po must not load a renderer
     import mujoco
@@ -134,7 +138,6 @@ def gl_backend() -> str:
 
 def _context_class(name: str) -> type:
     """The GLContext class of a backend (importing it sets PYOPENGL_PLATFORM if unset)."""
-    import importlib
 
     if name not in _BACKEND_MODULES:
         raise ValueError(f"unknown offscreen backend {name!r}; valid: {', '.join(_BACKEND_MODULES)}")
@@ -193,9 +196,7 @@ def closest_frames(model: "mujoco.MjModel", rollouts_qpos: np.ndarray,
                    goals_qpos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """For each goal g, the time step of rollout g closest to it under C3PO's distance (max over bodies of
     the squared distance) and that distance: rollouts (G, T, nq), goals (G, nq) -> (G,) int, (G,)."""
-    import torch
 
-    from c3po.goals import goal_distance
 
     points = torch.as_tensor(pose_points(model, rollouts_qpos))  # (G, T, B, 3)
     goal = torch.as_tensor(pose_points(model, goals_qpos))[:, None]  # (G, 1, B, 3)
@@ -441,7 +442,6 @@ def policy_video(env: Any, policy: Callable, goals: dict[str, Any], path: str, s
     steps, or less once within ``eps`` if given (``c3po.imitation.pursue``); the goal pursued is the red
     ghost. ``goals`` holds ``obs`` (K, obs_dim) and their poses ``qpos`` (K, nq), e.g. a dataset's ``obs``
     and ``physics["qpos"]``. Returns the path written."""
-    from c3po.imitation import pursue
 
     if "obs" not in goals or "qpos" not in goals:
         raise ValueError("policy_video: goals must hold 'obs' (K, obs_dim) and 'qpos' (K, nq)")
@@ -459,7 +459,6 @@ def policy_goal_frames(env: Any, policy: Callable, goals: dict[str, Any], path: 
     per goal from the start of env seed ``seed`` of the Locomotion ``env``, then the frame closest to each
     goal with the goal's pose as the red ghost. ``goals`` holds ``obs`` (G, obs_dim) and ``qpos`` (G, nq).
     Returns what ``goal_frames`` returns."""
-    from c3po.imitation import pursue
 
     if "obs" not in goals or "qpos" not in goals:
         raise ValueError("policy_goal_frames: goals must hold 'obs' (G, obs_dim) and 'qpos' (G, nq)")

@@ -62,6 +62,7 @@ from chronogem.agents import SAC, Collector, Loop, ReplayBuffer
 from chronogem.dataset import GoalSet, load_goals, split
 from chronogem.distributed import Dist, broadcast_module_
 from chronogem.files import atomic_file, tuplify, write_json
+from tqdm import tqdm
 
 METRICS = "metrics.csv"
 
@@ -138,7 +139,8 @@ class Trainer:
         self.rank = dist.rank if dist is not None else 0
         self.is_main = self.rank == 0
         self._reduce = dist.sum if dist is not None else None
-        self.local_batch = self._share(config, "batch_size")
+        self.local_envs, self.local_batch, self.local_buffer = (self._share(config, name)
+                                                                for name in ("num_envs", "batch_size", "buffer_size"))
         self.out = out
         self.env_name = env
         self.env_overrides = overrides
@@ -203,12 +205,11 @@ class Trainer:
             broadcast_module_(self.sac.modules(), dist)
             # From here on each process draws its own actions and policy noise.
             torch.manual_seed(self.stream_seed(config.seed, salt=-1))
-        buffer = ReplayBuffer(self._share(config, "buffer_size"), self.task.obs_dim, self.task.action_dim, self.device)
+        buffer = ReplayBuffer(self.local_buffer, self.task.obs_dim, self.task.action_dim, self.device)
         key_collect, self._key_eval = jax.random.split(jax.random.key(config.seed))
         if dist is not None:  # each process's actors start from their own states
             key_collect = jax.random.fold_in(key_collect, self.rank)
-        collector = Collector(self.task, self._share(config, "num_envs"), config.episode_length, key_collect,
-                              self.device)
+        collector = Collector(self.task, self.local_envs, config.episode_length, key_collect, self.device)
         self.loop = Loop(self.sac, buffer, collector, self.local_batch, generator, world=self.world,
                          reduce=self._reduce, reward_scale=config.reward_scale)
         self.buffer, self.collector, self.generator = buffer, collector, generator
@@ -297,7 +298,6 @@ class Trainer:
         """Train up to ``config.total_env_steps``, logging, evaluating and checkpointing at their intervals,
         and checkpoint at the end. ``callback`` gets every metrics record; returning True stops the run
         (checkpointed). Ctrl-C stops it too, checkpointed, with ``interrupted`` set. Returns the history."""
-        from tqdm import tqdm
 
         cfg = self.config
         bar = tqdm(total=cfg.total_env_steps, initial=min(self.env_steps, cfg.total_env_steps), desc="C3PO",

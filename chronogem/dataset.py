@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 import torch
+import importlib.metadata as md
 
 FORMAT = "chronogem.goals/1"
 
@@ -53,7 +54,6 @@ class GoalSet:
 
 
 def library_versions() -> dict[str, str]:
-    import importlib.metadata as md
 
     out = {}
     for name in ("chronogem", "torch", "jax", "jaxlib", "mujoco", "mujoco-mjx", "nflows", "numpy", "gymnasium"):

@@ -10,6 +10,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from chronogem import density
 
 
 def grid_counts(xy: np.ndarray, extent: tuple[float, float, float, float], cell: float) -> np.ndarray:
@@ -100,7 +101,6 @@ def entropy_upper_bound(states: Any, config: EntropyConfig = EntropyConfig(),
     below ``cross_entropy`` means overfitting), ``num_train``, ``num_held_out``, ``dims`` (coordinates
     modelled) and ``constant_axes`` (the indices left out, see ``EntropyConfig.drop_constant_axes``).
     ``device`` defaults to the states' own. Torch's global random state is left untouched."""
-    from chronogem import density
 
     x = torch.as_tensor(states)
     if x.ndim != 2 or x.shape[1] < 1:

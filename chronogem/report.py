@@ -3,7 +3,11 @@
 from __future__ import annotations
 
 import math
+import os
+import platform
 from typing import Any
+
+import jax
 
 
 def pm(mean: float, std: float, digits: int = 3) -> str:
@@ -19,3 +23,11 @@ def markdown_table(header: list[str], rows: list[list[Any]]) -> str:
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     lines += ["| " + " | ".join(fmt(v) for v in r) + " |" for r in rows]
     return "\n".join(lines) + "\n"
+
+
+def device_name() -> str:
+    """The accelerator JAX simulates on, or the CPU, in words (results are recorded with it)."""
+    dev = jax.devices()[0]
+    if dev.platform == "cpu":
+        return f"CPU ({platform.processor() or platform.machine()}, {os.cpu_count()} cores)"
+    return f"{dev.device_kind} ({dev.platform})"

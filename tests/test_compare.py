@@ -9,7 +9,7 @@ import os
 import numpy as np
 import pytest
 
-from chronogem import compare, envs
+from chronogem import compare, compare_report, envs
 from chronogem.compare import CompareConfig, run_compare
 from chronogem.dataset import load_goals
 from chronogem.envs.maze import COMPACT_LAYOUT
@@ -63,22 +63,22 @@ def test_report_files_and_summary(compared) -> None:
 
 
 def test_paper_ordering_by_means_and_by_seeds() -> None:
-    clear = compare.paper_ordering({"chronogem": [5.0, 6.0], "rnd": [3.0, 4.0], "random": [1.0, 2.0]})
+    clear = compare_report.paper_ordering({"chronogem": [5.0, 6.0], "rnd": [3.0, 4.0], "random": [1.0, 2.0]})
     assert clear["ordering"] == ["chronogem", "rnd", "random"]
     assert clear["best_highest"] and clear["best_separated"] and clear["worst_lowest"] and clear["worst_separated"]
     assert clear["gap_nats"] == pytest.approx(2.0)
     # first on the mean, but one seed below another method's seed: not separated
-    overlap = compare.paper_ordering({"chronogem": [2.5, 9.5], "smm": [3.0, 4.0], "random": [3.5, 0.5]})
+    overlap = compare_report.paper_ordering({"chronogem": [2.5, 9.5], "smm": [3.0, 4.0], "random": [3.5, 0.5]})
     assert overlap["best_highest"] and not overlap["best_separated"]
     assert overlap["worst_lowest"] and not overlap["worst_separated"]
-    text = compare.ordering_text(overlap)
+    text = compare_report.ordering_text(overlap)
     assert "ChronoGEM highest on the mean only" in text and "random walk lowest on the mean only" in text
     # a random walk above ChronoGEM: neither holds, and the gap is negative
-    flipped = compare.paper_ordering({"chronogem": [1.0], "random": [2.0]})
+    flipped = compare_report.paper_ordering({"chronogem": [1.0], "random": [2.0]})
     assert not flipped["best_highest"] and not flipped["worst_lowest"] and flipped["gap_nats"] == pytest.approx(-1.0)
-    assert "ChronoGEM is not highest" in compare.ordering_text(flipped)
+    assert "ChronoGEM is not highest" in compare_report.ordering_text(flipped)
     with pytest.raises(ValueError, match="random"):
-        compare.paper_ordering({"chronogem": [1.0], "rnd": [0.5]})
+        compare_report.paper_ordering({"chronogem": [1.0], "rnd": [0.5]})
 
 
 def test_every_method_is_measured_on_the_same_number_of_states(compared) -> None:
@@ -124,17 +124,17 @@ def test_measurement_device_defaults_to_the_gpu_and_a_bad_one_fails_before_any_r
 def test_view_extent_is_a_square_around_every_point_inside_the_grid() -> None:
     grid = (-40.0, 40.0, -40.0, 40.0)
     planar = [np.array([[-0.1, 0.0], [0.2, 0.0]]), np.array([[0.05, 0.0]])]  # y constant, as on hopper
-    (x0, x1, y0, y1), cell = compare.view_extent(planar, grid)
+    (x0, x1, y0, y1), cell = compare_report.view_extent(planar, grid)
     assert x1 - x0 == pytest.approx(y1 - y0) == pytest.approx(0.3 * 1.2)
     assert x0 < -0.1 and x1 > 0.2 and y0 < 0.0 < y1 and cell == pytest.approx((x1 - x0) / 80)
     # a set reaching past the grid's edge: the view is the grid, not beyond it
-    (x0, x1, y0, y1), _ = compare.view_extent([np.array([[-39.0, 0.0], [45.0, 3.0]])], grid)
+    (x0, x1, y0, y1), _ = compare_report.view_extent([np.array([[-39.0, 0.0], [45.0, 3.0]])], grid)
     assert (x0, x1, y0, y1) == pytest.approx(grid)
     # near an edge the square shifts inside
-    (x0, x1, _, _), _ = compare.view_extent([np.array([[38.0, 0.0], [39.9, 1.0]])], grid)
+    (x0, x1, _, _), _ = compare_report.view_extent([np.array([[38.0, 0.0], [39.9, 1.0]])], grid)
     assert x1 == pytest.approx(40.0) and x0 < 38.0
     with pytest.raises(ValueError):
-        compare.view_extent([np.full((3, 2), np.nan)], grid)
+        compare_report.view_extent([np.full((3, 2), np.nan)], grid)
 
 
 def test_entropy_panels_draw_one_png_and_refuse_nothing_to_draw(tmp_path) -> None:
@@ -243,8 +243,8 @@ def test_learner_update_mode_reaches_the_baselines_sac(tmp_path) -> None:
 def test_run_devices_name_a_mixed_comparison() -> None:
     """A comparison resumed on another machine says which device ran how many runs."""
     one = {"a": [{"run_device": "H100"}, {"run_device": "H100"}]}
-    assert compare.run_devices(one) == {"H100": 2} and compare.devices_text(compare.run_devices(one)) == "H100"
+    assert compare_report.run_devices(one) == {"H100": 2} and compare_report.devices_text(compare_report.run_devices(one)) == "H100"
     mixed = {"a": [{"run_device": "H200"}, {"run_device": "H100"}], "b": [{"run_device": "H100"}, {}]}
-    counts = compare.run_devices(mixed)
+    counts = compare_report.run_devices(mixed)
     assert counts == {"H200": 1, "H100": 2, "unrecorded": 1}
-    assert compare.devices_text(counts) == "H100: 2 runs; H200: 1 run; unrecorded: 1 run"
+    assert compare_report.devices_text(counts) == "H100: 2 runs; H200: 1 run; unrecorded: 1 run"

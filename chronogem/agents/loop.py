@@ -25,6 +25,7 @@ from chronogem.agents.config import SACConfig, resolve_update_mode
 from chronogem.agents.learner import SAC, Losses
 from chronogem.agents.replay import ReplayBuffer
 from chronogem.agents.updates import Relabel, make_updates
+from tqdm import tqdm
 
 Reduce = Callable[[Tensor], Tensor]  # a sum over processes (chronogem.distributed.Dist.sum)
 
@@ -151,7 +152,6 @@ def run_loop(loop: Loop, total_env_steps: int, progress: bool = True, log_every:
     """``loop.step`` until ``total_env_steps`` transitions. Every ``log_every`` transitions (and at the end)
     the host reads the statistics back once and appends a record to the history (``Loop.read`` plus wall
     time and steps per second). ``callback`` gets each record and the learner; returning True stops."""
-    from tqdm import tqdm  # (the progress bar only where there is a loop to show)
 
     history: list[dict[str, float]] = []
     next_log = loop.env_steps + log_every

@@ -20,6 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from chronogem.envs import Env, State
+from chronogem.dataset import save_goals
 
 
 @dataclasses.dataclass(frozen=True)
@@ -105,7 +106,6 @@ def save_random_walk(path: str, env_name: str, state: State, config: RandomWalkC
     """Write the baseline's final states as a goal dataset (chronogem.dataset; method "random_walk", no
     ancestry). The recorded config holds the N actually used (it differs from ``config.num_states`` when
     the run was given a budget), and ``interactions`` is N * T."""
-    from chronogem.dataset import save_goals
 
     used = dataclasses.replace(config, num_states=state.num)
     save_goals(

@@ -45,6 +45,8 @@ from chronogem import bridge
 from chronogem.agents import SAC, EnvTask, Loop, Policy, RunningNorm, SACConfig, Task, build_loop, mlp
 from chronogem.agents.collector import step_observed
 from chronogem.envs import Env, State
+from tqdm import tqdm
+from chronogem.dataset import save_goals
 
 # SAC as the baselines run it: the usual MuJoCo settings, a replay ratio of one update per vectorised step
 # and a warm-up of uniform actions long enough for the reward model's statistics to settle.
@@ -242,7 +244,6 @@ def train_intrinsic(task: Task, bonus: Bonus, config: SACConfig, *, num_envs: in
     the caller; ``seed`` gives the minibatch generator and the collector's key. With ``snapshots`` = S > 0,
     frozen copies of the policy are also taken at S evenly spaced points of training, the last one at its
     end (SMM's historical averaging); returns the learner, the history and those snapshot policies."""
-    from tqdm import tqdm
 
     if train_steps % num_envs:
         raise ValueError(f"train_steps ({train_steps}) must be a multiple of num_envs ({num_envs})")
@@ -369,7 +370,6 @@ def save_baseline(path: str, method: str, env_name: str, state: State, config: A
     """Write a learned baseline's final states as a goal dataset (chronogem.dataset; no ancestry). The
     recorded config holds the N actually used; ``interactions`` is ``info["interactions"]`` (training and
     final rollout); ``extra`` gets ``info`` (training history included) and ``extra``."""
-    from chronogem.dataset import save_goals
 
     used = dataclasses.replace(config, num_states=state.num)
     save_goals(

@@ -6,12 +6,10 @@ from chronogem.density.base import (
     cross_entropy,
     fit,
     fit_step,
-    load,
     log_prob_batched,
     make_optimizer,
-    save,
 )
-from chronogem.density.registry import MODELS, NAMES, make
+from chronogem.density.registry import MODELS, NAMES, load, make, save
 
 __all__ = [
     "DensityModel", "FitResult", "MODELS", "NAMES", "cross_entropy", "fit", "fit_step", "load",

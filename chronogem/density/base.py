@@ -12,8 +12,6 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
-import os
-import tempfile
 from typing import Any, Callable, Iterator
 
 import torch
@@ -231,46 +229,6 @@ def log_prob_batched(model: DensityModel, x: torch.Tensor, batch_size: int = 2**
 def cross_entropy(model: DensityModel, x: torch.Tensor, batch_size: int = 2**16) -> float:
     """-mean log_prob over ``x`` in nats: an upper bound of the entropy of the distribution x came from."""
     return float(-log_prob_batched(model, x, batch_size).mean())
-
-
-# -- persistence ----------------------------------------------------------------------------------------
-def save(model: DensityModel, path: str) -> None:
-    """Write the model (name, dim, config, weights, standardisation) to ``path`` atomically."""
-    payload = {
-        "format": "chronogem.density/1",
-        "name": model.name,
-        "dim": model.dim,
-        "config": dataclasses.asdict(model.config),
-        "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()},
-    }
-    directory = os.path.dirname(os.path.abspath(path))
-    os.makedirs(directory, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=directory, suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            torch.save(payload, f)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
-
-
-def load(path: str, map_location: str | torch.device = "cpu") -> DensityModel:
-    """A model written by ``save``; a missing, corrupt or foreign file is a clear error."""
-    from chronogem.density.registry import make
-
-    try:
-        payload = torch.load(path, map_location=map_location, weights_only=True)
-    except FileNotFoundError:
-        raise
-    except Exception as err:
-        raise ValueError(f"{path}: not a readable density-model file ({type(err).__name__}: {err})") from err
-    if not isinstance(payload, dict) or payload.get("format") != "chronogem.density/1":
-        raise ValueError(f"{path}: not a chronogem density-model file")
-    model = make(payload["name"], payload["dim"], **payload["config"])
-    model.load_state_dict(payload["state_dict"])
-    return model.to(map_location).eval()
 
 
 def gaussian_log_prob(z: torch.Tensor) -> torch.Tensor:

@@ -6,6 +6,7 @@ import dataclasses
 from typing import Any, Callable
 
 from chronogem.envs.core import Env
+from chronogem.envs.maze import Maze, MazeConfig
 
 _BODY_NAMES = ("hopper", "walker2d", "halfcheetah", "ant", "humanoid")
 NAMES: tuple[str, ...] = ("maze",) + _BODY_NAMES
@@ -16,7 +17,6 @@ def _field_names(cls: type) -> set[str]:
 
 
 def _make_maze(**overrides: Any) -> Env:
-    from chronogem.envs.maze import Maze, MazeConfig
 
     _check_overrides("maze", overrides, _field_names(MazeConfig))
     return Maze(MazeConfig(**overrides))
