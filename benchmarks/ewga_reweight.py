@@ -1,11 +1,12 @@
 """Re-weight a finished `c3po evaluate` run: the EWGA of its AUC matrix with the entropies of its evaluation
-sets estimated again by the current ``chronogem.metrics.entropy_upper_bound`` (for instance after constant
-coordinates were left out of the estimate), without the policies, which need not be at hand any more.
+sets estimated again by ``chronogem.metrics.entropy_upper_bound`` as the library computes it (for instance
+with another entropy model), without the policies, which need not be at hand.
 
     python benchmarks/ewga_reweight.py benchmarks/results/c3po_eval_hopper/results.json \
         --out benchmarks/results/c3po_eval_hopper/ewga_reweighted
 
-Writes OUT.md and OUT.json: old and new entropies, weights and EWGA per policy, with the AUCs unchanged.
+Writes OUT.md and OUT.json: the evaluation's and the re-estimated entropies, weights and EWGA per policy, with
+the AUCs unchanged.
 The entropy states are chosen as `c3po evaluate` chose them (the run's ``entropy_of``: the whole goal
 file, or the evaluation split, subsampled to ``entropy_max_states`` with the same seed).
 """
@@ -77,12 +78,12 @@ def main(argv: list[str] | None = None) -> int:
              f"entropies of the evaluation sets are estimated again with `{config.density}` "
              f"{dict(config.hparams)}, constant coordinates left out: {out['dims']} coordinates modelled, "
              f"{[len(c) for c in out['constant_axes']]} left out.\n",
-             "| evaluation set | entropy before (nats) | entropy now (nats) | weight before | weight now |",
+             "| evaluation set | entropy in the evaluation (nats) | entropy re-estimated (nats) | weight in the evaluation | weight re-estimated |",
              "|---|---|---|---|---|"]
     for i, s in enumerate(sets):
         lines.append(f"| {s} | {old_h[i]:.3g} | {new_h[i]:.3g} ± {out['entropy_new_se'][i]:.2g} | "
                      f"{out['weights_old'][i]:.3g} | {out['weights_new'][i]:.3g} |")
-    lines += ["", "| policy | " + " | ".join(f"AUC on {s}" for s in sets) + " | EWGA before | EWGA now |",
+    lines += ["", "| policy | " + " | ".join(f"AUC on {s}" for s in sets) + " | EWGA in the evaluation | EWGA re-weighted |",
               "|---|" + "---|" * (len(sets) + 2)]
     for p, name in enumerate(results["policies"]):
         lines.append(f"| {name} | " + " | ".join(f"{a:.3g}" for a in auc[p]) +

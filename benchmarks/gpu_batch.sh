@@ -1,7 +1,6 @@
 #!/usr/bin/env bash
-# GPU benchmark jobs as stages, run one after another (never concurrently: jobs sharing the GPU and its
-# host's CPUs ran past their limits), each under its own time limit so that a slow job cannot eat the next
-# ones. Results go to $OUT (the device tool's output folder) or ./gpu_out, packed at the end into one
+# GPU benchmark jobs as stages, run one after another (jobs sharing the GPU and its host's CPUs run past
+# their limits), each under its own time limit so that a slow job cannot eat the next ones. Results go to $OUT (the device tool's output folder) or ./gpu_out, packed at the end into one
 # tarball in 4 MB parts, results.tgz.partNN (the device tool returns a limited number of files per call,
 # none above a few MB): reassemble with `cat results.tgz.part* | tar xz -C runs/gpu`.
 #
@@ -101,7 +100,7 @@ case "$stage" in
     fi
     echo "compare options: ${COMPARE_ARGS:-}"
     # The goal sets stay on the machine (OUT/r/compare_BODY/goals/*.npz; KEEP=DIR keeps them after the
-    # call): at N = 2^11 one call's sets came to 44 MB, and a call brings back at most 8 files, 64 MB in
+    # call): at N = 2^11 one call's sets take about 44 MB, and a call brings back at most 8 files, 64 MB in
     # all. Their timing files and everything measured on them come back. PACK_EXCLUDE="" packs them too;
     # the default holds for the stages after this one in the same call as well.
     PACK_EXCLUDE=${PACK_EXCLUDE-*.npz}
@@ -112,9 +111,8 @@ case "$stage" in
     # step at N = 2^11, K = 4). The defaults are the paper's (8 x 512, lr 3e-5, minibatch 2048), which at
     # N = 2^11 get 4 updates a step where the paper's N = 2^17 gets 256. COMPARE_DENSITY overrides.
     SMALL_N_DENSITY="--density-hparams hidden_features=64,num_layers=4,backend=zuko --lr 1e-3 --batch-size 256"
-    # In parallel, each process gets its share of the host's cores for torch's CPU threads: four
-    # processes with a thread per core each were still fitting their first entropy estimate after 400 s
-    # (H200 host, 16 cores; the estimate now fits on the GPU as well).
+    # In parallel, each process gets its share of the host's cores for torch's CPU threads (four processes
+    # with a thread per core each oversubscribe a 16-core host; the entropy estimate fits on the GPU).
     threads=$(nproc); [ -n "${COMPARE_PARALLEL:-}" ] && threads=$(( threads / ${#bodies[@]} > 0 ? threads / ${#bodies[@]} : 1 ))
     for b in "${bodies[@]}"; do
       [ -n "${COMPARE_FROM:-}" ] && [ -d "$COMPARE_FROM/compare_$b" ] && cp -r "$COMPARE_FROM/compare_$b" "$R/"
@@ -130,7 +128,8 @@ case "$stage" in
         --no-progress --out "$R/explore_maze_gpu"
     rm -f "$R/explore_maze_gpu/goals.npz" ;;  # ancestry of 16384 x 1000 steps: too big to bring back
   c3po)
-    job "${GRAPH_TEST_S:-300}" graph_tests python -m pytest -q -rs -s tests/test_sac.py tests/test_baselines.py tests/test_c3po.py -k "gpu or cuda"
+    job "${GRAPH_TEST_S:-300}" graph_tests python -m pytest -q -rs -s tests/test_sac.py tests/test_baselines.py tests/test_c3po.py \
+        -k "${GRAPH_TEST_K:-gpu or cuda}"
     base=${BASELINE_ROOT:-.old}; [ -d "$base/c3po" ] && base_arg=(--baseline-root "$base") || base_arg=()
     job "${SPEED_S:-420}" c3po_speed python benchmarks/c3po_speed.py --goals "$HG" "${base_arg[@]}" --out "$R/c3po_speed" \
         ${SPEED_ARGS:-} ;;
@@ -165,8 +164,8 @@ case "$stage" in
   *) echo "unknown stage $stage: see the head of this file for the stages" >&2; exit 2 ;;
 esac
 done
-# The device tool brings back no file above a few MB (a 23 MB results.tgz of two policies was lost that
-# way): the tarball travels in 4 MB parts; on return, `cat results.tgz.part* | tar xz -C DEST`.
+# The device tool brings back no file above 16 MB and at most 8 files: the tarball travels in 4 MB parts; on
+# return, `cat results.tgz.part* | tar xz -C DEST`.
 pack
 for f in "$R"/*.log; do echo "== $f"; tail -c 400 "$f"; echo; done
 # KEEP=DIR: the results stay on the machine there (goal sets included) instead of being deleted, so that a

@@ -18,8 +18,8 @@ import time
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-# min_ess_fraction=None: the exact density^-temperature weights these variants were measured with (the
-# adaptive tempering that ExplorerConfig now does by default came later, for the bodies).
+# min_ess_fraction=None: the exact density^-temperature weights these variants are measured with (not the
+# adaptive tempering that ExplorerConfig's defaults apply for the bodies).
 BASE = dict(num_states=4096, branching=4, density_hparams=(("hidden_features", 64), ("num_layers", 4)),
             lr=1e-3, batch_size=2048, min_ess_fraction=None)
 VARIANTS = {

@@ -10,11 +10,11 @@ import time
 from typing import Any
 
 import jax
-import numpy as np
 import torch
 
 from c3po.config import C3POConfig, config_from_dict
 from c3po.policy import POLICY_FORMAT
+from chronogem import bridge
 from chronogem.agents import ReplayBuffer
 from chronogem.distributed import Dist
 
@@ -171,9 +171,8 @@ def _collector_share(saved: dict[str, Any], rank: int, world: int) -> dict[str, 
     if len(keys) == world:
         key = keys[rank]
     else:  # fold the rank into the first saved key: reproducible, distinct per process
-        raw = jax.numpy.asarray(keys[0].numpy().astype(np.uint32))
-        k = jax.random.fold_in(jax.random.wrap_key_data(raw) if saved["typed_key"] else raw, 10_000 + rank)
-        key = torch.from_numpy(np.array(jax.random.key_data(k) if saved["typed_key"] else k).astype(np.int64))
+        k = jax.random.fold_in(bridge.key_from_torch(keys[0], saved["typed_key"]), 10_000 + rank)
+        key = bridge.key_to_torch(k)[0]
     return {"state": [t[mine] for t in saved["state"]], "key": key, "typed_key": saved["typed_key"],
             "obs": saved["obs"][mine], "steps": saved["steps"][mine], "episode_return": saved["episode_return"][mine],
             "diverged": saved["diverged"] if rank == 0 else torch.zeros_like(saved["diverged"])}

@@ -33,6 +33,7 @@ from torch import Tensor
 
 from c3po.goals import GoalTask, body_points, goal_distance
 from c3po.policy import GoalPolicy, load_policy
+from chronogem import bridge
 from chronogem.agents import Collector, Policy
 from chronogem.dataset import GoalSet
 from chronogem.envs import Env
@@ -193,10 +194,7 @@ def check_policy_env(policy: GoalPolicy, env_name: str, where: str = "the policy
 def goal_array(goals: Any) -> Tensor:
     """(G, obs_dim) float32 CPU tensor of a GoalSet, a tensor or an array."""
     obs = goals.obs if isinstance(goals, GoalSet) else goals
-    if isinstance(obs, Tensor):
-        x = obs.detach().to("cpu", torch.float32)
-    else:  # a copy: numpy views of JAX arrays are read-only, which torch warns about
-        x = torch.from_numpy(np.array(obs, np.float32))
+    x = bridge.to_host(obs, torch.float32)
     if x.ndim != 2 or x.shape[0] < 1:
         raise ValueError(f"evaluation goals must be (num_goals, obs_dim), got shape {tuple(x.shape)}")
     return x

@@ -126,8 +126,8 @@ class ForwardReward:
         self.name = name
         self.spec = spec
         self.dt = float(dt)
-        self.action_low = torch.as_tensor(np.asarray(action_low, np.float32))
-        self.action_high = torch.as_tensor(np.asarray(action_high, np.float32))
+        self.action_low = bridge.to_host(action_low, torch.float32)
+        self.action_high = bridge.to_host(action_high, torch.float32)
         self.action_scale = float(action_scale)
 
     def healthy(self, qpos: Tensor, qvel: Tensor) -> Tensor:

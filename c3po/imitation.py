@@ -130,7 +130,7 @@ def replay_actions(env: Env, start: State, actions: np.ndarray) -> Trajectory:
     """The trajectory of ``actions`` (T, action_dim) from the single state ``start`` (num = 1), with the
     env's forward reward if it has one."""
     states, acts = [start], []
-    for a in torch.as_tensor(np.asarray(actions, np.float32)):
+    for a in bridge.to_host(actions, torch.float32):
         acts.append(a[None].contiguous())
         states.append(_step(env, states[-1], bridge.to_jax(acts[-1])))
     return _trajectory(env, states, acts)
@@ -177,7 +177,7 @@ def pursue(policy: GoalConditioned, env: Env, targets: Any, steps: int, budget: 
     layout = goal_layout(env)
     state = starts(env, seeds) if start is None else start
     obs = bridge.to_torch(state.obs)
-    goals = torch.as_tensor(np.asarray(targets, np.float32), device=obs.device)
+    goals = bridge.to_host(targets, torch.float32).to(obs.device)
     if goals.ndim != 2 or goals.shape[1] != env.obs_dim or len(goals) == 0:
         raise ValueError(f"pursue: targets must be (K, {env.obs_dim}), got {tuple(goals.shape)}")
     reward = _reward_of(env)
@@ -297,7 +297,7 @@ def chronogem_demo(env: Env, goals: Any, index: int) -> tuple[State, Trajectory,
     trajectory = replay_actions(env, start, ancestry.trajectory_actions(index))
     layout = goal_layout(env)
     last = torch.as_tensor(trajectory.obs[-1:])
-    stored = torch.as_tensor(np.asarray(goals.obs[index:index + 1], np.float32))
+    stored = bridge.to_host(goals.obs[index:index + 1], torch.float32)
     return start, trajectory, float(goal_distance(body_points(layout, last), body_points(layout, stored))[0])
 
 

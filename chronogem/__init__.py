@@ -17,6 +17,8 @@ _JAX_MEMORY_VARIABLES = (
 if not any(v in _os.environ for v in _JAX_MEMORY_VARIABLES):
     _os.environ["XLA_PYTHON_CLIENT_PREALLOCATE"] = "false"
 
+import jax  # noqa: E402  (after the memory setting above, which JAX reads when it starts)
+
 __version__ = "0.1.0"
 
 CACHE_VARIABLE = "CHRONOGEM_JAX_CACHE"
@@ -29,8 +31,6 @@ def enable_compilation_cache(path: str | None = None) -> str | None:
     ``$XDG_CACHE_HOME/chronogem/jax`` (``~/.cache/chronogem/jax``); ``CHRONOGEM_JAX_CACHE=off`` turns it
     off, and a cache folder the user gave JAX already (``JAX_COMPILATION_CACHE_DIR``) is kept. Returns the
     folder in use, or None. The command-line tools call this; library users opt in."""
-    import jax
-
     if path is None and _os.environ.get(CACHE_VARIABLE, "").lower() in ("off", "0", "false", "none"):
         return None
     if path is None and _os.environ.get("JAX_COMPILATION_CACHE_DIR"):

@@ -5,6 +5,10 @@ GPU: the consumer hands its stream to the producer's ``__dlpack__``, which order
 producer's pending work (torch inserts an event wait for JAX; JAX waits for the torch stream's work), so no
 host synchronisation or copy through host memory happens.
 
+``to_host`` and ``from_host`` are the copies through host memory that checkpoints and files need (a JAX,
+numpy or torch array to a CPU tensor; a CPU tensor to a JAX array on JAX's device), and ``key_to_torch`` /
+``key_from_torch`` carry a JAX random key through a torch checkpoint.
+
 Caveats that follow from sharing memory: a torch tensor obtained from a JAX array aliases an immutable
 JAX buffer, so write to it only if no JAX value is used afterwards; a JAX array obtained from torch must
 not be donated to a jitted function while torch still uses the tensor. Non-contiguous torch tensors are
@@ -18,6 +22,7 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import torch
 
 PyTree = Any
@@ -71,3 +76,31 @@ def to_jax(tree: PyTree) -> PyTree:
     """Every torch tensor leaf of ``tree`` as a JAX array on the same device, sharing its memory
     (after a copy only for non-contiguous tensors)."""
     return jax.tree_util.tree_map(_tensor_to_jax, tree, is_leaf=lambda x: isinstance(x, torch.Tensor))
+
+
+def to_host(x: Any, dtype: torch.dtype | None = None) -> torch.Tensor:
+    """A CPU torch tensor holding a copy of ``x`` (a JAX array, numpy array, torch tensor or nested
+    list), in ``dtype`` if given. The copy is writable (numpy views of JAX arrays are not)."""
+    if isinstance(x, torch.Tensor):
+        t = x.detach().cpu()
+    else:
+        t = torch.from_numpy(np.array(x))
+    return t.to(dtype) if dtype is not None else t
+
+
+def from_host(t: Any, dtype: Any = None) -> jax.Array:
+    """A JAX array on JAX's default device from a CPU tensor (or numpy array), in ``dtype`` if given."""
+    a = t.detach().cpu().numpy() if isinstance(t, torch.Tensor) else np.asarray(t)
+    return jax.device_put(jnp.asarray(a, dtype=dtype), jax.devices()[0])
+
+
+def key_to_torch(key: jax.Array) -> tuple[torch.Tensor, bool]:
+    """A JAX random key as an int64 CPU tensor of its raw data, and whether it was a typed key."""
+    typed = jnp.issubdtype(key.dtype, jax.dtypes.prng_key)
+    return torch.from_numpy(np.array(jax.random.key_data(key) if typed else key).astype(np.int64)), typed
+
+
+def key_from_torch(data: torch.Tensor, typed: bool) -> jax.Array:
+    """The JAX random key ``key_to_torch`` saved."""
+    raw = jnp.asarray(data.cpu().numpy().astype(np.uint32))
+    return jax.random.wrap_key_data(raw) if typed else raw

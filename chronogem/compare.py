@@ -28,7 +28,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from chronogem import baselines, envs, metrics
+from chronogem import baselines, bridge, envs, metrics
 from chronogem.baselines import RandomWalkConfig, random_walk_goals, save_random_walk
 from chronogem.dataset import load_goals
 from chronogem.envs import State
@@ -68,10 +68,10 @@ class CompareConfig:
     with the states; its noise is reported)."""
 
     measure_device: str | None = None
-    """Device of the entropy estimate's fit: None picks the GPU when torch sees one, else the CPU. Fitted
-    on the host CPU of a GPU machine (16 cores), four comparisons run in parallel were all still fitting
-    their first set's estimate after 400 s (H200 host), while one comparison alone on an H100 host had
-    measured four sets within a 280 s job."""
+    """Device of the entropy estimate's fit: None picks the GPU when torch sees one, else the CPU. On a
+    GPU machine's host CPU (16 cores), four comparisons run in parallel were each still fitting their first
+    set's estimate after 400 s (benchmarks/results/compare_bodies_gpu_h200_stalled_fits/); on the GPU a fit
+    takes seconds."""
 
     learner_update_mode: str | None = None
     """How RND's and SMM's SAC updates run (``chronogem.agents.UPDATE_MODES`` or "auto"); None keeps the
@@ -246,8 +246,8 @@ def check_measure_device(config: CompareConfig) -> None:
 
 def _root_xy(goals: Any, env: Any) -> np.ndarray:
     """(n, 2) root ground positions of a goal set, from its stored physics."""
-    physics = {k: jnp.asarray(np.asarray(v)) for k, v in goals.physics.items()}
-    return np.asarray(env.root_xy(State(physics=physics, obs=jnp.asarray(goals.obs.numpy()))), np.float64)
+    physics = {k: bridge.from_host(v) for k, v in goals.physics.items()}
+    return np.asarray(env.root_xy(State(physics=physics, obs=bridge.from_host(goals.obs))), np.float64)
 
 
 # -- the whole comparison --------------------------------------------------------------------------------------

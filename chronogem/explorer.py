@@ -31,6 +31,7 @@ from chronogem.dataset import save_goals
 from chronogem.density.base import num_minibatches
 from chronogem.distributed import Dist, gather_scores, gather_tree, my_draws, shard, take_global
 from chronogem.envs import Env, State, replicate, rollout, take, uniform_actions
+from chronogem.resampling import resample, tempered_exponent
 
 Prior = Callable[[Env, State], jax.Array]  # (env, candidate states) -> (num,) bool, true = allowed
 
@@ -205,9 +206,8 @@ class ExploreResult:
 
 
 # Below this many minibatch updates per step the flow barely moves from one step to the next. The paper's
-# settings give 256 at its N = 2^17 (N*K = 2^19 candidates, minibatch 2048); at N = 2^11 they give 4, and
-# fits of about 60 ms a step were measured there (benchmarks/results/compare_bodies_gpu_attempt_h200/): a
-# barely trained density.
+# settings give 256 at its N = 2^17 (N*K = 2^19 candidates, minibatch 2048); at N = 2^11 they give 4, with fits
+# of about 60 ms a step (benchmarks/results/compare_bodies_gpu_h200_stalled_fits/): a barely trained density.
 FEW_FIT_UPDATES = 8
 
 
@@ -251,46 +251,6 @@ def log_weights(log_prob: torch.Tensor, allowed: torch.Tensor, config: ExplorerC
         median = torch.nanmedian(finite)
         logw = torch.minimum(logw, median + config.max_log_weight_ratio)
     return logw
-
-
-def ess(logw: torch.Tensor) -> torch.Tensor:
-    """Effective sample size (sum w)^2 / sum w^2 of weights exp(logw), computed in log space."""
-    return torch.exp(2 * torch.logsumexp(logw, 0) - torch.logsumexp(2 * logw, 0))
-
-
-def tempered_exponent(score: torch.Tensor, allowed: torch.Tensor, max_beta: float, min_ess_fraction: float,
-                      iterations: int = 30) -> torch.Tensor:
-    """The largest beta in [0, max_beta] with ESS(exp(beta * score)) >= min_ess_fraction * #allowed, by
-    bisection on the device (ESS falls monotonically as beta grows); a 0-d tensor, no host sync.
-    ``score`` is -inf where not allowed."""
-    if not 0.0 < min_ess_fraction <= 1.0:
-        raise ValueError(f"min_ess_fraction must be in (0, 1], got {min_ess_fraction}")
-    target = min_ess_fraction * allowed.sum().to(score.dtype)
-    finite = torch.where(allowed, score, torch.zeros_like(score))
-    centred = torch.where(allowed, score - finite.max(), score)  # shift-invariant; avoids overflow
-    lo = torch.zeros((), device=score.device, dtype=score.dtype)
-    hi = torch.full((), float(max_beta), device=score.device, dtype=score.dtype)
-    ok_hi = ess(hi * centred) >= target
-    for _ in range(iterations):
-        mid = (lo + hi) / 2
-        good = ess(mid * centred) >= target
-        lo = torch.where(good, mid, lo)
-        hi = torch.where(good, hi, mid)
-    return torch.where(ok_hi, torch.full_like(lo, float(max_beta)), lo)
-
-
-def resample(logw: torch.Tensor, num: int, method: str, generator: torch.Generator | None = None) -> torch.Tensor:
-    """``num`` indices drawn with probability proportional to exp(logw) (with replacement)."""
-    probs = torch.softmax(logw, dim=0)
-    if method == "multinomial":
-        return torch.multinomial(probs, num, replacement=True, generator=generator)
-    if method == "systematic":
-        u = torch.rand((), device=logw.device, generator=generator)
-        points = (torch.arange(num, device=logw.device, dtype=probs.dtype) + u) / num
-        cdf = torch.cumsum(probs, 0)
-        cdf = cdf / cdf[-1]
-        return torch.searchsorted(cdf, points).clamp(max=logw.shape[0] - 1)
-    raise ValueError(f"resampling must be 'multinomial' or 'systematic', got {method!r}")
 
 
 def _valid(state: State, max_abs_obs: float) -> jax.Array:

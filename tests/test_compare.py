@@ -222,7 +222,7 @@ def test_seed_zero_of_every_method_runs_first(tmp_path, monkeypatch) -> None:
 
     monkeypatch.setattr(compare, "RUNNERS", {m: record for m in compare.METHODS})
     monkeypatch.setattr(compare, "measure", lambda *args: {})  # nothing was written to measure
-    monkeypatch.setattr("chronogem.dataset.load_goals", lambda *args, **kwargs: None)
+    monkeypatch.setattr(compare, "load_goals", lambda *args, **kwargs: None)
     cfg = CompareConfig(env="maze", methods=("chronogem", "random", "rnd"), seeds=2, entropy=TINY_ENTROPY)
     with pytest.raises(Stop):
         run_compare(cfg, str(tmp_path), TINY_EXPLORER, env_overrides=COMPACT_LAYOUT, progress=False,

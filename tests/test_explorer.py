@@ -13,8 +13,8 @@ from scipy import stats
 
 from chronogem import density, envs
 from chronogem.envs.core import State
-from chronogem.explorer import (Explorer, ExplorerConfig, ess, fit_updates_per_step, log_weights, replay, resample,
-                                tempered_exponent, torso_above, weight_exponent)
+from chronogem.explorer import (Explorer, ExplorerConfig, fit_updates_per_step, log_weights, replay, torso_above, weight_exponent)
+from chronogem.resampling import ess, resample, tempered_exponent
 
 TINY = dict(density_hparams=(("hidden_features", 16), ("num_layers", 2)), lr=1e-3, batch_size=256)
 

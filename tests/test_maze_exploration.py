@@ -40,7 +40,7 @@ def test_chronogem_fills_every_room(compact) -> None:
     print("room shares", shares, "coverage", cover)
     assert shares["top_left"] > 0.15 and min(shares.values()) > 0.15, shares
     # measured with the zuko NSF under collision="stay" (the default): 1.0, 0.076 (seed 1: 0.99, 0.21);
-    # earlier with nflows: 0.99, 0.13, and under "stop": 1.0, 0.08
+    # with nflows' NSF: 0.99, 0.13, and under "stop": 1.0, 0.08
     assert cover["visited_fraction"] > 0.9 and cover["kl_to_uniform"] < 0.25, cover
 
 

@@ -169,11 +169,10 @@ class Collector:
         """Everything ``collect`` continues from, as CPU tensors: the leaves of the batched task state, the
         JAX key, the current observations, step counters, running returns and the divergence count.
         Reads the device back: call it at checkpoint time, not inside the loop."""
-        typed = jnp.issubdtype(self.key.dtype, jax.dtypes.prng_key)
-        key = jax.random.key_data(self.key) if typed else self.key
+        key, typed = bridge.key_to_torch(self.key)
         return {
-            "state": [torch.from_numpy(np.array(x)) for x in jax.tree_util.tree_leaves(self.state)],
-            "key": torch.from_numpy(np.array(key).astype(np.int64)), "typed_key": typed,
+            "state": [bridge.to_host(x) for x in jax.tree_util.tree_leaves(self.state)],
+            "key": key, "typed_key": typed,
             "obs": self.obs.cpu().clone(), "steps": self.steps.cpu().clone(),
             "episode_return": self.episode_return.cpu().clone(), "diverged": self.diverged.cpu().clone(),
         }
@@ -187,14 +186,13 @@ class Collector:
                              f"state has {len(leaves)}")
         restored = []
         for now, t in zip(leaves, saved["state"]):
-            x = jnp.asarray(t.numpy(), dtype=now.dtype)
+            x = bridge.from_host(t, dtype=now.dtype)
             if x.shape != now.shape:
                 raise ValueError(f"Collector.load_state_dict: a saved state leaf has shape {x.shape}, the "
                                  f"task's has {now.shape}")
             restored.append(x)
         self.state = jax.device_put(jax.tree_util.tree_unflatten(treedef, restored), jax.devices()[0])
-        key = jnp.asarray(saved["key"].numpy().astype(np.uint32))
-        self.key = jax.random.wrap_key_data(key) if saved["typed_key"] else key
+        self.key = bridge.key_from_torch(saved["key"], saved["typed_key"])
         self.obs = saved["obs"].to(self.device)
         self.steps = saved["steps"].to(self.device)
         self.episode_return = saved["episode_return"].to(self.device)

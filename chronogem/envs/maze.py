@@ -7,7 +7,7 @@ ever crosses a wall. The paper does not say which; the choice matters to ChronoG
 blocked move lands on the same line just off the wall's face (on the point of a corner), so blocked
 candidates pile up there. A smooth density model cannot see such a concentration, so it does not
 down-weight it, and the population collapses onto walls and corners. Measured on the default layout at
-N = 2048 (benchmarks/results/explore_maze_cpu/collision_study_session4.md): under "stop" no run reached
+N = 2048 (benchmarks/results/explore_maze_cpu/collision_study.md): under "stop" no run reached
 the top-left room; under "stay" 4 of 6 did.
 
 The default layout follows the paper's figure: a large start room on the right, a narrow corridor into a
