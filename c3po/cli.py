@@ -32,11 +32,18 @@ import chronogem
 from c3po.crossval import EvalConfig, compare_eval_sets, prepare_inputs, run_cross_validation, training_settings
 from c3po.evaluate import eps_grid
 from c3po.expert import GYM_REWARDS, ExpertConfig, load_expert, train_expert
-from c3po.imitation import (expert_trajectory, imitate, imitate_chronogem, imitation_table, save_trajectory,
-                            table_markdown, write_table)
-from c3po.report import plot_training_curves, report_table, write_report
+from c3po.imitation import (
+    expert_trajectory,
+    imitate,
+    imitate_chronogem,
+    imitation_table,
+    save_trajectory,
+    table_markdown,
+    write_table,
+)
 from c3po.policy import load_policy
 from c3po.render import policy_goal_frames, policy_video, render_video
+from c3po.report import plot_training_curves, report_table, write_report
 from c3po.train import C3POConfig, Trainer, read_checkpoint_config
 from chronogem import bridge, distributed, envs
 from chronogem.dataset import load_goals, split

@@ -17,8 +17,16 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from c3po.evaluate import (GoalPolicyFn, check_policy_env, entropy_weights, eps_grid, evaluate_policy, ewga,
-                           goal_array, make_evaluator)
+from c3po.evaluate import (
+    GoalPolicyFn,
+    check_policy_env,
+    entropy_weights,
+    eps_grid,
+    evaluate_policy,
+    ewga,
+    goal_array,
+    make_evaluator,
+)
 from c3po.policy import GoalPolicy, load_policy
 from chronogem import bridge, envs
 from chronogem.dataset import GoalSet, load_goals, split

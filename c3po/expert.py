@@ -18,6 +18,7 @@ task SAC trains on, and the trained expert policy on disk.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import json
 import math
@@ -34,7 +35,6 @@ from chronogem import bridge, envs
 from chronogem.agents import Actor, RunningNorm, SACConfig, train
 from chronogem.envs import Env
 from chronogem.files import atomic_write, load_torch
-import copy
 
 EXPERT_FILE = "expert.pt"
 EXPERT_FORMAT = "c3po.expert/1"

@@ -25,6 +25,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import functools
+import importlib
 import os
 import shutil
 import subprocess
@@ -33,12 +34,11 @@ import warnings
 from typing import TYPE_CHECKING, Any, Callable, Sequence
 
 import numpy as np
-
-from chronogem.files import atomic_write
-import importlib
 import torch
+
 from c3po.goals import goal_distance
 from c3po.imitation import pursue
+from chronogem.files import atomic_write
 
 if TYPE_CHECKING:  # mujoco is imported where it is used: importing c3po must not load a renderer
     import mujoco

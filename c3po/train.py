@@ -48,6 +48,7 @@ from typing import Any, Callable, Iterator
 import jax
 import torch
 from torch import Tensor
+from tqdm import tqdm
 
 from c3po import checkpoint
 from c3po.checkpoint import CHECKPOINT, load_checkpoint, policy_state, read_checkpoint_config
@@ -62,7 +63,6 @@ from chronogem.agents import SAC, Collector, Loop, ReplayBuffer
 from chronogem.dataset import GoalSet, load_goals, split
 from chronogem.distributed import Dist, broadcast_module_
 from chronogem.files import atomic_file, tuplify, write_json
-from tqdm import tqdm
 
 METRICS = "metrics.csv"
 

@@ -10,6 +10,7 @@ the paper's N = 2^17, K = 4, T = 128 with NSF at paper size.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import json
 import os
@@ -23,9 +24,18 @@ import chronogem
 from chronogem import density, distributed, envs
 from chronogem.agents import AUTO, UPDATE_MODES
 from chronogem.compare import CompareConfig, check_methods, run_compare
-from chronogem.explorer import ENV_DEFAULTS, ENV_PRIORS, Explorer, ExplorerConfig, ExploreResult, StepStats, env_config, env_prior
-from chronogem.explorer import save_result
-from chronogem.files import write_json
+from chronogem.explorer import (
+    ENV_DEFAULTS,
+    ENV_PRIORS,
+    Explorer,
+    ExplorerConfig,
+    ExploreResult,
+    StepStats,
+    env_config,
+    env_prior,
+    save_result,
+)
+from chronogem.files import RUN_MANIFEST, holds_run, recover_run_folder, run_folder, write_json
 from chronogem.metrics import EntropyConfig
 from chronogem.options import add_config_options, given_fields, parse_pairs
 from chronogem.plots import maze_heatmap, sky_view
@@ -55,22 +65,21 @@ def _summary(env_name: str, env: envs.Env, result: ExploreResult, wall: float) -
     return summary
 
 
-def _write_outputs(args: argparse.Namespace, env: envs.Env, config: ExplorerConfig, result: ExploreResult,
-                   overrides: dict[str, Any], wall: float, min_torso: float | None) -> None:
-    data_path = os.path.join(args.out, "goals.npz")
+def _write_outputs(folder: str, args: argparse.Namespace, env: envs.Env, config: ExplorerConfig,
+                   result: ExploreResult, overrides: dict[str, Any], wall: float, min_torso: float | None) -> None:
+    data_path = os.path.join(folder, "goals.npz")
     save_result(data_path, args.env, result, config, env_overrides=overrides,
                 with_ancestry=not args.no_ancestry, extra={"wall_s": wall, "min_torso_height": min_torso})
     xy = np.asarray(env.root_xy(result.states))
     title = f"ChronoGEM {args.env}: N={config.num_states} K={config.branching} T={config.horizon}"
-    picture = os.path.join(args.out, "heatmap.png")
+    picture = os.path.join(folder, "heatmap.png")
     if args.env == "maze":
         maze_heatmap(picture, xy, env.walls, title)
     else:
         sky_view(picture, xy, title)
     summary = _summary(args.env, env, result, wall)
-    write_json(os.path.join(args.out, "summary.json"), summary)
+    write_json(os.path.join(folder, "summary.json"), summary)
     print(json.dumps(summary, indent=2))
-    print(f"wrote {data_path}, {picture}, {os.path.join(args.out, 'log.jsonl')}")
 
 
 def cmd_explore(args: argparse.Namespace) -> int:
@@ -94,26 +103,32 @@ def cmd_explore(args: argparse.Namespace) -> int:
     except ValueError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
-    if main:
-        os.makedirs(args.out, exist_ok=True)
-        print(f"ChronoGEM on {args.env}: N={config.num_states} K={config.branching} T={config.horizon} "
-              f"density={config.density}{dict(config.density_hparams)} resampling={config.resampling}"
-              + (f" prior: torso > {min_torso}" if prior else "") + (f" on {dist.world} processes" if dist else ""),
-              flush=True)
-    explorer = Explorer(env, config, prior=prior, device=args.device, dist=dist)
-    log_path = os.path.join(args.out, "log.jsonl")
-    t0 = time.perf_counter()
-    with open(log_path + ".tmp" if main else os.devnull, "w") as log_file:
-        def log(s: StepStats) -> None:
-            log_file.write(json.dumps({**dataclasses.asdict(s), "entropy_estimate": -s.mean_log_prob}) + "\n")
-            log_file.flush()  # a crashed run keeps its log up to its last step
-            if main and args.log_every and (s.step % args.log_every == 0 or s.step == config.horizon):
-                print(_log_line(s), flush=True)
+    if main and not args.overwrite:
+        recover_run_folder(args.out)
+        if holds_run(args.out):
+            print(f"error: {args.out} already holds a run; pass --overwrite to replace it, or choose another --out",
+                  file=sys.stderr)
+            return 2
+    with run_folder(args.out, args.overwrite, "ChronoGEM run") if main else contextlib.nullcontext(None) as folder:
+        if main:
+            print(f"ChronoGEM on {args.env}: N={config.num_states} K={config.branching} T={config.horizon} "
+                  f"density={config.density}{dict(config.density_hparams)} resampling={config.resampling}"
+                  + (f" prior: torso > {min_torso}" if prior else "") + (f" on {dist.world} processes" if dist else ""),
+                  flush=True)
+        explorer = Explorer(env, config, prior=prior, device=args.device, dist=dist)
+        t0 = time.perf_counter()
+        with open(os.path.join(folder, "log.jsonl") if main else os.devnull, "w") as log_file:
+            def log(s: StepStats) -> None:
+                log_file.write(json.dumps({**dataclasses.asdict(s), "entropy_estimate": -s.mean_log_prob}) + "\n")
+                log_file.flush()  # a killed run's staging folder keeps its log up to its last step
+                if main and args.log_every and (s.step % args.log_every == 0 or s.step == config.horizon):
+                    print(_log_line(s), flush=True)
 
-        result = explorer.run(progress=main and not args.no_progress, log=log)
+            result = explorer.run(progress=main and not args.no_progress, log=log)
+        if main:
+            _write_outputs(folder, args, env, config, result, overrides, time.perf_counter() - t0, min_torso)
     if main:
-        os.replace(log_path + ".tmp", log_path)
-        _write_outputs(args, env, config, result, overrides, time.perf_counter() - t0, min_torso)
+        print(f"wrote {args.out}: goals.npz, heatmap.png, log.jsonl, summary.json, {RUN_MANIFEST}")
     return 0
 
 
@@ -161,6 +176,8 @@ def _explore_parser(sub: Any) -> None:
                     help="print a log line every this many steps (0: never; default: 50)")
     ex.add_argument("--no-progress", action="store_true", help="no progress bar")
     ex.add_argument("--no-ancestry", action="store_true", help="do not store the trajectories' ancestry")
+    ex.add_argument("--overwrite", action="store_true",
+                    help="replace the run in --out (its files are replaced all at once, when the new run is complete)")
     add_config_options(ex, ExplorerConfig, defaults=ENV_DEFAULTS["maze"])
     ex.set_defaults(func=cmd_explore)
 

@@ -22,7 +22,6 @@ import os
 import time
 from typing import Any, Callable
 
-
 import jax.numpy as jnp
 import numpy as np
 import torch
@@ -30,12 +29,12 @@ from tqdm import tqdm
 
 from chronogem import baselines, bridge, envs, metrics
 from chronogem.baselines import RandomWalkConfig, random_walk_goals, save_random_walk
+from chronogem.compare_report import GRIDS, PLANAR, device_name, summarize, write_report
 from chronogem.dataset import load_goals
 from chronogem.envs import State
 from chronogem.explorer import Explorer, env_prior, save_result
 from chronogem.files import atomic_write, write_json
 from chronogem.metrics import EntropyConfig
-from chronogem.compare_report import GRIDS, PLANAR, device_name, summarize, write_report
 
 METHODS = ("chronogem", "random", "rnd", "smm")
 @dataclasses.dataclass(frozen=True)

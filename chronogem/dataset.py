@@ -19,15 +19,16 @@ leaves a partial dataset under the final name.
 from __future__ import annotations
 
 import dataclasses
+import importlib.metadata as md
 import json
 import os
-import tempfile
 import zipfile
 from typing import Any
 
 import numpy as np
 import torch
-import importlib.metadata as md
+
+from chronogem.files import atomic_file
 
 FORMAT = "chronogem.goals/1"
 
@@ -101,17 +102,7 @@ def save_goals(
         "versions": library_versions(), "extra": extra or {},
     }
     arrays["meta"] = np.asarray(json.dumps(meta, default=str))
-    directory = os.path.dirname(os.path.abspath(path)) or "."
-    os.makedirs(directory, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=directory, prefix=".goals-", suffix=".npz")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez(f, **arrays)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
+    atomic_file(path, lambda f: np.savez(f, **arrays), mode="wb")
 
 
 def load_goals(path: str, env: str | None = None, device: str | torch.device = "cpu",

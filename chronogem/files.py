@@ -5,10 +5,13 @@ error, not a stack trace from inside torch.load."""
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
 import json
 import os
+import shutil
 import tempfile
-from typing import IO, Any, Callable
+from typing import IO, Any, Callable, Iterator
 
 import torch
 
@@ -75,3 +78,90 @@ def tuplify(x: Any) -> Any:
     if isinstance(x, dict):
         return {k: tuplify(v) for k, v in x.items()}
     return x
+
+
+# -- run folders --------------------------------------------------------------------------------------------
+RUN_MANIFEST = "run.json"
+_STAGING, _RETIRED = ".partial-", ".retired-"
+
+
+def _exchange(a: str, b: str) -> bool:
+    """Swap two existing paths in one atomic step (Linux renameat2 RENAME_EXCHANGE); False where the
+    system cannot."""
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        renameat2 = libc.renameat2
+    except (OSError, AttributeError):
+        return False
+    at_fdcwd, rename_exchange = -100, 2
+    return renameat2(at_fdcwd, os.fsencode(a), at_fdcwd, os.fsencode(b), rename_exchange) == 0
+
+
+def _siblings(out: str, kind: str) -> list[str]:
+    parent, name = os.path.split(os.path.abspath(out))
+    prefix = f".{name}{kind}"
+    return [os.path.join(parent, f) for f in os.listdir(parent) if f.startswith(prefix)] if os.path.isdir(parent) else []
+
+
+def recover_run_folder(out: str) -> None:
+    """Undo what a killed run left beside ``out``: a retired earlier run put back where a kill came between
+    the two renames of a swap, then every staging and retired folder removed."""
+    retired = _siblings(out, _RETIRED)
+    if not os.path.exists(out) and retired:  # killed between the two renames: the earlier run goes back
+        os.replace(max(retired, key=os.path.getmtime), out)
+    for path in _siblings(out, _STAGING) + _siblings(out, _RETIRED):
+        shutil.rmtree(path, ignore_errors=True)
+
+
+def holds_run(out: str) -> bool:
+    """Whether ``out`` holds a run's outputs (its manifest, or any file)."""
+    return os.path.isdir(out) and any(not f.startswith(".") for f in os.listdir(out))
+
+
+@contextlib.contextmanager
+def run_folder(out: str, overwrite: bool = False, what: str = "run") -> Iterator[str]:
+    """A fresh folder for a run's outputs that appear at ``out`` all at once: yields a staging folder beside
+    ``out``; when the block ends without an error, a manifest (``run.json``: the files and their sizes) is
+    written and the staging folder takes ``out``'s place in one atomic swap (two renames where the system
+    has no exchange; ``recover_run_folder`` repairs a kill between them), and the earlier run, if any, is
+    removed. A kill at any moment leaves ``out`` holding the earlier run or the new one, never a mix; what a
+    killed run left beside it is removed by the next ``run_folder`` of the same ``out``. A folder that holds
+    files already is an error unless ``overwrite``."""
+    recover_run_folder(out)
+    if holds_run(out) and not overwrite:
+        raise FileExistsError(f"{out} already holds a {what}; pass --overwrite to replace it, or choose another --out")
+    parent, name = os.path.split(os.path.abspath(out))
+    os.makedirs(parent, exist_ok=True)
+    staging = tempfile.mkdtemp(dir=parent, prefix=f".{name}{_STAGING}")
+    try:
+        yield staging
+        files = sorted(f for f in os.listdir(staging) if not f.startswith("."))
+        write_json(os.path.join(staging, RUN_MANIFEST),
+                   {"files": {f: os.path.getsize(os.path.join(staging, f)) for f in files}})
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(staging, 0o777 & ~umask)  # mkdtemp's folder is private; a run folder is not
+        if os.path.exists(out):
+            if not _exchange(staging, out):
+                retired = os.path.join(parent, f".{name}{_RETIRED}{os.getpid()}")
+                os.replace(out, retired)
+                os.replace(staging, out)
+                staging = retired
+            shutil.rmtree(staging, ignore_errors=True)  # the earlier run, swapped out
+        else:
+            os.replace(staging, out)
+    except BaseException:
+        shutil.rmtree(staging, ignore_errors=True)
+        raise
+
+
+def complete_run(out: str) -> bool:
+    """Whether ``out`` holds a whole run written by ``run_folder``: its manifest and every file it lists, at
+    the listed size."""
+    try:
+        with open(os.path.join(out, RUN_MANIFEST)) as f:
+            files = json.load(f)["files"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return False
+    return all(os.path.isfile(os.path.join(out, n)) and os.path.getsize(os.path.join(out, n)) == s
+               for n, s in files.items())

@@ -83,7 +83,7 @@ def test_explore_command_end_to_end(tmp_path, capsys) -> None:
                "--density-hparams", "hidden_features=16,num_layers=2", "--batch-size", "64", "--out", out,
                "--no-progress", "--log-every", "3"])
     assert rc == 0
-    assert sorted(os.listdir(out)) == ["goals.npz", "heatmap.png", "log.jsonl", "summary.json"]
+    assert sorted(os.listdir(out)) == ["goals.npz", "heatmap.png", "log.jsonl", "run.json", "summary.json"]
     g = dataset.load_goals(os.path.join(out, "goals.npz"), env="maze", with_ancestry=True)
     assert g.obs.shape == (64, 2) and g.meta["interactions"] == 64 * 2 * 6
     assert g.meta["config"]["resampling"] == "systematic"  # the maze's CPU default

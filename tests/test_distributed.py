@@ -180,7 +180,7 @@ def test_cli_explore_under_torchrun_writes_once(tmp_path) -> None:
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
     assert proc.stdout.count("ChronoGEM on maze") == 1 and "on 2 processes" in proc.stdout
-    assert sorted(os.listdir(out)) == ["goals.npz", "heatmap.png", "log.jsonl", "summary.json"]
+    assert sorted(os.listdir(out)) == ["goals.npz", "heatmap.png", "log.jsonl", "run.json", "summary.json"]
     assert json.load(open(out / "summary.json"))["interactions"] == K * N * T
     assert len(load_goals(str(out / "goals.npz"), env="maze")) == N
     assert len(open(out / "log.jsonl").read().splitlines()) == T

@@ -18,6 +18,7 @@ from typing import Callable
 import jax
 import torch
 from torch import Tensor
+from tqdm import tqdm
 
 from chronogem import bridge
 from chronogem.agents.collector import Collector, Policy, Task, uniform_policy
@@ -25,7 +26,6 @@ from chronogem.agents.config import SACConfig, resolve_update_mode
 from chronogem.agents.learner import SAC, Losses
 from chronogem.agents.replay import ReplayBuffer
 from chronogem.agents.updates import Relabel, make_updates
-from tqdm import tqdm
 
 Reduce = Callable[[Tensor], Tensor]  # a sum over processes (chronogem.distributed.Dist.sum)
 

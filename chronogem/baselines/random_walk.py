@@ -19,8 +19,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from chronogem.envs import Env, State
 from chronogem.dataset import save_goals
+from chronogem.envs import Env, State
 
 
 @dataclasses.dataclass(frozen=True)

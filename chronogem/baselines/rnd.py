@@ -40,13 +40,13 @@ import jax
 import numpy as np
 import torch
 from torch import Tensor, nn
+from tqdm import tqdm
 
 from chronogem import bridge
 from chronogem.agents import SAC, EnvTask, Loop, Policy, RunningNorm, SACConfig, Task, build_loop, mlp
 from chronogem.agents.collector import step_observed
-from chronogem.envs import Env, State
-from tqdm import tqdm
 from chronogem.dataset import save_goals
+from chronogem.envs import Env, State
 
 # SAC as the baselines run it: the usual MuJoCo settings, a replay ratio of one update per vectorised step
 # and a warm-up of uniform actions long enough for the reward model's statistics to settle.
