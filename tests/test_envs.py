@@ -150,3 +150,30 @@ def test_mjx_matches_mujoco_c_over_twenty_steps_in_float64() -> None:
         assert final.obs.dtype == jnp.float64
         err = np.abs(np.asarray(final.obs) - mujoco_rollout(env, s.physics, acts)).max()
     assert err < 1e-6, f"hopper float64: MJX and MuJoCo C differ by {err:.2e}"
+
+
+def test_intrinsic_coordinates_have_a_name_per_column_and_no_copies(any_env: CompiledEnv) -> None:
+    """Coordinates with a density: one named column each, finite, and (unlike the bodies' observations, where
+    bodies sit at fixed distances) no column a copy of another over random states."""
+    env, state = any_env.env, any_env.reset(jax.random.key(3))
+    state = any_env.step(state, envs.uniform_actions(env, jax.random.key(4), NUM))
+    c = np.asarray(env.coordinates(state.physics))
+    assert c.shape == (NUM, len(env.coordinate_names)) and np.isfinite(c).all()
+    assert len(set(env.coordinate_names)) == len(env.coordinate_names)
+    dup = [(i, j) for i in range(c.shape[1]) for j in range(i) if np.allclose(c[:, i], c[:, j])]
+    assert not dup, [(env.coordinate_names[i], env.coordinate_names[j]) for i, j in dup]
+
+
+def test_rotation_vectors_of_quaternions_closed_form() -> None:
+    """The rotation vector of a quaternion is its axis times its angle, the same for q and -q."""
+    from chronogem.envs.core import quat_to_rotvec
+
+    rng = np.random.default_rng(0)
+    axis = rng.normal(size=(64, 3))
+    axis /= np.linalg.norm(axis, axis=1, keepdims=True)
+    angle = rng.uniform(0, np.pi, size=64)
+    q = np.concatenate([np.cos(angle / 2)[:, None], np.sin(angle / 2)[:, None] * axis], 1)
+    for sign in (1.0, -1.0):
+        np.testing.assert_allclose(np.asarray(quat_to_rotvec(jnp.asarray(sign * q))), axis * angle[:, None],
+                                   atol=1e-5)
+    np.testing.assert_allclose(np.asarray(quat_to_rotvec(jnp.asarray([[1.0, 0, 0, 0]]))), 0.0, atol=1e-7)

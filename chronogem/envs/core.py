@@ -73,6 +73,29 @@ class Env(Protocol):
         """(num,) height of the torso above the floor (the maze: zero, it is flat)."""
         ...
 
+    coordinate_names: tuple[str, ...]
+    """The names of ``coordinates``' columns."""
+
+    def coordinates(self, physics: PyTree) -> jax.Array:
+        """(num, d) intrinsic coordinates of physics states (``State.physics``): coordinates in which the
+        reachable states have a density (the maze: the point; the bodies: the generalised positions, each
+        free or ball joint's orientation as a rotation vector), unlike the observations of the bodies, which
+        lie on a lower-dimensional manifold."""
+        ...
+
+
+def quat_to_rotvec(q: jax.Array) -> jax.Array:
+    """(..., 3) rotation vectors (axis times angle in [0, pi]) of unit quaternions (..., 4) in MuJoCo's
+    (w, x, y, z) order; q and -q give the same vector."""
+    q = q / jnp.linalg.norm(q, axis=-1, keepdims=True)
+    q = jnp.where(q[..., :1] < 0, -q, q)  # w >= 0: the angle in [0, pi]
+    w, v = q[..., 0], q[..., 1:]
+    s = jnp.linalg.norm(v, axis=-1)
+    angle = 2.0 * jnp.arctan2(s, w)
+    # angle / s -> 2 as s -> 0 (the small-angle limit), without dividing by zero
+    scale = jnp.where(s > 1e-7, angle / jnp.where(s > 1e-7, s, 1.0), 2.0)
+    return v * scale[..., None]
+
 
 def replicate(state: PyTree, k: int) -> PyTree:
     """Each state ``k`` times, copies adjacent: row ``i * k + j`` is copy ``j`` of state ``i``."""

@@ -31,7 +31,7 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
-from chronogem.envs.core import State, clip_actions
+from chronogem.envs.core import State, clip_actions, quat_to_rotvec
 
 NoiseKind = Literal["uniform", "normal"]
 
@@ -197,6 +197,22 @@ def build_model(config: BodyConfig) -> mujoco.MjModel:
     return apply_physics_options(model, config.physics)
 
 
+def _joint_coordinates(m: mujoco.MjModel) -> tuple[list[tuple[int, int]], tuple[str, ...]]:
+    """(joint type, qpos address) of every joint, and the names of the coordinates they give."""
+    joints, names = [], []
+    for j in range(m.njnt):
+        kind, adr = int(m.jnt_type[j]), int(m.jnt_qposadr[j])
+        name = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT, j) or f"joint{j}"
+        joints.append((kind, adr))
+        if kind == mujoco.mjtJoint.mjJNT_FREE:
+            names += [f"{name}_{a}" for a in ("x", "y", "z", "rx", "ry", "rz")]
+        elif kind == mujoco.mjtJoint.mjJNT_BALL:
+            names += [f"{name}_{a}" for a in ("rx", "ry", "rz")]
+        else:
+            names.append(name)
+    return joints, tuple(names)
+
+
 class Locomotion:
     """A batched MJX body (see module docstring). Observations are the (x, y, z) of every body but the
     world, in model order, flattened: (num, 3 * (nbody - 1))."""
@@ -221,6 +237,7 @@ class Locomotion:
         self._torso_col = 3 * (torso - 1)
         self.n_substeps = config.frame_skip * config.action_repeat
         self.control_dt = float(m.opt.timestep) * self.n_substeps
+        self._joints, self.coordinate_names = _joint_coordinates(m)
 
     # -- physics of one (unbatched) state; the public methods vmap these --------------------------------
     def _finish(self, d: mjx.Data) -> tuple[dict, jax.Array]:
@@ -262,6 +279,20 @@ class Locomotion:
 
     def torso_height(self, state: State) -> jax.Array:
         return state.obs[:, self._torso_col + 2]
+
+    def coordinates(self, physics: dict) -> jax.Array:
+        """(num, d) generalised positions: slide and hinge joints as they are, a free joint's position and
+        a free or ball joint's orientation as a rotation vector (3 numbers, not a 4-number quaternion)."""
+        q = jnp.asarray(physics["qpos"])
+        parts = []
+        for kind, adr in self._joints:
+            if kind == mujoco.mjtJoint.mjJNT_FREE:
+                parts += [q[:, adr:adr + 3], quat_to_rotvec(q[:, adr + 3:adr + 7])]
+            elif kind == mujoco.mjtJoint.mjJNT_BALL:
+                parts.append(quat_to_rotvec(q[:, adr:adr + 4]))
+            else:
+                parts.append(q[:, adr:adr + 1])
+        return jnp.concatenate(parts, axis=1)
 
     def center_of_mass(self, qpos: jax.Array) -> jax.Array:
         """(num, 3) the centre of mass of the whole body at poses ``qpos`` (num, nq): the mass-weighted mean

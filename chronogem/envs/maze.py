@@ -185,6 +185,11 @@ class Maze:
     def root_xy(self, state: State) -> jax.Array:
         return state.physics["pos"]
 
+    coordinate_names = ("x", "y")
+
+    def coordinates(self, physics: dict) -> jax.Array:
+        return jnp.asarray(physics["pos"])
+
     def torso_height(self, state: State) -> jax.Array:
         return jnp.zeros(state.num, jnp.float32)
 
