@@ -137,10 +137,24 @@ def load_goals(path: str, env: str | None = None, device: str | torch.device = "
     return GoalSet(t(arrays["obs"]), physics, meta, ancestry)
 
 
+def distinct_rows(x: torch.Tensor) -> torch.Tensor:
+    """(m,) int64 indices of the first occurrence of each distinct row of ``x`` (n, d), in increasing order:
+    ChronoGEM's resampling keeps exact copies of states, which are wasted goals."""
+    if x.shape[0] == 0:
+        return torch.zeros(0, dtype=torch.int64, device=x.device)
+    _, inverse = torch.unique(x.reshape(x.shape[0], -1), dim=0, return_inverse=True)
+    first = torch.full((int(inverse.max()) + 1,), x.shape[0], dtype=torch.int64, device=x.device)
+    first.scatter_reduce_(0, inverse, torch.arange(x.shape[0], device=x.device), reduce="amin")
+    return first.sort().values
+
+
 def split(goals: GoalSet, num_train: int = 4096, num_eval: int = 128, seed: int = 0) -> tuple[GoalSet, GoalSet]:
-    """Disjoint random train and evaluation goal sets (the paper: 4096 / 128)."""
-    n = len(goals)
+    """Disjoint random train and evaluation goal sets (the paper: 4096 / 128), drawn from the set's distinct
+    states (``distinct_rows`` of the observations), so that no goal is trained on twice and no evaluation
+    goal is a copy of a training goal."""
+    distinct = distinct_rows(goals.obs)
+    n = len(distinct)
     if num_train + num_eval > n:
-        raise ValueError(f"cannot split {n} goals into {num_train} train + {num_eval} eval")
-    perm = torch.randperm(n, generator=torch.Generator().manual_seed(seed)).to(goals.obs.device)
+        raise ValueError(f"cannot split {n} distinct goals (of {len(goals)}) into {num_train} train + {num_eval} eval")
+    perm = distinct[torch.randperm(n, generator=torch.Generator().manual_seed(seed)).to(distinct.device)]
     return goals.subset(perm[:num_train]), goals.subset(perm[num_train : num_train + num_eval])

@@ -41,6 +41,21 @@ def test_round_trip(tmp_path) -> None:
         dataset.split(g, num_train=300, num_eval=1)
 
 
+def test_split_draws_distinct_goals_from_a_set_with_copies() -> None:
+    """Resampling leaves exact copies: the split draws from the distinct states only, so no goal appears
+    twice and no evaluation goal copies a training goal."""
+    distinct = torch.randn(100, 3)
+    obs = distinct[torch.randint(0, 100, (400,), generator=torch.Generator().manual_seed(0))]
+    kept = dataset.distinct_rows(obs)
+    assert len(kept) == torch.unique(obs, dim=0).shape[0] and torch.equal(kept, kept.sort().values)
+    goals = dataset.GoalSet(obs, {"pos": obs}, {"env": "maze"})
+    train, ev = dataset.split(goals, num_train=len(kept) - 10, num_eval=10)
+    both = torch.cat([train.obs, ev.obs])
+    assert torch.unique(both, dim=0).shape[0] == len(kept)
+    with pytest.raises(ValueError, match=f"cannot split {len(kept)} distinct goals \\(of 400\\)"):
+        dataset.split(goals, num_train=len(kept), num_eval=1)
+
+
 def test_wrong_env_corrupt_and_missing_files_are_clear_errors(tmp_path) -> None:
     path = os.path.join(tmp_path, "goals.npz")
     _write(path, env="hopper")
