@@ -1,6 +1,8 @@
-"""Metrics of state sets: the entropy upper bound of the paper (a density model's held-out cross-entropy)
-and occupancy of a grid over the root's ground position (the maze, the bodies' sky view) or of bins
-along x (the planar bodies)."""
+"""Metrics of state sets: the entropy upper bound of the paper (a density model's held-out cross-entropy),
+a model-free k-nearest-neighbour entropy estimate beside it, a check that a set is not lying on a
+lower-dimensional manifold (where differential entropy is minus infinity and both estimates only measure
+how thin the set is), and occupancy of a grid over the root's ground position (the maze, the bodies' sky
+view) or of bins along x (the planar bodies)."""
 
 from __future__ import annotations
 
@@ -38,6 +40,206 @@ def free_space_coverage(xy: np.ndarray, free: np.ndarray, extent: tuple[float, f
     return {"visited_fraction": float(np.mean(on_free > 0)), "kl_to_uniform": kl}
 
 
+# -- checked states, without their copies ------------------------------------------------------------------
+def _checked_states(states: Any) -> torch.Tensor:
+    """``states`` (n, d) as a float32 tensor on its own device; a wrong shape or a non-finite value is an
+    error."""
+    x = torch.as_tensor(states)
+    if x.ndim != 2 or x.shape[1] < 1:
+        raise ValueError(f"states must be (n, d) with d >= 1, got shape {tuple(x.shape)}")
+    x = x.to(torch.float32)
+    if not torch.isfinite(x).all():
+        raise ValueError(f"states hold NaN or inf ({int((~torch.isfinite(x)).any(1).sum())} of {x.shape[0]} rows)")
+    return x
+
+
+def distinct_rows(x: torch.Tensor) -> torch.Tensor:
+    """(m,) increasing indices of the first occurrence of each distinct row of ``x`` (n, d): the rows
+    without their exact copies, in their original order (a set without copies keeps every row in place).
+    ChronoGEM's resampling keeps several copies of one state. As samples of a continuous distribution
+    copies are artefacts (a repeat has probability zero): a copy on both sides of a train/held-out split
+    is a held-out point the model has seen, and a copy is its own nearest neighbour at distance 0."""
+    unique, inverse = torch.unique(x, dim=0, return_inverse=True)
+    first = torch.full((unique.shape[0],), x.shape[0], dtype=torch.long, device=x.device)
+    first = first.scatter_reduce(0, inverse, torch.arange(x.shape[0], device=x.device), reduce="amin")
+    return torch.sort(first).values
+
+
+def _distinct_varying(x: torch.Tensor, drop_constant: bool) -> tuple[torch.Tensor, list[int]]:
+    """``x`` (n, d) without its copies (``distinct_rows``) and, if ``drop_constant``, without the columns
+    that are constant over it (``constant_axes``); returns (m, d') and the dropped column indices."""
+    x = x[distinct_rows(x)]
+    if not drop_constant:
+        return x, []
+    constant = constant_axes(x)
+    if constant.all():
+        raise ValueError(f"every one of the {x.shape[1]} coordinates is constant over the {x.shape[0]} distinct "
+                         "states: a single point has no finite entropy to bound")
+    return x[:, ~constant], torch.nonzero(constant).flatten().tolist()
+
+
+def constant_axes(x: torch.Tensor, rel_tol: float = 1e-6) -> torch.Tensor:
+    """(d,) bool: the columns of ``x`` (n, d) whose range is within ``rel_tol`` of their magnitude (at
+    least 1)."""
+    span = x.max(0).values - x.min(0).values
+    return span <= rel_tol * x.abs().max(0).values.clamp(min=1.0)
+
+
+def _standardized(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """(z, log_scale): ``x`` (n, d) centred and divided by each column's standard deviation, in float64,
+    and the sum of the log deviations (the entropy of x is that of z plus it). Nearest neighbours are then
+    taken in a metric where no coordinate dominates by its units."""
+    x = x.to(torch.float64)
+    std = x.std(0).clamp(min=torch.finfo(torch.float64).tiny)
+    return (x - x.mean(0)) / std, torch.log(std).sum()
+
+
+# -- nearest neighbours ---------------------------------------------------------------------------------
+# Elements of one chunk of the pairwise squared-distance matrix (float64: 128 MiB), which bounds memory
+# for any number of states; a chunk is one matrix product, so a GPU runs it at full speed.
+_DISTANCE_CHUNK_ELEMENTS = 2**24
+
+
+def nearest_neighbours(points: torch.Tensor, queries: torch.Tensor, k: int,
+                       chunk_size: int | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """The ``k`` nearest other points of ``points[queries]`` among ``points`` (n, d) (distinct rows;
+    ``queries`` (q,) indices): Euclidean distances (q, k), increasing, and indices (q, k). Candidates come
+    from ||a||^2 + ||b||^2 - 2 a.b in chunks of ``chunk_size`` queries (default: ``_DISTANCE_CHUNK_ELEMENTS``
+    distances a chunk); the distances returned are recomputed from the differences, so they keep full
+    precision for neighbours far closer than the points' norms. Computed in ``points``' dtype (use
+    float64) on its device."""
+    n = points.shape[0]
+    if not 1 <= k < n:
+        raise ValueError(f"need 1 <= k < number of points, got k = {k} with {n} points")
+    chunk = chunk_size or max(1, _DISTANCE_CHUNK_ELEMENTS // n)
+    sq_norm = points.square().sum(1)  # (n,)
+    dists, indices = [], []
+    for start in range(0, queries.shape[0], chunk):
+        q = queries[start : start + chunk]  # (c,)
+        a = points[q]  # (c, d)
+        d2 = sq_norm[q][:, None] + sq_norm[None] - 2.0 * a @ points.T  # (c, n)
+        d2 = d2.scatter(1, q[:, None], math.inf)  # a point is not its own neighbour
+        idx = torch.topk(d2, k, dim=1, largest=False).indices  # (c, k)
+        exact = (points[idx] - a[:, None, :]).norm(dim=-1)  # (c, k)
+        exact, order = torch.sort(exact, dim=1)
+        dists.append(exact)
+        indices.append(torch.gather(idx, 1, order))
+    return torch.cat(dists), torch.cat(indices)
+
+
+def log_unit_ball_volume(d: int) -> float:
+    """log of the volume of the Euclidean unit ball in ``d`` dimensions, pi^(d/2) / Gamma(d/2 + 1)."""
+    return 0.5 * d * math.log(math.pi) - math.lgamma(0.5 * d + 1.0)
+
+
+# -- the k-nearest-neighbour entropy estimate -----------------------------------------------------------
+@dataclasses.dataclass(frozen=True)
+class KNNEntropy:
+    """What ``knn_entropy`` returns."""
+
+    entropy: float
+    """The Kozachenko-Leonenko estimate of the differential entropy, in nats."""
+
+    k: int
+    """The neighbour whose distance enters the estimate."""
+
+    num_states: int
+    """Rows given."""
+
+    num_distinct: int
+    """Rows left without exact copies: the points the estimate is over."""
+
+    dims: int
+    """Coordinates the estimate is over (the given ones less ``constant_axes``)."""
+
+    constant_axes: tuple[int, ...]
+    """Indices of the coordinates left out for being constant over the distinct rows."""
+
+
+def kozachenko_leonenko(log_radius: torch.Tensor, k: int, d: int) -> float:
+    """The estimate psi(n) - psi(k) + log V_d + d * mean(log r_k) from the log distances ``log_radius``
+    (n,) of n points to their k-th nearest neighbour in d dimensions, in nats."""
+    n = log_radius.shape[0]
+    digamma = torch.special.digamma(torch.tensor([float(n), float(k)], dtype=torch.float64))
+    return float(digamma[0] - digamma[1]) + log_unit_ball_volume(d) + d * float(log_radius.to(torch.float64).mean())
+
+
+def knn_entropy(states: Any, k: int = 3, *, drop_constant_axes: bool = True,
+                device: str | torch.device | None = None, chunk_size: int | None = None) -> KNNEntropy:
+    """Model-free estimate of the differential entropy of the distribution the states ``states`` (n, d)
+    (a torch tensor or anything numpy reads; used in float32) were drawn from: the Kozachenko-Leonenko
+    k-nearest-neighbour estimator H = psi(n) - psi(k) + log V_d + d * mean_i log r_i, r_i the distance from
+    point i to its k-th nearest other point and V_d the volume of the unit ball (consistent for any k;
+    small k has less bias, larger k less variance). Exact copies of a row are removed first (see
+    ``distinct_rows``: a copy gives r = 0), so n counts distinct rows; so are constant coordinates, as in
+    ``EntropyConfig.drop_constant_axes``. Neighbours are found on the standardised coordinates (each
+    column centred and scaled to unit deviation; the log-deviations are added back, so the estimate is of
+    the raw coordinates) in float64, by ``nearest_neighbours`` in chunks on ``device`` (default: the
+    states' own), so a GPU takes 10^5 states of tens of coordinates in seconds.
+
+    The estimate is meaningless when the states lie on a lower-dimensional manifold (its value then falls
+    without bound as n grows): check with ``local_dimension``."""
+    x = _checked_states(states)
+    num_states = x.shape[0]
+    x, dropped = _distinct_varying(x.to(torch.device(device) if device is not None else x.device), drop_constant_axes)
+    if x.shape[0] <= k:
+        raise ValueError(f"{x.shape[0]} distinct states are too few for the k = {k} nearest-neighbour estimate "
+                         "(need more than k)")
+    z, log_scale = _standardized(x)
+    r, _ = nearest_neighbours(z, torch.arange(z.shape[0], device=z.device), k, chunk_size)
+    entropy = kozachenko_leonenko(torch.log(r[:, -1]), k, z.shape[1]) + float(log_scale)
+    return KNNEntropy(entropy=entropy, k=k, num_states=num_states, num_distinct=int(z.shape[0]),
+                      dims=int(z.shape[1]), constant_axes=tuple(dropped))
+
+
+# -- is the set full-dimensional? -----------------------------------------------------------------------
+@dataclasses.dataclass(frozen=True)
+class LocalDimension:
+    """What ``local_dimension`` returns."""
+
+    median: int
+    """Median over the sampled neighbourhoods of their number of non-flat principal directions."""
+
+    full_fraction: float
+    """Share of the sampled neighbourhoods with as many non-flat directions as coordinates."""
+
+    neighbours: int
+    """Points in each neighbourhood (the centre's nearest others)."""
+
+    dims: int
+    """Coordinates of the set."""
+
+
+def local_dimension(x: torch.Tensor, flat_ratio: float = 1e-3, num_points: int = 512, seed: int = 0,
+                    neighbours: int | None = None) -> LocalDimension:
+    """Local-PCA dimension of a set of distinct states ``x`` (n, d): around ``num_points`` random centres,
+    the centre and its ``neighbours`` nearest others (default max(10, 3 d), at most n - 1) on the
+    standardised coordinates; a principal direction of that neighbourhood is flat when its variance is
+    below ``flat_ratio`` times the largest.
+
+    A set drawn from a density on d coordinates has no flat direction: in a neighbourhood of 3d points the
+    smallest to largest variance ratio is typically 0.05-0.3 (sampling noise; measured on 6-D uniform and
+    Gaussian samples in tests/test_metrics.py). A set on a smooth manifold of dimension m < d (the bodies'
+    body positions, functions of fewer joint coordinates; a curve) has d - m directions whose ratio shrinks
+    with the neighbourhood's size (squared curvature times squared radius, exactly 0 for linearly dependent
+    coordinates), well below 1e-3 for a few thousand points on the curves of the tests. The centres are
+    drawn with ``seed``; the caller's torch random state is untouched."""
+    n, d = x.shape
+    k = min(neighbours or max(10, 3 * d), n - 1)
+    if k < 1:
+        raise ValueError(f"local_dimension needs at least 2 distinct states, got {n}")
+    z, _ = _standardized(x)
+    generator = torch.Generator().manual_seed(seed)
+    centres = torch.randperm(n, generator=generator)[: min(num_points, n)].to(z.device)
+    _, idx = nearest_neighbours(z, centres, k)
+    hood = torch.cat([z[centres][:, None, :], z[idx]], 1)  # (c, k + 1, d)
+    hood = hood - hood.mean(1, keepdim=True)
+    variances = torch.linalg.eigvalsh(hood.transpose(1, 2) @ hood / k)  # (c, d), increasing
+    rank = (variances >= flat_ratio * variances[:, -1:]).sum(1)  # (c,)
+    return LocalDimension(median=int(rank.median()), full_fraction=float((rank == d).float().mean()),
+                          neighbours=k, dims=d)
+
+
 # -- the entropy upper bound ------------------------------------------------------------------------------
 @dataclasses.dataclass(frozen=True)
 class EntropyConfig:
@@ -65,8 +267,9 @@ class EntropyConfig:
     """Adam learning rate (1e-2 beat 3e-3 at 40 epochs in the measurement above)."""
 
     train_fraction: float = 0.5
-    """Share of the states the model is fitted on; the bound is measured on the rest (held out, so that an
-    overfitted model cannot push the estimate below the true entropy)."""
+    """Share of the distinct states the model is fitted on; the bound is measured on the rest (held out, so
+    that an overfitted model cannot push the estimate below the true entropy). Exact copies of a state are
+    removed before the split (``distinct_rows``), so no held-out state has a copy in the train part."""
 
     seed: int = 0
     """Seed of the train/held-out split, the model's initialisation and the minibatch order."""
@@ -79,54 +282,58 @@ class EntropyConfig:
     makes exp(entropy) weights such as EWGA's meaningless. The bound is then over the varying coordinates
     (``dims`` in the result)."""
 
+    flat_ratio: float = 1e-3
+    """Threshold of the degeneracy check (``local_dimension``): a principal direction of a k-nearest-
+    neighbour neighbourhood whose variance is below this fraction of the neighbourhood's largest is flat,
+    and the set is flagged ``degenerate`` when the median neighbourhood has a flat direction. A set on a
+    lower-dimensional manifold (a curve in 3-D; the bodies' body positions, functions of fewer joint
+    coordinates) has no differential entropy (it is minus infinity): its bound only says how sharply the
+    model fits a thin set, and falls as the set grows. Full-dimensional samples give ratios of 0.05-0.3."""
 
-def constant_axes(x: torch.Tensor, rel_tol: float = 1e-6) -> torch.Tensor:
-    """(d,) bool: the columns of ``x`` (n, d) whose range is within ``rel_tol`` of their magnitude (at
-    least 1)."""
-    span = x.max(0).values - x.min(0).values
-    return span <= rel_tol * x.abs().max(0).values.clamp(min=1.0)
+
+def split_distinct(x: torch.Tensor, train_fraction: float, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """The train and held-out rows of ``x`` (n, d), distinct rows (``distinct_rows``), split at random
+    (``seed``) in the ratio ``train_fraction``: (round(train_fraction * n), d) and the rest."""
+    n = x.shape[0]
+    num_train = int(round(train_fraction * n))
+    perm = torch.randperm(n, generator=torch.Generator().manual_seed(seed)).to(x.device)
+    return x[perm[:num_train]], x[perm[num_train:]]
 
 
 def entropy_upper_bound(states: Any, config: EntropyConfig = EntropyConfig(),
-                        device: str | torch.device | None = None) -> dict[str, float]:
+                        device: str | torch.device | None = None) -> dict[str, Any]:
     """The paper's entropy estimate of a state set ``states`` (n, d) (a torch tensor or anything numpy
-    reads; used in float32): fit a density model q on a random ``train_fraction`` of the states and return
-    the cross-entropy -mean log q on the held-out rest, in nats.
+    reads; used in float32): remove exact copies of a state (``distinct_rows``), fit a density model q on a
+    random ``train_fraction`` of the distinct states and return the cross-entropy -mean log q on the
+    held-out rest, in nats.
     Since CE(p, q) = H(p) + KL(p || q) >= H(p), this is an upper bound of the entropy of the distribution p
     the states were drawn from, up to the sampling noise reported as ``standard_error`` (the standard error
-    of the held-out mean).
+    of the held-out mean). When p has no density on the coordinates given (the set lies on a manifold of
+    lower dimension), H(p) is minus infinity and the bound is not a measure of spread: ``degenerate`` says
+    so (``EntropyConfig.flat_ratio``).
 
     Returns ``cross_entropy``, ``standard_error``, ``train_cross_entropy`` (the same on the train part: far
-    below ``cross_entropy`` means overfitting), ``num_train``, ``num_held_out``, ``dims`` (coordinates
-    modelled) and ``constant_axes`` (the indices left out, see ``EntropyConfig.drop_constant_axes``).
+    below ``cross_entropy`` means overfitting), ``num_states`` (rows given), ``num_distinct`` (rows without
+    copies), ``num_train``, ``num_held_out`` (their split), ``dims`` (coordinates modelled),
+    ``constant_axes`` (the indices left out, see ``EntropyConfig.drop_constant_axes``), ``local_dims`` (the
+    median local-PCA dimension, ``local_dimension``) and ``degenerate`` (local_dims < dims).
     ``device`` defaults to the states' own. Torch's global random state is left untouched."""
     from chronogem import density
 
-    x = torch.as_tensor(states)
-    if x.ndim != 2 or x.shape[1] < 1:
-        raise ValueError(f"states must be (n, d) with d >= 1, got shape {tuple(x.shape)}")
+    x = _checked_states(states)
     if not 0.0 < config.train_fraction < 1.0:
         raise ValueError(f"train_fraction must be in (0, 1), got {config.train_fraction}")
+    num_states = x.shape[0]
+    x, dropped = _distinct_varying(x, config.drop_constant_axes)
     n = x.shape[0]
     num_train = int(round(config.train_fraction * n))
     if min(num_train, n - num_train) < 2:
-        raise ValueError(f"{n} states are too few: both the train and the held-out part need at least 2 "
-                         f"(train_fraction {config.train_fraction} gives {num_train} and {n - num_train})")
-    x = x.to(torch.float32)
-    if not torch.isfinite(x).all():
-        raise ValueError(f"states hold NaN or inf ({int((~torch.isfinite(x)).any(1).sum())} of {n} rows)")
-    dropped: list[int] = []
-    if config.drop_constant_axes:
-        constant = constant_axes(x)
-        if constant.all():
-            raise ValueError(f"every one of the {x.shape[1]} coordinates is constant over the {n} states: "
-                             "a single point has no finite entropy to bound")
-        dropped = torch.nonzero(constant).flatten().tolist()
-        x = x[:, ~constant]
+        raise ValueError(f"{n} distinct states are too few: both the train and the held-out part need at least "
+                         f"2 (train_fraction {config.train_fraction} gives {num_train} and {n - num_train})")
     device = torch.device(device) if device is not None else x.device
-    perm = torch.randperm(n, generator=torch.Generator().manual_seed(config.seed))
     x = x.to(device)
-    train, held_out = x[perm[:num_train].to(device)], x[perm[num_train:].to(device)]
+    local = local_dimension(x, config.flat_ratio, seed=config.seed)
+    train, held_out = split_distinct(x, config.train_fraction, config.seed)
     # A forked generator: the metric is reproducible from its seed without reseeding the caller's torch.
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(config.seed)
@@ -142,10 +349,14 @@ def entropy_upper_bound(states: Any, config: EntropyConfig = EntropyConfig(),
         "cross_entropy": float(nll.mean()),
         "standard_error": float(nll.std() / math.sqrt(nll.shape[0])),
         "train_cross_entropy": float(-density.log_prob_batched(model, train).mean()),
+        "num_states": num_states,
+        "num_distinct": n,
         "num_train": num_train,
         "num_held_out": n - num_train,
         "dims": int(x.shape[1]),
         "constant_axes": dropped,
+        "local_dims": local.median,
+        "degenerate": local.median < x.shape[1],
     }
 
 

@@ -1,5 +1,5 @@
-"""Metrics against closed forms (entropy upper bound, grid and x coverage), the comparison plots, and the
-random-walk baseline on the maze."""
+"""Metrics against closed forms (entropy upper bound, the k-nearest-neighbour entropy, the degeneracy check,
+grid and x coverage), the comparison plots, and the random-walk baseline on the maze."""
 
 from __future__ import annotations
 
@@ -16,7 +16,17 @@ import torch
 from chronogem import dataset, envs
 from chronogem.baselines import RandomWalkConfig, num_walkers, random_walk_goals, save_random_walk
 from chronogem.envs.maze import COMPACT_LAYOUT
-from chronogem.metrics import EntropyConfig, coverage, entropy_upper_bound, x_histogram
+from chronogem.metrics import (
+    EntropyConfig,
+    coverage,
+    distinct_rows,
+    entropy_upper_bound,
+    knn_entropy,
+    local_dimension,
+    nearest_neighbours,
+    split_distinct,
+    x_histogram,
+)
 
 EXTENT = (-10.0, 10.0, -10.0, 10.0)  # a 10 x 10 grid of 2 x 2 cells
 CELL = 2.0
@@ -94,6 +104,139 @@ def test_entropy_bound_rejects_bad_inputs() -> None:
         entropy_upper_bound(ok, EntropyConfig(train_fraction=1.0))
     with pytest.raises(ValueError, match="unknown density model"):
         entropy_upper_bound(ok, EntropyConfig(density="kde"))
+
+
+def _with_copies(x: torch.Tensor, copies: int, seed: int) -> torch.Tensor:
+    """``x`` (n, d) followed by ``copies`` rows drawn from it at random (what ChronoGEM's resampling leaves):
+    its distinct rows, in their first-occurrence order, are ``x`` itself."""
+    pick = torch.randint(x.shape[0], (copies,), generator=torch.Generator().manual_seed(seed))
+    return torch.cat([x, x[pick]])
+
+
+def test_copies_are_removed_before_the_split() -> None:
+    """A set of 3,000 distinct states and 5,000 copies of them: the bound is that of the distinct rows (the
+    same split, the same fit: equal to the last bit), num_distinct counts them, and no held-out row of the
+    split has a copy in the train part."""
+    g = torch.Generator().manual_seed(4)
+    distinct = torch.randn(3000, 2, generator=g) @ torch.tensor([[1.0, 0.0], [0.5, 0.3]])
+    states = _with_copies(distinct, 5000, seed=5)
+    np.testing.assert_array_equal(distinct_rows(states).numpy(), np.arange(3000))
+    config = EntropyConfig(density="gaussian", hparams=())
+    r = entropy_upper_bound(states, config)
+    assert {**r, "num_states": 3000} == entropy_upper_bound(distinct, config)
+    assert (r["num_states"], r["num_distinct"], r["num_train"], r["num_held_out"]) == (8000, 3000, 1500, 1500)
+
+    train, held_out = split_distinct(states[distinct_rows(states)], config.train_fraction, config.seed)
+    matches = (held_out[:, None, :] == train[None, :, :]).all(-1)  # (held out, train)
+    assert not matches.any()
+    # Without the removal the same split of the rows would put copies on both sides.
+    train_raw, held_raw = split_distinct(states, config.train_fraction, config.seed)
+    assert (held_raw[:, None, :] == train_raw[None, :, :]).all(-1).any(1).float().mean() > 0.3
+
+
+@pytest.mark.usefixtures("one_torch_thread")
+def test_nearest_neighbours_match_brute_force() -> None:
+    """Distances and indices equal those of a full float64 distance matrix, whatever the chunking, and
+    keep their precision for neighbours 1e-9 apart at a norm of 1e3 (where ||a||^2 + ||b||^2 - 2 a.b alone
+    has rounding errors of 1e-10 in the squared distance, about the squared distance itself)."""
+    g = torch.Generator().manual_seed(6)
+    points = torch.randn(300, 4, generator=g, dtype=torch.float64)
+    points[1] = points[0] + 1e-9
+    points += 1e3
+    full = torch.cdist(points, points, compute_mode="donot_use_mm_for_euclid_dist")
+    full.fill_diagonal_(math.inf)
+    want_d, want_i = torch.topk(full, 5, dim=1, largest=False)
+    queries = torch.arange(300)
+    for chunk in (None, 7, 300):
+        d, i = nearest_neighbours(points, queries, 5, chunk)
+        torch.testing.assert_close(d, want_d, rtol=1e-9, atol=0.0)
+        np.testing.assert_array_equal(i.numpy(), want_i.numpy())
+    assert d[0, 0] == pytest.approx(float((points[1] - points[0]).norm()), rel=1e-9)
+    with pytest.raises(ValueError, match="k < number of points"):
+        nearest_neighbours(points[:5], torch.arange(5), 5)
+
+
+def _box(n: int, d: int, seed: int) -> tuple[torch.Tensor, float]:
+    lo, width = torch.linspace(-1.0, 0.5, d), torch.linspace(1.0, 3.0, d)
+    return lo + width * torch.rand(n, d, generator=torch.Generator().manual_seed(seed)), float(torch.log(width).sum())
+
+
+def _gaussian(n: int, d: int, seed: int) -> tuple[torch.Tensor, float]:
+    a = torch.eye(d) + 0.3 * torch.tril(torch.ones(d, d), -1) + torch.diag(torch.linspace(0.0, 2.0, d))
+    x = torch.randn(n, d, generator=torch.Generator().manual_seed(seed)) @ a.T + 5.0
+    return x, 0.5 * torch.logdet(2 * math.pi * math.e * (a @ a.T)).item()
+
+
+@pytest.mark.usefixtures("one_torch_thread")
+@pytest.mark.parametrize("d, box_tol, gauss_tol", [(1, 0.05, 0.06), (2, 0.06, 0.08), (6, 0.75, 0.2)])
+def test_knn_entropy_matches_closed_forms(d: int, box_tol: float, gauss_tol: float) -> None:
+    """Kozachenko-Leonenko (k = 3) on 5,000 points, 3 seeds: uniform on a box, H = log volume; a correlated
+    Gaussian, H = 0.5 log det(2 pi e Sigma). Measured errors (seeds 0-4, 2,000 and 5,000 points): in 1-D and
+    2-D within 0.04 nats for both; in 6-D the Gaussian within 0.12, the box +0.5 to +0.63. The box's bias is
+    the estimator's known boundary effect: a point near a face has part of its k-NN ball outside the
+    support, so its radius and the estimate come out too large, and in 6-D most points are near a face.
+    The tolerances are those measurements with a margin; the 6-D box must err upwards."""
+    for seed in range(3):
+        x, h = _box(5000, d, seed)
+        r = knn_entropy(x)
+        # float32 draws can repeat in 1-D (2 of 5,000 for seed 0): those are removed as copies
+        assert (r.k, r.num_states, r.num_distinct, r.dims, r.constant_axes) == (3, 5000, len(torch.unique(x, dim=0)), d, ())
+        assert abs(r.entropy - h) < box_tol, (seed, r.entropy, h)
+        if d == 6:
+            assert r.entropy > h + 0.3
+        y, h = _gaussian(5000, d, seed)
+        assert abs(knn_entropy(y).entropy - h) < gauss_tol, (seed, knn_entropy(y).entropy, h)
+
+
+@pytest.mark.usefixtures("one_torch_thread")
+def test_knn_entropy_ignores_copies_and_constant_coordinates() -> None:
+    """Copies of rows and a constant column leave the estimate exactly as on the distinct rows of the
+    varying columns; the chunk size changes nothing; too few distinct points for k is an error."""
+    y, _ = _gaussian(2000, 2, seed=7)
+    plain = knn_entropy(y)
+    padded = torch.stack([y[:, 0], torch.full((2000,), 3.0), y[:, 1]], 1)
+    r = knn_entropy(_with_copies(padded, 3000, seed=8), chunk_size=333)
+    assert (r.num_states, r.num_distinct, r.dims, r.constant_axes) == (5000, 2000, 2, (1,))
+    assert r.entropy == pytest.approx(plain.entropy, abs=1e-9)
+    assert knn_entropy(y, k=5).entropy == pytest.approx(plain.entropy, abs=0.1)  # consistent for any k
+    with pytest.raises(ValueError, match="too few for the k = 3"):
+        knn_entropy(torch.tensor([[0.0, 1.0], [1.0, 0.0], [2.0, 2.0], [0.0, 1.0]]))
+
+
+@pytest.mark.usefixtures("one_torch_thread")
+def test_local_dimension_of_full_and_flat_sets() -> None:
+    """Samples with a density (6-D box and Gaussian) are full-dimensional in every neighbourhood; a plane
+    embedded linearly in 4-D (two coordinates functions of the other two) has local dimension 2."""
+    for x in (_box(4000, 6, 0)[0], _gaussian(4000, 6, 0)[0]):
+        r = local_dimension(x)
+        assert (r.median, r.full_fraction, r.neighbours, r.dims) == (6, 1.0, 18, 6)
+    uv = torch.rand(4000, 2, generator=torch.Generator().manual_seed(9))
+    plane = torch.cat([uv, uv @ torch.tensor([[1.0, 2.0], [-0.5, 0.3]])], 1)
+    r = local_dimension(plane)
+    assert (r.median, r.full_fraction, r.dims) == (2, 0.0, 4)
+
+
+@pytest.mark.usefixtures("one_torch_thread")
+def test_a_curve_in_3d_is_flagged_and_its_parameter_is_not() -> None:
+    """A helix (cos t, sin t, t / 2), t uniform on [0, 4 pi]: the 3-D points have no density (their entropy
+    is minus infinity). The bound on them is flagged degenerate (local dimension 1), and the k-NN estimate
+    shows why: treated as 3-D, a 1-D set's estimate falls by (3 - 1) log 2 each time the set doubles
+    (d log r_k falls by 3 log 2, psi(n) rises by log 2), measured 1.39 for 2,000 -> 4,000 points. On the
+    curve's own coordinate t, the bound is not flagged and matches H = log(4 pi) = 2.531 (measured 2.555 to
+    2.584 over 3 seeds at this config); so does the k-NN estimate (within 0.01)."""
+    g = torch.Generator().manual_seed(0)
+    t = 4 * math.pi * torch.rand(4000, generator=g)
+    helix = torch.stack([t.cos(), t.sin(), 0.5 * t], 1)
+    true_entropy = math.log(4 * math.pi)
+    config = EntropyConfig(epochs=20, batch_size=128)
+    on_curve = entropy_upper_bound(helix, config)
+    assert on_curve["degenerate"] and (on_curve["local_dims"], on_curve["dims"]) == (1, 3)
+    small, large = knn_entropy(helix[:2000]).entropy, knn_entropy(helix).entropy
+    assert large - small == pytest.approx(-2 * math.log(2), abs=0.15)
+    intrinsic = entropy_upper_bound(t[:, None], config)
+    assert not intrinsic["degenerate"] and (intrinsic["local_dims"], intrinsic["dims"]) == (1, 1)
+    assert true_entropy - 3 * intrinsic["standard_error"] <= intrinsic["cross_entropy"] < true_entropy + 0.1, intrinsic
+    assert knn_entropy(t[:, None]).entropy == pytest.approx(true_entropy, abs=0.03)
 
 
 # -- grid coverage --------------------------------------------------------------------------------------
