@@ -9,6 +9,9 @@ import pytest
 import torch
 
 from chronogem import density
+from chronogem.density.gaussian import _cholesky_factor
+
+pytestmark = pytest.mark.usefixtures("one_torch_thread")  # tests/conftest.py: tiny models on a shared CPU
 
 # Small configurations so the contract runs in seconds on a CPU.
 SMALL = {
@@ -33,18 +36,27 @@ def test_registry_is_complete_and_small_configs_cover_it() -> None:
     assert set(SMALL) == set(density.NAMES)
 
 
-@pytest.fixture(params=list(SMALL) + ["nsf-zuko"])
+# Variants beside the registry's defaults: zuko's NSF, and the Gaussian and the mixture on the Adam path
+# (their default is their own exact solver).
+VARIANTS = {"nsf-zuko": ("nsf", {"backend": "zuko"}), "gaussian-adam": ("gaussian", {"solver": "adam"}),
+            "mixture-adam": ("mixture", {"solver": "adam"})}
+
+
+@pytest.fixture(params=list(SMALL) + list(VARIANTS))
 def model(request: pytest.FixtureRequest) -> density.DensityModel:
     torch.manual_seed(0)
-    if request.param == "nsf-zuko":
-        return density.make("nsf", DIM, backend="zuko", **SMALL["nsf"])
-    return density.make(request.param, DIM, **SMALL[request.param])
+    name, extra = VARIANTS.get(request.param, (request.param, {}))
+    return density.make(name, DIM, **SMALL[name], **extra)
 
 
 def test_contract(model: density.DensityModel, tmp_path) -> None:
     x = _data()
     result = density.fit(model, x, epochs=2, batch_size=128, lr=1e-3)
-    assert result.losses.shape == (2 * (512 // 128),) and torch.isfinite(result.losses).all()
+    assert torch.isfinite(result.losses).all()
+    if model.fits_exactly:  # the model's own solver: one loss per solver step, none worse than the last
+        assert result.losses.ndim == 1 and (torch.diff(result.losses) <= 1e-4).all(), result.losses
+    else:
+        assert result.losses.shape == (2 * (512 // 128),)
     # standardisation comes from the data and lives with the model
     torch.testing.assert_close(model.loc, x.mean(0))
     lp = model.log_prob(x[:7])
@@ -170,3 +182,120 @@ def test_masked_fit_ignores_masked_rows() -> None:
     torch.testing.assert_close(a.scale, b.scale)
     assert torch.isfinite(b.log_prob(x)).all()
     torch.testing.assert_close(a.log_prob(x), b.log_prob(x), atol=1e-4, rtol=1e-4)
+
+
+# -- the exact solvers ----------------------------------------------------------------------------------
+def test_closed_form_gaussian_is_the_sample_mean_and_covariance_and_its_entropy() -> None:
+    """N(mu, A A^T) in 4-D, 10^5 states to fit and 10^5 held out: the fitted mean and covariance are the
+    train part's (1/n covariance, up to float32 rounding), and the held-out cross-entropy is the closed form
+    0.5 log det(2 pi e Sigma) within 0.01 nats (the held-out mean's standard error is sqrt(4/2/10^5) =
+    0.0045; measured error 0.0012 for this seed)."""
+    g = torch.Generator().manual_seed(11)
+    a = torch.tensor([[1.0, 0.0, 0.0, 0.0], [0.8, 0.5, 0.0, 0.0], [-0.3, 0.2, 2.0, 0.0], [0.1, -1.0, 0.4, 0.3]])
+    sample = lambda n: torch.randn(n, 4, generator=g) @ a.T + torch.tensor([3.0, -1.0, 0.5, 20.0])  # noqa: E731
+    train, held_out = sample(100_000), sample(100_000)
+    m = density.make("gaussian", 4)
+    result = density.fit(m, train, epochs=3, lr=123.0)  # Adam's settings are unused
+    assert result.losses.shape == (1,) and result.optimizer is None
+    with torch.no_grad():
+        mean = m.loc + m.scale * m.mean
+        lower = m.scale[:, None] * _cholesky_factor(m.chol_raw)
+    x = train.double()
+    cov = (x - x.mean(0)).T @ (x - x.mean(0)) / x.shape[0]
+    torch.testing.assert_close(mean.double(), x.mean(0), rtol=0, atol=1e-5)
+    torch.testing.assert_close((lower @ lower.T).double(), cov, rtol=1e-4, atol=1e-5)
+    # The solver's loss is the train part's mean NLL.
+    assert float(result.losses[0]) == pytest.approx(density.cross_entropy(m, train), abs=1e-4)
+    true_entropy = 0.5 * torch.logdet(2 * math.pi * math.e * (a @ a.T).double()).item()
+    assert abs(density.cross_entropy(m, held_out) - true_entropy) < 0.01
+
+
+def test_closed_form_gaussian_with_a_singular_covariance_and_data_parallel() -> None:
+    """Points on a line in 2-D: the covariance is singular, the floor keeps the fit finite, at a standard
+    deviation of sqrt(1e-6) = 1e-3 of the data's across the line. Data-parallel sums (``reduce``) over two
+    processes holding the same rows give the fit of the rows twice over."""
+    t = torch.linspace(-1.0, 1.0, 1000)
+    line = torch.stack([t, 2 * t + 1], 1)
+    m = density.make("gaussian", 2)
+    density.fit(m, line)
+    lp = m.log_prob(line)
+    assert torch.isfinite(lp).all()
+    with torch.no_grad():
+        cov = _cholesky_factor(m.chol_raw) @ _cholesky_factor(m.chol_raw).T  # standardised coordinates
+    smallest = torch.linalg.eigvalsh(cov.double())[0].item()
+    assert smallest == pytest.approx(1e-6, rel=0.05)
+
+    x = _data(300)
+    a, b = density.make("gaussian", DIM), density.make("gaussian", DIM)
+    density.fit(a, x, reduce=lambda v: 2 * v)
+    density.fit(b, torch.cat([x, x]))
+    torch.testing.assert_close(a.log_prob(x), b.log_prob(x), rtol=1e-5, atol=1e-5)
+    with pytest.raises(ValueError, match="data-parallel"):
+        density.fit(density.make("mixture", DIM, num_mixtures=2), x, reduce=lambda v: 2 * v)
+
+
+def _two_clusters(n: int, g: torch.Generator) -> torch.Tensor:
+    """0.3 N((-3, 0), diag(1, 0.25)) + 0.7 N((2, 1), [[0.5, 0.3], [0.3, 0.4]]) in 2-D."""
+    first = torch.rand(n, generator=g) < 0.3
+    eps = torch.randn(n, 2, generator=g)
+    a = eps * torch.tensor([1.0, 0.5]) + torch.tensor([-3.0, 0.0])
+    chol = torch.linalg.cholesky(torch.tensor([[0.5, 0.3], [0.3, 0.4]]))
+    b = eps @ chol.T + torch.tensor([2.0, 1.0])
+    return torch.where(first[:, None], a, b)
+
+
+def _components(m: density.DensityModel) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """(weights (k,), means (k, 2), covariances (k, 2, 2)) of a fitted mixture in raw coordinates, sorted by
+    the means' x."""
+    with torch.no_grad():
+        weights = torch.softmax(m.logits, -1)
+        means = m.loc + m.scale * m.means
+        lower = m.scale[:, None] * _cholesky_factor(m.chol_raw)
+        order = torch.argsort(means[:, 0])
+    return weights[order], means[order], (lower @ lower.transpose(1, 2))[order]
+
+
+def test_em_mixture_recovers_two_components_and_beats_adam() -> None:
+    """EM on 8,000 draws of a 2-component 2-D mixture recovers the weights (0.3, 0.7) within 0.02, the
+    means within 0.06 and the covariances within 0.06 (a few standard errors at this size); its likelihood
+    never falls from one iteration to the next, and on the train states it is at least Adam's (40 epochs at
+    lr 1e-2, the same model), on held-out states as good up to noise. A mask drops rows exactly: the masked fit equals the fit
+    of the kept rows."""
+    g = torch.Generator().manual_seed(12)
+    train, held_out = _two_clusters(8000, g), _two_clusters(8000, g)
+    torch.manual_seed(0)
+    em = density.make("mixture", 2, num_mixtures=2)
+    result = density.fit(em, train, generator=torch.Generator().manual_seed(0))
+    assert result.losses.shape == (100,) and (torch.diff(result.losses) <= 1e-5).all()
+    weights, means, covs = _components(em)
+    torch.testing.assert_close(weights, torch.tensor([0.3, 0.7]), rtol=0, atol=0.02)
+    torch.testing.assert_close(means, torch.tensor([[-3.0, 0.0], [2.0, 1.0]]), rtol=0, atol=0.06)
+    torch.testing.assert_close(covs, torch.tensor([[[1.0, 0.0], [0.0, 0.25]], [[0.5, 0.3], [0.3, 0.4]]]),
+                               rtol=0, atol=0.06)
+    torch.manual_seed(0)
+    adam = density.make("mixture", 2, num_mixtures=2, solver="adam")
+    density.fit(adam, train, epochs=40, batch_size=256, lr=1e-2, generator=torch.Generator().manual_seed(0))
+    # EM maximises the train likelihood; held out the two fits are equal up to that sample's noise
+    # (measured: train 2.4665 against Adam's 2.4672, held out 2.4599 against 2.4596)
+    assert density.cross_entropy(em, train) <= density.cross_entropy(adam, train)
+    assert density.cross_entropy(em, held_out) <= density.cross_entropy(adam, held_out) + 0.005
+    # masked rows (NaN, far outliers) change nothing but the seeding's draws: the same optimum
+    junk = torch.full((500, 2), float("nan"))
+    junk[::2] = 1e6
+    masked = density.make("mixture", 2, num_mixtures=2)
+    keep = torch.cat([torch.ones(8000, dtype=torch.bool), torch.zeros(500, dtype=torch.bool)])
+    density.fit(masked, torch.cat([train, junk]), mask=keep, generator=torch.Generator().manual_seed(1))
+    for got, want in zip(_components(masked), _components(em)):
+        torch.testing.assert_close(got, want, rtol=0, atol=1e-3)
+
+
+def test_em_with_one_component_is_the_closed_form_gaussian() -> None:
+    """A 1-component mixture's EM fit is the Gaussian's closed form: the same log-densities."""
+    x = _data(2000)
+    one = density.make("mixture", DIM, num_mixtures=1, em_iterations=3)
+    gauss = density.make("gaussian", DIM)
+    density.fit(one, x)
+    density.fit(gauss, x)
+    torch.testing.assert_close(one.log_prob(x), gauss.log_prob(x), rtol=1e-5, atol=1e-4)
+    with pytest.raises(ValueError, match="solver must be one of"):
+        density.make("gaussian", 2, solver="sgd")

@@ -51,7 +51,7 @@ def test_gaussian_bound_matches_the_closed_form_entropy() -> None:
     a = torch.tensor([[1.0, 0.0, 0.0], [0.8, 0.5, 0.0], [-0.3, 0.2, 2.0]])
     states = torch.randn(40000, 3, generator=g) @ a.T + torch.tensor([3.0, -1.0, 0.5])
     true_entropy = 0.5 * torch.logdet(2 * math.pi * math.e * (a @ a.T)).item()
-    config = EntropyConfig(density="gaussian", hparams=(), epochs=15, batch_size=512, lr=2e-2)
+    config = EntropyConfig(density="gaussian", hparams=())  # the closed-form fit
     r = entropy_upper_bound(states, config)
     assert abs(r["cross_entropy"] - true_entropy) < 0.05, (r, true_entropy)
     # the standard error of -log p under a d-dimensional Gaussian is sqrt(d / 2 / n)
@@ -66,7 +66,7 @@ def test_constant_coordinates_are_left_out_of_the_bound() -> None:
     xy = torch.randn(20000, 2, generator=g) @ a.T
     states = torch.stack([xy[:, 0], torch.full((20000,), 0.25), xy[:, 1], torch.zeros(20000)], 1)
     true_entropy = 0.5 * torch.logdet(2 * math.pi * math.e * (a @ a.T)).item()
-    config = EntropyConfig(density="gaussian", hparams=(), epochs=15, batch_size=512, lr=2e-2)
+    config = EntropyConfig(density="gaussian", hparams=())  # the closed-form fit
     r = entropy_upper_bound(states, config)
     assert (r["dims"], r["constant_axes"]) == (2, [1, 3])
     assert abs(r["cross_entropy"] - true_entropy) < 0.05, (r, true_entropy)

@@ -85,6 +85,22 @@ class DensityModel(nn.Module):
     def _log_prob(self, z: torch.Tensor) -> torch.Tensor:
         raise NotImplementedError
 
+    # -- a model's own maximum-likelihood fit ---------------------------------------------------------
+    @property
+    def fits_exactly(self) -> bool:
+        """Whether ``fit`` hands the fit to the model's ``fit_exactly`` (a closed form, EM) instead of
+        training it by Adam minibatches; a model with such a solver says so from its config."""
+        return False
+
+    def fit_exactly(self, z: torch.Tensor, weights: torch.Tensor, reduce: Reduce | None = None,
+                    generator: torch.Generator | None = None) -> torch.Tensor:
+        """Set the parameters to the maximum-likelihood fit of standardised rows ``z`` (n, dim) weighted
+        by ``weights`` (n,) (1 for a row, 0 for a masked one, whose z is 0), over every process's rows
+        with ``reduce``; ``generator`` draws whatever the solver draws. Returns the mean negative
+        log-likelihood of z at each of the solver's steps, (steps,). Models whose ``fits_exactly`` is true
+        implement it."""
+        raise NotImplementedError(f"{self.name} has no exact fit")
+
     def _sample(self, n: int) -> torch.Tensor:
         raise NotImplementedError(f"{self.name} cannot sample")
 
@@ -102,8 +118,8 @@ class DensityModel(nn.Module):
 class FitResult:
     """What ``fit`` returns: the optimiser (pass it back in to warm-start) and the per-step losses."""
 
-    optimizer: torch.optim.Optimizer
-    losses: torch.Tensor  # (steps,) mean negative log-likelihood of each minibatch, on the model's device
+    optimizer: torch.optim.Optimizer | None  # None after an exact fit given none (it has no optimiser state)
+    losses: torch.Tensor  # (steps,) mean negative log-likelihood of each minibatch (or solver step), on the model's device
 
 
 def make_optimizer(model: DensityModel, lr: float | None = None) -> torch.optim.Optimizer:
@@ -196,7 +212,12 @@ def fit(
     chronogem.distributed) trains one model data-parallel on every process's ``data``: global
     standardisation, and (unless ``step_fn`` is given) ``fit_step`` with ``reduce``; every process must
     hold the same number of rows (the same number of steps), and ``batch_size`` is then each process's
-    share of the global minibatch."""
+    share of the global minibatch.
+
+    A model with a maximum-likelihood solver of its own (``model.fits_exactly``: the Gaussian's closed
+    form, the mixture's EM, chosen by their config's ``solver``) is fitted by it after the
+    standardisation: ``epochs``, ``batch_size``, ``lr`` and ``step_fn`` are then unused, ``optimizer`` is
+    handed back untouched, and the losses are the solver's (one per step, in raw coordinates)."""
     data = model._check(data).to(model.loc.device, model.loc.dtype)
     if mask is None and not torch.isfinite(data).all():
         raise ValueError(f"{model.name}: the data to fit holds NaN or inf")
@@ -204,6 +225,8 @@ def fit(
         mask = mask.to(model.loc.device, torch.bool)
     if standardize:
         model.set_standardization(data, mask, reduce)
+    if model.fits_exactly:
+        return _fit_exactly(model, data, mask, optimizer, reduce, generator)
     if optimizer is None:
         optimizer = make_optimizer(model, lr)
     elif lr is not None:
@@ -218,6 +241,18 @@ def fit(
             losses.append(step(model, optimizer, data[idx], None if mask is None else mask[idx]))
     model.eval()
     return FitResult(optimizer=optimizer, losses=torch.stack(losses))
+
+
+def _fit_exactly(model: DensityModel, data: torch.Tensor, mask: torch.Tensor | None,
+                 optimizer: torch.optim.Optimizer | None, reduce: Reduce | None,
+                 generator: torch.Generator | None) -> FitResult:
+    """``fit`` for a model with its own solver: masked rows weigh 0 (their values, NaN included, are
+    replaced by the mean), and the solver's losses get the standardisation's Jacobian."""
+    weights = torch.ones(data.shape[0], device=data.device, dtype=data.dtype) if mask is None else mask.to(data.dtype)
+    z = torch.where(weights[:, None] > 0, model.standardize(data), torch.zeros_like(data))
+    losses = model.fit_exactly(z, weights, reduce, generator) + torch.log(model.scale).sum()
+    model.eval()
+    return FitResult(optimizer=optimizer, losses=losses)
 
 
 @torch.no_grad()
