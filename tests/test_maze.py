@@ -12,7 +12,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from chronogem import envs
-from chronogem.envs.maze import COLLISIONS, Maze, MazeConfig
+from chronogem.envs.maze import COLLISIONS, DEFAULT_ROOMS, DEFAULT_WALLS, Maze, MazeConfig
 
 MAZE = Maze()
 RULES = {c: MAZE if c == MAZE.config.collision else Maze(MazeConfig(collision=c)) for c in COLLISIONS}
@@ -85,6 +85,55 @@ def test_a_move_along_a_wall_face_into_its_corner_stops(collision: str) -> None:
     _check_move(10.0, -89.0, 0.0, -1.0, collision)
 
 
+# Free points a fraction of an ulp off a wall face, with a move that rounds onto it: (point, move).
+# The right face x = 10 of the wall at x in [-10, 10] (from the start room), and the top face y = 5 of the
+# wall at y in [-5, 5] (from the top-left room).
+_ULP10, _ULP5 = float(np.spacing(np.float32(10.0))), float(np.spacing(np.float32(5.0)))
+_ONTO_A_FACE = [((10.0 + _ULP10, 0.0), (-0.75 * _ULP10, 0.0)), ((-50.0, 5.0 + _ULP5), (0.0, -0.75 * _ULP5))]
+
+
+@pytest.mark.parametrize("collision", COLLISIONS)
+@pytest.mark.parametrize("point, delta", _ONTO_A_FACE)
+def test_a_move_that_rounds_onto_a_wall_face_is_not_taken(collision: str, point, delta) -> None:
+    """The exact end point lies a quarter ulp outside the wall, so the segment test lets the move through,
+    but float32 rounds it onto the (closed) face; from there every move counts as entering the wall and the
+    point would never move again. The move is not taken, and the next move away is."""
+    p, d = np.asarray([point], np.float32), np.asarray([delta], np.float32)
+    assert not bool(MAZE.in_wall(p)[0]) and bool(MAZE.in_wall(p + d)[0])  # the case: p free, p + d on the face
+    q = np.asarray(_MOVES[collision](p, d))
+    np.testing.assert_array_equal(q, p)
+    away = -np.sign(d) * 0.5 + np.asarray([[0.0, 0.3]] if d[0, 0] else [[0.3, 0.0]], np.float32)
+    np.testing.assert_allclose(np.asarray(_MOVES[collision](q, away.astype(np.float32))), q + away, atol=1e-5)
+
+
+@pytest.mark.parametrize("collision", COLLISIONS)
+def test_points_within_ulps_of_every_face_stay_free(collision: str) -> None:
+    """Every face of every wall: 2,000 free points 1 to 4 ulps off it, each moved towards it by 0 to 5 ulps
+    (and sideways by up to 1): none ends inside a wall."""
+    rng = np.random.default_rng(0)
+    points, moves = [], []
+    for x0, y0, x1, y1 in np.asarray(MAZE.walls, np.float64):
+        for axis, face, outward in ((0, x0, -1), (0, x1, 1), (1, y0, -1), (1, y1, 1)):
+            if abs(face) >= 100.0:
+                continue  # the border's inner faces are the square's edges; the others are outside
+            n = 2000
+            ulp = float(np.spacing(np.float32(abs(face))))
+            along = rng.uniform(*((y0, y1) if axis == 0 else (x0, x1)), n).clip(-99.0, 99.0)
+            p = np.empty((n, 2), np.float32)
+            p[:, axis] = face + outward * ulp * rng.integers(1, 5, n)
+            p[:, 1 - axis] = along
+            d = np.empty((n, 2), np.float32)
+            d[:, axis] = -outward * ulp * rng.uniform(0.0, 5.0, n)
+            d[:, 1 - axis] = rng.uniform(-1.0, 1.0, n) * (rng.random(n) < 0.5)
+            free = ~np.asarray(MAZE.in_wall(p))
+            points.append(p[free])
+            moves.append(d[free])
+    p, d = np.concatenate(points), np.concatenate(moves)
+    assert len(p) > 10_000
+    q = np.asarray(_MOVES[collision](p, d))
+    assert not np.asarray(MAZE.in_wall(q)).any()
+
+
 def test_free_moves_are_exact() -> None:
     p = np.asarray([[50.0, 0.0], [-50.0, 50.0]], np.float32)
     d = np.asarray([[0.3, -0.7], [-1.0, 1.0]], np.float32)
@@ -135,6 +184,7 @@ def test_user_layout_and_bad_layouts() -> None:
     env = envs.make("maze", walls=((-1.0, -100.0, 1.0, 100.0),), rooms=(), start=(-50.0, 0.0))
     s = jax.jit(env.step)(env.reset(jax.random.key(0), 2), jnp.ones((2, 2)))
     np.testing.assert_allclose(s.obs, [[-49.0, 1.0]] * 2)
+    assert env.config.rooms == () and (np.asarray(env.room_index(s.obs)) == -1).all()
     with pytest.raises(ValueError, match="inside a wall"):
         Maze(MazeConfig(start=(0.0, 0.0)))
     with pytest.raises(ValueError, match="min < max"):
@@ -152,3 +202,18 @@ def test_noisy_start_stays_free() -> None:
 
 def test_the_maze_is_in_the_registry() -> None:
     assert isinstance(compiled_env("maze").env, Maze)
+
+
+def test_rooms_belong_to_their_layout() -> None:
+    """Without ``rooms``, the default walls come with the default rooms and any other walls with none (not
+    the default layout's, which would name regions of another maze); given rooms are kept."""
+    assert Maze().config.rooms == DEFAULT_ROOMS
+    assert Maze(MazeConfig(walls=tuple(list(w) for w in DEFAULT_WALLS))).config.rooms == DEFAULT_ROOMS
+    custom = envs.make("maze", walls=((-1.0, -100.0, 1.0, 100.0),), start=(-50.0, 0.0))
+    assert custom.config.rooms == ()
+    # (60, 0) is in the default layout's start room, and nowhere named in this one
+    assert int(Maze().room_index(np.asarray([[60.0, 0.0]], np.float32))[0]) == 0
+    assert int(custom.room_index(np.asarray([[60.0, 0.0]], np.float32))[0]) == -1
+    named = envs.make("maze", walls=((-1.0, -100.0, 1.0, 100.0),), start=(-50.0, 0.0),
+                      rooms=(("left", (-100.0, -100.0, -1.0, 100.0)),))
+    assert int(named.room_index(np.asarray([[-50.0, 0.0]], np.float32))[0]) == 0

@@ -78,8 +78,10 @@ class MazeConfig:
     walls: tuple[Rect, ...] = DEFAULT_WALLS
     """Axis-aligned wall rectangles (x_min, y_min, x_max, y_max), inside [-100, 100]^2."""
 
-    rooms: tuple[tuple[str, Rect], ...] = DEFAULT_ROOMS
-    """Named regions used by metrics and tests (which room a point is in); may be empty."""
+    rooms: tuple[tuple[str, Rect], ...] | None = None
+    """Named regions used by metrics and tests (which room a point is in); () for none. None: the default
+    layout's rooms (DEFAULT_ROOMS) with the default ``walls``, and no rooms with any other walls, whose
+    rooms only the caller knows (``Maze.config`` holds the resolved value)."""
 
     start: tuple[float, float] = DEFAULT_START
     """The reset point; it must lie in free space."""
@@ -130,6 +132,8 @@ class Maze:
                 raise ValueError(f"maze: a wall must be (x_min, y_min, x_max, y_max) with min < max, got {w}")
         if config.collision not in COLLISIONS:
             raise ValueError(f"maze: collision must be one of {COLLISIONS}, got {config.collision!r}")
+        if config.rooms is None:
+            config = dataclasses.replace(config, rooms=DEFAULT_ROOMS if walls == DEFAULT_WALLS else ())
         self.config = config
         self.walls = np.asarray(walls + _BORDER, np.float32).reshape(-1, 4)
         self.action_low = -np.ones(2, np.float32)
@@ -164,7 +168,11 @@ class Maze:
 
     def move(self, pos: jax.Array, delta: jax.Array) -> jax.Array:
         """Move points (num, 2) by ``delta`` (num, 2) along the straight segment, stopping short of the
-        first wall entered."""
+        first wall entered (or staying, ``MazeConfig.collision``). A move whose float32 end point rounds
+        onto a wall's face is not taken: a segment that ends within rounding of a face (its exact end a
+        fraction of an ulp outside) passes the segment test, but the rounded point lies on the closed
+        wall, where every later move would count as entering it and the point would be stuck for good.
+        Points that start free therefore stay free."""
         walls = jnp.asarray(self.walls)
         t_hit = jnp.min(_segment_entry(pos, delta, walls[:, :2], walls[:, 2:]), axis=-1)
         if self.config.collision == "stay":
@@ -172,7 +180,8 @@ class Maze:
         else:
             backoff = _BACKOFF / jnp.maximum(jnp.linalg.norm(delta, axis=-1), 1e-12)
             t = jnp.where(jnp.isinf(t_hit), 1.0, jnp.clip(t_hit - backoff, 0.0, 1.0))
-        return pos + t[:, None] * delta
+        end = pos + t[:, None] * delta
+        return jnp.where(self.in_wall(end)[:, None], pos, end)
 
     def step(self, state: State, action: jax.Array) -> State:
         action = clip_actions(self, action)
