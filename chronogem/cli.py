@@ -110,7 +110,7 @@ def cmd_explore(args: argparse.Namespace) -> int:
     import numpy as np
 
     import chronogem  # noqa: F401  (JAX memory setting before JAX starts)
-    from chronogem import distributed, envs
+    from chronogem import cpu_threads, distributed, envs
     from chronogem.explorer import Explorer, save_result, torso_above
     from chronogem.plots import maze_heatmap, sky_view
 
@@ -145,6 +145,9 @@ def cmd_explore(args: argparse.Namespace) -> int:
           + (f" prior: torso > {min_torso}" if prior else "")
           + (f" on {dist.world} processes" if dist else ""), flush=True)
     explorer = Explorer(env, config, prior=prior, device=args.device, dist=dist)
+    threads = cpu_threads.set_torch_cpu_threads(explorer.device)
+    if main and threads is not None:
+        print(f"torch computes on {threads} CPU thread(s) (chronogem.cpu_threads)", flush=True)
     t0 = time.perf_counter()
     with open(log_path + ".tmp" if main else os.devnull, "w") as log_file:
         def log(s):

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from chronogem import dataset
+from chronogem import cpu_threads, dataset
 from chronogem.cli import field_docs, main
 from chronogem.explorer import ExplorerConfig
 
@@ -76,11 +76,19 @@ def test_every_config_field_is_documented() -> None:
     assert {f.name for f in fields(ExplorerConfig)} <= set(docs)
 
 
-def test_explore_command_end_to_end(tmp_path, capsys) -> None:
+def test_explore_command_end_to_end(tmp_path, capsys, monkeypatch) -> None:
     out = os.path.join(tmp_path, "run")
-    rc = main(["explore", "--env", "maze", "--num-states", "64", "--branching", "2", "--horizon", "6",
-               "--density-hparams", "hidden_features=16,num_layers=2", "--batch-size", "64", "--out", out,
-               "--no-progress", "--log-every", "3"])
+    for variable in cpu_threads.USER_VARIABLES:
+        monkeypatch.delenv(variable, raising=False)
+    threads = torch.get_num_threads()
+    try:
+        rc = main(["explore", "--env", "maze", "--num-states", "64", "--branching", "2", "--horizon", "6",
+                   "--density-hparams", "hidden_features=16,num_layers=2", "--batch-size", "64", "--out", out,
+                   "--no-progress", "--log-every", "3"])
+        # torch on the CPU beside JAX on the CPU: half the CPUs (chronogem.cpu_threads)
+        assert torch.get_num_threads() == max(1, cpu_threads.available_cpus() // 2)
+    finally:
+        torch.set_num_threads(threads)  # a process-wide setting: the other tests keep theirs
     assert rc == 0
     assert sorted(os.listdir(out)) == ["goals.npz", "heatmap.png", "log.jsonl", "summary.json"]
     g = dataset.load_goals(os.path.join(out, "goals.npz"), env="maze", with_ancestry=True)
@@ -89,7 +97,7 @@ def test_explore_command_end_to_end(tmp_path, capsys) -> None:
     lines = open(os.path.join(out, "log.jsonl")).read().splitlines()
     assert len(lines) == 6 and "entropy_estimate" in json.loads(lines[0])
     printed = capsys.readouterr().out
-    assert "step     3" in printed and "fit" in printed
+    assert "step     3" in printed and "fit" in printed and "CPU thread(s)" in printed
 
 
 def test_explore_command_rejects_unknown_names(tmp_path, capsys) -> None:

@@ -1,0 +1,156 @@
+"""Torch's CPU threads for the maze explorer's density fit, with JAX beside it on the CPU.
+
+    python benchmarks/cpu_threads.py --out benchmarks/results
+
+One fit step is what ``chronogem explore --env maze`` runs each step: ``density.fit`` of the maze's NSF
+(``chronogem.cli.ENV_DEFAULTS["maze"]``: nflows, 3 layers of 32, lr 1e-3) on the N*K = 8192 candidates,
+fit_epochs = 4 passes of 2048-row minibatches (16 Adam steps), warm-started from the previous step. It is
+timed at 1 thread, 2 threads and torch's default, in two settings:
+
+- ``alternating``: as in the explorer, each fit follows the JAX step that branches the N states into the
+  N*K candidates (the fit starts once JAX's result is ready);
+- ``concurrent``: besides that, a background thread keeps JAX busy with maze steps of 2^17 points
+  (XLA's CPU client releases the GIL while it computes): what a second job on the machine, or JAX work
+  dispatched ahead, does to the fit.
+
+The thread counts take turns within each round, so a change in the machine's load (it is shared) falls on
+all of them alike; warm-up steps never count. The report gives the median and the minimum over the rounds,
+the load average before and after, and the count ``chronogem.cpu_threads.torch_cpu_threads`` chooses.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import sys
+import threading
+import time
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--rounds", type=int, default=5, help="timed fit steps per (setting, thread count)")
+    p.add_argument("--warmup", type=int, default=2, help="untimed fit steps per (setting, thread count)")
+    p.add_argument("--threads", type=int, nargs="+", default=[1, 2], help="thread counts beside the default")
+    p.add_argument("--out", default="benchmarks/results")
+    p.add_argument("--tag", default="cpu")
+    args = p.parse_args()
+
+    import jax
+    import jax.numpy as jnp
+    import torch
+
+    import chronogem  # noqa: F401  (JAX memory setting before JAX starts)
+    from benchmarks.common import device_name, markdown_table, write_atomic, write_json
+    from chronogem import bridge, density, envs
+    from chronogem.cli import ENV_DEFAULTS
+    from chronogem.cpu_threads import available_cpus, torch_cpu_threads
+    from chronogem.explorer import ExplorerConfig
+
+    if jax.devices()[0].platform != "cpu":
+        raise SystemExit("JAX must run on the CPU for this benchmark (JAX_PLATFORMS=cpu)")
+    default_threads = torch.get_num_threads()
+    counts = {f"{t}": t for t in args.threads} | {f"default ({default_threads})": default_threads}
+    config = ExplorerConfig(**ENV_DEFAULTS["maze"])
+    env = envs.make("maze")
+    n, k = config.num_states, config.branching
+
+    def branch(key: jax.Array, pos: jax.Array) -> jax.Array:
+        state = envs.State(physics={"pos": jnp.repeat(pos, k, axis=0)}, obs=jnp.repeat(pos, k, axis=0))
+        return env.step(state, envs.uniform_actions(env, key, n * k)).obs  # (n * k, 2)
+
+    branch = jax.jit(branch)
+    # Candidates spread like a population some way into a run: 200 random steps from the start.
+    pos = jax.jit(lambda key: envs.random_walk(env, key, n, 200)[-1])(jax.random.key(0))
+    torch.manual_seed(0)
+    model = density.make(config.density, 2, **dict(config.density_hparams), lr=config.lr, batch_size=config.batch_size)
+    optimizer = density.make_optimizer(model)
+    generator = torch.Generator().manual_seed(0)
+    keys = iter(jax.random.split(jax.random.key(1), 10_000))
+
+    def fit_step() -> float:
+        """One explorer step's JAX branch, then its fit; returns the fit's seconds."""
+        obs = branch(next(keys), pos)
+        jax.block_until_ready(obs)
+        obs_t = bridge.to_torch(obs)
+        t0 = time.perf_counter()
+        density.fit(model, obs_t, epochs=config.fit_epochs, optimizer=optimizer, generator=generator)
+        return time.perf_counter() - t0
+
+    stop = threading.Event()
+    busy = jax.jit(lambda key, p: envs.rollout(env, envs.State(physics={"pos": p}, obs=p),
+                                               jax.random.uniform(key, (20,) + p.shape, jnp.float32, -1, 1))[0].obs)
+    big = jnp.tile(pos, (2**17 // n, 1))
+    jax.block_until_ready(busy(jax.random.key(2), big))  # compiled before any timing
+
+    def keep_jax_busy() -> None:
+        key = jax.random.key(3)
+        while not stop.is_set():
+            key, sub = jax.random.split(key)
+            jax.block_until_ready(busy(sub, big))
+
+    load_before = os.getloadavg()
+    times: dict[tuple[str, str], list[float]] = {}
+    t_start = time.perf_counter()
+    for setting in ("alternating", "concurrent"):
+        worker = None
+        if setting == "concurrent":
+            stop.clear()
+            worker = threading.Thread(target=keep_jax_busy, daemon=True)
+            worker.start()
+        for label, threads in counts.items():
+            torch.set_num_threads(threads)
+            for _ in range(args.warmup):
+                fit_step()
+        for _ in range(args.rounds):
+            for label, threads in counts.items():
+                torch.set_num_threads(threads)
+                times.setdefault((setting, label), []).append(fit_step())
+        if worker is not None:
+            stop.set()
+            worker.join()
+    torch.set_num_threads(default_threads)
+    elapsed = time.perf_counter() - t_start
+    load_after = os.getloadavg()
+
+    cpus = available_cpus()
+    chosen = torch_cpu_threads(cpus, jax_on_cpu=True)
+    dev = device_name()
+    rows, results = [], []
+    for (setting, label), ts in times.items():
+        med, best = statistics.median(ts), min(ts)
+        rows.append([setting, label, f"{med:.3f}", f"{best:.3f}", f"{max(ts):.3f}"])
+        results.append({"setting": setting, "threads": counts[label], "label": label, "median_s": med,
+                        "min_s": best, "max_s": max(ts), "times_s": ts})
+    base = os.path.join(args.out, f"cpu_threads_{args.tag}")
+    payload = {
+        "device": dev, "cpus": cpus, "torch_default_threads": default_threads, "chosen_threads": chosen,
+        "rounds": args.rounds, "warmup": args.warmup, "load_average_before": load_before,
+        "load_average_after": load_after, "seconds": elapsed, "torch": torch.__version__, "jax": jax.__version__,
+        "fit": {"density": config.density, "hparams": dict(config.density_hparams), "candidates": n * k,
+                "batch_size": config.batch_size, "fit_epochs": config.fit_epochs, "lr": config.lr},
+        "results": results,
+    }
+    write_json(base + ".json", payload)
+    md = (f"# Torch CPU threads for the maze explorer's density fit, JAX beside it\n\n"
+          f"Device: **{dev}** ({cpus} CPUs available; torch {torch.__version__}, its default {default_threads} "
+          f"threads; JAX {jax.__version__} on the CPU). One fit step: {config.density} "
+          f"{dict(config.density_hparams)} on {n * k} candidates, {config.fit_epochs} epochs of "
+          f"{config.batch_size}-row minibatches ({config.fit_epochs * (n * k // config.batch_size)} Adam steps), "
+          f"as `chronogem explore --env maze` runs it. {args.rounds} timed steps per row after {args.warmup} "
+          f"of warm-up; thread counts take turns within each round. Load average (1, 5, 15 min) before "
+          f"{tuple(round(v, 2) for v in load_before)}, after {tuple(round(v, 2) for v in load_after)}: the machine "
+          f"is shared, so other jobs held cores too. {elapsed:.0f} s in all.\n\n"
+          "- alternating: each fit follows the JAX step that branches the candidates, as in the explorer;\n"
+          "- concurrent: a background thread keeps JAX computing maze steps of 2^17 points meanwhile.\n\n"
+          + markdown_table(["setting", "torch threads", "median s / fit step", "min s", "max s"], rows)
+          + f"\n`chronogem.cpu_threads.torch_cpu_threads({cpus}, jax_on_cpu=True)` = {chosen}.\n")
+    write_atomic(base + ".md", md)
+    print(md)
+
+
+if __name__ == "__main__":
+    main()

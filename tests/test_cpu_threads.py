@@ -1,0 +1,38 @@
+"""The choice of torch's CPU threads beside JAX (chronogem.cpu_threads)."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from chronogem import cpu_threads
+
+
+@pytest.fixture
+def restore_threads():
+    before = torch.get_num_threads()
+    yield
+    torch.set_num_threads(before)
+
+
+def test_half_the_cpus_beside_jax_on_the_cpu() -> None:
+    assert [cpu_threads.torch_cpu_threads(c, jax_on_cpu=True) for c in (1, 2, 3, 16)] == [1, 1, 1, 8]
+    assert [cpu_threads.torch_cpu_threads(c, jax_on_cpu=False) for c in (1, 2, 16)] == [1, 2, 16]
+    with pytest.raises(ValueError, match="at least one CPU"):
+        cpu_threads.torch_cpu_threads(0, jax_on_cpu=True)
+    assert 1 <= cpu_threads.available_cpus()
+
+
+@pytest.mark.usefixtures("restore_threads")
+def test_set_torch_cpu_threads_applies_only_to_a_cpu_without_a_user_choice(monkeypatch) -> None:
+    """JAX runs on the CPU in the tests: 6 CPUs give torch 3 threads; a GPU device, or a thread count the
+    user set through OMP_NUM_THREADS or MKL_NUM_THREADS, leaves torch as it is."""
+    for variable in cpu_threads.USER_VARIABLES:
+        monkeypatch.delenv(variable, raising=False)
+    monkeypatch.setattr(cpu_threads, "available_cpus", lambda: 6)
+    torch.set_num_threads(2)
+    assert cpu_threads.set_torch_cpu_threads("cuda") is None and torch.get_num_threads() == 2
+    assert cpu_threads.set_torch_cpu_threads("cpu") == 3 and torch.get_num_threads() == 3
+    torch.set_num_threads(2)
+    monkeypatch.setenv("OMP_NUM_THREADS", "2")
+    assert cpu_threads.set_torch_cpu_threads(torch.device("cpu")) is None and torch.get_num_threads() == 2
