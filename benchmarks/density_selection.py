@@ -2,6 +2,7 @@
 
     python benchmarks/density_selection.py --out benchmarks/results                 # GPU scale
     python benchmarks/density_selection.py --scale small --out /tmp/sel             # CPU scale
+    python benchmarks/density_selection.py --scale small --before benchmarks/results/density_selection_cpu.json
 
 For each environment (data source: a uniform random walk; the paper also used PPO/SAC/ES policies), the
 visited states of many rollouts are split into train and held-out halves. Every configuration of every
@@ -11,6 +12,12 @@ min-max normalised across a model's configurations per (environment, data source
 configuration of each model is the argmax. The models are then compared with their best configurations:
 a markdown table and a bar plot (AUC min-max normalised across models per environment). The report is
 rewritten after each environment, so a run stopped by a time limit keeps the environments it finished.
+
+The Gaussian and the mixture are fitted by their own maximum-likelihood solvers (the closed form, EM;
+``solver="exact"``), once: their curve is flat, its value the held-out log-likelihood of that fit. Their
+Adam configurations (``solver="adam"``, as the paper trained them) stay in the grid, so the configuration
+table shows what the solver is worth. ``--before`` puts an earlier run's table (its JSON) beside the new
+one.
 """
 
 from __future__ import annotations
@@ -35,8 +42,9 @@ def configurations(scale: dict) -> dict[str, list[dict]]:
     flows = [dict(num_layers=l, hidden_features=h) for l, h in itertools.product(scale["flow_layers"], scale["flow_hidden"])]
     lrs = scale["lrs"]
     return {
-        "gaussian": [dict(lr=lr) for lr in lrs],
-        "mixture": [dict(num_mixtures=k, lr=lr) for k in (10, 30) for lr in lrs],
+        "gaussian": [dict(solver="exact")] + [dict(solver="adam", lr=lr) for lr in lrs],
+        "mixture": ([dict(num_mixtures=k, solver="exact") for k in (10, 30)]
+                    + [dict(num_mixtures=k, solver="adam", lr=lr) for k in (10, 30) for lr in lrs]),
         "rnade": [dict(num_mixtures=k, hidden_features=50, lr=lr) for k in (10, 20) for lr in lrs],
         "made": [dict(num_mixtures=k, hidden_features=50, lr=lr) for k in (4, 8) for lr in lrs],
         "realnvp": [dict(**f, lr=lr) for f in flows for lr in lrs],
@@ -68,6 +76,8 @@ def main() -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default="benchmarks/results")
     p.add_argument("--tag", default=None, help="file-name suffix (default: gpu or cpu)")
+    p.add_argument("--before", default=None, help="JSON of an earlier run, whose best-configuration AUCs the "
+                   "report puts beside the new ones (read before anything is written)")
     args = p.parse_args()
 
     import numpy as np
@@ -79,16 +89,22 @@ def main() -> None:
     from chronogem import density
 
     scale = SCALES[args.scale]
+    before = best_aucs(args.before) if args.before else None
     dev = torch.device("cuda" if torch.cuda.is_available() else "cpu")
     torch.set_float32_matmul_precision("high")
+    from chronogem.cpu_threads import set_torch_cpu_threads
+
+    set_torch_cpu_threads(dev)  # on a CPU beside JAX: see chronogem.cpu_threads
     configs = configurations(scale)
     models = args.models or list(configs)
     runs = [(e, m, i) for e in args.envs for m in models for i in range(len(configs[m]))]
-    data = {}
+    data, shapes = {}, {}
     for e in args.envs:
         x = visitations(e, scale["num"], scale["horizon"], args.seed).to(dev)
         data[e] = (x[: len(x) // 2], x[len(x) // 2 :])
+        shapes[e] = data_shape(x)
     curves: dict[tuple, list[float]] = {}
+    fit_seconds: dict[tuple, float] = {}
     t_start = time.perf_counter()
     dev_name = device_name() if dev.type == "cpu" else torch.cuda.get_device_name()
     base = os.path.join(args.out, f"density_selection_{args.tag or ('gpu' if dev.type == 'cuda' else 'cpu')}")
@@ -99,25 +115,60 @@ def main() -> None:
         torch.manual_seed(args.seed)
         model = density.make(m, train.shape[1], **configs[m][i], batch_size=args.batch_size).to(dev)
         opt, curve = None, []
-        for _ in range(scale["epochs"]):
+        t0 = time.perf_counter()
+        for _ in range(1 if model.fits_exactly else scale["epochs"]):
             opt = density.fit(model, train, optimizer=opt, standardize=opt is None).optimizer
             ll = -density.cross_entropy(model, test)
             curve.append(ll if np.isfinite(ll) else -1e9)
-        curves[(e, m, i)] = curve
+        curves[(e, m, i)] = curve * scale["epochs"] if model.fits_exactly else curve
+        fit_seconds[(e, m, i)] = time.perf_counter() - t0
         if all((e, mm, j) in curves for mm in models for j in range(len(configs[mm]))):
             # A whole environment is done: rewrite the report over the finished ones, so that a run cut
             # short by a time limit still leaves the environments it finished.
             done.append(e)
             md = write_report(base, curves, done, args.envs, models, configs, scale, args,
-                              time.perf_counter() - t_start, dev_name)
+                              time.perf_counter() - t_start, dev_name, fit_seconds, shapes, before)
     print(md)
 
 
+def data_shape(x) -> dict:
+    """What kind of set the models fit: rows, distinct rows, coordinates, constant ones, and the local-PCA
+    dimension of the distinct rows over the varying coordinates (chronogem.metrics.local_dimension). A
+    set whose local dimension is below its varying coordinates lies on a manifold: it has no density
+    there, and a model's held-out likelihood grows with how sharply it fits the thin directions (a
+    Gaussian's covariance floor of 1e-6 gives each exactly flat direction 0.5 log(1e6) = 6.9 nats)."""
+    from chronogem.metrics import constant_axes, distinct_rows, local_dimension
+
+    distinct = x[distinct_rows(x)]
+    constant = constant_axes(distinct)
+    local = local_dimension(distinct[:, ~constant])
+    return {"states": int(x.shape[0]), "distinct": int(distinct.shape[0]), "dims": int(x.shape[1]),
+            "constant": int(constant.sum()), "local_dims": local.median}
+
+
+def best_aucs(path: str) -> dict:
+    """An earlier run's report (its JSON): {"device", "envs", "auc": {model: {env: AUC of the model's best
+    configuration}}, "best_config"}."""
+    import json
+
+    import numpy as np
+
+    with open(path) as f:
+        old = json.load(f)
+    auc = {}
+    for m, best in old["best_config"].items():
+        i = old["configs"][m].index(best)
+        auc[m] = {e: float(np.mean(old["curves"][f"{e}/{m}/{i}"])) for e in old["envs"]}
+    return {"path": path, "device": old.get("device"), "envs": old["envs"], "auc": auc, "best_config": old["best_config"]}
+
+
 def write_report(base: str, curves: dict, envs_: list[str], all_envs: list[str], models: list[str],
-                 configs: dict, scale: dict, args, elapsed: float, dev_name: str) -> str:
+                 configs: dict, scale: dict, args, elapsed: float, dev_name: str, fit_seconds: dict,
+                 shapes: dict, before: dict | None = None) -> str:
     """Select each model's best configuration over the environments in ``envs_`` (the paper's Algorithm)
     and write BASE.json, .md and .png atomically; returns the markdown."""
     import numpy as np
+    import torch
 
     from benchmarks.common import markdown_table, write_atomic, write_json
 
@@ -133,7 +184,7 @@ def write_report(base: str, curves: dict, envs_: list[str], all_envs: list[str],
         best[m] = int(np.argmax(sums))
         for i, c in enumerate(configs[m]):
             config_rows.append([m, ", ".join(f"{k}={v}" for k, v in c.items()), float(sums[i]),
-                                "**best**" if i == best[m] else ""])
+                                sum(fit_seconds[(e, m, i)] for e in envs_), "**best**" if i == best[m] else ""])
     comparison, norm = [], {}
     for e in envs_:
         s = np.array([auc[(e, m, best[m])] for m in models])
@@ -148,16 +199,40 @@ def write_report(base: str, curves: dict, envs_: list[str], all_envs: list[str],
         "device": dev_name, "scale": args.scale, "scale_params": scale, "envs": envs_, "envs_missing": missing,
         "seconds": elapsed, "batch_size": args.batch_size, "configs": configs,
         "curves": {f"{e}/{m}/{i}": v for (e, m, i), v in curves.items() if e in envs_},
+        "fit_seconds": {f"{e}/{m}/{i}": v for (e, m, i), v in fit_seconds.items() if e in envs_},
         "best_config": {m: configs[m][best[m]] for m in models},
+        "data": {e: shapes[e] for e in envs_},
+        "before": before,
     })
+    shape_rows = [[e] + [shapes[e][k] for k in ("states", "distinct", "dims", "constant", "local_dims")]
+                  + ["yes" if shapes[e]["local_dims"] < shapes[e]["dims"] - shapes[e]["constant"] else "no"]
+                  for e in envs_]
+    before_md = ""
+    if before is not None:
+        shared = [e for e in envs_ if e in before["envs"]]
+        rows = [[m] + [v for e in shared for v in (before["auc"][m][e], auc[(e, m, best[m])])]
+                for m in models if m in before["auc"]]
+        before_md = (f"\n## Before and after: AUC of the best configuration (nats)\n\nBefore: `{before['path']}` "
+                     f"as committed before this run ({before['device']}), Gaussian and mixture trained by Adam.\n\n"
+                     + markdown_table(["model"] + [f"{e} {w}" for e in shared for w in ("before", "after")], rows))
     md = (f"# Density-model selection on random-walk visitations ({args.scale} scale)\n\n"
           f"Device: **{dev_name}**; {scale['num']} rollouts x {scale['horizon']} steps per env, half train / half "
-          f"held out; {scale['epochs']} epochs at batch {args.batch_size}; {elapsed:.0f} s in all.\n\n"
+          f"held out; {scale['epochs']} epochs at batch {args.batch_size} (solver=exact: one closed-form or EM "
+          f"fit, its value for every epoch); torch on {torch.get_num_threads()} CPU thread(s); {elapsed:.0f} s in "
+          "all.\n\n"
           + (f"Not finished: {', '.join(missing)} (the run stopped before these environments).\n\n" if missing else "")
+          + "## The data sets\n\nLocal dimension: median local-PCA rank of the distinct states' k-NN neighbourhoods over "
+          "the varying coordinates (`chronogem.metrics.local_dimension`). Where it is below them the set lies on a "
+          "manifold and has no density there: the held-out likelihoods below then rank how sharply a model fits "
+          "the thin directions, not how well it models spread (for a Gaussian, each exactly flat direction is worth "
+          "0.5 log(1e6) = 6.9 nats at its covariance floor of 1e-6).\n\n"
+          + markdown_table(["env", "states", "distinct", "coordinates", "constant", "local dimension", "on a manifold"],
+                           shape_rows) + "\n"
           + "## Configurations (sum over environments of the min-max normalised AUC)\n\n"
-          + markdown_table(["model", "configuration", "normalised score", ""], config_rows)
+          + markdown_table(["model", "configuration", "normalised score", "fit s (all envs)", ""], config_rows)
           + "\n## Models with their best configuration: AUC of held-out log-likelihood (nats)\n\n"
-          + markdown_table(["model"] + envs_ + ["mean normalised AUC"], comparison))
+          + markdown_table(["model"] + envs_ + ["mean normalised AUC"], comparison)
+          + before_md)
     write_atomic(base + ".md", md)
     _bar_plot(base + ".png", models, envs_, norm, dev_name)
     return md
