@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import os
 
+import jax
 import torch
 
 # Variables by which a user has chosen the thread count already; a choice made there is kept.
@@ -44,8 +45,6 @@ def set_torch_cpu_threads(torch_device: str | torch.device) -> int | None:
     GPU's kernels do not run on the pool). Process-wide: call it once, at the entry point."""
     if torch.device(torch_device).type != "cpu" or any(os.environ.get(v) for v in USER_VARIABLES):
         return None
-    import jax
-
     threads = torch_cpu_threads(available_cpus(), jax.devices()[0].platform == "cpu")
     torch.set_num_threads(threads)
     return threads
