@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 import chronogem
-from chronogem import density, distributed, envs
+from chronogem import cpu_threads, density, distributed, envs
 from chronogem.agents import AUTO, UPDATE_MODES
 from chronogem.compare import CompareConfig, check_methods, run_compare
 from chronogem.explorer import (
@@ -116,6 +116,9 @@ def cmd_explore(args: argparse.Namespace) -> int:
                   + (f" prior: torso > {min_torso}" if prior else "") + (f" on {dist.world} processes" if dist else ""),
                   flush=True)
         explorer = Explorer(env, config, prior=prior, device=args.device, dist=dist)
+        threads = cpu_threads.set_torch_cpu_threads(explorer.device)
+        if main and threads is not None:
+            print(f"torch computes on {threads} CPU thread(s) (chronogem.cpu_threads)", flush=True)
         t0 = time.perf_counter()
         with open(os.path.join(folder, "log.jsonl") if main else os.devnull, "w") as log_file:
             def log(s: StepStats) -> None:
