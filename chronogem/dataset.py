@@ -138,8 +138,11 @@ def load_goals(path: str, env: str | None = None, device: str | torch.device = "
 
 
 def distinct_rows(x: torch.Tensor) -> torch.Tensor:
-    """(m,) int64 indices of the first occurrence of each distinct row of ``x`` (n, d), in increasing order:
-    ChronoGEM's resampling keeps exact copies of states, which are wasted goals."""
+    """(m,) increasing indices of the first occurrence of each distinct row of ``x`` (n, ...): the rows
+    without their exact copies, in their original order. ChronoGEM's resampling keeps several copies of one
+    state: as goals they are wasted, and as samples of a continuous distribution they are artefacts (a copy
+    on both sides of a train/held-out split is a held-out point the model has seen, and a copy is its own
+    nearest neighbour at distance 0)."""
     if x.shape[0] == 0:
         return torch.zeros(0, dtype=torch.int64, device=x.device)
     _, inverse = torch.unique(x.reshape(x.shape[0], -1), dim=0, return_inverse=True)

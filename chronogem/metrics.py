@@ -14,6 +14,7 @@ import numpy as np
 import torch
 
 from chronogem import density
+from chronogem.dataset import distinct_rows
 
 
 def grid_counts(xy: np.ndarray, extent: tuple[float, float, float, float], cell: float) -> np.ndarray:
@@ -53,18 +54,6 @@ def _checked_states(states: Any) -> torch.Tensor:
     if not torch.isfinite(x).all():
         raise ValueError(f"states hold NaN or inf ({int((~torch.isfinite(x)).any(1).sum())} of {x.shape[0]} rows)")
     return x
-
-
-def distinct_rows(x: torch.Tensor) -> torch.Tensor:
-    """(m,) increasing indices of the first occurrence of each distinct row of ``x`` (n, d): the rows
-    without their exact copies, in their original order (a set without copies keeps every row in place).
-    ChronoGEM's resampling keeps several copies of one state. As samples of a continuous distribution
-    copies are artefacts (a repeat has probability zero): a copy on both sides of a train/held-out split
-    is a held-out point the model has seen, and a copy is its own nearest neighbour at distance 0."""
-    unique, inverse = torch.unique(x, dim=0, return_inverse=True)
-    first = torch.full((unique.shape[0],), x.shape[0], dtype=torch.long, device=x.device)
-    first = first.scatter_reduce(0, inverse, torch.arange(x.shape[0], device=x.device), reduce="amin")
-    return torch.sort(first).values
 
 
 def _distinct_varying(x: torch.Tensor, drop_constant: bool) -> tuple[torch.Tensor, list[int]]:

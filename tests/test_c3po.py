@@ -253,7 +253,7 @@ def test_wrong_env_or_missing_goal_file_fails_before_anything_is_built(tmp_path,
         Trainer("maze", hopper_goals, os.path.join(tmp_path, "a"), C3POConfig())
     with pytest.raises(FileNotFoundError, match="does not exist"):
         Trainer("maze", missing, os.path.join(tmp_path, "a"), C3POConfig())
-    with pytest.raises(ValueError, match="cannot split 160 goals"):
+    with pytest.raises(ValueError, match="cannot split 160 distinct goals"):
         Trainer("maze", _goal_file(os.path.join(tmp_path, "maze.npz")), os.path.join(tmp_path, "a"), C3POConfig())
     assert main(["train", "--env", "maze", "--goals", hopper_goals, "--out", str(tmp_path / "b")]) == 2
     assert "for env 'hopper', not 'maze'" in capsys.readouterr().err

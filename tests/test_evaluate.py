@@ -307,7 +307,7 @@ def test_cli_errors_come_before_anything_is_built(trained, tmp_path, monkeypatch
         (f"a={hopper_policy}", good_goals, [], "was trained on env 'hopper', not 'maze'"),
         (good_policy, f"g={os.path.join(root, 'missing.npz')}", [], "does not exist"),
         (good_policy, f"d={default_layout}", [], "env overrides differ"),
-        (good_policy, f"s={small}", [], "cannot split 20 goals"),
+        (good_policy, f"s={small}", [], "cannot split 20 distinct goals"),
         (good_policy, good_goals, ["--entropies", "x=1.0"], "unknown ['x'], missing ['g']"),
         (good_policy, good_goals, ["--entropies", "g=big"], "expected NAME=NATS"),
         (good_policy, good_goals, ["--eps-min", "5", "--eps-max", "1"], "eps grid"),

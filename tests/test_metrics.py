@@ -15,11 +15,11 @@ import torch
 
 from chronogem import dataset, envs
 from chronogem.baselines import RandomWalkConfig, num_walkers, random_walk_goals, save_random_walk
+from chronogem.dataset import distinct_rows
 from chronogem.envs.maze import COMPACT_LAYOUT
 from chronogem.metrics import (
     EntropyConfig,
     coverage,
-    distinct_rows,
     entropy_upper_bound,
     knn_entropy,
     local_dimension,
