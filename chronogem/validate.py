@@ -13,6 +13,20 @@ class ConfigError(ValueError):
     """A config field outside its allowed range."""
 
 
+class UnknownFieldError(ConfigError, TypeError):
+    """A keyword that names no field of a config (an env override, a density hyperparameter). A TypeError
+    too, like Python's own error for an unknown keyword argument."""
+
+
+def unknown_fields(what: str, given: Iterable[str], valid: Iterable[str]) -> None:
+    """Raise an UnknownFieldError naming every name in ``given`` that is not in ``valid``; ``what`` says
+    whose fields they would be ("override(s) for env 'maze'")."""
+    valid = set(valid)
+    unknown = sorted(set(given) - valid)
+    if unknown:
+        raise UnknownFieldError(f"unknown {what}: {unknown}; valid: {sorted(valid)}")
+
+
 def require(config: Any, name: str, ok: Callable[[Any], bool], allowed: str) -> None:
     """Raise a ConfigError unless ``ok(config.name)``; a value of the wrong type fails too."""
     value = getattr(config, name)
@@ -67,6 +81,17 @@ def one_of(config: Any, name: str, choices: Iterable[Any]) -> None:
     """The field one of ``choices``."""
     choices = tuple(choices)
     require(config, name, lambda v: v in choices, "one of " + ", ".join(repr(c) for c in choices))
+
+
+def boolean(config: Any, *names: str) -> None:
+    """Each field True or False."""
+    for name in names:
+        require(config, name, lambda v: isinstance(v, bool), "true or false")
+
+
+def instance(config: Any, name: str, cls: type) -> None:
+    """The field an instance of ``cls`` (a nested config)."""
+    require(config, name, lambda v: isinstance(v, cls), f"a {cls.__name__}")
 
 
 def widths(config: Any, name: str) -> None:

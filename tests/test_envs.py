@@ -25,7 +25,7 @@ def test_unknown_env_and_override_are_clear_errors() -> None:
         envs.make("maze", wals=())
     with pytest.raises(TypeError, match="unknown override.*'gravity'"):
         envs.make("hopper", gravity=0.0)
-    with pytest.raises(ValueError, match="integrator must be one of"):
+    with pytest.raises(ValueError, match=r"PhysicsOptions.integrator = 'leapfrog': must be one of 'euler'"):
         envs.make("hopper", integrator="leapfrog")
 
 

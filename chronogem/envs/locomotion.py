@@ -22,6 +22,7 @@ start, which matters with a single Newton iteration); everything else in ``mjx.D
 from __future__ import annotations
 
 import dataclasses
+import functools
 import os
 from typing import Literal
 
@@ -29,9 +30,12 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-from mujoco import mjx
 
+from chronogem import validate
+from chronogem._quiet import import_mjx
 from chronogem.envs.core import State, clip_actions
+
+mjx = import_mjx()
 
 NoiseKind = Literal["uniform", "normal"]
 
@@ -55,11 +59,11 @@ class PhysicsOptions:
     """Constraint solver, "newton" or "cg" (MJX has no PGS)."""
 
     iterations: int | None = 1
-    """Constraint-solver iterations per physics step. MJX unrolls the solver's while loop on the GPU as
-    long as any batch element has not converged, so this bounds the worst element."""
+    """Constraint-solver iterations per physics step (>= 1). MJX unrolls the solver's while loop on the GPU
+    as long as any batch element has not converged, so this bounds the worst element."""
 
     ls_iterations: int | None = 4
-    """Line-search iterations per solver iteration."""
+    """Line-search iterations per solver iteration (>= 1)."""
 
     eulerdamp: bool | None = False
     """Implicit integration of joint damping in the Euler integrator (a second factorisation of the mass
@@ -75,6 +79,17 @@ class PhysicsOptions:
     disagree (by 1e-2 within two ant steps); an elliptic cone with equal tangential friction is
     rotation-invariant, so the engines agree again. The 2-D bodies are unaffected."""
 
+    def __post_init__(self) -> None:
+        for name, choices in (("integrator", _INTEGRATORS), ("solver", _SOLVERS), ("cone", _CONES)):
+            if getattr(self, name) is not None:
+                validate.one_of(self, name, sorted(choices))
+        for name in ("iterations", "ls_iterations"):
+            if getattr(self, name) is not None:
+                validate.integer_at_least(self, 1, name)
+        for name in ("eulerdamp", "self_collision"):
+            if getattr(self, name) is not None:
+                validate.boolean(self, name)
+
     @staticmethod
     def as_shipped() -> "PhysicsOptions":
         """The asset's own options (humanoid's PGS becomes Newton, see the module docstring)."""
@@ -89,22 +104,22 @@ class BodyConfig:
     """File name under gymnasium/envs/mujoco/assets."""
 
     frame_skip: int
-    """Physics steps per gymnasium control step (gymnasium's value for this body)."""
+    """Physics steps per gymnasium control step (gymnasium's value for this body; >= 1)."""
 
     action_repeat: int = 1
-    """Control steps per env step with the action held (the paper: 6 for hopper and walker2d)."""
+    """Control steps per env step with the action held (the paper: 6 for hopper and walker2d; >= 1)."""
 
     action_scale: float = 1.0
-    """Multiplier from the action (in the actuators' ctrlrange) to the control actually applied."""
+    """Multiplier (> 0) from the action (in the actuators' ctrlrange) to the control actually applied."""
 
     qpos_noise: float = 0.0
-    """Scale of the noise added to the initial qpos at reset."""
+    """Scale (>= 0) of the noise added to the initial qpos at reset."""
 
     qpos_noise_kind: NoiseKind = "uniform"
     """"uniform" draws U(-scale, scale); "normal" draws scale * N(0, 1)."""
 
     qvel_noise: float = 0.0
-    """Scale of the noise on the initial qvel (zero velocity otherwise)."""
+    """Scale (>= 0) of the noise on the initial qvel (zero velocity otherwise)."""
 
     qvel_noise_kind: NoiseKind = "uniform"
     """As ``qpos_noise_kind``, for qvel."""
@@ -114,6 +129,16 @@ class BodyConfig:
 
     physics: PhysicsOptions = PhysicsOptions()
     """Simulator options (see ``PhysicsOptions``)."""
+
+    def __post_init__(self) -> None:
+        for name in ("asset", "torso"):
+            validate.require(self, name, lambda v: isinstance(v, str) and v != "", "a non-empty name")
+        validate.integer_at_least(self, 1, "frame_skip", "action_repeat")
+        validate.positive(self, "action_scale")
+        validate.at_least(self, 0.0, "qpos_noise", "qvel_noise")
+        validate.one_of(self, "qpos_noise_kind", ("uniform", "normal"))
+        validate.one_of(self, "qvel_noise_kind", ("uniform", "normal"))
+        validate.instance(self, "physics", PhysicsOptions)
 
 
 BODIES: dict[str, BodyConfig] = {
@@ -143,20 +168,14 @@ def asset_path(asset: str) -> str:
 
 def apply_physics_options(model: mujoco.MjModel, options: PhysicsOptions) -> mujoco.MjModel:
     """Change ``model`` in place to use ``options``; returns it."""
-    opt = model.opt
+    opt = model.opt  # the names are valid: PhysicsOptions checks them when it is built
     if options.integrator is not None:
-        if options.integrator not in _INTEGRATORS:
-            raise ValueError(f"integrator must be one of {sorted(_INTEGRATORS)}, got {options.integrator!r}")
         opt.integrator = _INTEGRATORS[options.integrator]
     if options.solver is not None:
-        if options.solver not in _SOLVERS:
-            raise ValueError(f"solver must be one of {sorted(_SOLVERS)}, got {options.solver!r}")
         opt.solver = _SOLVERS[options.solver]
     elif opt.solver == mujoco.mjtSolver.mjSOL_PGS:
         opt.solver = mujoco.mjtSolver.mjSOL_NEWTON  # MJX has no PGS
     if options.cone is not None:
-        if options.cone not in _CONES:
-            raise ValueError(f"cone must be one of {sorted(_CONES)}, got {options.cone!r}")
         opt.cone = _CONES[options.cone]
     if options.iterations is not None:
         opt.iterations = options.iterations
@@ -191,6 +210,17 @@ def _drop_self_collision(model: mujoco.MjModel) -> None:
         model.geom_conaffinity[g] = 0
 
 
+def body_obs_dim(model: mujoco.MjModel) -> int:
+    """The observation width of a body: (x, y, z) of every body but the world."""
+    return 3 * (model.nbody - 1)
+
+
+@functools.lru_cache(maxsize=None)
+def asset_obs_dim(asset: str) -> int:
+    """``body_obs_dim`` of one of gymnasium's assets, read from its MJCF (MuJoCo C only, nothing for MJX)."""
+    return body_obs_dim(mujoco.MjModel.from_xml_path(asset_path(asset)))
+
+
 def build_model(config: BodyConfig) -> mujoco.MjModel:
     """The MuJoCo C model of a body with its physics options applied (the same model MJX runs)."""
     model = mujoco.MjModel.from_xml_path(asset_path(config.asset))
@@ -202,8 +232,6 @@ class Locomotion:
     world, in model order, flattened: (num, 3 * (nbody - 1))."""
 
     def __init__(self, name: str, config: BodyConfig):
-        if config.frame_skip < 1 or config.action_repeat < 1:
-            raise ValueError(f"{name}: frame_skip and action_repeat must be >= 1")
         self.name = name
         self.config = config
         self.mj_model = build_model(config)
@@ -211,7 +239,7 @@ class Locomotion:
         self._data0 = mjx.make_data(self.mjx_model)
         m = self.mj_model
         self.body_names = tuple(mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, i) for i in range(1, m.nbody))
-        self.obs_dim = 3 * (m.nbody - 1)
+        self.obs_dim = body_obs_dim(m)
         self.action_dim = m.nu
         self.action_low = m.actuator_ctrlrange[:, 0].astype(np.float32).copy()
         self.action_high = m.actuator_ctrlrange[:, 1].astype(np.float32).copy()

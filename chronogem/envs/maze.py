@@ -22,6 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from chronogem import validate
 from chronogem.envs.core import State, clip_actions
 
 Rect = tuple[float, float, float, float]  # (x_min, y_min, x_max, y_max)
@@ -76,22 +77,55 @@ class MazeConfig:
     """Layout and reset distribution of the maze."""
 
     walls: tuple[Rect, ...] = DEFAULT_WALLS
-    """Axis-aligned wall rectangles (x_min, y_min, x_max, y_max), inside [-100, 100]^2."""
+    """Axis-aligned wall rectangles (x_min, y_min, x_max, y_max) with min < max, inside [-100, 100]^2."""
 
     rooms: tuple[tuple[str, Rect], ...] = DEFAULT_ROOMS
-    """Named regions used by metrics and tests (which room a point is in); may be empty."""
+    """Named regions (name, (x_min, y_min, x_max, y_max)) inside [-100, 100]^2, used by metrics and tests
+    (which room a point is in); may be empty."""
 
     start: tuple[float, float] = DEFAULT_START
-    """The reset point; it must lie in free space."""
+    """The reset point (x, y); it must lie in free space: strictly inside the square, in no wall."""
 
     start_noise: float = 0.0
-    """Half-width of the uniform noise added to the start point at reset (0: every state starts at
+    """Half-width of the uniform noise added to the start point at reset, >= 0 (0: every state starts at
     ``start``)."""
 
     collision: str = "stay"
     """What a move that would enter a wall does: "stay" (not taken: the point keeps its position) or
     "stop" (go along it and stop just short of the wall; see the module docstring for why it is not the
     default)."""
+
+    def __post_init__(self) -> None:
+        validate.require(self, "walls", lambda v: all(_is_rect(w) for w in v),
+                         "a sequence of (x_min, y_min, x_max, y_max) with min < max, inside [-100, 100]^2")
+        validate.require(self, "rooms", lambda v: all(isinstance(n, str) and _is_rect(r) for n, r in v),
+                         "a sequence of (name, (x_min, y_min, x_max, y_max)) with min < max, inside [-100, 100]^2")
+        validate.require(self, "start", lambda v: len(v) == 2 and all(_is_number(c) for c in v),
+                         "a point (x, y) of two finite numbers")
+        validate.require(self, "start", lambda v: _in_free_space(v, self.walls),
+                         "a point in free space, not inside a wall or outside the square (-100, 100)^2")
+        validate.at_least(self, 0.0, "start_noise")
+        validate.one_of(self, "collision", COLLISIONS)
+
+
+def _is_number(v: object) -> bool:
+    return isinstance(v, (int, float, np.floating, np.integer)) and not isinstance(v, bool) and bool(np.isfinite(v))
+
+
+def _is_rect(rect: object) -> bool:
+    """(x_min, y_min, x_max, y_max) of finite numbers, min < max, inside the closed square."""
+    if not (isinstance(rect, (tuple, list)) and len(rect) == 4 and all(_is_number(v) for v in rect)):
+        return False
+    x0, y0, x1, y1 = (float(v) for v in rect)
+    return x0 < x1 and y0 < y1 and min(x0, y0) >= -HALF_SIZE and max(x1, y1) <= HALF_SIZE
+
+
+def _in_free_space(point: tuple[float, float], walls: tuple[Rect, ...]) -> bool:
+    """Strictly inside the square and outside every (closed) wall: the test ``Maze.in_wall`` makes."""
+    x, y = (float(v) for v in point)
+    if not (-HALF_SIZE < x < HALF_SIZE and -HALF_SIZE < y < HALF_SIZE):
+        return False
+    return not any(w[0] <= x <= w[2] and w[1] <= y <= w[3] for w in walls)
 
 
 def _segment_entry(p: jax.Array, d: jax.Array, lo: jax.Array, hi: jax.Array) -> jax.Array:
@@ -124,19 +158,11 @@ class Maze:
     body_names = ("point",)
 
     def __init__(self, config: MazeConfig = MazeConfig()):
-        walls = tuple(tuple(float(v) for v in w) for w in config.walls)
-        for w in walls:
-            if len(w) != 4 or not (w[0] < w[2] and w[1] < w[3]):
-                raise ValueError(f"maze: a wall must be (x_min, y_min, x_max, y_max) with min < max, got {w}")
-        if config.collision not in COLLISIONS:
-            raise ValueError(f"maze: collision must be one of {COLLISIONS}, got {config.collision!r}")
+        walls = tuple(tuple(float(v) for v in w) for w in config.walls)  # MazeConfig checked them
         self.config = config
         self.walls = np.asarray(walls + _BORDER, np.float32).reshape(-1, 4)
         self.action_low = -np.ones(2, np.float32)
         self.action_high = np.ones(2, np.float32)
-        start = np.asarray(config.start, np.float32)
-        if self.in_wall(start[None])[0]:
-            raise ValueError(f"maze: the start point {config.start} lies inside a wall or outside the square")
 
     def in_wall(self, pos: np.ndarray | jax.Array) -> jax.Array:
         """(num,) whether each point (num, 2) lies inside a wall (closed rectangles) or outside the square."""

@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 from typing import Any, Callable
 
+from chronogem import validate
 from chronogem.envs.core import Env
 
 _BODY_NAMES = ("hopper", "walker2d", "halfcheetah", "ant", "humanoid")
@@ -15,31 +16,35 @@ def _field_names(cls: type) -> set[str]:
     return {f.name for f in dataclasses.fields(cls)}
 
 
-def _make_maze(**overrides: Any) -> Env:
-    from chronogem.envs.maze import Maze, MazeConfig
+def _maze_config(**overrides: Any) -> Any:
+    from chronogem.envs.maze import MazeConfig
 
-    _check_overrides("maze", overrides, _field_names(MazeConfig))
-    return Maze(MazeConfig(**overrides))
+    validate.unknown_fields("override(s) for env 'maze'", overrides, _field_names(MazeConfig))
+    return MazeConfig(**overrides)
+
+
+def _body_config(name: str, **overrides: Any) -> Any:
+    # Imported here so that `make("maze")` never pays for loading MuJoCo.
+    from chronogem.envs.locomotion import BODIES, PhysicsOptions
+
+    config = BODIES[name]
+    physics_fields = _field_names(PhysicsOptions)
+    validate.unknown_fields(f"override(s) for env {name!r}", overrides, _field_names(type(config)) | physics_fields)
+    physics = {k: overrides.pop(k) for k in list(overrides) if k in physics_fields}
+    config = dataclasses.replace(config, **overrides)  # each replace runs the config's own checks
+    return dataclasses.replace(config, physics=dataclasses.replace(config.physics, **physics))
+
+
+def _make_maze(**overrides: Any) -> Env:
+    from chronogem.envs.maze import Maze
+
+    return Maze(_maze_config(**overrides))
 
 
 def _make_body(name: str, **overrides: Any) -> Env:
-    # Imported here so that `make("maze")` never pays for loading MuJoCo.
-    from chronogem.envs.locomotion import BODIES, Locomotion, PhysicsOptions
+    from chronogem.envs.locomotion import Locomotion
 
-    config = BODIES[name]
-    body_fields = _field_names(type(config))
-    physics_fields = _field_names(PhysicsOptions)
-    _check_overrides(name, overrides, body_fields | physics_fields)
-    physics = {k: overrides.pop(k) for k in list(overrides) if k in physics_fields}
-    config = dataclasses.replace(config, **overrides)
-    config = dataclasses.replace(config, physics=dataclasses.replace(config.physics, **physics))
-    return Locomotion(name, config)
-
-
-def _check_overrides(name: str, overrides: dict[str, Any], valid: set[str]) -> None:
-    unknown = sorted(set(overrides) - valid)
-    if unknown:
-        raise TypeError(f"unknown override(s) {unknown} for env {name!r}; valid: {sorted(valid)}")
+    return Locomotion(name, _body_config(name, **overrides))
 
 
 _CONSTRUCTORS: dict[str, Callable[..., Env]] = {"maze": _make_maze}
@@ -47,10 +52,29 @@ for _name in _BODY_NAMES:
     _CONSTRUCTORS[_name] = lambda _n=_name, **kw: _make_body(_n, **kw)
 
 
+def _check_name(name: str) -> None:
+    if name not in _CONSTRUCTORS:
+        raise ValueError(f"unknown env {name!r}; valid names: {', '.join(NAMES)}")
+
+
 def make(name: str, **overrides: Any) -> Env:
     """Build the registered env ``name`` ("maze", "hopper", "walker2d", "halfcheetah", "ant",
     "humanoid"); ``overrides`` replace fields of its config (``MazeConfig``, or ``BodyConfig`` and
-    ``PhysicsOptions`` for the bodies)."""
-    if name not in _CONSTRUCTORS:
-        raise ValueError(f"unknown env {name!r}; valid names: {', '.join(NAMES)}")
+    ``PhysicsOptions`` for the bodies). An unknown name or override, or an override outside its field's
+    range, is a ValueError of one line (``chronogem.validate.ConfigError``)."""
+    _check_name(name)
     return _CONSTRUCTORS[name](**overrides)
+
+
+def obs_dim(name: str, **overrides: Any) -> int:
+    """The observation width of ``make(name, **overrides)`` without building it (no MJX model): the maze
+    2, a body 3 per body of its MuJoCo model but the world. Overrides are checked as ``make`` checks them."""
+    _check_name(name)
+    if name == "maze":
+        from chronogem.envs.maze import Maze
+
+        _maze_config(**overrides)
+        return Maze.obs_dim
+    from chronogem.envs.locomotion import asset_obs_dim
+
+    return asset_obs_dim(_body_config(name, **overrides).asset)
