@@ -170,3 +170,32 @@ def test_masked_fit_ignores_masked_rows() -> None:
     torch.testing.assert_close(a.scale, b.scale)
     assert torch.isfinite(b.log_prob(x)).all()
     torch.testing.assert_close(a.log_prob(x), b.log_prob(x), atol=1e-4, rtol=1e-4)
+
+
+# Points far from data near the origin with unit spread, in 5-D: every coordinate at +-1e3 (the MAF's
+# -inf of issue 21), then farther, to the edge of float32, and mixed.
+FAR_DIM = 5
+FAR = torch.tensor([[1e3] * FAR_DIM, [-1e3] * FAR_DIM, [1e6] * FAR_DIM, [1e12] * FAR_DIM, [1e20] * FAR_DIM,
+                    [3e38] * FAR_DIM, [-3e38, 3e38, 0.0, 1.0, 1e30]])
+
+
+@pytest.mark.parametrize("name", list(SMALL) + ["nsf-zuko", "maf-paper"])
+def test_log_prob_is_finite_however_far(name: str) -> None:
+    """Every registered model: finite log-densities (neither -inf nor NaN) at any finite point, lower far
+    away than at the data; the guard leaves points near the data as the model scores them."""
+    torch.manual_seed(0)
+    if name == "nsf-zuko":
+        model = density.make("nsf", FAR_DIM, backend="zuko", **SMALL["nsf"])
+    elif name == "maf-paper":  # the paper's size, where nflows' layers overflowed
+        model = density.make("maf", FAR_DIM)
+    else:
+        model = density.make(name, FAR_DIM, **SMALL[name])
+    x = torch.randn(512, FAR_DIM, generator=torch.Generator().manual_seed(1))
+    density.fit(model, x, epochs=1, batch_size=128, lr=1e-3)
+    with torch.no_grad():
+        near, far = model.log_prob(x[:16]), model.log_prob(FAR)
+        unguarded = model._log_prob(model.standardize(x[:16])) - torch.log(model.scale).sum()
+    assert torch.isfinite(far).all(), far
+    assert (far < near.min()).all() and (far >= density.base.LOG_PROB_FLOOR).all()
+    torch.testing.assert_close(near, unguarded)
+    assert torch.isnan(model.log_prob(torch.full((1, FAR_DIM), float("nan")))).all()  # NaN in, NaN out

@@ -11,9 +11,9 @@ from chronogem.density.base import (
     make_optimizer,
     save,
 )
-from chronogem.density.registry import MODELS, NAMES, make
+from chronogem.density.registry import MODELS, NAMES, check_fields, make, make_config
 
 __all__ = [
-    "DensityModel", "FitResult", "MODELS", "NAMES", "cross_entropy", "fit", "fit_step", "load",
-    "log_prob_batched", "make", "make_optimizer", "save",
+    "DensityModel", "FitResult", "MODELS", "NAMES", "check_fields", "cross_entropy", "fit", "fit_step", "load",
+    "log_prob_batched", "make", "make_config", "make_optimizer", "save",
 ]

@@ -16,6 +16,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from chronogem import validate
 from chronogem.density.base import DensityModel
 
 _LOG_2PI = math.log(2 * math.pi)
@@ -40,16 +41,20 @@ class RNADEConfig:
     """RNADE (Uria et al. 2013), defaults from the paper's selected configuration."""
 
     num_mixtures: int = 20
-    """Gaussian components per conditional."""
+    """Gaussian components per conditional (>= 1)."""
 
     hidden_features: int = 50
-    """Width of the shared hidden layer."""
+    """Width of the shared hidden layer (>= 1)."""
 
     lr: float = 1e-4
-    """Adam learning rate."""
+    """Adam learning rate (> 0)."""
 
     batch_size: int = 32
-    """Minibatch size."""
+    """Minibatch size (>= 1)."""
+
+    def __post_init__(self) -> None:
+        validate.integer_at_least(self, 1, "num_mixtures", "hidden_features", "batch_size")
+        validate.positive(self, "lr")
 
 
 class RNADE(DensityModel):
@@ -93,22 +98,27 @@ class MADEConfig:
     """MADE with mixture-of-Gaussian outputs, defaults from the paper's selected configuration."""
 
     num_masks: int = 2
-    """Number of input orderings (masks) trained and averaged."""
+    """Number of input orderings (masks) trained and averaged (>= 1)."""
 
     num_mixtures: int = 8
-    """Gaussian components per conditional."""
+    """Gaussian components per conditional (>= 1)."""
 
     num_hidden_layers: int = 2
-    """Masked hidden layers."""
+    """Masked hidden layers (>= 1)."""
 
     hidden_features: int = 50
-    """Width of each hidden layer."""
+    """Width of each hidden layer (>= 1)."""
 
     lr: float = 5e-4
-    """Adam learning rate."""
+    """Adam learning rate (> 0)."""
 
     batch_size: int = 32
-    """Minibatch size."""
+    """Minibatch size (>= 1)."""
+
+    def __post_init__(self) -> None:
+        validate.integer_at_least(self, 1, "num_masks", "num_mixtures", "num_hidden_layers", "hidden_features",
+                                  "batch_size")
+        validate.positive(self, "lr")
 
 
 class _MaskedLinear(nn.Linear):
@@ -129,8 +139,6 @@ class MADE(DensityModel):
     def __init__(self, dim: int, config: MADEConfig = MADEConfig()):
         super().__init__(dim, config)
         k, h, m = config.num_masks, config.hidden_features, config.num_mixtures
-        if k < 1 or config.num_hidden_layers < 1:
-            raise ValueError("made: num_masks and num_hidden_layers must be >= 1")
         sizes = [dim] + [h] * config.num_hidden_layers
         self.hidden = nn.ModuleList(_MaskedLinear(a, b, k) for a, b in zip(sizes[:-1], sizes[1:]))
         self.out = _MaskedLinear(h, dim * 3 * m, k)

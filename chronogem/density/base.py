@@ -5,6 +5,17 @@ the model) taken from the data the model is fitted on. ``log_prob`` adds the Jac
 it is a density over the raw inputs. ChronoGEM's population spreads step after step (the maze: from a point
 to the whole maze), so ``fit`` refreshes the statistics by default at every call; the networks then adapt
 over the same epoch, warm-started from the previous step.
+
+Inputs are 2-D floating-point torch tensors of the model's width on the model's device; anything else
+(a numpy array, integers, a wrong width) is refused by name. ``log_prob`` checks only what needs no host
+synchronisation (it runs inside CUDA graphs and compiled code); ``fit`` also checks that the rows it
+fits on are finite.
+
+``log_prob`` is finite for every finite input, however far: beyond ``MAX_STANDARDIZED`` standard deviations
+from the data the model sees the point clamped to that distance and the density falls off exponentially
+(a Laplace tail, one nat per standard deviation per coordinate), and a log-density below
+``LOG_PROB_FLOOR`` is reported as the floor, so float32 overflow inside a model can give neither -inf nor
+NaN.
 """
 
 from __future__ import annotations
@@ -12,6 +23,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+import numbers
 import os
 import tempfile
 from typing import Any, Callable, Iterator
@@ -25,6 +37,16 @@ Reduce = Callable[[torch.Tensor], torch.Tensor]  # a sum over processes (chronog
 # that never moves (hopper's y) must not blow up to infinity when divided by its zero spread.
 _MIN_RELATIVE_SCALE = 1e-3
 _MIN_ABSOLUTE_SCALE = 1e-6
+
+# Standardised coordinates beyond this are clamped before the model sees them (the Laplace tail above takes
+# over). Rows a model was fitted on never reach it: a standardised sample of n rows stays within sqrt(n)
+# (724 at ChronoGEM's 2^19 candidates). Every model's _log_prob is finite on [-1e4, 1e4]^d in float32
+# (tests/test_density.py, at 1e20 every model but the Gaussian and the mixture gave -inf or NaN unclamped).
+MAX_STANDARDIZED = 1e4
+# Log-densities below this are reported as it: far below anything a point within MAX_STANDARDIZED of the
+# data gets (about -0.5 d 1e8 for a Gaussian), and far enough above float32's range that sums over many
+# points stay finite.
+LOG_PROB_FLOOR = -1e20
 
 
 class DensityModel(nn.Module):
@@ -73,9 +95,15 @@ class DensityModel(nn.Module):
 
     # -- the interface --------------------------------------------------------------------------------
     def log_prob(self, x: torch.Tensor) -> torch.Tensor:
-        """(batch,) log-density of the raw inputs x (batch, dim)."""
+        """(batch,) log-density of the raw inputs x (batch, dim), finite for finite x (see the module
+        docstring); NaN in a row gives NaN for that row. No host synchronisation."""
         x = self._check(x)
-        return self._log_prob(self.standardize(x)) - torch.log(self.scale).sum()
+        if x.device != self.loc.device:
+            raise ValueError(f"{self.name}: inputs are on {x.device}, the model on {self.loc.device}")
+        z = self.standardize(x.to(self.loc.dtype))
+        inside = z.clamp(-MAX_STANDARDIZED, MAX_STANDARDIZED)
+        tail = (z - inside).abs().sum(-1)
+        return (self._log_prob(inside) - torch.log(self.scale).sum() - tail).clamp(min=LOG_PROB_FLOOR)
 
     @torch.no_grad()
     def sample(self, n: int) -> torch.Tensor:
@@ -88,9 +116,17 @@ class DensityModel(nn.Module):
     def _sample(self, n: int) -> torch.Tensor:
         raise NotImplementedError(f"{self.name} cannot sample")
 
-    def _check(self, x: torch.Tensor) -> torch.Tensor:
+    def _check(self, x: torch.Tensor, what: str = "inputs") -> torch.Tensor:
+        """``x`` if it is a floating-point torch tensor (batch, dim), else a clear error. Types, shapes and
+        dtypes only: no host synchronisation."""
+        if not isinstance(x, torch.Tensor):
+            kind = f"{type(x).__module__}.{type(x).__qualname__}".replace("builtins.", "")
+            raise TypeError(f"{self.name}: {what} must be a torch.Tensor of shape (batch, {self.dim}), got a "
+                            f"{kind} (convert it with torch.as_tensor)")
         if x.ndim != 2 or x.shape[1] != self.dim:
-            raise ValueError(f"{self.name}: expected inputs of shape (batch, {self.dim}), got {tuple(x.shape)}")
+            raise ValueError(f"{self.name}: expected {what} of shape (batch, {self.dim}), got {tuple(x.shape)}")
+        if not x.is_floating_point():
+            raise ValueError(f"{self.name}: {what} must be floating point, got dtype {x.dtype}")
         return x
 
     def num_parameters(self) -> int:
@@ -187,8 +223,10 @@ def fit(
 ) -> FitResult:
     """Maximum-likelihood training of ``model`` on ``data`` (n, dim) for ``epochs`` passes.
 
-    ``mask`` (n,) keeps only some rows (ChronoGEM drops diverged states this way without a host sync;
-    masked rows may hold NaN). Without a mask, data holding NaN or inf is an error. ``batch_size`` and
+    ``data`` is a floating-point torch tensor (moved to the model's device). ``mask`` (n,) keeps only some
+    rows (ChronoGEM drops diverged states this way; masked rows may hold NaN). The rows fitted on must be
+    finite, and on one process a mask must keep at least one (checked with one host synchronisation);
+    empty data, ``epochs`` or ``batch_size`` below 1 and ``lr`` <= 0 are errors. ``batch_size`` and
     ``lr`` default to the model config's values. Pass the returned optimiser back in to warm-start
     (ChronoGEM trains one epoch per step, the same model and optimiser throughout). ``standardize``
     refreshes loc/scale from the data first. ``step_fn`` replaces ``fit_step`` (for instance a compiled
@@ -197,11 +235,22 @@ def fit(
     standardisation, and (unless ``step_fn`` is given) ``fit_step`` with ``reduce``; every process must
     hold the same number of rows (the same number of steps), and ``batch_size`` is then each process's
     share of the global minibatch."""
-    data = model._check(data).to(model.loc.device, model.loc.dtype)
-    if mask is None and not torch.isfinite(data).all():
-        raise ValueError(f"{model.name}: the data to fit holds NaN or inf")
+    data = model._check(data, "the data to fit").to(model.loc.device, model.loc.dtype)
+    n = data.shape[0]
+    if n == 0:
+        raise ValueError(f"{model.name}: the data to fit has no rows")
+    for name, value in (("epochs", epochs), ("batch_size", batch_size)):
+        if value is not None and (not isinstance(value, numbers.Integral) or isinstance(value, bool) or value < 1):
+            raise ValueError(f"{model.name}: fit's {name} must be an integer >= 1, got {value!r}")
+    if lr is not None and not (isinstance(lr, (int, float)) and math.isfinite(lr) and lr > 0):
+        raise ValueError(f"{model.name}: fit's lr must be a finite number > 0, got {lr!r}")
     if mask is not None:
+        if not isinstance(mask, torch.Tensor) or mask.shape != (n,):
+            shape = tuple(mask.shape) if isinstance(mask, torch.Tensor) else type(mask).__name__
+            raise ValueError(f"{model.name}: the mask must be a torch.Tensor of shape ({n},), one entry per row "
+                             f"of the data, got {shape}")
         mask = mask.to(model.loc.device, torch.bool)
+    _check_rows(model, data, mask, alone=reduce is None)
     if standardize:
         model.set_standardization(data, mask, reduce)
     if optimizer is None:
@@ -209,7 +258,7 @@ def fit(
     elif lr is not None:
         for group in optimizer.param_groups:
             group["lr"] = lr
-    batch_size = batch_size or model.config.batch_size
+    batch_size = model.config.batch_size if batch_size is None else batch_size
     step = step_fn or (fit_step if reduce is None else functools.partial(fit_step, reduce=reduce))
     model.train()
     losses = []
@@ -220,11 +269,32 @@ def fit(
     return FitResult(optimizer=optimizer, losses=torch.stack(losses))
 
 
+def _check_rows(model: DensityModel, data: torch.Tensor, mask: torch.Tensor | None, alone: bool) -> None:
+    """The rows ``fit`` would fit on (all, or where ``mask`` is true) are finite, and, on one process
+    (``alone``), there is at least one. One host synchronisation."""
+    bad_rows = ~torch.isfinite(data).all(1)
+    if mask is None:
+        bad = int(bad_rows.sum())
+        if bad:
+            raise ValueError(f"{model.name}: the data to fit holds NaN or inf ({bad} of {data.shape[0]} rows)")
+        return
+    bad, kept = torch.stack([(bad_rows & mask).sum(), mask.sum()]).tolist()
+    if alone and kept == 0:
+        raise ValueError(f"{model.name}: the mask keeps none of the {data.shape[0]} rows: nothing to fit on")
+    if bad:
+        raise ValueError(f"{model.name}: {bad} of the {kept} rows the mask keeps hold NaN or inf")
+
+
 @torch.no_grad()
 def log_prob_batched(model: DensityModel, x: torch.Tensor, batch_size: int = 2**16, fn: Any = None) -> torch.Tensor:
     """``model.log_prob`` (or ``fn``, e.g. a compiled version of it) over many points in chunks (bounded
     memory); (n,)."""
     fn = fn or model.log_prob
+    x = model._check(x)
+    if not isinstance(batch_size, numbers.Integral) or isinstance(batch_size, bool) or batch_size < 1:
+        raise ValueError(f"{model.name}: log_prob_batched's batch_size must be an integer >= 1, got {batch_size!r}")
+    if x.shape[0] == 0:
+        return fn(x)
     return torch.cat([fn(x[i : i + batch_size]) for i in range(0, x.shape[0], batch_size)])
 
 

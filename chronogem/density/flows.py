@@ -12,9 +12,11 @@ outside (linear tails), so log_prob stays finite for points far from the data.
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import torch
 
+from chronogem import validate
 from chronogem.density.base import DensityModel, gaussian_log_prob
 
 
@@ -41,19 +43,23 @@ class RealNVPConfig:
     """RealNVP (affine coupling), defaults from the paper's selected configuration."""
 
     num_layers: int = 8
-    """Coupling layers (alternating masks)."""
+    """Coupling layers (alternating masks; >= 1)."""
 
     hidden_features: int = 500
-    """Width of the coupling networks."""
+    """Width of the coupling networks (>= 1)."""
 
     num_blocks: int = 2
-    """Residual blocks per coupling network."""
+    """Residual blocks per coupling network (>= 1)."""
 
     lr: float = 5e-4
-    """Adam learning rate."""
+    """Adam learning rate (> 0)."""
 
     batch_size: int = 64
-    """Minibatch size."""
+    """Minibatch size (>= 1)."""
+
+    def __post_init__(self) -> None:
+        validate.integer_at_least(self, 1, "num_layers", "hidden_features", "num_blocks", "batch_size")
+        validate.positive(self, "lr")
 
 
 class RealNVP(_NflowsModel):
@@ -73,29 +79,87 @@ class MAFConfig:
     """Masked autoregressive flow (affine), defaults from the paper's selected configuration."""
 
     num_layers: int = 6
-    """Autoregressive layers (with order reversal in between)."""
+    """Autoregressive layers (with order reversal in between; >= 1)."""
 
     hidden_features: int = 500
-    """Width of each layer's MADE."""
+    """Width of each layer's MADE (>= 1)."""
 
     num_blocks: int = 2
-    """Residual blocks per MADE."""
+    """Residual blocks per MADE (>= 1)."""
 
     lr: float = 5e-4
-    """Adam learning rate."""
+    """Adam learning rate (> 0)."""
 
     batch_size: int = 128
-    """Minibatch size."""
+    """Minibatch size (>= 1)."""
+
+    def __post_init__(self) -> None:
+        validate.integer_at_least(self, 1, "num_layers", "hidden_features", "num_blocks", "batch_size")
+        validate.positive(self, "lr")
 
 
 class MAF(_NflowsModel):
+    """nflows' masked autoregressive flow (``MaskedAutoregressiveFlow``'s layers: a reversal, then an affine
+    MADE layer, ``num_layers`` times), with each layer bounded far from the data (``_bounded_maf_layer``)."""
+
     name = "maf"
 
     def __init__(self, dim: int, config: MAFConfig = MAFConfig()):
         super().__init__(dim, config)
-        from nflows.flows.autoregressive import MaskedAutoregressiveFlow
+        from nflows.transforms.permutations import ReversePermutation
 
-        self.flow = MaskedAutoregressiveFlow(dim, config.hidden_features, config.num_layers, config.num_blocks)
+        transforms = []
+        for _ in range(config.num_layers):
+            transforms.append(ReversePermutation(dim))
+            transforms.append(_bounded_maf_layer(dim, config.hidden_features, config.num_blocks))
+        self.flow = _nflows_flow(transforms, dim)
+
+
+# nflows' affine MADE layer y = scale(x) * x + shift(x) has an unbounded scale (softplus) and shift (a ReLU
+# network of the inputs): far from the data both grow with the input, every layer multiplies it, and six
+# layers overflow float32 (log_prob -inf at 1e3 in 5-D, then NaN from inf - inf). The bounded layer feeds
+# its network the inputs clamped to [-_CONDITIONER_BOUND, _CONDITIONER_BOUND] and keeps the scale in
+# [1e-3, 1e3] (nflows' own floor, mirrored). Any function of the preceding coordinates is a valid
+# conditioner and the Jacobian stays triangular with the scales on its diagonal, so the density is still
+# exactly normalised; standardised training data (|z| <= sqrt(rows)) stay inside the bounds in practice.
+_CONDITIONER_BOUND = 50.0
+
+
+def _bounded_maf_layer(dim: int, hidden_features: int, num_blocks: int):
+    return _bounded_affine_class()(features=dim, hidden_features=hidden_features, num_blocks=num_blocks)
+
+
+@functools.cache
+def _bounded_affine_class() -> type:
+    """The bounded layer's class, made on first use (nflows is imported only by the models that use it)."""
+    from nflows.transforms.autoregressive import MaskedAffineAutoregressiveTransform
+
+    class BoundedMaskedAffine(MaskedAffineAutoregressiveTransform):
+        def forward(self, inputs: torch.Tensor, context: torch.Tensor | None = None):
+            params = self.autoregressive_net(inputs.clamp(-_CONDITIONER_BOUND, _CONDITIONER_BOUND), context)
+            return self._elementwise_forward(inputs, params)
+
+        def inverse(self, inputs: torch.Tensor, context: torch.Tensor | None = None):
+            outputs, logabsdet = torch.zeros_like(inputs), None
+            for _ in range(inputs.shape[-1]):  # one coordinate more is exact per pass
+                params = self.autoregressive_net(outputs.clamp(-_CONDITIONER_BOUND, _CONDITIONER_BOUND), context)
+                outputs, logabsdet = self._elementwise_inverse(inputs, params)
+            return outputs, logabsdet
+
+        def _scale_and_shift(self, params: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+            unconstrained, shift = self._unconstrained_scale_and_shift(params)
+            scale = (torch.nn.functional.softplus(unconstrained) + self._epsilon).clamp(max=1.0 / self._epsilon)
+            return scale, shift
+
+        def _elementwise_forward(self, inputs: torch.Tensor, params: torch.Tensor):
+            scale, shift = self._scale_and_shift(params)
+            return scale * inputs + shift, torch.log(scale).sum(-1)
+
+        def _elementwise_inverse(self, inputs: torch.Tensor, params: torch.Tensor):
+            scale, shift = self._scale_and_shift(params)
+            return (inputs - shift) / scale, -torch.log(scale).sum(-1)
+
+    return BoundedMaskedAffine
 
 
 @dataclasses.dataclass(frozen=True)
@@ -104,29 +168,34 @@ class NSFConfig:
     configuration; ChronoGEM's default is ``hidden_features=512, lr=3e-5, batch_size=2048``."""
 
     num_layers: int = 8
-    """Autoregressive spline layers (with order reversal in between)."""
+    """Autoregressive spline layers (with order reversal in between; >= 1)."""
 
     hidden_features: int = 500
-    """Width of each layer's network."""
+    """Width of each layer's network (>= 1)."""
 
     num_blocks: int = 2
-    """Residual blocks (nflows) or hidden layers (zuko) per layer network."""
+    """Residual blocks (nflows) or hidden layers (zuko) per layer network (>= 1)."""
 
     num_bins: int = 8
-    """Spline bins per coordinate."""
+    """Spline bins per coordinate (>= 1)."""
 
     tail_bound: float = 5.0
-    """Splines act on [-tail_bound, tail_bound] of the standardised data; identity outside."""
+    """Splines act on [-tail_bound, tail_bound] of the standardised data (> 0); identity outside."""
 
     backend: str = "nflows"
     """"nflows" or "zuko": which library's NSF to build. zuko's has one network per layer with
     ``num_blocks`` plain hidden layers, so it has fewer parameters at the same width."""
 
     lr: float = 5e-4
-    """Adam learning rate."""
+    """Adam learning rate (> 0)."""
 
     batch_size: int = 128
-    """Minibatch size."""
+    """Minibatch size (>= 1)."""
+
+    def __post_init__(self) -> None:
+        validate.integer_at_least(self, 1, "num_layers", "hidden_features", "num_blocks", "num_bins", "batch_size")
+        validate.positive(self, "tail_bound", "lr")
+        validate.one_of(self, "backend", ("nflows", "zuko"))
 
 
 class NSF(DensityModel):
@@ -136,7 +205,7 @@ class NSF(DensityModel):
         super().__init__(dim, config)
         if config.backend == "nflows":
             self.flow = _nflows_nsf(dim, config)
-        elif config.backend == "zuko":
+        else:  # "zuko" (NSFConfig checks the name)
             import zuko
 
             self.flow = zuko.flows.NSF(
@@ -144,8 +213,6 @@ class NSF(DensityModel):
                 hidden_features=[config.hidden_features] * config.num_blocks,
             )
             self._zuko_bound = config.tail_bound
-        else:
-            raise ValueError(f"nsf: backend must be 'nflows' or 'zuko', got {config.backend!r}")
 
     def _log_prob(self, z: torch.Tensor) -> torch.Tensor:
         if self.config.backend == "nflows":
