@@ -28,6 +28,9 @@ from typing import Any
 import numpy as np
 import torch
 
+from chronogem import envs
+from chronogem.files import tuplify
+
 FORMAT = "chronogem.goals/1"
 
 
@@ -116,23 +119,41 @@ def save_goals(
 
 def load_goals(path: str, env: str | None = None, device: str | torch.device = "cpu",
                with_ancestry: bool = False) -> GoalSet:
-    """Read a dataset written by ``save_goals``. ``env``, if given, must match the dataset's env. A
-    missing, corrupt, foreign or mismatched file is a clear error."""
+    """Read a dataset written by ``save_goals``. ``env``, if given, must match the dataset's env, and the
+    goals must have its observation width (``chronogem.envs.obs_dim`` with the file's env overrides; no env
+    is built). A missing file is a FileNotFoundError; a corrupt or foreign file (a renamed .npy, one
+    holding pickled objects), a mismatched env, or arrays of the wrong shape or dtype or holding NaN or inf
+    are a ValueError of one line naming the file and the problem."""
     if not os.path.exists(path):
         raise FileNotFoundError(f"goal dataset {path!r} does not exist")
+    with open(path, "rb") as f:  # np.load reads a .npy or a pickle too, as something else entirely
+        magic = f.read(6)
+    if magic == b"\x93NUMPY":
+        raise ValueError(f"{path}: a single .npy array, not a chronogem goal dataset (an .npz archive)")
+    if not magic.startswith(b"PK"):
+        raise ValueError(f"{path}: not a chronogem goal dataset (not an .npz archive)")
     try:
         with np.load(path, allow_pickle=False) as z:
-            files = set(z.files)
-            if "meta" not in files or "obs" not in files:
-                raise ValueError(f"{path}: not a chronogem goal dataset (no meta/obs arrays)")
-            meta = json.loads(str(z["meta"]))
-            arrays = {k: z[k] for k in files if k != "meta"}
-    except (zipfile.BadZipFile, OSError, EOFError, json.JSONDecodeError, KeyError) as err:
+            arrays = {k: z[k] for k in z.files}
+    except ValueError as err:  # numpy's refusal of pickled object arrays, a malformed array header, ...
+        if "allow_pickle" in str(err):
+            raise ValueError(f"{path}: holds pickled Python objects (object arrays), which are never loaded; "
+                             f"a goal dataset holds numbers only") from err
+        raise ValueError(f"{path}: corrupt or unreadable goal dataset ({err})") from err
+    except (zipfile.BadZipFile, OSError, EOFError, KeyError) as err:
         raise ValueError(f"{path}: corrupt or unreadable goal dataset ({type(err).__name__}: {err})") from err
-    if meta.get("format") != FORMAT:
-        raise ValueError(f"{path}: unknown goal-dataset format {meta.get('format')!r} (expected {FORMAT})")
+    if "meta" not in arrays or "obs" not in arrays:
+        raise ValueError(f"{path}: not a chronogem goal dataset (no meta/obs arrays)")
+    try:
+        meta = json.loads(str(arrays.pop("meta")))
+    except json.JSONDecodeError as err:
+        raise ValueError(f"{path}: corrupt or unreadable goal dataset (meta: {err})") from err
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+        found = meta.get("format") if isinstance(meta, dict) else type(meta).__name__
+        raise ValueError(f"{path}: unknown goal-dataset format {found!r} (expected {FORMAT})")
     if env is not None and meta.get("env") != env:
         raise ValueError(f"{path}: this goal dataset is for env {meta.get('env')!r}, not {env!r}")
+    _check_arrays(path, arrays, meta, env)
     t = lambda a: torch.as_tensor(a, device=device)  # noqa: E731
     physics = {k[len("physics/"):]: t(v) for k, v in arrays.items() if k.startswith("physics/")}
     ancestry = None
@@ -144,6 +165,43 @@ def load_goals(path: str, env: str | None = None, device: str | torch.device = "
             "actions": t(arrays["ancestry/actions"]),
         }
     return GoalSet(t(arrays["obs"]), physics, meta, ancestry)
+
+
+def _check_arrays(path: str, arrays: dict[str, np.ndarray], meta: dict[str, Any], env: str | None) -> None:
+    """The shapes, dtypes and finiteness ``load_goals`` promises: obs (N >= 1, obs_dim) floating point and
+    finite, of the width of ``env`` (else of the file's env, if registered); every physics array N rows
+    of finite numbers; the ancestry, if any, (T, N) parents indexing the N states and (T, N, ...) actions."""
+    obs = arrays["obs"]
+    if obs.ndim != 2 or obs.shape[0] < 1 or obs.shape[1] < 1:
+        raise ValueError(f"{path}: obs must be a 2-D array (goals, obs_dim) with at least one goal, got shape "
+                         f"{obs.shape}")
+    if not np.issubdtype(obs.dtype, np.floating):
+        raise ValueError(f"{path}: obs must be floating point, got dtype {obs.dtype}")
+    env = env if env is not None else meta.get("env")
+    if env in envs.NAMES:
+        overrides = tuplify(dict(meta.get("env_overrides") or {}))
+        try:
+            width = envs.obs_dim(env, **overrides)
+        except ValueError as err:
+            raise ValueError(f"{path}: the goal set's env overrides do not build env {env!r}: {err}") from None
+        if obs.shape[1] != width:
+            raise ValueError(f"{path}: obs has {obs.shape[1]} columns, but env {env!r} observes {width}")
+    n = obs.shape[0]
+    for name, a in arrays.items():
+        if name != "obs" and not name.startswith(("physics/", "ancestry/")):
+            continue
+        if not (np.issubdtype(a.dtype, np.floating) or np.issubdtype(a.dtype, np.integer)):
+            raise ValueError(f"{path}: {name} must hold real numbers, got dtype {a.dtype}")
+        axis = 1 if name in ("ancestry/parents", "ancestry/actions") else 0  # those are (steps, N, ...)
+        if a.ndim <= axis or a.shape[axis] != n:
+            raise ValueError(f"{path}: {name} has shape {a.shape}, not {n} goals along axis {axis}")
+        if np.issubdtype(a.dtype, np.floating) and not np.isfinite(a).all():
+            bad = int((~np.isfinite(a)).sum())
+            raise ValueError(f"{path}: {name} holds NaN or inf ({bad} of its {a.size} entries)")
+    parents = arrays.get("ancestry/parents")
+    if parents is not None and (parents.ndim != 2 or not np.issubdtype(parents.dtype, np.integer)
+                                or parents.min(initial=0) < 0 or parents.max(initial=0) >= n):
+        raise ValueError(f"{path}: ancestry/parents must be (steps, {n}) integers in [0, {n})")
 
 
 def split(goals: GoalSet, num_train: int = 4096, num_eval: int = 128, seed: int = 0) -> tuple[GoalSet, GoalSet]:
