@@ -25,6 +25,9 @@ from typing import Any, Callable
 
 import numpy as np
 
+from chronogem import validate
+from chronogem.agents import AUTO, UPDATE_MODES
+from chronogem.envs import NAMES as ENV_NAMES
 from chronogem.files import write_json, write_text
 from chronogem.metrics import EntropyConfig
 
@@ -52,13 +55,14 @@ class CompareConfig:
     """Environment name (chronogem.envs.NAMES)."""
 
     methods: tuple[str, ...] = METHODS
-    """Methods to compare, among ``chronogem.compare.METHODS``."""
+    """Methods to compare, among ``chronogem.compare.METHODS``: at least one, none twice."""
 
     seeds: int = 3
-    """Seeds per method (0 .. seeds - 1)."""
+    """Seeds per method (0 .. seeds - 1; >= 1)."""
 
     interactions: int | None = None
-    """Environment steps given to every baseline; None: ChronoGEM's own K*N*T, so that all spend the same."""
+    """Environment steps given to every baseline (>= 1); None: ChronoGEM's own K*N*T, so that all spend the
+    same."""
 
     entropy: EntropyConfig = EntropyConfig()
     """The entropy estimate's density model and fit, the same for every method."""
@@ -67,11 +71,11 @@ class CompareConfig:
     """States of each goal set that the metrics see, so that every method is measured at the same size
     (the random walk spends the budget on budget // T walkers, 4x ChronoGEM's N at K = 4, and a density
     fitted on more states gives a tighter, lower entropy bound and more occupied cells): larger sets are
-    measured on a random subset of this size. None: ChronoGEM's N."""
+    measured on a random subset of this size (>= 1). None: ChronoGEM's N."""
 
     entropy_max_states: int = 2**14
-    """At most this many states are measured, whatever ``measure_states`` says (the estimate's cost grows
-    with the states; its noise is reported)."""
+    """At most this many states are measured (>= 1), whatever ``measure_states`` says (the estimate's cost
+    grows with the states; its noise is reported)."""
 
     measure_device: str | None = None
     """Device of the entropy estimate's fit: None picks the GPU when torch sees one, else the CPU. Fitted
@@ -82,6 +86,20 @@ class CompareConfig:
     learner_update_mode: str | None = None
     """How RND's and SMM's SAC updates run (``chronogem.agents.UPDATE_MODES`` or "auto"); None keeps the
     baselines' own setting ("auto": cuda-graph on a GPU). A way out should the CUDA graph misbehave."""
+
+    def __post_init__(self) -> None:
+        validate.one_of(self, "env", ENV_NAMES)
+        validate.require(self, "methods", lambda v: len(v) > 0 and all(m in METHODS for m in v),
+                         f"a non-empty tuple of methods among {', '.join(METHODS)}")
+        validate.require(self, "methods", lambda v: len(set(v)) == len(v), "a tuple naming each method once")
+        validate.integer_at_least(self, 1, "seeds", "entropy_max_states")
+        for name in ("interactions", "measure_states"):
+            if getattr(self, name) is not None:
+                validate.integer_at_least(self, 1, name)
+        validate.instance(self, "entropy", EntropyConfig)
+        validate.require(self, "measure_device", lambda v: v is None or isinstance(v, str), "a device name or None")
+        if self.learner_update_mode is not None:
+            validate.one_of(self, "learner_update_mode", (AUTO,) + UPDATE_MODES)
 
 
 def dataset_path(out: str, method: str, seed: int) -> str:
@@ -277,8 +295,11 @@ def _root_xy(goals: Any, env: Any) -> np.ndarray:
 
 # -- the whole comparison --------------------------------------------------------------------------------------
 def run_compare(config: CompareConfig, out: str, explorer_config: Any, env_overrides: dict | None = None,
-                progress: bool = True, log: Callable[[str], None] = print) -> dict[str, Any]:
-    """Run (or load) every method and seed, measure each goal set, write the report; returns the summary."""
+                progress: bool = True, log: Callable[[str], None] = print,
+                checked: Callable[[], None] | None = None) -> dict[str, Any]:
+    """Run (or load) every method and seed, measure each goal set, write the report; returns the summary.
+    ``checked`` is called once the inputs have passed their checks, before the first run (the command
+    line's ``chronogem.errors.inputs_checked``)."""
     from tqdm import tqdm
 
     from chronogem import envs
@@ -287,13 +308,11 @@ def run_compare(config: CompareConfig, out: str, explorer_config: Any, env_overr
     check_methods(config.methods)
     if config.learner_update_mode is not None:
         learned_config("rnd", explorer_config, 0, config.learner_update_mode)  # a bad mode fails before any run
-    if config.seeds < 1:
-        raise ValueError(f"seeds must be >= 1, got {config.seeds}")
-    if config.measure_states is not None and config.measure_states < 1:
-        raise ValueError(f"measure_states must be >= 1, got {config.measure_states}")
     check_measure_device(config)
     env_overrides = dict(env_overrides or {})
     env = envs.make(config.env, **env_overrides)
+    if checked is not None:
+        checked()
     budget = config.interactions or explorer_config.num_states * explorer_config.branching * explorer_config.horizon
     # every method at one size
     measured = min(config.measure_states or explorer_config.num_states, config.entropy_max_states)

@@ -25,7 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 import torch
 
-from chronogem import bridge, density
+from chronogem import bridge, density, validate
 from chronogem.envs import Env, State, replicate, rollout, take, uniform_actions
 
 if TYPE_CHECKING:
@@ -39,45 +39,47 @@ class ExplorerConfig:
     """ChronoGEM's settings. The defaults are the paper's for the bodies (on a GPU)."""
 
     num_states: int = 2**17
-    """N: states kept after each step."""
+    """N: states kept after each step (>= 1)."""
 
     branching: int = 4
-    """K: uniform random actions tried from each state per step."""
+    """K: uniform random actions tried from each state per step (>= 1)."""
 
     horizon: int = 128
-    """T: steps."""
+    """T: steps (>= 1)."""
 
     density: str = "nsf"
     """Density model name (chronogem.density.NAMES)."""
 
     density_hparams: tuple[tuple[str, object], ...] = (("hidden_features", 512), ("num_layers", 8), ("backend", "zuko"))
-    """Hyperparameters of the density model, as (name, value) pairs. The default is NSF at the paper's size
+    """Hyperparameters of the density model, as (name, value) pairs, checked against its config (lr and
+    batch_size are this config's own fields, not hyperparameters here). The default is NSF at the paper's size
     (8 layers of [512, 512]) from zuko: compiled on an H100 it trains 7x faster than nflows' NSF eager and
     scores 2^19 states in 0.09 s against 2.2 s, at a held-out log-likelihood no worse
     (benchmarks/results/density_speed_gpu*.md); nflows' splines do not compile."""
 
     lr: float = 3e-5
-    """Learning rate of the density model (Adam, the same optimiser throughout the run)."""
+    """Learning rate of the density model (Adam, the same optimiser throughout the run; > 0)."""
 
     batch_size: int = 2**11
-    """Minibatch size of the density fit."""
+    """Minibatch size of the density fit (>= 1)."""
 
     fit_epochs: int = 1
-    """Passes over the N*K candidates per step (the paper: 1), warm-started from the previous step."""
+    """Passes over the N*K candidates per step (the paper: 1; >= 1), warm-started from the previous step."""
 
     resampling: Literal["multinomial", "systematic"] = "multinomial"
     """"multinomial" (the paper: N independent draws) or "systematic" (one uniform offset, N evenly
     spaced points on the weights' CDF: the same expected counts with much less variance)."""
 
     temperature: float = 1.0
-    """Resample with probability proportional to density^-temperature (1: the paper's 1/density)."""
+    """Resample with probability proportional to density^-temperature (1: the paper's 1/density); finite
+    and > 0."""
 
     max_log_weight_ratio: float | None = None
-    """If set, log-weights are clipped to at most this far above their median: bounds how much one
+    """If set (> 0), log-weights are clipped to at most this far above their median: bounds how much one
     under-estimated region can take over the population. None: the paper's unbounded weights."""
 
     min_ess_fraction: float | None = 0.5
-    """If set, adaptive tempering: each step the weights' exponent is lowered from ``temperature`` just
+    """If set (in (0, 1]), adaptive tempering: each step the weights' exponent is lowered from ``temperature`` just
     enough that their effective sample size stays at least this fraction of the allowed candidates (as in
     adaptive SMC samplers). With a fitted density whose tails are far off (high-dimensional bodies early
     in a run), exact 1/density weights put almost all the mass on one candidate and the population
@@ -86,10 +88,10 @@ class ExplorerConfig:
     weights are well behaved. None: the paper's fixed exponent."""
 
     max_abs_obs: float = 1e3
-    """A candidate with any |observation| above this is treated as diverged physics."""
+    """A candidate with any |observation| above this (> 0) is treated as diverged physics."""
 
     score_chunk: int = 2**16
-    """States scored per log_prob call (bounds memory)."""
+    """States scored per log_prob call (bounds memory; >= 1)."""
 
     compile_density: bool = True
     """torch.compile the density fit step and scoring when the model is on a GPU (not for nflows models,
@@ -101,7 +103,21 @@ class ExplorerConfig:
     with it). False keeps full float32 (torch's default)."""
 
     seed: int = 0
-    """Seed of the JAX key (reset, actions, resampling offsets) and of torch (model init, minibatches)."""
+    """Seed of the JAX key (reset, actions, resampling offsets) and of torch (model init, minibatches);
+    >= 0."""
+
+    def __post_init__(self) -> None:
+        validate.integer_at_least(self, 1, "num_states", "branching", "horizon", "batch_size", "fit_epochs",
+                                  "score_chunk")
+        validate.integer_at_least(self, 0, "seed")
+        validate.positive(self, "lr", "temperature", "max_abs_obs")
+        validate.one_of(self, "resampling", ("multinomial", "systematic"))
+        if self.max_log_weight_ratio is not None:
+            validate.positive(self, "max_log_weight_ratio")
+        if self.min_ess_fraction is not None:
+            validate.in_interval(self, "min_ess_fraction", 0.0, 1.0, closed_low=False)
+        validate.boolean(self, "compile_density", "tf32")
+        density.check_fields(self, "density", "density_hparams", lr=self.lr, batch_size=self.batch_size)
 
 
 @dataclasses.dataclass
@@ -265,12 +281,6 @@ class Explorer:
 
     def __init__(self, env: Env, config: ExplorerConfig, prior: Prior | None = None, device: str | None = None,
                  dist: Dist | None = None):
-        if config.num_states < 1 or config.branching < 1 or config.horizon < 1:
-            raise ValueError("num_states, branching and horizon must all be >= 1")
-        if config.resampling not in ("multinomial", "systematic"):
-            raise ValueError(f"resampling must be 'multinomial' or 'systematic', got {config.resampling!r}")
-        if config.batch_size < 1 or config.fit_epochs < 1:
-            raise ValueError(f"batch_size and fit_epochs must be >= 1, got {config.batch_size} and {config.fit_epochs}")
         if (message := few_updates_warning(config)) is not None:
             warnings.warn(message, stacklevel=2)
         from chronogem.distributed import shard
@@ -279,8 +289,7 @@ class Explorer:
         self.config = config
         self.dist = dist
         self.prior = prior
-        platform = jax.devices()[0].platform
-        self.device = torch.device(device or ("cuda" if platform == "gpu" and torch.cuda.is_available() else "cpu"))
+        self.device = bridge.learner_device(device)
         torch.manual_seed(config.seed)
         self.generator = torch.Generator(device=self.device).manual_seed(config.seed)
         self.model = density.make(config.density, env.obs_dim, **dict(config.density_hparams),

@@ -11,6 +11,8 @@ from typing import Any
 import numpy as np
 import torch
 
+from chronogem import density, validate
+
 
 def grid_counts(xy: np.ndarray, extent: tuple[float, float, float, float], cell: float) -> np.ndarray:
     """(nx, ny) counts of points (n, 2) on a grid of ``cell``-sized squares over (x0, x1, y0, y1)."""
@@ -49,27 +51,28 @@ class EntropyConfig:
     """Density model name (chronogem.density.NAMES)."""
 
     hparams: tuple[tuple[str, object], ...] = (("hidden_features", 64), ("num_layers", 4), ("backend", "zuko"))
-    """Hyperparameters of the density model, as (name, value) pairs. zuko's NSF because on a 2-core CPU an
+    """Hyperparameters of the density model, as (name, value) pairs checked against its config (lr and
+    batch_size are this config's own fields). zuko's NSF because on a 2-core CPU an
     epoch costs 2.3x less CPU time than nflows' NSF of the same width (39 coordinates, batch 512), and for
     less time it scores as well: on 10^4 curved, clustered synthetic states of 39 coordinates, zuko at 40
     epochs and lr 1e-2 reached 14.24 nats in 20 s, nflows at 20 epochs and lr 3e-3 14.43 in 35 s, a Gaussian
     22.3 (one run each, on 2 shared cores). It also compiles on a GPU, where nflows' splines do not."""
 
     epochs: int = 40
-    """Passes over the train part."""
+    """Passes over the train part (>= 1)."""
 
     batch_size: int = 512
-    """Minibatch size of the fit."""
+    """Minibatch size of the fit (>= 1)."""
 
     lr: float = 1e-2
-    """Adam learning rate (1e-2 beat 3e-3 at 40 epochs in the measurement above)."""
+    """Adam learning rate (> 0; 1e-2 beat 3e-3 at 40 epochs in the measurement above)."""
 
     train_fraction: float = 0.5
-    """Share of the states the model is fitted on; the bound is measured on the rest (held out, so that an
-    overfitted model cannot push the estimate below the true entropy)."""
+    """Share of the states the model is fitted on, in (0, 1); the bound is measured on the rest (held out,
+    so that an overfitted model cannot push the estimate below the true entropy)."""
 
     seed: int = 0
-    """Seed of the train/held-out split, the model's initialisation and the minibatch order."""
+    """Seed of the train/held-out split, the model's initialisation and the minibatch order (>= 0)."""
 
     drop_constant_axes: bool = True
     """Leave out coordinates that take one value over the whole set (up to 1e-6 of their magnitude), such
@@ -78,6 +81,14 @@ class EntropyConfig:
     every method's bound (hopper's 4 of 12 constant coordinates took its bounds to about -52 nats) and
     makes exp(entropy) weights such as EWGA's meaningless. The bound is then over the varying coordinates
     (``dims`` in the result)."""
+
+    def __post_init__(self) -> None:
+        validate.integer_at_least(self, 1, "epochs", "batch_size")
+        validate.integer_at_least(self, 0, "seed")
+        validate.positive(self, "lr")
+        validate.in_interval(self, "train_fraction", 0.0, 1.0, closed_low=False, closed_high=False)
+        validate.boolean(self, "drop_constant_axes")
+        density.check_fields(self, "density", "hparams", lr=self.lr, batch_size=self.batch_size)
 
 
 def constant_axes(x: torch.Tensor, rel_tol: float = 1e-6) -> torch.Tensor:
@@ -100,13 +111,9 @@ def entropy_upper_bound(states: Any, config: EntropyConfig = EntropyConfig(),
     below ``cross_entropy`` means overfitting), ``num_train``, ``num_held_out``, ``dims`` (coordinates
     modelled) and ``constant_axes`` (the indices left out, see ``EntropyConfig.drop_constant_axes``).
     ``device`` defaults to the states' own. Torch's global random state is left untouched."""
-    from chronogem import density
-
     x = torch.as_tensor(states)
     if x.ndim != 2 or x.shape[1] < 1:
         raise ValueError(f"states must be (n, d) with d >= 1, got shape {tuple(x.shape)}")
-    if not 0.0 < config.train_fraction < 1.0:
-        raise ValueError(f"train_fraction must be in (0, 1), got {config.train_fraction}")
     n = x.shape[0]
     num_train = int(round(config.train_fraction * n))
     if min(num_train, n - num_train) < 2:

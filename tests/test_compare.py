@@ -192,7 +192,8 @@ def test_metrics_without_goal_sets_resume_and_draw_from_the_stored_roots(compare
 
 
 def test_bad_methods_are_a_clear_error(tmp_path) -> None:
-    with pytest.raises(ValueError, match="unknown method"):
+    with pytest.raises(ValueError, match=r"CompareConfig.methods = \('chronogem', 'ppo'\): must be a non-empty "
+                       "tuple of methods among chronogem, random, rnd, smm"):
         run_compare(CompareConfig(methods=("chronogem", "ppo")), str(tmp_path), TINY_EXPLORER)
     with pytest.raises(ValueError, match="measure_states"):
         run_compare(CompareConfig(measure_states=0), str(tmp_path), TINY_EXPLORER)

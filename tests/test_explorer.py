@@ -222,7 +222,7 @@ def test_few_density_updates_a_step_are_warned_about() -> None:
         warnings.simplefilter("error")
         Explorer(env, ExplorerConfig(**{**ENV_DEFAULTS["maze"], **small}))  # 16 updates a step
         Explorer(env, ExplorerConfig(num_states=2**11, batch_size=256, lr=1e-3, **small))  # the GPU comparison's
-    with pytest.raises(ValueError, match="batch_size and fit_epochs"):
+    with pytest.raises(ValueError, match="ExplorerConfig.batch_size = 0: must be an integer >= 1"):
         Explorer(env, ExplorerConfig(batch_size=0, **small))
 
 

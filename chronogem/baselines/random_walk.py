@@ -19,6 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from chronogem import validate
 from chronogem.envs import Env, State
 
 
@@ -27,31 +28,30 @@ class RandomWalkConfig:
     """The random-walk baseline's settings."""
 
     num_states: int = 2**17
-    """N: episodes, hence goals (replaced by interactions // horizon when a budget is given)."""
+    """N: episodes, hence goals (>= 1; replaced by interactions // horizon when a budget is given)."""
 
     horizon: int = 128
-    """T: uniform random steps per episode (ChronoGEM's horizon, so both reach as far)."""
+    """T: uniform random steps per episode (>= 1; ChronoGEM's horizon, so both reach as far)."""
 
     chunk_size: int = 2**16
-    """Walkers simulated at once (bounds memory; the result does not depend on it)."""
+    """Walkers simulated at once (>= 1; bounds memory; the result does not depend on it)."""
 
     seed: int = 0
-    """Seed of the JAX key (reset and actions)."""
+    """Seed of the JAX key (reset and actions; >= 0)."""
+
+    def __post_init__(self) -> None:
+        validate.integer_at_least(self, 1, "num_states", "horizon", "chunk_size")
+        validate.integer_at_least(self, 0, "seed")
 
 
 def num_walkers(config: RandomWalkConfig, interactions: int | None = None) -> int:
     """N: ``config.num_states``, or ``interactions // horizon`` when an interaction budget is given."""
-    if config.horizon < 1:
-        raise ValueError(f"horizon must be >= 1, got {config.horizon}")
     if interactions is None:
-        n = config.num_states
-    else:
-        n = int(interactions) // config.horizon
-        if n < 1:
-            raise ValueError(f"a budget of {interactions} interactions is less than one episode of "
-                             f"{config.horizon} steps")
+        return config.num_states
+    n = int(interactions) // config.horizon
     if n < 1:
-        raise ValueError(f"num_states must be >= 1, got {n}")
+        raise ValueError(f"a budget of {interactions} interactions is less than one episode of "
+                         f"{config.horizon} steps")
     return n
 
 

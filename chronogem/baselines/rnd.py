@@ -41,7 +41,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from chronogem import bridge
+from chronogem import bridge, validate
 from chronogem.agents import SAC, EnvTask, Loop, Policy, RunningNorm, SACConfig, Task, build_loop, mlp
 from chronogem.agents.collector import step_observed
 from chronogem.envs import Env, State
@@ -57,22 +57,22 @@ class RNDConfig:
     (``interactions``), ``train_steps`` only when it does not."""
 
     num_states: int = 2**13
-    """N: final states in the goal set (episodes of the final policy rolled out after training). The
+    """N: final states in the goal set (episodes of the final policy rolled out after training; >= 1). The
     default leaves room for the paper's 4096 training + 128 evaluation goals (chronogem.dataset.split)."""
 
     episode_length: int = 128
-    """T: steps per episode, in training (the time limit) and in the final rollout (ChronoGEM's horizon,
-    so every method's goals lie T steps from the reset distribution)."""
+    """T: steps per episode (>= 1), in training (the time limit) and in the final rollout (ChronoGEM's
+    horizon, so every method's goals lie T steps from the reset distribution)."""
 
     num_envs: int = 256
-    """Environments stepped in parallel during training (one vectorised step = num_envs env steps)."""
+    """Environments stepped in parallel during training (one vectorised step = num_envs env steps; >= 1)."""
 
     train_steps: int = 2**21
-    """Environment steps of training when no interaction budget is given (rounded down to a multiple of
-    ``num_envs``). With a budget, training gets what the final rollout leaves."""
+    """Environment steps of training when no interaction budget is given (>= 0, rounded down to a multiple
+    of ``num_envs``). With a budget, training gets what the final rollout leaves."""
 
     embedding_dim: int = 64
-    """Output width of the target and predictor networks."""
+    """Output width of the target and predictor networks (>= 1)."""
 
     target_hidden: tuple[int, ...] = (128, 128)
     """Hidden widths of the frozen random target network."""
@@ -81,25 +81,35 @@ class RNDConfig:
     """Hidden widths of the predictor (wider than the target, so it can match it where it has data)."""
 
     predictor_lr: float = 1e-4
-    """Adam learning rate of the predictor (the paper's)."""
+    """Adam learning rate of the predictor (the paper's; >= 0, 0 freezes it)."""
 
     predictor_steps: int = 1
-    """Adam steps of the predictor on each vectorised step's num_envs next observations."""
+    """Adam steps of the predictor on each vectorised step's num_envs next observations (>= 0)."""
 
     obs_clip: float = 5.0
-    """Standardised observations are clipped to [-obs_clip, obs_clip] before both networks (the paper: 5)."""
+    """Standardised observations are clipped to [-obs_clip, obs_clip] before both networks (the paper: 5;
+    > 0)."""
 
     reward_scale: float = 1.0
-    """Intrinsic reward = reward_scale * novelty / running std of the novelty."""
+    """Intrinsic reward = reward_scale * novelty / running std of the novelty (>= 0; 0: no reward)."""
 
     sac: SACConfig = BASELINE_SAC
     """The policy learner. Its ``seed`` is not used: ``seed`` below seeds the whole run."""
 
     log_every: int = 2**16
-    """Environment steps between two history records (the only host reads of the training loop)."""
+    """Environment steps between two history records (the only host reads of the training loop; >= 1)."""
 
     seed: int = 0
-    """Seed of torch (networks, exploration noise, minibatches) and of the JAX key (resets)."""
+    """Seed of torch (networks, exploration noise, minibatches) and of the JAX key (resets); >= 0."""
+
+    def __post_init__(self) -> None:
+        validate.integer_at_least(self, 1, "num_states", "episode_length", "num_envs", "embedding_dim", "log_every")
+        validate.integer_at_least(self, 0, "train_steps", "predictor_steps", "seed")
+        validate.widths(self, "target_hidden")
+        validate.widths(self, "predictor_hidden")
+        validate.at_least(self, 0.0, "predictor_lr", "reward_scale")
+        validate.positive(self, "obs_clip")
+        validate.instance(self, "sac", SACConfig)
 
 
 # --------------------------------------------------------------------------------------------------------
@@ -144,9 +154,6 @@ class RND(nn.Module):
 
     def __init__(self, obs_dim: int, config: RNDConfig = RNDConfig(), device: torch.device | str | None = None):
         super().__init__()
-        if config.embedding_dim < 1 or config.predictor_steps < 0:
-            raise ValueError(f"RND: embedding_dim must be >= 1 and predictor_steps >= 0, got "
-                             f"{config.embedding_dim}, {config.predictor_steps}")
         self.config = config
         self.obs_norm = RunningNorm(obs_dim, clip=config.obs_clip)
         # Only its variance is used: the reward is divided by the deviation, never shifted by the mean.

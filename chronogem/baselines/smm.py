@@ -43,7 +43,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from chronogem import bridge, density
+from chronogem import bridge, density, validate
 from chronogem.agents import EnvTask, RunningNorm, SACConfig, Task, mlp
 from chronogem.baselines.rnd import (
     BASELINE_SAC,
@@ -60,42 +60,43 @@ class SMMConfig:
     (``interactions``), ``train_steps`` only when it does not."""
 
     num_states: int = 2**13
-    """N: final states in the goal set (episodes of the final policy rolled out after training)."""
+    """N: final states in the goal set (episodes of the final policy rolled out after training; >= 1)."""
 
     episode_length: int = 128
-    """T: steps per episode, in training (the time limit) and in the final rollout."""
+    """T: steps per episode (>= 1), in training (the time limit) and in the final rollout."""
 
     num_envs: int = 256
-    """Environments stepped in parallel during training (one vectorised step = num_envs env steps)."""
+    """Environments stepped in parallel during training (one vectorised step = num_envs env steps; >= 1)."""
 
     train_steps: int = 2**21
-    """Environment steps of training when no interaction budget is given (rounded down to a multiple of
-    ``num_envs``). With a budget, training gets what the final rollout leaves."""
+    """Environment steps of training when no interaction budget is given (>= 0, rounded down to a multiple
+    of ``num_envs``). With a budget, training gets what the final rollout leaves."""
 
     density: str = "mixture"
     """Density model of the visited states (chronogem.density.NAMES). A full-covariance mixture is cheap
     to refit every step and multimodal enough for a policy's marginal; "nsf" is sharper but slower."""
 
     density_hparams: tuple[tuple[str, object], ...] = (("num_mixtures", 16), ("lr", 1e-3))
-    """Hyperparameters of the density model, as (name, value) pairs."""
+    """Hyperparameters of the density model, as (name, value) pairs checked against its config."""
 
     density_batch_size: int = 256
-    """Rows of the FIFO per density Adam step."""
+    """Rows of the FIFO per density Adam step (>= 1)."""
 
     density_steps: int = 1
-    """Density Adam steps per vectorised step (per skill model)."""
+    """Density Adam steps per vectorised step (per skill model; >= 0)."""
 
     fifo_episodes: int = 4
     """The density is fitted (and standardised) on the most recent fifo_episodes * num_envs *
     episode_length visited states: this many episodes of every env. The envs' episodes run in lockstep,
     so a FIFO shorter than one episode of every env would hold only some of the episode's time steps and
-    bias q towards them; longer, q lags further behind the policy."""
+    bias q towards them; longer, q lags further behind the policy. At least 1."""
 
     reward_scale: float = 1.0
-    """Multiplies the whole reward."""
+    """Multiplies the whole reward (>= 0)."""
 
     center_decay: float | None = 0.99
-    """Centre the reward: subtract b, an exponential moving average (this decay per density step) of the
+    """Centre the reward: subtract b, an exponential moving average (this decay per density step, in
+    [0, 1)) of the
     density's minibatch NLL on the FIFO, i.e. of the marginal's entropy estimate E[-log q]. That is the
     uniform target's log-volume chosen as the current entropy: a shift, which changes no optimal policy
     of a task without termination, but keeps SAC's critic targets near zero while the entropy grows
@@ -103,27 +104,38 @@ class SMMConfig:
     None: no centring (b = 0)."""
 
     num_skills: int = 1
-    """M: latent skills; 1 is single-component SMM, M > 1 the mixture version with a discriminator."""
+    """M: latent skills (>= 1); 1 is single-component SMM, M > 1 the mixture version with a discriminator."""
 
     discriminator_hidden: tuple[int, ...] = (256, 256)
     """Hidden widths of the skill discriminator d(z | s) (used only when num_skills > 1)."""
 
     discriminator_lr: float = 1e-3
-    """Adam learning rate of the discriminator."""
+    """Adam learning rate of the discriminator (>= 0)."""
 
     policies_averaged: int = 8
     """Historical averaging: the final rollout's episodes are dealt evenly to this many policies taken at
     evenly spaced points of training, the last one at its end (the SMM paper's mixture of past policies);
-    1: the final policy alone."""
+    1: the final policy alone. At least 1."""
 
     sac: SACConfig = BASELINE_SAC
     """The policy learner. Its ``seed`` is not used: ``seed`` below seeds the whole run."""
 
     log_every: int = 2**16
-    """Environment steps between two history records (the only host reads of the training loop)."""
+    """Environment steps between two history records (the only host reads of the training loop; >= 1)."""
 
     seed: int = 0
-    """Seed of torch (models, exploration noise, minibatches) and of the JAX key (resets, skills)."""
+    """Seed of torch (models, exploration noise, minibatches) and of the JAX key (resets, skills); >= 0."""
+
+    def __post_init__(self) -> None:
+        validate.integer_at_least(self, 1, "num_states", "episode_length", "num_envs", "density_batch_size",
+                                  "fifo_episodes", "num_skills", "policies_averaged", "log_every")
+        validate.integer_at_least(self, 0, "train_steps", "density_steps", "seed")
+        validate.at_least(self, 0.0, "reward_scale", "discriminator_lr")
+        if self.center_decay is not None:
+            validate.in_interval(self, "center_decay", 0.0, 1.0, closed_high=False)
+        validate.widths(self, "discriminator_hidden")
+        validate.instance(self, "sac", SACConfig)
+        density.check_fields(self, "density", "density_hparams")
 
 
 # --------------------------------------------------------------------------------------------------------
@@ -219,11 +231,6 @@ class SMM(nn.Module):
     def __init__(self, obs_dim: int, config: SMMConfig = SMMConfig(), device: torch.device | str | None = None):
         super().__init__()
         m = config.num_skills
-        if (m < 1 or config.density_steps < 0 or config.density_batch_size < 1 or config.fifo_episodes < 1
-                or config.policies_averaged < 1):
-            raise ValueError(f"SMM: num_skills, density_batch_size, fifo_episodes and policies_averaged must be "
-                             f">= 1 and density_steps >= 0, got {m}, {config.density_batch_size}, "
-                             f"{config.fifo_episodes}, {config.policies_averaged}, {config.density_steps}")
         self.config = config
         self.obs_dim = obs_dim  # of the env; policy observations have num_skills more columns when m > 1
         self.num_skills = m
