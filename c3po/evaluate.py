@@ -38,6 +38,7 @@ from torch import Tensor
 
 from c3po.goals import GoalTask, body_points, goal_distance
 from c3po.policy import GoalPolicy, load_policy
+from chronogem import validate
 from chronogem.agents import Collector, Policy
 from chronogem.dataset import GoalSet, load_goals, split
 from chronogem.envs import Env
@@ -259,30 +260,33 @@ class EvalConfig:
     """How ``cross_validate`` evaluates (``c3po evaluate``'s options)."""
 
     episode_length: int = 128
-    """T: steps of every evaluation episode (the paper: 128, the training episode length)."""
+    """T: steps of every evaluation episode (the paper: 128, the training episode length; >= 1)."""
 
     seeds: tuple[int, ...] = (0, 1, 2)
-    """Seeds of the reset distribution: one episode per goal and seed, reported as mean and spread."""
+    """Seeds of the reset distribution (at least one, each >= 0): one episode per goal and seed, reported
+    as mean and spread."""
 
     eps_min: float | None = None
-    """Smallest threshold of the success curve (squared distance); None: the env's default
+    """Smallest threshold of the success curve (squared distance, > 0); None: the env's default
     (c3po.evaluate.EPS_RANGE: the maze 1e-2, the bodies 1e-3 m^2)."""
 
     eps_max: float | None = None
-    """Largest threshold of the success curve; None: the env's default (the maze 1e3, the bodies 10 m^2)."""
+    """Largest threshold of the success curve (> 0, above eps_min); None: the env's default (the maze 1e3,
+    the bodies 10 m^2)."""
 
     num_eps: int = 33
-    """Thresholds of the log-spaced grid the curves and their AUC are computed on."""
+    """Thresholds of the log-spaced grid the curves and their AUC are computed on (>= 2)."""
 
     num_train_goals: int = 4096
     """Goal files are split as C3PO training splits them (chronogem.dataset.split with these sizes and
-    ``split_seed``), and the evaluation part is used: the goals a policy trained on that file never saw."""
+    ``split_seed``), and the evaluation part is used: the goals a policy trained on that file never saw.
+    At least 1."""
 
     num_eval_goals: int = 128
-    """Evaluation goals taken from each goal file (the paper: 128)."""
+    """Evaluation goals taken from each goal file (the paper: 128; >= 1)."""
 
     split_seed: int = 0
-    """Seed of that split (C3POConfig.seed of the training runs)."""
+    """Seed of that split (C3POConfig.seed of the training runs; >= 0)."""
 
     whole_file: bool = False
     """Evaluate on every goal of each file instead of its evaluation split."""
@@ -295,7 +299,22 @@ class EvalConfig:
     the file it was taken from: more states, a steadier estimate of the same distribution)."""
 
     entropy_max_states: int = 2**14
-    """Entropy of at most this many states (a random subset of larger sets, as in chronogem compare)."""
+    """Entropy of at most this many states (>= 1; a random subset of larger sets, as in chronogem compare)."""
+
+    def __post_init__(self) -> None:
+        validate.integer_at_least(self, 1, "episode_length", "num_train_goals", "num_eval_goals",
+                                  "entropy_max_states")
+        validate.integer_at_least(self, 2, "num_eps")
+        validate.integer_at_least(self, 0, "split_seed")
+        validate.require(self, "seeds", lambda v: isinstance(v, tuple) and len(v) > 0
+                         and all(isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in v),
+                         "a non-empty tuple of integers >= 0")
+        for name in ("eps_min", "eps_max"):
+            if getattr(self, name) is not None:
+                validate.positive(self, name)
+        validate.boolean(self, "whole_file")
+        validate.instance(self, "entropy", EntropyConfig)
+        validate.one_of(self, "entropy_of", ("eval", "file"))
 
 
 @dataclasses.dataclass

@@ -21,7 +21,11 @@ POLICY_FORMAT = "c3po.policy/1"
 
 
 class GoalPolicy(nn.Module):
-    """obs (..., obs_dim) and goal (..., obs_dim) -> action (..., action_dim), deterministic."""
+    """obs (..., obs_dim) and goal (..., obs_dim) -> action (..., action_dim), deterministic.
+
+    NaN in, NaN out: a row whose obs or goal holds NaN gets an action of NaN, and every other row the
+    action it gets without that row. Values are not checked, since that would cost a host
+    synchronisation at every step of a rollout; shapes are (a clear error)."""
 
     def __init__(self, actor: Actor, obs_norm: RunningNorm, obs_dim: int, normalize_obs: bool,
                  meta: dict[str, Any] | None = None):

@@ -34,6 +34,7 @@ from typing import TYPE_CHECKING, Any, Callable, Sequence
 
 import numpy as np
 
+from chronogem import validate
 from chronogem.files import atomic_write
 
 if TYPE_CHECKING:  # mujoco is imported where it is used: importing c3po must not load a renderer
@@ -58,19 +59,26 @@ class RenderConfig:
     """How frames look."""
 
     width: int = 320
-    """Frame width in pixels."""
+    """Frame width in pixels (>= 1)."""
 
     height: int = 240
-    """Frame height in pixels."""
+    """Frame height in pixels (>= 1)."""
 
     ghost_rgba: tuple[float, float, float, float] = GHOST_RGBA
-    """RGBA of the goal's ghost geoms."""
+    """RGBA of the goal's ghost geoms, four numbers in [0, 1]."""
 
     azimuth: float = 90.0
     """Camera azimuth in degrees (90: looking along +y, so +x, the bodies' forward, points right)."""
 
     margin: float = 1.3
-    """The camera backs off so that this many times the distance between the pose and the goal fits."""
+    """The camera backs off so that this many times the distance between the pose and the goal fits (> 0)."""
+
+    def __post_init__(self) -> None:
+        validate.integer_at_least(self, 1, "width", "height")
+        validate.require(self, "ghost_rgba", lambda v: len(v) == 4 and all(0.0 <= float(c) <= 1.0 for c in v),
+                         "four numbers in [0, 1]")
+        validate.finite(self, "azimuth")
+        validate.positive(self, "margin")
 
 
 # --------------------------------------------------------------------------------------------------------

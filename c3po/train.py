@@ -55,7 +55,7 @@ from c3po.evaluate import evaluate_success, make_evaluator
 from c3po.goals import GoalTask, default_fall_height
 from c3po.policy import POLICY_FILE, POLICY_FORMAT
 from chronogem import envs
-from chronogem import bridge
+from chronogem import bridge, validate
 from chronogem.agents import AUTO, PRECISIONS, SAC, UPDATE_MODES, Collector, Loop, ReplayBuffer, SACConfig
 from chronogem.dataset import GoalSet, load_goals, split
 from chronogem.distributed import Dist, broadcast_module_
@@ -73,88 +73,90 @@ class C3POConfig:
     one; the rest are documented choices."""
 
     total_env_steps: int = 50_000_000
-    """Transitions to collect in all (all envs together); a resumed run continues up to this number."""
+    """Transitions to collect in all (all envs together; >= 1); a resumed run continues up to this number."""
 
     num_envs: int = 1024
-    """Parallel actors (the paper: 2^10)."""
+    """Parallel actors (the paper: 2^10; >= 1)."""
 
     episode_length: int = 128
-    """T: an episode ends on success or after this many steps (the paper: 128)."""
+    """T: an episode ends on success or after this many steps (the paper: 128; >= 1)."""
 
     batch_size: int = 1024
-    """Transitions per gradient update (the paper: 1024)."""
+    """Transitions per gradient update (the paper: 1024; >= 1)."""
 
     gamma: float = 0.98
-    """Discount (the paper: 0.98)."""
+    """Discount (the paper: 0.98), in [0, 1)."""
 
     lr: float = 3e-5
-    """Adam learning rate of the actor, the critics and the temperature (the paper: 3e-5)."""
+    """Adam learning rate of the actor, the critics and the temperature (the paper: 3e-5; > 0)."""
 
     tau: float = 0.005
-    """Polyak step of the target critics per update (not in the paper; SAC's usual value)."""
+    """Polyak step of the target critics per update, in (0, 1] (not in the paper; SAC's usual value)."""
 
     hidden: tuple[int, ...] = (1024, 1024, 1024, 1024)
-    """Hidden widths of the actor and of each critic (the paper: 4 x 1024)."""
+    """Hidden widths of the actor and of each critic (the paper: 4 x 1024; each >= 1)."""
 
     normalize_obs: bool = True
     """Standardise observations (and goals) with running statistics (the paper: true)."""
 
     reward_scale: float = 1.0
-    """Multiplier of the stored rewards (the paper: 1)."""
+    """Multiplier of the stored rewards (the paper: 1; > 0)."""
 
     init_alpha: float = 1.0
-    """Initial SAC temperature (learned towards an entropy of -action_dim)."""
+    """Initial SAC temperature (> 0; learned towards an entropy of -action_dim)."""
 
     learning_starts: int = 2**13
     """Transitions collected with uniform random actions before the first update (the paper's minimum
-    replay size, 2^13)."""
+    replay size, 2^13; >= 0)."""
 
     buffer_size: int = 2**20
-    """Replay capacity in transitions, on the learner's device (the paper: 2^20)."""
+    """Replay capacity in transitions, on the learner's device (the paper: 2^20); at least batch_size and
+    num_envs (one vectorised step)."""
 
     updates_per_step: float = 32.0
-    """Gradient updates per vectorised step (one transition from each of ``num_envs`` envs). The paper's
+    """Gradient updates per vectorised step (>= 0; one transition from each of ``num_envs`` envs). The paper's
     "gradient updates per actor episode: 32 x episode length" read as: while the actors play one episode
     (episode_length vectorised steps, all actors at once) the learner makes 32 x episode_length updates, i.e.
     32 per vectorised step; with 1024 actors and batch 1024 each transition is sampled 32 times on average.
     (Per single actor's episode it would be 32 updates per transition, 32 x 1024 per vectorised step.)"""
 
     initial_eps: float = 1.0
-    """Starting success threshold on the squared distance max_i ||b_i - g_i||^2 (tolerant: every body
+    """Starting success threshold (> 0) on the squared distance max_i ||b_i - g_i||^2 (tolerant: every body
     within 1 length unit of its goal position, 1 m for the bodies)."""
 
     eps_threshold: float = 0.9
-    """eps is annealed when the running success rate exceeds this (the paper: 0.9)."""
+    """eps is annealed when the running success rate exceeds this (the paper: 0.9), in (0, 1]."""
 
     eps_multiplier: float = 0.99
-    """eps <- eps_multiplier * eps at each anneal (the paper: 0.99)."""
+    """eps <- eps_multiplier * eps at each anneal (the paper: 0.99), in (0, 1]."""
 
     success_window: float = 1024.0
     """Running success rate: an exponential moving average with weight 1 / success_window per finished
-    episode (``c3po.curriculum``)."""
+    episode (``c3po.curriculum``); at least 1."""
 
     fall_height: float | None = None
     """Torso height below which each step costs ``fall_penalty``; None: the env's default (humanoid 0.8,
     the paper's prior; none for the other envs); inf or nan: no penalty."""
 
     fall_penalty: float = 10.0
-    """Reward subtracted per step with the torso below ``fall_height``: the paper's "high penalty", ten
-    times the squared distance of a goal 1 m away, so staying up dominates reaching."""
+    """Reward subtracted per step with the torso below ``fall_height`` (>= 0): the paper's "high penalty",
+    ten times the squared distance of a goal 1 m away, so staying up dominates reaching."""
 
     num_train_goals: int = 4096
-    """Training goals drawn from the goal file (the paper: 4096)."""
+    """Training goals drawn from the goal file (the paper: 4096; >= 1)."""
 
     num_eval_goals: int = 128
-    """Evaluation goals, disjoint from the training goals (the paper: 128)."""
+    """Evaluation goals, disjoint from the training goals (the paper: 128; >= 1)."""
 
     eval_every: int = 1_000_000
     """Evaluate the deterministic policy on every evaluation goal every this many transitions (0: never)."""
 
     eval_eps: tuple[float, ...] = (1.0, 0.25, 0.1)
-    """Fixed thresholds the evaluation reports success at (fixed, unlike the curriculum's eps)."""
+    """Fixed thresholds (> 0, at least one) the evaluation reports success at (fixed, unlike the
+    curriculum's eps)."""
 
     log_every: int = 100_000
-    """Write a metrics row (CSV, TensorBoard, progress bar) every this many transitions."""
+    """Write a metrics row (CSV, TensorBoard, progress bar) every this many transitions (>= 1)."""
 
     checkpoint_every: int = 1_000_000
     """Write a checkpoint every this many transitions (0: only at the end and on interrupt)."""
@@ -175,7 +177,31 @@ class C3POConfig:
     float32 weights). A process-wide torch setting (``chronogem.agents.PRECISIONS``)."""
 
     seed: int = 0
-    """Seed of torch, of the JAX keys and of the train/eval goal split."""
+    """Seed of torch, of the JAX keys and of the train/eval goal split (>= 0)."""
+
+    def __post_init__(self) -> None:
+        validate.integer_at_least(self, 1, "total_env_steps", "num_envs", "episode_length", "batch_size",
+                                  "num_train_goals", "num_eval_goals", "log_every")
+        validate.integer_at_least(self, 0, "learning_starts", "eval_every", "checkpoint_every", "seed")
+        validate.in_interval(self, "gamma", 0.0, 1.0, closed_high=False)
+        validate.in_interval(self, "tau", 0.0, 1.0, closed_low=False)
+        validate.positive(self, "lr", "reward_scale", "init_alpha", "initial_eps")
+        validate.at_least(self, 0.0, "updates_per_step", "fall_penalty")
+        validate.at_least(self, 1.0, "success_window")
+        validate.in_interval(self, "eps_threshold", 0.0, 1.0, closed_low=False)
+        validate.in_interval(self, "eps_multiplier", 0.0, 1.0, closed_low=False)
+        validate.widths(self, "hidden")
+        validate.require(self, "buffer_size", lambda v: isinstance(v, int) and v >= max(self.batch_size, self.num_envs),
+                         f"an integer >= batch_size ({self.batch_size}) and >= num_envs ({self.num_envs})")
+        validate.require(self, "eval_eps", lambda v: isinstance(v, tuple) and len(v) > 0
+                         and all(isinstance(e, (int, float)) and math.isfinite(e) and e > 0 for e in v),
+                         "a non-empty tuple of finite numbers > 0")
+        validate.require(self, "fall_height", lambda v: v is None or (isinstance(v, (int, float))
+                                                                      and not isinstance(v, bool)),
+                         "a number (inf or nan: no penalty) or None")
+        validate.boolean(self, "normalize_obs", "checkpoint_replay", "tensorboard")
+        validate.one_of(self, "update_mode", (AUTO,) + UPDATE_MODES)
+        validate.one_of(self, "precision", PRECISIONS)
 
 
 # Fields that may change when a run is resumed; every other field must match the checkpoint's.
@@ -248,26 +274,11 @@ def goal_split(env: str, goals: str | GoalSet, config: C3POConfig,
     if goal_set.env != env:
         raise ValueError(f"the goal set is for env {goal_set.env!r}, not {env!r}")
     saved = tuplify(dict(goal_set.meta.get("env_overrides") or {}))
-    if env_overrides is not None and saved and tuplify(dict(env_overrides)) != saved:
-        raise ValueError(f"env overrides {env_overrides} differ from the goal set's {saved}")
+    if env_overrides is not None and tuplify(dict(env_overrides)) != saved:  # a set made without any too
+        raise ValueError(f"env overrides {env_overrides} differ from the goal set's {saved or '(none)'}")
     overrides = tuplify(dict(env_overrides)) if env_overrides is not None else saved
     train_goals, eval_goals = split(goal_set, config.num_train_goals, config.num_eval_goals, seed=config.seed)
     return train_goals, eval_goals, overrides
-
-
-def check_config(config: C3POConfig) -> None:
-    """Reject sizes the loop cannot run with."""
-    for name in ("num_envs", "episode_length", "batch_size", "buffer_size", "num_train_goals", "num_eval_goals"):
-        if getattr(config, name) < 1:
-            raise ValueError(f"C3POConfig.{name} must be >= 1, got {getattr(config, name)}")
-    if config.buffer_size < config.num_envs:
-        raise ValueError(f"buffer_size {config.buffer_size} is smaller than one step of {config.num_envs} envs")
-    if min(config.log_every, config.eval_every, config.checkpoint_every) < 0 or config.log_every == 0:
-        raise ValueError("log_every must be >= 1, eval_every and checkpoint_every >= 0")
-    if config.update_mode not in (AUTO,) + UPDATE_MODES:
-        raise ValueError(f"C3POConfig.update_mode must be one of {(AUTO,) + UPDATE_MODES}, got {config.update_mode!r}")
-    if config.precision not in PRECISIONS:
-        raise ValueError(f"C3POConfig.precision must be one of {PRECISIONS}, got {config.precision!r}")
 
 
 @contextlib.contextmanager
@@ -318,7 +329,6 @@ class Trainer:
                  env_overrides: dict[str, Any] | None = None, resume: bool = False,
                  device: torch.device | str | None = None, dist: Dist | None = None):
         train_goals, eval_goals, overrides = goal_split(env, goals, config, env_overrides)
-        check_config(config)
         self.dist = dist
         self.world = dist.world if dist is not None else 1
         self.rank = dist.rank if dist is not None else 0
@@ -717,7 +727,7 @@ def train(env: str, goals: str | GoalSet, out: str, config: C3POConfig = C3POCon
     return trainer
 
 
-__all__ = ["C3POConfig", "RESUMABLE_FIELDS", "Trainer", "check_config", "config_from_dict", "goal_split", "load_checkpoint", "policy_state", "read_checkpoint_config", "sac_config", "train"]
+__all__ = ["C3POConfig", "RESUMABLE_FIELDS", "Trainer", "config_from_dict", "goal_split", "load_checkpoint", "policy_state", "read_checkpoint_config", "sac_config", "train"]
 
 
 # -- checkpoints across processes ------------------------------------------------------------------------
