@@ -25,6 +25,7 @@ import os
 import sys
 from typing import Any, Callable
 
+from chronogem import errors
 from chronogem.cli import field_docs
 
 
@@ -71,7 +72,7 @@ def _parse_overrides(text: str) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for item in filter(None, (s.strip() for s in text.split(","))):
         if "=" not in item:
-            raise argparse.ArgumentTypeError(f"expected name=value, got {item!r}")
+            raise argparse.ArgumentTypeError(f"--env-overrides: expected name=value, got {item!r}")
         k, v = item.split("=", 1)
         try:
             out[k.strip()] = json.loads(v)
@@ -81,7 +82,7 @@ def _parse_overrides(text: str) -> dict[str, Any]:
 
 
 def _error(message: str) -> int:
-    print(f"error: {message}", file=sys.stderr)
+    print(f"error: {errors.one_line(message)}", file=sys.stderr)
     return 2
 
 
@@ -122,6 +123,7 @@ def _train(args: argparse.Namespace, goals: Any, dist: Any) -> int:
     say(f"C3PO on {args.env}: {len(trainer.train_goals)} training goals, {config.num_envs} envs, "
         f"{config.total_env_steps} steps" + (f", resumed at {trainer.env_steps}" if args.resume else "")
         + (f" on {dist.world} processes" if dist is not None else ""), flush=True)
+    errors.inputs_checked(args)
     history = trainer.run(progress=not args.no_progress)
     last = history[-1] if history else {}
     say(json.dumps({k: last[k] for k in ("env_steps", "success_rate_running", "eps", "episode_return") if k in last}))
@@ -210,6 +212,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     print(f"C3PO evaluation on {args.env}: {len(policies)} policies x {len(eval_sets)} evaluation sets "
           f"({', '.join(f'{k} {len(v)}' for k, v in inputs.eval_goals.items())} goals), {args.seeds} seed(s), "
           f"{config.episode_length} steps", flush=True)
+    errors.inputs_checked(args)
     results = run_cross_validation(inputs, config, entropies, device=args.device, log=print)
     write_report(args.out, results)
     runs = {k: v if os.path.isdir(v) else os.path.dirname(v) for k, v in policies.items()}
@@ -225,8 +228,8 @@ def build_parser() -> argparse.ArgumentParser:
     from chronogem.envs import NAMES
     from c3po.train import C3POConfig
 
-    parser = argparse.ArgumentParser(prog="c3po", description="C3PO: goal-conditioned SAC on a goal dataset "
-                                     "with the success-threshold curriculum.")
+    parser = errors.Parser(prog="c3po", description="C3PO: goal-conditioned SAC on a goal dataset "
+                           "with the success-threshold curriculum.")
     sub = parser.add_subparsers(dest="command", required=True)
     tr = sub.add_parser("train", help="train a goal-reaching policy; writes checkpoints, metrics and policy.pt")
     tr.add_argument("--env", required=True, help=f"environment, one of: {', '.join(NAMES)}")
@@ -323,6 +326,7 @@ def cmd_render(args: argparse.Namespace) -> int:
     k = min(args.num_goals, len(held_out))
     goals = {"obs": held_out.obs[:k].numpy(), "qpos": held_out.physics["qpos"][:k].numpy()}
     steps = _from_training(args.steps, "episode_length", "--steps", found, C3POConfig.episode_length)
+    errors.inputs_checked(args)
     os.makedirs(args.out, exist_ok=True)
     frames = policy_goal_frames(env, policy, goals, os.path.join(args.out, "goal_frames.png"), steps=steps,
                                 seed=args.seed)
@@ -336,11 +340,13 @@ def cmd_render(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """The command's exit status: 0, 130 for an interrupted training, or 2 for a bad input (one ``error:``
+    line, ``chronogem.errors``)."""
     args = build_parser().parse_args(argv)
     import chronogem
 
     chronogem.enable_compilation_cache()  # MJX compiles once per machine, not once per run
-    return args.func(args)
+    return errors.run(args.func, args)
 
 
 if __name__ == "__main__":

@@ -50,7 +50,7 @@ import torch
 from torch import Tensor, nn
 
 from c3po.goals import body_points, goal_distance, goal_layout
-from chronogem import bridge, envs
+from chronogem import bridge, envs, errors, validate
 from chronogem.agents import Actor, RunningNorm, SACConfig, train
 from chronogem.envs import Env, State
 from chronogem.files import atomic_write, load_torch, write_text
@@ -277,13 +277,13 @@ class ExpertConfig:
     """Training of a forward-reward expert with the shared SAC."""
 
     total_env_steps: int = 1_000_000
-    """Transitions to collect in all (all envs together)."""
+    """Transitions to collect in all (all envs together; >= 1)."""
 
     num_envs: int = 32
-    """Parallel envs."""
+    """Parallel envs (>= 1)."""
 
     episode_length: int = 1000
-    """Steps before an episode is cut (gymnasium's time limit); it ends earlier when unhealthy."""
+    """Steps before an episode is cut (gymnasium's time limit; >= 1); it ends earlier when unhealthy."""
 
     terminate_when_unhealthy: bool = True
     """End an episode when the body is unhealthy (gymnasium's default)."""
@@ -291,6 +291,11 @@ class ExpertConfig:
     sac: SACConfig = SACConfig(updates_per_step=8.0, learning_starts=10_000)
     """The SAC learner: the usual MuJoCo settings, with 8 updates per vectorised step (a quarter of an
     update per transition at 32 envs)."""
+
+    def __post_init__(self) -> None:
+        validate.integer_at_least(self, 1, "total_env_steps", "num_envs", "episode_length")
+        validate.boolean(self, "terminate_when_unhealthy")
+        validate.instance(self, "sac", SACConfig)
 
 
 class ExpertPolicy(nn.Module):
@@ -694,7 +699,7 @@ def add_imitate_parser(subparsers: Any) -> argparse.ArgumentParser:
 
 
 def _error(message: str) -> int:
-    print(f"error: {message}", file=sys.stderr)
+    print(f"error: {errors.one_line(message)}", file=sys.stderr)
     return 2
 
 
@@ -711,8 +716,17 @@ def cmd_imitate(args: argparse.Namespace) -> int:
         return _error(f"no forward reward for env {args.env!r}; supported: {', '.join(GYM_REWARDS)}")
     if args.every < 1 or args.every > args.steps or args.seeds < 1:
         return _error(f"--every must be in [1, --steps={args.steps}] and --seeds >= 1")
-    platform = jax.devices()[0].platform
-    device = torch.device(args.device or ("cuda" if platform == "gpu" and torch.cuda.is_available() else "cpu"))
+    # Everything about the inputs before anything is trained or compiled (a ValueError: `error:` and exit 2).
+    device = bridge.learner_device(args.device)
+    config = None if args.expert is not None else ExpertConfig(total_env_steps=args.train_expert_steps,
+                                                               num_envs=args.expert_num_envs)
+    goals = None
+    if args.goals is not None:
+        from chronogem.dataset import load_goals
+
+        goals = load_goals(args.goals, env=args.env, with_ancestry=True)
+        if goals.ancestry is None:
+            return _error(f"{args.goals}: saved without its ancestry, so its trajectories cannot be rebuilt")
     policies, overrides = [], None
     for path in args.policy:
         try:
@@ -736,10 +750,10 @@ def cmd_imitate(args: argparse.Namespace) -> int:
         if expert.meta.get("env") != args.env or dict(expert.meta.get("env_overrides") or {}) != (overrides or {}):
             return _error(f"{args.expert}: the expert is for {expert.meta.get('env')!r} with overrides "
                           f"{expert.meta.get('env_overrides')}, the policies for {args.env!r} with {overrides}")
-    else:
-        config = ExpertConfig(num_envs=args.expert_num_envs)
-        expert = train_expert(env, config, args.train_expert_steps, out=os.path.join(args.out, "expert"),
-                              device=device, progress=not args.no_progress, env_overrides=overrides).to(device)
+    errors.inputs_checked(args)
+    if config is not None:
+        expert = train_expert(env, config, out=os.path.join(args.out, "expert"), device=device,
+                              progress=not args.no_progress, env_overrides=overrides).to(device)
     demo = expert_trajectory(expert, env, args.steps, seed=0)
     save_trajectory(os.path.join(args.out, "expert_trajectory.npz"), demo)
     seeds = tuple(range(args.seeds))
@@ -748,15 +762,7 @@ def cmd_imitate(args: argparse.Namespace) -> int:
              "policy_env_steps": {label: p.meta.get("env_steps") for label, p in policies},
              "env_overrides": overrides, "expert_seed": 0, "seeds": list(seeds)}
 
-    if args.goals is not None:
-        from chronogem.dataset import load_goals
-
-        try:
-            goals = load_goals(args.goals, env=args.env, with_ancestry=True)
-        except (FileNotFoundError, ValueError) as err:
-            return _error(str(err))
-        if goals.ancestry is None:
-            return _error(f"{args.goals}: saved without its ancestry, so its trajectories cannot be rebuilt")
+    if goals is not None:
         indices = np.unique(np.linspace(0, len(goals) - 1, max(1, args.trajectories)).round().astype(int))
         try:
             extra["chronogem"] = imitate_chronogem(policies[0][1], env, goals, indices.tolist(), args.goal_every,

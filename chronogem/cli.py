@@ -20,6 +20,8 @@ import textwrap
 import time
 from typing import Any
 
+from chronogem import errors
+
 # Per-env defaults on top of ExplorerConfig's (which are the paper's for the bodies).
 ENV_DEFAULTS: dict[str, dict[str, Any]] = {
     # CPU-sized (8.5 minutes on 2 cores at T = 1000), chosen by measurement on the default layout (README,
@@ -47,12 +49,13 @@ def field_docs(cls: type) -> dict[str, str]:
     return docs
 
 
-def _parse_pairs(text: str) -> tuple[tuple[str, Any], ...]:
-    """'hidden_features=64,num_layers=4' -> (("hidden_features", 64), ("num_layers", 4))."""
+def _parse_pairs(text: str, option: str | None = None) -> tuple[tuple[str, Any], ...]:
+    """'hidden_features=64,num_layers=4' -> (("hidden_features", 64), ("num_layers", 4)); ``option`` names
+    the option in the error (argparse names the ones it parses itself)."""
     out = []
     for item in filter(None, (s.strip() for s in text.split(","))):
         if "=" not in item:
-            raise argparse.ArgumentTypeError(f"expected name=value, got {item!r}")
+            raise argparse.ArgumentTypeError(f"{option + ': ' if option else ''}expected name=value, got {item!r}")
         k, v = item.split("=", 1)
         try:
             val: Any = json.loads(v)
@@ -121,7 +124,7 @@ def cmd_explore(args: argparse.Namespace) -> int:
     if args.env not in envs.NAMES:
         print(f"error: unknown env {args.env!r}; valid names: {', '.join(envs.NAMES)}", file=sys.stderr)
         return 2
-    overrides = dict(_parse_pairs(args.env_overrides)) if args.env_overrides else {}
+    overrides = dict(_parse_pairs(args.env_overrides, "--env-overrides")) if args.env_overrides else {}
     config = explore_config(args.env, args)
     from chronogem import density
 
@@ -136,6 +139,8 @@ def cmd_explore(args: argparse.Namespace) -> int:
     except ValueError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
+    explorer = Explorer(env, config, prior=prior, device=args.device, dist=dist)  # a bad --device fails here
+    errors.inputs_checked(args)
     if main:
         os.makedirs(args.out, exist_ok=True)
     log_path = os.path.join(args.out, "log.jsonl")
@@ -144,7 +149,6 @@ def cmd_explore(args: argparse.Namespace) -> int:
           f"density={config.density}{dict(config.density_hparams)} resampling={config.resampling}"
           + (f" prior: torso > {min_torso}" if prior else "")
           + (f" on {dist.world} processes" if dist else ""), flush=True)
-    explorer = Explorer(env, config, prior=prior, device=args.device, dist=dist)
     t0 = time.perf_counter()
     with open(log_path + ".tmp" if main else os.devnull, "w") as log_file:
         def log(s):
@@ -206,9 +210,9 @@ def cmd_compare(args: argparse.Namespace) -> int:
     config = CompareConfig(env=args.env, methods=methods, seeds=args.seeds, interactions=args.interactions,
                            entropy=entropy, learner_update_mode=args.learner_update_mode,
                            measure_states=args.measure_states, measure_device=args.measure_device)
-    overrides = dict(_parse_pairs(args.env_overrides)) if args.env_overrides else {}
+    overrides = dict(_parse_pairs(args.env_overrides, "--env-overrides")) if args.env_overrides else {}
     summary = run_compare(config, args.out, explore_config(args.env, args), env_overrides=overrides,
-                          progress=not args.no_progress)
+                          progress=not args.no_progress, checked=lambda: errors.inputs_checked(args))
     with open(os.path.join(args.out, "table.md")) as f:
         print(f.read())
     print(f"ordering by entropy: {' > '.join(summary['ordering_by_entropy'])}; wrote {args.out}")
@@ -220,8 +224,8 @@ def build_parser() -> argparse.ArgumentParser:
     from chronogem.envs import NAMES
     from chronogem.explorer import ExplorerConfig
 
-    parser = argparse.ArgumentParser(prog="chronogem", description="ChronoGEM: uniform exploration by "
-                                     "inverse-density resampling.")
+    parser = errors.Parser(prog="chronogem", description="ChronoGEM: uniform exploration by "
+                           "inverse-density resampling.")
     sub = parser.add_subparsers(dest="command", required=True)
     ex = sub.add_parser("explore", help="run ChronoGEM and write a goal dataset and a heatmap",
                         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
@@ -267,12 +271,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """The command's exit status: 0, or 2 for a bad input (one ``error:`` line, ``chronogem.errors``)."""
     parser = build_parser()
     args = parser.parse_args(argv)
     import chronogem
 
     chronogem.enable_compilation_cache()  # MJX compiles once per machine, not once per run
-    return args.func(args)
+    return errors.run(args.func, args)
 
 
 if __name__ == "__main__":

@@ -62,7 +62,8 @@ def load_torch(file: str, fmt: str, what: str) -> dict:
     try:
         saved = torch.load(file, map_location="cpu", weights_only=True)
     except Exception as err:  # a damaged file raises one of many error types inside torch.load
-        raise ValueError(f"{file}: corrupt or unreadable {what} ({type(err).__name__}: {err})") from err
+        first = str(err).strip().splitlines()[0] if str(err).strip() else ""  # torch adds paragraphs of advice
+        raise ValueError(f"{file}: corrupt or unreadable {what} ({type(err).__name__}: {first})") from err
     if not isinstance(saved, dict) or saved.get("format") != fmt:
         raise ValueError(f"{file}: not a {what} file (expected format {fmt!r})")
     return saved

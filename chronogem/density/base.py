@@ -335,7 +335,8 @@ def load(path: str, map_location: str | torch.device = "cpu") -> DensityModel:
     except FileNotFoundError:
         raise
     except Exception as err:
-        raise ValueError(f"{path}: not a readable density-model file ({type(err).__name__}: {err})") from err
+        first = str(err).strip().splitlines()[0] if str(err).strip() else ""  # torch adds paragraphs of advice
+        raise ValueError(f"{path}: not a readable density-model file ({type(err).__name__}: {first})") from err
     if not isinstance(payload, dict) or payload.get("format") != "chronogem.density/1":
         raise ValueError(f"{path}: not a chronogem density-model file")
     model = make(payload["name"], payload["dim"], **payload["config"])
