@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -150,3 +152,16 @@ def test_mjx_matches_mujoco_c_over_twenty_steps_in_float64() -> None:
         assert final.obs.dtype == jnp.float64
         err = np.abs(np.asarray(final.obs) - mujoco_rollout(env, s.physics, acts)).max()
     assert err < 1e-6, f"hopper float64: MJX and MuJoCo C differ by {err:.2e}"
+
+
+def test_importing_the_bodies_prints_nothing() -> None:
+    """mujoco-mjx 4.1 prints two "Failed to import warp" lines when mujoco.mjx is imported without Warp;
+    chronogem's import of it drops them (chronogem/_quiet.py), and prints nothing else."""
+    import subprocess
+    import sys
+
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    done = subprocess.run([sys.executable, "-c", "import chronogem.envs.locomotion"], capture_output=True,
+                          text=True, env={**os.environ, "PYTHONPATH": root}, cwd=root, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert "Failed to import" not in done.stdout + done.stderr and done.stdout == ""
