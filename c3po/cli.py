@@ -95,6 +95,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     try:  # everything about the goal file, before anything is built or compiled
         goals = load_goals(args.goals, env=args.env)
     except (FileNotFoundError, ValueError) as err:
+        if errors.debugging(args):  # --debug: the traceback instead of the line
+            raise
         return _error(str(err))
     # Under torchrun: join the process group before JAX or torch touch a device (it picks this process's GPU).
     dist = distributed.init()
@@ -119,6 +121,8 @@ def _train(args: argparse.Namespace, goals: Any, dist: Any) -> int:
         trainer = Trainer(args.env, goals, args.out, config, resume=args.resume, device=args.device,
                           env_overrides=_parse_overrides(args.env_overrides) if args.env_overrides else None, dist=dist)
     except (FileNotFoundError, FileExistsError, ValueError, TypeError) as err:
+        if errors.debugging(args):  # --debug: the traceback instead of the line
+            raise
         return _error(str(err)) if main else 2
     say(f"C3PO on {args.env}: {len(trainer.train_goals)} training goals, {config.num_envs} envs, "
         f"{config.total_env_steps} steps" + (f", resumed at {trainer.env_steps}" if args.resume else "")
@@ -208,6 +212,8 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         inputs = prepare_inputs(args.env, policies, eval_sets, config)
         eps_grid(args.env, config.eps_min, config.eps_max, config.num_eps)  # a bad grid fails now, not after rollouts
     except (FileNotFoundError, ValueError) as err:
+        if errors.debugging(args):  # --debug: the traceback instead of the line
+            raise
         return _error(str(err))
     print(f"C3PO evaluation on {args.env}: {len(policies)} policies x {len(eval_sets)} evaluation sets "
           f"({', '.join(f'{k} {len(v)}' for k, v in inputs.eval_goals.items())} goals), {args.seeds} seed(s), "
@@ -319,6 +325,8 @@ def cmd_render(args: argparse.Namespace) -> int:
         if "qpos" not in held_out.physics:
             raise ValueError(f"{args.goals} holds no qpos for its goals: cannot draw their poses")
     except (FileNotFoundError, ValueError) as err:
+        if errors.debugging(args):  # --debug: the traceback instead of the line
+            raise
         return _error(str(err))
     from c3po.render import policy_goal_frames, policy_video
 

@@ -732,6 +732,8 @@ def cmd_imitate(args: argparse.Namespace) -> int:
         try:
             policy = load_policy(path, device)
         except (FileNotFoundError, ValueError) as err:
+            if errors.debugging(args):  # --debug: the traceback instead of the line
+                raise
             return _error(str(err))
         if policy.meta.get("env") != args.env:
             return _error(f"{path}: this policy is for env {policy.meta.get('env')!r}, not {args.env!r}")
@@ -746,6 +748,8 @@ def cmd_imitate(args: argparse.Namespace) -> int:
         try:
             expert = load_expert(args.expert, device)
         except (FileNotFoundError, ValueError) as err:
+            if errors.debugging(args):  # --debug: the traceback instead of the line
+                raise
             return _error(str(err))
         if expert.meta.get("env") != args.env or dict(expert.meta.get("env_overrides") or {}) != (overrides or {}):
             return _error(f"{args.expert}: the expert is for {expert.meta.get('env')!r} with overrides "

@@ -137,6 +137,8 @@ def cmd_explore(args: argparse.Namespace) -> int:
     try:
         distributed.shard(config.num_states, dist)
     except ValueError as err:
+        if errors.debugging(args):  # --debug: the traceback instead of the line
+            raise
         print(f"error: {err}", file=sys.stderr)
         return 2
     explorer = Explorer(env, config, prior=prior, device=args.device, dist=dist)  # a bad --device fails here
@@ -204,6 +206,8 @@ def cmd_compare(args: argparse.Namespace) -> int:
     try:
         check_methods(methods)
     except ValueError as err:
+        if errors.debugging(args):  # --debug: the traceback instead of the line
+            raise
         print(f"error: {err}", file=sys.stderr)
         return 2
     entropy = EntropyConfig() if args.entropy_epochs is None else EntropyConfig(epochs=args.entropy_epochs)

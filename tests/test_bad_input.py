@@ -265,8 +265,8 @@ def test_cli_refuses_bad_input_with_one_line(tool: str, argv: str, words: tuple[
 
 
 def test_the_entry_points_print_one_line_and_show_the_traceback_when_asked(files: dict[str, str]) -> None:
-    """The real commands, as a user runs them: one line and exit status 2; --debug or CHRONOGEM_DEBUG=1 shows
-    the traceback instead."""
+    """The real commands, as a user runs them: one line and exit status 2; CHRONOGEM_DEBUG=1 shows the
+    traceback instead."""
     env = {**os.environ, "PYTHONPATH": ROOT, errors.DEBUG_VARIABLE: ""}
     out = os.path.join(files["dir"], "subprocess_out")
 
@@ -283,11 +283,37 @@ def test_the_entry_points_print_one_line_and_show_the_traceback_when_asked(files
     usage = run("c3po.cli", "train", "--env", "maze", "--goals", files["goals"], "--out", out, "--gamma", "high")
     assert usage.returncode == 2 and usage.stderr.strip().splitlines() == [
         "error: argument --gamma: invalid float value: 'high' (see c3po train --help)"], usage.stderr
-    debug = run("chronogem.cli", "explore", "--debug", "--temperature", "nan", "--out", out)
-    assert debug.returncode != 0 and "Traceback" in debug.stderr and "ConfigError" in debug.stderr
-    by_env = run("chronogem.cli", "explore", "--temperature", "nan", "--out", out, **{errors.DEBUG_VARIABLE: "1"})
-    assert by_env.returncode != 0 and "Traceback" in by_env.stderr
+    by_env = run("c3po.cli", "train", "--env", "maze", "--goals", files["nan"], "--out", out,
+                 **{errors.DEBUG_VARIABLE: "1"})
+    assert by_env.returncode == 1 and "Traceback" in by_env.stderr and "obs holds NaN" in by_env.stderr
     assert not os.path.exists(out)
+
+
+DEBUG_CASES = [
+    ("chronogem", "explore --temperature nan", validate.ConfigError),
+    ("chronogem", "compare --seeds 0", validate.ConfigError),
+    ("c3po", "train --env maze --goals {nan}", ValueError),
+    ("c3po", "train --env maze --goals {goals} --gamma 5", validate.ConfigError),
+    ("c3po", "evaluate --env maze --policies a={maze_policy} --eval-goals g={goals} --num-eps 1", validate.ConfigError),
+    ("c3po", "imitate --env hopper --policy {missing} --expert {dir}", FileNotFoundError),
+    ("c3po", "render --env hopper --policy {hopper_policy} --goals {nan}", ValueError),
+]
+
+
+@pytest.mark.parametrize("tool, argv, kind", DEBUG_CASES, ids=[f"{t} {a}"[:60] for t, a, _ in DEBUG_CASES])
+@pytest.mark.parametrize("how", ["--debug", errors.DEBUG_VARIABLE])
+@pytest.mark.usefixtures("nothing_is_built")
+def test_debug_shows_the_traceback(tool: str, argv: str, kind: type[Exception], how: str, files: dict[str, str],
+                                   monkeypatch: pytest.MonkeyPatch) -> None:
+    """With --debug (on the subcommand) or CHRONOGEM_DEBUG=1 the error propagates: Python prints its
+    traceback."""
+    argv = argv.format(**files).split() + ["--out", files["out"]]
+    if how == "--debug":
+        argv.append("--debug")
+    else:
+        monkeypatch.setenv(errors.DEBUG_VARIABLE, "1")
+    with pytest.raises(kind):
+        _run_main(tool, argv)
 
 
 # -- the Python API ----------------------------------------------------------------------------------------

@@ -81,7 +81,7 @@ class SACConfig:
     "high", fp32 to "highest"."""
 
     seed: int = 0
-    """Seed of torch (initialisation, exploration noise, minibatches) and of the collector's JAX key."""
+    """Seed of torch (initialisation, exploration noise, minibatches) and of the collector's JAX key (>= 0)."""
 
     def __post_init__(self) -> None:
         validate.widths(self, "hidden")
@@ -98,6 +98,8 @@ class SACConfig:
         validate.one_of(self, "precision", PRECISIONS)
         if self.target_entropy is not None:
             validate.finite(self, "target_entropy")
+        validate.boolean(self, "learn_alpha", "normalize_obs")
+        validate.integer_at_least(self, 0, "seed")
 
 
 def resolve_update_mode(mode: str, device: torch.device, data_parallel: bool = False) -> str:
