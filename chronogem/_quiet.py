@@ -1,11 +1,11 @@
-"""``mujoco.mjx`` without the lines MJX 4.1 prints when NVIDIA Warp is missing.
+"""``mujoco.mjx`` without the lines MJX prints when NVIDIA Warp is missing.
 
-mujoco-mjx 4.1 tries to import Warp (an optional GPU backend, the ``mujoco-mjx[warp]`` extra) when
+mujoco-mjx tries to import Warp (an optional GPU backend, the ``mujoco-mjx[warp]`` extra) when
 ``mujoco.mjx`` is imported and, without it, prints "Failed to import warp: No module named 'warp'" and
-"Failed to import mujoco_warp: ..." on stdout (``mujoco/mjx/warp/__init__.py``). They are plain prints, with
-no logger or environment variable to turn them off, and this library never uses the Warp backend (MJX
-runs on JAX here), so the import runs with stdout captured and every other line it prints is passed on.
-mujoco-mjx 3.17 prints nothing; the bounds in setup.cfg admit both.
+"Failed to import mujoco_warp: ..." on stdout (``mujoco/mjx/warp/__init__.py``, in 4.1.0 and in 3.17.0
+alike, so no bounds that admit the versions the suite runs with avoid it). They are plain prints, with no
+logger or environment variable to turn them off, and this library never uses the Warp backend (MJX runs on
+JAX here), so the import runs with stdout captured and every other line it prints is passed on.
 """
 
 from __future__ import annotations

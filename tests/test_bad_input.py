@@ -3,8 +3,9 @@
 The command lines (``chronogem explore|compare``, ``c3po train|evaluate|imitate|render``) are called through
 their ``main(argv)``: each bad input must give exit status 2 and exactly one line on stderr, starting with
 ``error:`` and naming the option, field or file, with no traceback; nothing may be built or compiled first
-(``envs.make`` and the Explorer's run are replaced by failures). A few cases run the real entry points as
-subprocesses, with ``--debug`` and CHRONOGEM_DEBUG showing the traceback. The Python API cases check the
+(building an MJX body, the Explorer's and the Trainer's runs, the comparison's methods and the expert's
+training are replaced by failures). ``--debug`` and CHRONOGEM_DEBUG show the traceback instead, and a few
+cases run the real entry points as subprocesses. The Python API cases check the
 exception type and that the message is one line naming the field or file. The cases include every example
 of issue 21.
 """

@@ -155,7 +155,7 @@ def test_mjx_matches_mujoco_c_over_twenty_steps_in_float64() -> None:
 
 
 def test_importing_the_bodies_prints_nothing() -> None:
-    """mujoco-mjx 4.1 prints two "Failed to import warp" lines when mujoco.mjx is imported without Warp;
+    """mujoco-mjx prints two "Failed to import warp" lines when mujoco.mjx is imported without Warp;
     chronogem's import of it drops them (chronogem/_quiet.py), and prints nothing else."""
     import subprocess
     import sys
