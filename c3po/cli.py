@@ -45,18 +45,18 @@ from c3po.policy import load_policy
 from c3po.render import policy_goal_frames, policy_video, render_video
 from c3po.report import plot_training_curves, report_table, write_report
 from c3po.train import C3POConfig, Trainer, read_checkpoint_config
-from chronogem import bridge, distributed, envs
+from chronogem import bridge, distributed, envs, errors
 from chronogem.dataset import load_goals, split
 from chronogem.metrics import EntropyConfig
 from chronogem.options import add_config_options, given_fields, parse_pairs
 
 
 def _overrides(text: str) -> dict[str, Any] | None:
-    return dict(parse_pairs(text)) if text else None
+    return dict(parse_pairs(text, "--env-overrides")) if text else None
 
 
 def _error(message: str) -> int:
-    print(f"error: {message}", file=sys.stderr)
+    print(f"error: {errors.one_line(message)}", file=sys.stderr)
     return 2
 
 
@@ -66,6 +66,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     try:  # everything about the goal file, before anything is built or compiled
         goals = load_goals(args.goals, env=args.env)
     except (FileNotFoundError, ValueError) as err:
+        if errors.debugging(args):  # --debug: the traceback instead of the line
+            raise
         return _error(str(err))
     # Under torchrun: join the process group before JAX or torch touch a device (it picks this process's GPU).
     dist = distributed.init()
@@ -86,10 +88,13 @@ def _train(args: argparse.Namespace, goals: Any, dist: Any) -> int:
         trainer = Trainer(args.env, goals, args.out, config, resume=args.resume, device=args.device,
                           env_overrides=_overrides(args.env_overrides), dist=dist)
     except (FileNotFoundError, FileExistsError, ValueError, TypeError) as err:
+        if errors.debugging(args):  # --debug: the traceback instead of the line
+            raise
         return _error(str(err)) if main else 2
     say(f"C3PO on {args.env}: {len(trainer.train_goals)} training goals, {config.num_envs} envs, "
         f"{config.total_env_steps} steps" + (f", resumed at {trainer.env_steps}" if args.resume else "")
         + (f" on {dist.world} processes" if dist is not None else ""), flush=True)
+    errors.inputs_checked(args)
     history = trainer.run(progress=not args.no_progress)
     last = history[-1] if history else {}
     say(json.dumps({k: last[k] for k in ("env_steps", "success_rate_running", "eps", "episode_return") if k in last}))
@@ -166,10 +171,13 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         inputs = prepare_inputs(args.env, policies, eval_sets, config)
         eps_grid(args.env, config.eps_min, config.eps_max, config.num_eps)  # a bad grid fails now, not after rollouts
     except (FileNotFoundError, ValueError) as err:
+        if errors.debugging(args):  # --debug: the traceback instead of the line
+            raise
         return _error(str(err))
     print(f"C3PO evaluation on {args.env}: {len(policies)} policies x {len(eval_sets)} evaluation sets "
           f"({', '.join(f'{k} {len(v)}' for k, v in inputs.eval_goals.items())} goals), {args.seeds} seed(s), "
           f"{config.episode_length} steps", flush=True)
+    errors.inputs_checked(args)
     results = run_cross_validation(inputs, config, entropies, device=args.device, log=print)
     write_report(args.out, results)
     runs = {k: v if os.path.isdir(v) else os.path.dirname(v) for k, v in policies.items()}
@@ -284,8 +292,8 @@ def _imitate_parser(sub: Any) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="c3po", description="C3PO: goal-conditioned SAC on a goal dataset "
-                                     "with the success-threshold curriculum.")
+    parser = errors.Parser(prog="c3po", description="C3PO: goal-conditioned SAC on a goal dataset "
+                           "with the success-threshold curriculum.")
     sub = parser.add_subparsers(dest="command", required=True)
     for add in (_train_parser, _evaluate_parser, _imitate_parser, _render_parser):
         add(sub)
@@ -309,11 +317,14 @@ def cmd_render(args: argparse.Namespace) -> int:
         if "qpos" not in held_out.physics:
             raise ValueError(f"{args.goals} holds no qpos for its goals: cannot draw their poses")
     except (FileNotFoundError, ValueError) as err:
+        if errors.debugging(args):  # --debug: the traceback instead of the line
+            raise
         return _error(str(err))
     env = envs.make(args.env, **dict(policy.meta.get("env_overrides") or {}))
     k = min(args.num_goals, len(held_out))
     goals = {"obs": held_out.obs[:k].numpy(), "qpos": held_out.physics["qpos"][:k].numpy()}
     steps = _from_training(args.steps, "episode_length", "--steps", found, C3POConfig.episode_length)
+    errors.inputs_checked(args)
     os.makedirs(args.out, exist_ok=True)
     frames = policy_goal_frames(env, policy, goals, os.path.join(args.out, "goal_frames.png"), steps=steps,
                                 seed=args.seed)
@@ -342,22 +353,22 @@ def _imitation_policies(args: argparse.Namespace, device: Any) -> tuple[list[tup
 
 
 def _expert(args: argparse.Namespace, env: envs.Env, overrides: dict[str, Any], device: Any) -> Any:
-    """--expert loaded and checked against the policies' env, or an expert trained for --train-expert-steps."""
+    """--expert loaded and checked against the policies' env, or an expert trained for --train-expert-steps
+    (its config checked first); the inputs count as checked once the expert is at hand or about to train."""
     if args.expert is None:
-        config = ExpertConfig(num_envs=args.expert_num_envs)
-        return train_expert(env, config, args.train_expert_steps, out=os.path.join(args.out, "expert"),
-                            device=device, progress=not args.no_progress, env_overrides=overrides).to(device)
+        config = ExpertConfig(total_env_steps=args.train_expert_steps, num_envs=args.expert_num_envs)
+        errors.inputs_checked(args)
+        return train_expert(env, config, out=os.path.join(args.out, "expert"), device=device,
+                            progress=not args.no_progress, env_overrides=overrides).to(device)
     expert = load_expert(args.expert, device)
     if expert.meta.get("env") != args.env or dict(expert.meta.get("env_overrides") or {}) != overrides:
         raise ValueError(f"{args.expert}: the expert is for {expert.meta.get('env')!r} with overrides "
                          f"{expert.meta.get('env_overrides')}, the policies for {args.env!r} with {overrides}")
+    errors.inputs_checked(args)
     return expert
 
 
-def _chronogem_imitation(args: argparse.Namespace, policy: Any, env: envs.Env) -> list[dict[str, Any]]:
-    goals = load_goals(args.goals, env=args.env, with_ancestry=True)
-    if goals.ancestry is None:
-        raise ValueError(f"{args.goals}: saved without its ancestry, so its trajectories cannot be rebuilt")
+def _chronogem_imitation(args: argparse.Namespace, policy: Any, env: envs.Env, goals: Any) -> list[dict[str, Any]]:
     indices = np.unique(np.linspace(0, len(goals) - 1, max(1, args.trajectories)).round().astype(int)).tolist()
     video = None if args.no_video else render_video
     try:
@@ -381,13 +392,16 @@ def cmd_imitate(args: argparse.Namespace) -> int:
         return _error(f"no forward reward for env {args.env!r}; supported: {', '.join(GYM_REWARDS)}")
     if args.every < 1 or args.every > args.steps or args.seeds < 1:
         return _error(f"--every must be in [1, --steps={args.steps}] and --seeds >= 1")
-    try:
-        device = bridge.learner_device(args.device)
-        policies, overrides = _imitation_policies(args, device)
-        env = envs.make(args.env, **overrides)
-        expert = _expert(args, env, overrides, device)
-    except (FileNotFoundError, ValueError) as err:
-        return _error(str(err))
+    # Everything about the inputs before anything is trained or compiled (a ValueError: `error:` and exit 2).
+    device = bridge.learner_device(args.device)
+    goals = None
+    if args.goals is not None:
+        goals = load_goals(args.goals, env=args.env, with_ancestry=True)
+        if goals.ancestry is None:
+            return _error(f"{args.goals}: saved without its ancestry, so its trajectories cannot be rebuilt")
+    policies, overrides = _imitation_policies(args, device)
+    env = envs.make(args.env, **overrides)
+    expert = _expert(args, env, overrides, device)
     demo = expert_trajectory(expert, env, args.steps, seed=0)
     save_trajectory(os.path.join(args.out, "expert_trajectory.npz"), demo)
     seeds = tuple(range(args.seeds))
@@ -396,11 +410,8 @@ def cmd_imitate(args: argparse.Namespace) -> int:
         "device": str(jax.devices()[0].device_kind), "expert_env_steps": expert.meta.get("total_env_steps"),
         "policy_env_steps": {label: p.meta.get("env_steps") for label, p in policies},
         "env_overrides": overrides, "expert_seed": 0, "seeds": list(seeds)}
-    if args.goals is not None:
-        try:
-            extra["chronogem"] = _chronogem_imitation(args, policies[0][1], env)
-        except (FileNotFoundError, ValueError) as err:
-            return _error(str(err))
+    if goals is not None:
+        extra["chronogem"] = _chronogem_imitation(args, policies[0][1], env, goals)
     if not args.no_video:
         try:
             extra["videos"] = _demo_videos(env, policies[0][1], demo, args, seeds[0])
@@ -413,9 +424,11 @@ def cmd_imitate(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """The command's exit status: 0, 130 for an interrupted training, or 2 for a bad input (one ``error:``
+    line, ``chronogem.errors``)."""
     args = build_parser().parse_args(argv)
     chronogem.enable_compilation_cache()  # MJX compiles once per machine, not once per run
-    return args.func(args)
+    return errors.run(args.func, args)
 
 
 if __name__ == "__main__":

@@ -31,7 +31,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from chronogem import bridge, envs
+from chronogem import bridge, envs, validate
 from chronogem.agents import Actor, RunningNorm, SACConfig, train
 from chronogem.envs import Env
 from chronogem.files import atomic_write, load_torch
@@ -256,13 +256,13 @@ class ExpertConfig:
     """Training of a forward-reward expert with the shared SAC."""
 
     total_env_steps: int = 1_000_000
-    """Transitions to collect in all (all envs together)."""
+    """Transitions to collect in all (all envs together; >= 1)."""
 
     num_envs: int = 32
-    """Parallel envs."""
+    """Parallel envs (>= 1)."""
 
     episode_length: int = 1000
-    """Steps before an episode is cut (gymnasium's time limit); it ends earlier when unhealthy."""
+    """Steps before an episode is cut (gymnasium's time limit; >= 1); it ends earlier when unhealthy."""
 
     terminate_when_unhealthy: bool = True
     """End an episode when the body is unhealthy (gymnasium's default)."""
@@ -270,6 +270,11 @@ class ExpertConfig:
     sac: SACConfig = SACConfig(updates_per_step=8.0, learning_starts=10_000)
     """The SAC learner: the usual MuJoCo settings, with 8 updates per vectorised step (a quarter of an
     update per transition at 32 envs)."""
+
+    def __post_init__(self) -> None:
+        validate.integer_at_least(self, 1, "total_env_steps", "num_envs", "episode_length")
+        validate.boolean(self, "terminate_when_unhealthy")
+        validate.instance(self, "sac", SACConfig)
 
 
 class ExpertPolicy(nn.Module):

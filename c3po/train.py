@@ -52,7 +52,7 @@ from tqdm import tqdm
 
 from c3po import checkpoint
 from c3po.checkpoint import CHECKPOINT, load_checkpoint, policy_state, read_checkpoint_config
-from c3po.config import RESUMABLE_FIELDS, C3POConfig, check_config, config_from_dict, sac_config
+from c3po.config import RESUMABLE_FIELDS, C3POConfig, config_from_dict, sac_config
 from c3po.curriculum import Curriculum
 from c3po.evaluate import evaluate_success, make_evaluator
 from c3po.goals import GoalTask, default_fall_height
@@ -78,8 +78,8 @@ def goal_split(env: str, goals: str | GoalSet, config: C3POConfig,
     if goal_set.env != env:
         raise ValueError(f"the goal set is for env {goal_set.env!r}, not {env!r}")
     saved = tuplify(dict(goal_set.meta.get("env_overrides") or {}))
-    if env_overrides is not None and saved and tuplify(dict(env_overrides)) != saved:
-        raise ValueError(f"env overrides {env_overrides} differ from the goal set's {saved}")
+    if env_overrides is not None and tuplify(dict(env_overrides)) != saved:  # a set made without any too
+        raise ValueError(f"env overrides {env_overrides} differ from the goal set's {saved or '(none)'}")
     overrides = tuplify(dict(env_overrides)) if env_overrides is not None else saved
     train_goals, eval_goals = split(goal_set, config.num_train_goals, config.num_eval_goals, seed=config.seed)
     return train_goals, eval_goals, overrides
@@ -133,7 +133,6 @@ class Trainer:
                  env_overrides: dict[str, Any] | None = None, resume: bool = False,
                  device: torch.device | str | None = None, dist: Dist | None = None):
         train_goals, eval_goals, overrides = goal_split(env, goals, config, env_overrides)
-        check_config(config)
         self.dist = dist
         self.world = dist.world if dist is not None else 1
         self.rank = dist.rank if dist is not None else 0
@@ -456,6 +455,6 @@ def train(env: str, goals: str | GoalSet, out: str, config: C3POConfig = C3POCon
     return trainer
 
 
-__all__ = ["C3POConfig", "RESUMABLE_FIELDS", "Trainer", "check_config", "config_from_dict", "goal_split", "load_checkpoint", "policy_state", "read_checkpoint_config", "sac_config", "train"]
+__all__ = ["C3POConfig", "RESUMABLE_FIELDS", "Trainer", "config_from_dict", "goal_split", "load_checkpoint", "policy_state", "read_checkpoint_config", "sac_config", "train"]
 
 

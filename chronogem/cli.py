@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 import chronogem
-from chronogem import cpu_threads, density, distributed, envs
+from chronogem import cpu_threads, density, distributed, envs, errors
 from chronogem.agents import AUTO, UPDATE_MODES
 from chronogem.compare import CompareConfig, check_methods, run_compare
 from chronogem.explorer import (
@@ -90,7 +90,7 @@ def cmd_explore(args: argparse.Namespace) -> int:
     if args.env not in envs.NAMES:
         print(f"error: unknown env {args.env!r}; valid names: {', '.join(envs.NAMES)}", file=sys.stderr)
         return 2
-    overrides = dict(parse_pairs(args.env_overrides)) if args.env_overrides else {}
+    overrides = dict(parse_pairs(args.env_overrides, "--env-overrides")) if args.env_overrides else {}
     config = explore_config(args.env, args)
     if config.density not in density.NAMES:
         print(f"error: unknown density model {config.density!r}; valid: {', '.join(density.NAMES)}", file=sys.stderr)
@@ -101,21 +101,24 @@ def cmd_explore(args: argparse.Namespace) -> int:
     try:
         distributed.shard(config.num_states, dist)
     except ValueError as err:
+        if errors.debugging(args):  # --debug: the traceback instead of the line
+            raise
         print(f"error: {err}", file=sys.stderr)
         return 2
+    explorer = Explorer(env, config, prior=prior, device=args.device, dist=dist)  # a bad --device fails here
     if main and not args.overwrite:
         recover_run_folder(args.out)
         if holds_run(args.out):
             print(f"error: {args.out} already holds a run; pass --overwrite to replace it, or choose another --out",
                   file=sys.stderr)
             return 2
+    errors.inputs_checked(args)
     with run_folder(args.out, args.overwrite, "ChronoGEM run") if main else contextlib.nullcontext(None) as folder:
         if main:
             print(f"ChronoGEM on {args.env}: N={config.num_states} K={config.branching} T={config.horizon} "
                   f"density={config.density}{dict(config.density_hparams)} resampling={config.resampling}"
                   + (f" prior: torso > {min_torso}" if prior else "") + (f" on {dist.world} processes" if dist else ""),
                   flush=True)
-        explorer = Explorer(env, config, prior=prior, device=args.device, dist=dist)
         threads = cpu_threads.set_torch_cpu_threads(explorer.device)
         if main and threads is not None:
             print(f"torch computes on {threads} CPU thread(s) (chronogem.cpu_threads)", flush=True)
@@ -143,15 +146,17 @@ def cmd_compare(args: argparse.Namespace) -> int:
     try:
         check_methods(methods)
     except ValueError as err:
+        if errors.debugging(args):  # --debug: the traceback instead of the line
+            raise
         print(f"error: {err}", file=sys.stderr)
         return 2
     entropy = EntropyConfig() if args.entropy_epochs is None else EntropyConfig(epochs=args.entropy_epochs)
     config = CompareConfig(env=args.env, methods=methods, seeds=args.seeds, interactions=args.interactions,
                            entropy=entropy, learner_update_mode=args.learner_update_mode,
                            measure_states=args.measure_states, measure_device=args.measure_device)
-    overrides = dict(parse_pairs(args.env_overrides)) if args.env_overrides else {}
+    overrides = dict(parse_pairs(args.env_overrides, "--env-overrides")) if args.env_overrides else {}
     summary = run_compare(config, args.out, explore_config(args.env, args), env_overrides=overrides,
-                          progress=not args.no_progress)
+                          progress=not args.no_progress, checked=lambda: errors.inputs_checked(args))
     with open(os.path.join(args.out, "table.md")) as f:
         print(f.read())
     print(f"ordering by entropy: {' > '.join(summary['ordering_by_entropy'])}; wrote {args.out}")
@@ -215,8 +220,8 @@ def _compare_parser(sub: Any) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="chronogem", description="ChronoGEM: uniform exploration by "
-                                     "inverse-density resampling.")
+    parser = errors.Parser(prog="chronogem", description="ChronoGEM: uniform exploration by "
+                           "inverse-density resampling.")
     sub = parser.add_subparsers(dest="command", required=True)
     _explore_parser(sub)
     _compare_parser(sub)
@@ -224,10 +229,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """The command's exit status: 0, or 2 for a bad input (one ``error:`` line, ``chronogem.errors``)."""
     parser = build_parser()
     args = parser.parse_args(argv)
     chronogem.enable_compilation_cache()  # MJX compiles once per machine, not once per run
-    return args.func(args)
+    return errors.run(args.func, args)
 
 
 if __name__ == "__main__":

@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from chronogem import density
+from chronogem import density, validate
 from chronogem.dataset import distinct_rows
 
 
@@ -242,28 +242,30 @@ class EntropyConfig:
     """Density model name (chronogem.density.NAMES)."""
 
     hparams: tuple[tuple[str, object], ...] = (("hidden_features", 64), ("num_layers", 4), ("backend", "zuko"))
-    """Hyperparameters of the density model, as (name, value) pairs. zuko's NSF because on a 2-core CPU an
+    """Hyperparameters of the density model, as (name, value) pairs checked against its config (lr and
+    batch_size are this config's own fields). zuko's NSF because on a 2-core CPU an
     epoch costs 2.3x less CPU time than nflows' NSF of the same width (39 coordinates, batch 512), and for
     less time it scores as well: on 10^4 curved, clustered synthetic states of 39 coordinates, zuko at 40
     epochs and lr 1e-2 reached 14.24 nats in 20 s, nflows at 20 epochs and lr 3e-3 14.43 in 35 s, a Gaussian
     22.3 (one run each, on 2 shared cores). It also compiles on a GPU, where nflows' splines do not."""
 
     epochs: int = 40
-    """Passes over the train part."""
+    """Passes over the train part (>= 1)."""
 
     batch_size: int = 512
-    """Minibatch size of the fit."""
+    """Minibatch size of the fit (>= 1)."""
 
     lr: float = 1e-2
-    """Adam learning rate (1e-2 beat 3e-3 at 40 epochs in the measurement above)."""
+    """Adam learning rate (> 0; 1e-2 beat 3e-3 at 40 epochs in the measurement above)."""
 
     train_fraction: float = 0.5
-    """Share of the distinct states the model is fitted on; the bound is measured on the rest (held out, so
-    that an overfitted model cannot push the estimate below the true entropy). Exact copies of a state are
-    removed before the split (``distinct_rows``), so no held-out state has a copy in the train part."""
+    """Share of the distinct states the model is fitted on, in (0, 1); the bound is measured on the rest
+    (held out, so that an overfitted model cannot push the estimate below the true entropy). Exact copies of
+    a state are removed before the split (``distinct_rows``), so no held-out state has a copy in the train
+    part."""
 
     seed: int = 0
-    """Seed of the train/held-out split, the model's initialisation and the minibatch order."""
+    """Seed of the train/held-out split, the model's initialisation and the minibatch order (>= 0)."""
 
     drop_constant_axes: bool = True
     """Leave out coordinates that take one value over the whole set (up to 1e-6 of their magnitude), such
@@ -280,6 +282,16 @@ class EntropyConfig:
     lower-dimensional manifold (a curve in 3-D; the bodies' body positions, functions of fewer joint
     coordinates) has no differential entropy (it is minus infinity): its bound only says how sharply the
     model fits a thin set, and falls as the set grows. Full-dimensional samples give ratios of 0.05-0.3."""
+
+    def __post_init__(self) -> None:
+        validate.integer_at_least(self, 1, "epochs", "batch_size")
+        validate.integer_at_least(self, 0, "seed")
+        validate.positive(self, "lr")
+        validate.in_interval(self, "train_fraction", 0.0, 1.0, closed_low=False, closed_high=False)
+        validate.boolean(self, "drop_constant_axes")
+        validate.positive(self, "flat_ratio")
+        density.check_fields(self, "density", "hparams", lr=self.lr, batch_size=self.batch_size)
+
 
 
 def split_distinct(x: torch.Tensor, train_fraction: float, seed: int) -> tuple[torch.Tensor, torch.Tensor]:

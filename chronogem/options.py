@@ -33,13 +33,14 @@ def field_docs(cls: type) -> dict[str, str]:
     return docs
 
 
-def parse_pairs(text: str) -> tuple[tuple[str, Any], ...]:
+def parse_pairs(text: str, option: str | None = None) -> tuple[tuple[str, Any], ...]:
     """'hidden_features=64,num_layers=4' -> (("hidden_features", 64), ("num_layers", 4)); values are read
-    as JSON where they parse (numbers, true/false, null), else kept as strings."""
+    as JSON where they parse (numbers, true/false, null), else kept as strings. ``option`` names the option
+    in the error (argparse names the ones it parses itself)."""
     out = []
     for item in filter(None, (s.strip() for s in text.split(","))):
         if "=" not in item:
-            raise argparse.ArgumentTypeError(f"expected name=value, got {item!r}")
+            raise argparse.ArgumentTypeError(f"{option + ': ' if option else ''}expected name=value, got {item!r}")
         k, v = item.split("=", 1)
         try:
             val: Any = json.loads(v)

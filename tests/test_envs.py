@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -25,7 +27,7 @@ def test_unknown_env_and_override_are_clear_errors() -> None:
         envs.make("maze", wals=())
     with pytest.raises(TypeError, match="unknown override.*'gravity'"):
         envs.make("hopper", gravity=0.0)
-    with pytest.raises(ValueError, match="integrator must be one of"):
+    with pytest.raises(ValueError, match=r"PhysicsOptions.integrator = 'leapfrog': must be one of 'euler'"):
         envs.make("hopper", integrator="leapfrog")
 
 
@@ -177,3 +179,16 @@ def test_rotation_vectors_of_quaternions_closed_form() -> None:
         np.testing.assert_allclose(np.asarray(quat_to_rotvec(jnp.asarray(sign * q))), axis * angle[:, None],
                                    atol=1e-5)
     np.testing.assert_allclose(np.asarray(quat_to_rotvec(jnp.asarray([[1.0, 0, 0, 0]]))), 0.0, atol=1e-7)
+
+
+def test_importing_the_bodies_prints_nothing() -> None:
+    """mujoco-mjx prints two "Failed to import warp" lines when mujoco.mjx is imported without Warp;
+    chronogem's import of it drops them (chronogem/_quiet.py), and prints nothing else."""
+    import subprocess
+    import sys
+
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    done = subprocess.run([sys.executable, "-c", "import chronogem.envs.locomotion"], capture_output=True,
+                          text=True, env={**os.environ, "PYTHONPATH": root}, cwd=root, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert "Failed to import" not in done.stdout + done.stderr and done.stdout == ""

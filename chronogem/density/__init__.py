@@ -9,9 +9,9 @@ from chronogem.density.base import (
     log_prob_batched,
     make_optimizer,
 )
-from chronogem.density.registry import MODELS, NAMES, load, make, save
+from chronogem.density.registry import MODELS, NAMES, check_fields, load, make, make_config, save
 
 __all__ = [
-    "DensityModel", "FitResult", "MODELS", "NAMES", "cross_entropy", "fit", "fit_step", "load",
-    "log_prob_batched", "make", "make_optimizer", "save",
+    "DensityModel", "FitResult", "MODELS", "NAMES", "check_fields", "cross_entropy", "fit", "fit_step", "load",
+    "log_prob_batched", "make", "make_config", "make_optimizer", "save",
 ]
