@@ -254,21 +254,7 @@ def fit(
     form, the mixture's EM, chosen by their config's ``solver``) is fitted by it after the
     standardisation: ``epochs``, ``batch_size``, ``lr`` and ``step_fn`` are then unused, ``optimizer`` is
     handed back untouched, and the losses are the solver's (one per step, in raw coordinates)."""
-    data = model._check(data, "the data to fit").to(model.loc.device, model.loc.dtype)
-    n = data.shape[0]
-    if n == 0:
-        raise ValueError(f"{model.name}: the data to fit has no rows")
-    for name, value in (("epochs", epochs), ("batch_size", batch_size)):
-        if value is not None and (not isinstance(value, numbers.Integral) or isinstance(value, bool) or value < 1):
-            raise ValueError(f"{model.name}: fit's {name} must be an integer >= 1, got {value!r}")
-    if lr is not None and not (isinstance(lr, (int, float)) and math.isfinite(lr) and lr > 0):
-        raise ValueError(f"{model.name}: fit's lr must be a finite number > 0, got {lr!r}")
-    if mask is not None:
-        if not isinstance(mask, torch.Tensor) or mask.shape != (n,):
-            shape = tuple(mask.shape) if isinstance(mask, torch.Tensor) else type(mask).__name__
-            raise ValueError(f"{model.name}: the mask must be a torch.Tensor of shape ({n},), one entry per row "
-                             f"of the data, got {shape}")
-        mask = mask.to(model.loc.device, torch.bool)
+    data, mask = _checked_inputs(model, data, mask, epochs, batch_size, lr)
     _check_rows(model, data, mask, alone=reduce is None)
     if standardize:
         model.set_standardization(data, mask, reduce)
@@ -288,6 +274,28 @@ def fit(
             losses.append(step(model, optimizer, data[idx], None if mask is None else mask[idx]))
     model.eval()
     return FitResult(optimizer=optimizer, losses=torch.stack(losses))
+
+
+def _checked_inputs(model: DensityModel, data: torch.Tensor, mask: torch.Tensor | None, epochs: int,
+                    batch_size: int | None, lr: float | None) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """``fit``'s data on the model's device and its mask as booleans, after the checks of their types,
+    shapes and of the fit's settings (no host synchronisation)."""
+    data = model._check(data, "the data to fit").to(model.loc.device, model.loc.dtype)
+    n = data.shape[0]
+    if n == 0:
+        raise ValueError(f"{model.name}: the data to fit has no rows")
+    for name, value in (("epochs", epochs), ("batch_size", batch_size)):
+        if value is not None and (not isinstance(value, numbers.Integral) or isinstance(value, bool) or value < 1):
+            raise ValueError(f"{model.name}: fit's {name} must be an integer >= 1, got {value!r}")
+    if lr is not None and not (isinstance(lr, (int, float)) and math.isfinite(lr) and lr > 0):
+        raise ValueError(f"{model.name}: fit's lr must be a finite number > 0, got {lr!r}")
+    if mask is not None:
+        if not isinstance(mask, torch.Tensor) or mask.shape != (n,):
+            shape = tuple(mask.shape) if isinstance(mask, torch.Tensor) else type(mask).__name__
+            raise ValueError(f"{model.name}: the mask must be a torch.Tensor of shape ({n},), one entry per row "
+                             f"of the data, got {shape}")
+        mask = mask.to(model.loc.device, torch.bool)
+    return data, mask
 
 
 def _fit_exactly(model: DensityModel, data: torch.Tensor, mask: torch.Tensor | None,
