@@ -352,11 +352,11 @@ def _imitation_policies(args: argparse.Namespace, device: Any) -> tuple[list[tup
     return policies, overrides or {}
 
 
-def _expert(args: argparse.Namespace, env: envs.Env, overrides: dict[str, Any], device: Any) -> Any:
-    """--expert loaded and checked against the policies' env, or an expert trained for --train-expert-steps
-    (its config checked first); the inputs count as checked once the expert is at hand or about to train."""
-    if args.expert is None:
-        config = ExpertConfig(total_env_steps=args.train_expert_steps, num_envs=args.expert_num_envs)
+def _expert(args: argparse.Namespace, env: envs.Env, overrides: dict[str, Any], device: Any,
+            config: ExpertConfig | None) -> Any:
+    """--expert loaded and checked against the policies' env, or an expert trained with ``config`` for
+    --train-expert-steps; the inputs count as checked once the expert is at hand or about to train."""
+    if config is not None:
         errors.inputs_checked(args)
         return train_expert(env, config, out=os.path.join(args.out, "expert"), device=device,
                             progress=not args.no_progress, env_overrides=overrides).to(device)
@@ -394,6 +394,8 @@ def cmd_imitate(args: argparse.Namespace) -> int:
         return _error(f"--every must be in [1, --steps={args.steps}] and --seeds >= 1")
     # Everything about the inputs before anything is trained or compiled (a ValueError: `error:` and exit 2).
     device = bridge.learner_device(args.device)
+    config = None if args.expert is not None else ExpertConfig(total_env_steps=args.train_expert_steps,
+                                                               num_envs=args.expert_num_envs)
     goals = None
     if args.goals is not None:
         goals = load_goals(args.goals, env=args.env, with_ancestry=True)
@@ -401,7 +403,7 @@ def cmd_imitate(args: argparse.Namespace) -> int:
             return _error(f"{args.goals}: saved without its ancestry, so its trajectories cannot be rebuilt")
     policies, overrides = _imitation_policies(args, device)
     env = envs.make(args.env, **overrides)
-    expert = _expert(args, env, overrides, device)
+    expert = _expert(args, env, overrides, device, config)
     demo = expert_trajectory(expert, env, args.steps, seed=0)
     save_trajectory(os.path.join(args.out, "expert_trajectory.npz"), demo)
     seeds = tuple(range(args.seeds))

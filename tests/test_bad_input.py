@@ -221,7 +221,7 @@ def nothing_is_built(monkeypatch: pytest.MonkeyPatch) -> None:
     """Building an MJX body, running an explorer, a comparison's methods, a C3PO training or an expert's
     fails the test: every case must be refused before. (The maze is a few numpy arrays and compiles
     nothing until it runs, so building it stays allowed.)"""
-    from c3po import imitation, train
+    from c3po import cli, train
     from chronogem import compare, explorer
     from chronogem.envs import locomotion
 
@@ -232,8 +232,8 @@ def nothing_is_built(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(explorer.Explorer, "run", no_work)
     monkeypatch.setattr(train.Trainer, "run", no_work)
     monkeypatch.setattr(compare, "RUNNERS", {m: no_work for m in compare.METHODS})
-    monkeypatch.setattr(imitation, "train_expert", no_work)
-    monkeypatch.setattr(imitation, "expert_trajectory", no_work)
+    monkeypatch.setattr(cli, "train_expert", no_work)
+    monkeypatch.setattr(cli, "expert_trajectory", no_work)
     monkeypatch.delenv(errors.DEBUG_VARIABLE, raising=False)
 
 
@@ -461,13 +461,13 @@ def _c3po_config(**kw: Any) -> Any:
 
 
 def _expert_config(**kw: Any) -> Any:
-    from c3po.imitation import ExpertConfig
+    from c3po.expert import ExpertConfig
 
     return ExpertConfig(**kw)
 
 
 def _eval_config(**kw: Any) -> Any:
-    from c3po.evaluate import EvalConfig
+    from c3po.crossval import EvalConfig
 
     return EvalConfig(**kw)
 
