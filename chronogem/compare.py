@@ -31,7 +31,7 @@ from chronogem import baselines, bridge, envs, metrics, validate
 from chronogem.agents import AUTO, UPDATE_MODES
 from chronogem.baselines import RandomWalkConfig, random_walk_goals, save_random_walk
 from chronogem.compare_report import GRIDS, PLANAR, device_name, summarize, write_report
-from chronogem.dataset import load_goals
+from chronogem.dataset import distinct_rows, load_goals
 from chronogem.envs import NAMES as ENV_NAMES
 from chronogem.envs import State
 from chronogem.explorer import Explorer, env_prior, save_result
@@ -79,6 +79,16 @@ class CompareConfig:
     """How RND's and SMM's SAC updates run (``chronogem.agents.UPDATE_MODES`` or "auto"); None keeps the
     baselines' own setting ("auto": cuda-graph on a GPU). A way out should the CUDA graph misbehave."""
 
+    coordinates: str = "intrinsic"
+    """What the entropy estimates see: "intrinsic", the env's coordinates with a density (``Env.coordinates``:
+    the maze's point; the bodies' generalised positions, orientations as rotation vectors, the root's
+    position kept so that travel counts), or "observations" (the bodies' body positions: a smooth function of
+    fewer joint coordinates, so the set lies on a manifold, has no differential entropy, and its bound
+    measures how sharply the model fits a thin set; kept for comparison with earlier tables)."""
+
+    knn_k: int = 3
+    """k of the second, model-free estimate (``chronogem.metrics.knn_entropy``, >= 1)."""
+
     def __post_init__(self) -> None:
         validate.one_of(self, "env", ENV_NAMES)
         validate.require(self, "methods", lambda v: len(v) > 0 and all(m in METHODS for m in v),
@@ -92,6 +102,8 @@ class CompareConfig:
         validate.require(self, "measure_device", lambda v: v is None or isinstance(v, str), "a device name or None")
         if self.learner_update_mode is not None:
             validate.one_of(self, "learner_update_mode", (AUTO,) + UPDATE_MODES)
+        validate.one_of(self, "coordinates", ("intrinsic", "observations"))
+        validate.integer_at_least(self, 1, "knn_k")
 
 
 def dataset_path(out: str, method: str, seed: int) -> str:
@@ -100,6 +112,12 @@ def dataset_path(out: str, method: str, seed: int) -> str:
 
 def metrics_path(out: str, method: str, seed: int) -> str:
     return os.path.join(out, "metrics", f"{method}_seed{seed}.json")
+
+
+def coords_path(out: str, method: str, seed: int) -> str:
+    """(n, d) float32 coordinates of the states that run's entropy estimates measured (re-measurable
+    without the goal set)."""
+    return os.path.join(out, "metrics", f"{method}_seed{seed}.coords.npy")
 
 
 def roots_path(out: str, method: str, seed: int) -> str:
@@ -183,19 +201,41 @@ def measure_subset(n: int, limit: int, seed: int = 0) -> np.ndarray:
     return np.sort(np.random.default_rng(seed).choice(n, size=limit, replace=False))
 
 
+def measured_coordinates(goals: Any, env: Any, config: CompareConfig) -> tuple[np.ndarray, tuple[str, ...]]:
+    """(n, d) float32 coordinates of every state of a goal set for the entropy estimates, and their names."""
+    if config.coordinates == "observations":
+        return np.array(goals.obs, np.float32), tuple(f"obs_{i}" for i in range(goals.obs.shape[1]))
+    physics = {k: bridge.from_host(v) for k, v in goals.physics.items()}
+    return np.array(env.coordinates(physics), np.float32), tuple(env.coordinate_names)
+
+
+def entropies(coords: np.ndarray, config: CompareConfig) -> dict[str, Any]:
+    """Both entropy estimates of one set of distinct coordinates (n, d): the held-out bound and the
+    k-nearest-neighbour estimate, with the bound's degeneracy flag."""
+    x = torch.as_tensor(coords)
+    ent = metrics.entropy_upper_bound(x, config.entropy, device=measure_device(config))
+    knn = metrics.knn_entropy(x, k=config.knn_k, device=measure_device(config))
+    return {"entropy": ent["cross_entropy"], "entropy_se": ent["standard_error"], "entropy_dims": ent["dims"],
+            "entropy_constant_axes": ent["constant_axes"], "entropy_degenerate": ent["degenerate"],
+            "entropy_knn": knn.entropy}
+
+
 def measure(goals: Any, env: Any, env_name: str, config: CompareConfig,
             num_states: int | None = None) -> dict[str, Any]:
-    """The metrics of one goal set (chronogem.dataset.GoalSet) on at most ``num_states`` of its states
-    (``measure_subset``; None: ``config.entropy_max_states``): entropy upper bound of the observations,
-    grid coverage of the root, and for the maze the share of each room and of the free cells visited."""
+    """The metrics of one goal set (chronogem.dataset.GoalSet) on at most ``num_states`` of its distinct
+    states (copies left by resampling removed first, then ``measure_subset``; None:
+    ``config.entropy_max_states``): both entropy estimates of its coordinates (``config.coordinates``), grid
+    coverage of the root, and for the maze the share of each room and of the free cells visited. The
+    measured coordinates come back as ``coords`` (stored beside the metrics, not in their JSON)."""
     limit = min(config.entropy_max_states, num_states or config.entropy_max_states)
-    pick = measure_subset(int(goals.obs.shape[0]), limit)
-    obs = goals.obs.float()[pick]
-    record: dict[str, Any] = {"num_states": int(goals.obs.shape[0]), "measured_states": len(pick),
-                              "interactions": goals.meta.get("interactions")}
-    ent = metrics.entropy_upper_bound(obs, config.entropy, device=measure_device(config))
-    record.update(entropy=ent["cross_entropy"], entropy_se=ent["standard_error"], entropy_dims=ent["dims"],
-                  entropy_constant_axes=ent["constant_axes"])
+    coords, names = measured_coordinates(goals, env, config)
+    distinct = distinct_rows(torch.as_tensor(coords)).numpy()
+    pick = distinct[measure_subset(len(distinct), limit)]
+    record: dict[str, Any] = {"num_states": int(goals.obs.shape[0]), "num_distinct": int(len(distinct)),
+                              "measured_states": len(pick), "interactions": goals.meta.get("interactions"),
+                              "coordinates": config.coordinates, "coordinate_names": list(names)}
+    record.update(entropies(coords[pick], config))
+    record["coords"] = coords[pick]
     xy = _root_xy(goals, env)[pick]
     extent, cell = GRIDS[env_name]
     cov = metrics.coverage(xy, extent, cell)
@@ -218,11 +258,15 @@ def measure(goals: Any, env: Any, env_name: str, config: CompareConfig,
 
 def save_roots(path: str, xy: np.ndarray) -> None:
     """Write (n, 2) root positions atomically (``roots_path``)."""
-
     xy = np.asarray(xy, np.float64)
     if xy.ndim != 2 or xy.shape[1] != 2:
         raise ValueError(f"root positions must be (n, 2), got shape {xy.shape}")
     atomic_write(path, lambda tmp: np.save(tmp, xy), suffix=".npy")
+
+
+def save_coords(path: str, coords: np.ndarray) -> None:
+    """Write (n, d) measured coordinates atomically (``coords_path``)."""
+    atomic_write(path, lambda tmp: np.save(tmp, np.asarray(coords, np.float32)), suffix=".npy")
 
 
 def heatmap_roots(out: str, config: CompareConfig, env: Any, measured_states: int) -> list[tuple[str, int, np.ndarray]]:
@@ -267,6 +311,27 @@ def _root_xy(goals: Any, env: Any) -> np.ndarray:
 
 
 # -- the whole comparison --------------------------------------------------------------------------------------
+def _measure_run(out: str, method: str, seed: int, env: Any, config: CompareConfig, measured: int) -> dict[str, Any]:
+    """Measure one run's goal set on ``measured`` distinct states; write its metrics (with the run's timing),
+    root positions and measured coordinates beside it, and return the record."""
+    t0 = time.perf_counter()
+    goals = load_goals(dataset_path(out, method, seed), env=config.env)
+    record = {"method": method, "seed": seed, **measure(goals, env, config.env, config, measured)}
+    xy, coords = record.pop("root_xy", None), record.pop("coords", None)
+    if xy is not None:  # a measure that gives no roots leaves the pictures to the goal set
+        save_roots(roots_path(out, method, seed), xy)
+    if coords is not None:
+        save_coords(coords_path(out, method, seed), coords)
+    timing = {}  # wall seconds of the run (None when it was not timed) and of the metrics
+    if os.path.exists(timing_path(out, method, seed)):
+        with open(timing_path(out, method, seed)) as f:
+            timing = json.load(f)
+    record.update(run_wall_s=timing.get("run_wall_s"), run_device=timing.get("device"),
+                  measure_wall_s=time.perf_counter() - t0)
+    write_json(metrics_path(out, method, seed), record, default=float)
+    return record
+
+
 def run_compare(config: CompareConfig, out: str, explorer_config: Any, env_overrides: dict | None = None,
                 progress: bool = True, log: Callable[[str], None] = print,
                 checked: Callable[[], None] | None = None) -> dict[str, Any]:
@@ -304,21 +369,17 @@ def run_compare(config: CompareConfig, out: str, explorer_config: Any, env_overr
             with open(mpath) as f:
                 record = json.load(f)
         else:
-            t0 = time.perf_counter()
-            goals = load_goals(data, env=config.env)
-            record = {"method": method, "seed": seed, **measure(goals, env, config.env, config, measured)}
-            xy = record.pop("root_xy", None)
-            if xy is not None:  # a measure that gives no roots leaves the pictures to the goal set
-                save_roots(roots_path(out, method, seed), xy)
-            # wall seconds of the run (None when it was not timed) and of the metrics
-            timing = {}
-            if os.path.exists(timing_path(out, method, seed)):
-                with open(timing_path(out, method, seed)) as f:
-                    timing = json.load(f)
-            record.update(run_wall_s=timing.get("run_wall_s"), run_device=timing.get("device"),
-                          measure_wall_s=time.perf_counter() - t0)
-            write_json(mpath, record, default=float)
+            record = _measure_run(out, method, seed, env, config, measured)
         records[method].append(record)
+    # Sets with fewer distinct states than the size asked for (ChronoGEM's copies) set the size for all: the
+    # others are measured again on that many, where their goal sets are at hand.
+    fewest = min(r["measured_states"] for recs in records.values() for r in recs)
+    for method, recs in records.items():
+        for i, r in enumerate(recs):
+            if r["measured_states"] > fewest and os.path.exists(dataset_path(out, method, r["seed"])):
+                log(f"{method} seed {r['seed']}: measured again on {fewest} distinct states")
+                recs[i] = _measure_run(out, method, r["seed"], env, config, fewest)
+    measured = fewest
     summary = summarize(config, records, budget, measured)
     write_report(out, config, env, records, summary, heatmap_roots(out, config, env, summary["measured_states"]))
     return summary

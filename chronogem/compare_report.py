@@ -40,7 +40,8 @@ def summarize(config: Any, records: dict[str, list[dict]], budget: int,
               measured_states: int) -> dict[str, Any]:
     """Mean and spread (sample standard deviation over seeds) of each metric per method, and the ordering
     of the methods by mean entropy; ``measured_states``: how many states of each set were measured."""
-    keys = ["entropy", "grid_occupied", "grid_kl_to_uniform_occupied", "root_spread", "run_wall_s"]
+    keys = ["entropy", "entropy_knn", "num_distinct", "grid_occupied", "grid_kl_to_uniform_occupied", "root_spread",
+            "run_wall_s"]
     if config.env == "maze":
         keys += ["free_visited_fraction", "free_kl_to_uniform"]
     if config.env in PLANAR:
@@ -53,16 +54,26 @@ def summarize(config: Any, records: dict[str, list[dict]], budget: int,
             row["room_shares"] = {name: _mean_std([r["room_shares"][name] for r in recs]) for name in rooms}
         methods[method] = row
     order = sorted(methods, key=lambda m: -methods[m]["entropy"][0])
+    knn = [r.get("entropy_knn") for recs in records.values() for r in recs]
+    order_knn = (sorted(methods, key=lambda m: -methods[m]["entropy_knn"][0])
+                 if all(v is not None for v in knn) else None)
     # Bounds over different coordinates (a set constant where another varies) do not compare: say so.
     dims = sorted({r.get("entropy_dims") for recs in records.values() for r in recs} - {None})
-    entropies = {m: [r["entropy"] for r in recs] for m, recs in records.items()}
-    verdict = paper_ordering(entropies) if {"chronogem", "random"} <= set(entropies) else None
+    verdicts = {}
+    for key in ("entropy", "entropy_knn"):
+        per_seed = {m: [r.get(key) for r in recs] for m, recs in records.items()}
+        if {"chronogem", "random"} <= set(per_seed) and all(v is not None for vs in per_seed.values() for v in vs):
+            verdicts[key] = paper_ordering(per_seed)
     devices = run_devices(records)
     return {"env": config.env, "device": devices_text(devices), "run_devices": devices,
             "report_device": device_name(), "seeds": config.seeds, "interactions_per_method": budget,
             "entropy_model": dataclasses.asdict(config.entropy), "methods": methods,
-            "ordering_by_entropy": order, "paper_ordering": verdict, "entropy_dims": dims,
-            "measured_states": measured_states}
+            "ordering_by_entropy": order, "ordering_by_knn_entropy": order_knn,
+            "estimators_agree_on_ordering": None if order_knn is None else order == order_knn,
+            "paper_ordering": verdicts.get("entropy"), "paper_ordering_knn": verdicts.get("entropy_knn"),
+            "coordinates": sorted({r.get("coordinates", "observations") for recs in records.values() for r in recs}),
+            "degenerate_sets": sum(bool(r.get("entropy_degenerate")) for recs in records.values() for r in recs),
+            "entropy_dims": dims, "measured_states": measured_states}
 
 
 def paper_ordering(entropies: dict[str, list[float]], best: str = "chronogem", worst: str = "random") -> dict[str, Any]:
@@ -104,14 +115,11 @@ def devices_text(devices: dict[str, int]) -> str:
     return "; ".join(f"{name}: {n} run{'s' if n != 1 else ''}" for name, n in sorted(devices.items(), key=lambda kv: -kv[1]))
 
 
-def write_report(out: str, config: Any, env: Any, records: dict[str, list[dict]], summary: dict[str, Any],
-                 roots: list[tuple[str, int, np.ndarray]]) -> None:
-    """table.md, summary.json, entropy_box.png, and from ``roots`` (method, seed, (n, 2) root positions of
-    the measured states: ``chronogem.compare.heatmap_roots``) heatmaps.png and, for the planar bodies,
-    x_hist.png. ``config``: the run's ``CompareConfig``."""
-    write_json(os.path.join(out, "summary.json"), summary, default=float)
-    header = ["method", "entropy upper bound (nats)", "occupied grid cells", "KL to uniform (occupied)"]
-    extra = []
+def _table_lines(config: Any, summary: dict[str, Any]) -> list[str]:
+    """The markdown table of ``summary``'s methods: both entropy estimates, coverage, spread, run times."""
+    header = ["method", "entropy upper bound (nats)", "k-NN entropy (nats)", "distinct states", "occupied grid cells",
+              "KL to uniform (occupied)"]
+    extra, rooms = [], []
     if config.env == "maze":
         header += ["free cells visited", "KL to uniform (free)"]
         extra = ["free_visited_fraction", "free_kl_to_uniform"]
@@ -123,24 +131,47 @@ def write_report(out: str, config: Any, env: Any, records: dict[str, list[dict]]
     header += ["root spread (RMS)", "wall time per run (s)"]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for method, row in summary["methods"].items():
-        cells = [method] + [pm(*row[k]) for k in ["entropy", "grid_occupied", "grid_kl_to_uniform_occupied"] + extra]
-        if config.env == "maze":
-            cells += [pm(*row["room_shares"][r]) for r in rooms]
+        keys = ["entropy", "entropy_knn", "num_distinct", "grid_occupied", "grid_kl_to_uniform_occupied"] + extra
+        cells = [method] + [pm(*row[k]) for k in keys] + [pm(*row["room_shares"][r]) for r in rooms]
         cells += [pm(*row["root_spread"]), pm(*row["run_wall_s"])]
         lines.append("| " + " | ".join(cells) + " |")
+    return lines
+
+
+def _report_text(config: Any, summary: dict[str, Any]) -> str:
     extent, cell = GRIDS[config.env]
     mixed = len(summary.get("run_devices", {})) > 1
-    text = (f"# Exploration comparison on {config.env}\n\nDevice: **{summary['device']}**"
+    coords = ", ".join(summary.get("coordinates") or ["observations"])
+    knn = summary.get("ordering_by_knn_entropy")
+    return (f"# Exploration comparison on {config.env}\n\nDevice: **{summary['device']}**"
             + (" (the wall times compare only between runs of one device; each run's is in metrics/)" if mixed else "")
             + f". {config.seeds} seed(s) per method, "
             f"{summary['interactions_per_method']} environment steps each; mean ± standard deviation over seeds. "
-            f"Every set is measured on {summary['measured_states']} of its states (a fixed random subset of a larger "
-            f"set), so that all methods are compared at one size. " + _dims_text(summary["entropy_dims"]) +
-            f"Entropy: held-out cross-entropy of a {config.entropy.density} {dict(config.entropy.hparams)} fitted on "
-            f"{config.entropy.train_fraction:.0%} of each goal set (an upper bound of the entropy, same model for every "
-            f"method). Grid: cells of {cell} over {extent}.\n\n" + "\n".join(lines) + "\n\n"
-            f"Ordering by entropy: {' > '.join(summary['ordering_by_entropy'])}.\n"
-            + (f"\nThe paper's ordering: {ordering_text(summary['paper_ordering'])}\n" if summary.get("paper_ordering") else ""))
+            f"Every set is measured on {summary['measured_states']} of its distinct states (copies left by "
+            f"resampling removed, then a fixed random subset of a larger set), so that all methods are compared at one "
+            f"size. Coordinates of the entropy estimates: {coords}. " + _dims_text(summary["entropy_dims"]) +
+            f"Entropy upper bound: held-out cross-entropy of a {config.entropy.density} {dict(config.entropy.hparams)} "
+            f"fitted on {config.entropy.train_fraction:.0%} of each set (same model for every method); "
+            f"{summary.get('degenerate_sets', 0)} set(s) flagged as lying on a lower-dimensional manifold, where the "
+            f"bound is not a measure of spread. k-NN entropy: Kozachenko-Leonenko, k = {getattr(config, 'knn_k', 3)}. "
+            f"Grid: cells of {cell} over {extent}.\n\n" + "\n".join(_table_lines(config, summary)) + "\n\n"
+            f"Ordering by the entropy bound: {' > '.join(summary['ordering_by_entropy'])}.\n"
+            + (f"Ordering by the k-NN entropy: {' > '.join(knn)} (the two estimators "
+               f"{'agree' if summary.get('estimators_agree_on_ordering') else 'disagree'}).\n" if knn else "")
+            + (f"\nThe paper's ordering, by the bound: {ordering_text(summary['paper_ordering'])}\n"
+               if summary.get("paper_ordering") else "")
+            + (f"The paper's ordering, by the k-NN entropy: {ordering_text(summary['paper_ordering_knn'])}\n"
+               if summary.get("paper_ordering_knn") else ""))
+
+
+def write_report(out: str, config: Any, env: Any, records: dict[str, list[dict]], summary: dict[str, Any],
+                 roots: list[tuple[str, int, np.ndarray]]) -> None:
+    """table.md, summary.json, entropy_box.png, and from ``roots`` (method, seed, (n, 2) root positions of
+    the measured states: ``chronogem.compare.heatmap_roots``) heatmaps.png and, for the planar bodies,
+    x_hist.png. ``config``: the run's ``CompareConfig``."""
+    write_json(os.path.join(out, "summary.json"), summary, default=float)
+    extent, cell = GRIDS[config.env]
+    text = _report_text(config, summary)
     write_text(os.path.join(out, "table.md"), text)
     plots.entropy_boxplot(os.path.join(out, "entropy_box.png"),
                           {m: [r["entropy"] for r in recs] for m, recs in records.items()},

@@ -11,7 +11,7 @@ import pytest
 
 from chronogem import compare, compare_report, envs
 from chronogem.compare import CompareConfig, run_compare
-from chronogem.dataset import load_goals
+from chronogem.dataset import distinct_rows, load_goals
 from chronogem.envs.maze import COMPACT_LAYOUT
 from chronogem.explorer import ExplorerConfig
 from chronogem.metrics import EntropyConfig
@@ -59,7 +59,11 @@ def test_report_files_and_summary(compared) -> None:
     seeds = [json.load(open(compare.metrics_path(out, "random", s)))["seed"] for s in range(2)]
     assert seeds == [0, 1]
     verdict = summary["paper_ordering"]  # the table states it in words
-    assert verdict["ordering"] == summary["ordering_by_entropy"] and "The paper's ordering: " in table
+    assert verdict["ordering"] == summary["ordering_by_entropy"] and "The paper's ordering, by the bound: " in table
+    # the second estimator and whether the two agree
+    assert set(summary["ordering_by_knn_entropy"]) == {"chronogem", "random"}
+    assert summary["estimators_agree_on_ordering"] == (summary["ordering_by_knn_entropy"] == summary["ordering_by_entropy"])
+    assert "k-NN entropy" in table and summary["coordinates"] == ["intrinsic"]
 
 
 def test_paper_ordering_by_means_and_by_seeds() -> None:
@@ -82,19 +86,41 @@ def test_paper_ordering_by_means_and_by_seeds() -> None:
 
 
 def test_every_method_is_measured_on_the_same_number_of_states(compared) -> None:
-    """The random walk holds budget // T = 512 states, ChronoGEM N = 128: both are measured on 128."""
+    """The random walk holds budget // T = 512 distinct states, ChronoGEM N = 128 with copies left by
+    resampling: every set is measured on the fewest distinct states any of them holds."""
     out, cfg, summary = compared
     walk = json.load(open(compare.metrics_path(out, "random", 0)))
     chrono = json.load(open(compare.metrics_path(out, "chronogem", 0)))
-    assert (walk["num_states"], walk["measured_states"]) == (512, 128)
-    assert (chrono["num_states"], chrono["measured_states"]) == (128, 128)
+    fewest = min(json.load(open(compare.metrics_path(out, m, s)))["num_distinct"] for m in cfg.methods for s in range(2))
+    assert (walk["num_states"], walk["num_distinct"], walk["measured_states"]) == (512, 512, fewest)
+    assert chrono["num_states"] == 128 and chrono["num_distinct"] <= 128 and chrono["measured_states"] == fewest
+    coords = np.load(compare.coords_path(out, "random", 0))  # re-measurable without the goal set
+    assert coords.shape == (fewest, 2) and len(np.unique(coords, axis=0)) == fewest
     assert chrono["run_wall_s"] > 0 and chrono["run_device"].startswith("CPU")  # from the run's timing file
     std = np.array(walk["root_xy_std"])
     assert walk["root_spread"] == pytest.approx(float(np.sqrt((std ** 2).sum())))
-    assert summary["measured_states"] == 128 and "measured on 128 of its states" in open(f"{out}/table.md").read()
-    # the room shares are over the measured states: multiples of 1/128
-    shares = np.array(list(walk["room_shares"].values())) * 128
+    assert summary["measured_states"] == fewest
+    assert f"measured on {fewest} of its distinct states" in open(f"{out}/table.md").read()
+    # the room shares are over the measured states: multiples of 1/fewest
+    shares = np.array(list(walk["room_shares"].values())) * fewest
     np.testing.assert_allclose(shares, shares.round(), atol=1e-6)
+
+
+def test_measure_removes_copies_and_estimates_a_uniform_square() -> None:
+    """A maze goal set of 3000 uniform points in a 40 x 40 square of the start room, every point twice: the
+    copies are removed before either estimate, and the k-NN entropy comes within 0.1 nats of log(1600)."""
+    from chronogem.dataset import GoalSet
+
+    rng = np.random.default_rng(0)
+    xy = rng.uniform([55.0, -40.0], [95.0, 0.0], size=(3000, 2)).astype(np.float32)
+    both = np.concatenate([xy, xy])
+    import torch
+
+    goals = GoalSet(torch.as_tensor(both), {"pos": torch.as_tensor(both)}, {"env": "maze", "interactions": 0})
+    record = compare.measure(goals, envs.make("maze"), "maze", CompareConfig(entropy=TINY_ENTROPY), 4000)
+    assert (record["num_states"], record["num_distinct"], record["measured_states"]) == (6000, 3000, 3000)
+    assert abs(record["entropy_knn"] - np.log(1600.0)) < 0.1
+    assert record["entropy"] > record["entropy_knn"] - 0.5 and record["coords"].shape == (3000, 2)
 
 
 def test_measure_subset_is_all_or_a_fixed_distinct_sample() -> None:
@@ -169,7 +195,8 @@ def test_metrics_without_goal_sets_resume_and_draw_from_the_stored_roots(compare
     for method in cfg.methods:
         xy = np.load(compare.roots_path(out, method, 0))
         goals = load_goals(compare.dataset_path(out, method, 0), env="maze")
-        pick = compare.measure_subset(len(goals), summary["measured_states"])
+        distinct = distinct_rows(goals.obs).numpy()  # the maze's coordinates are its observations
+        pick = distinct[compare.measure_subset(len(distinct), summary["measured_states"])]
         assert xy.shape == (len(pick), 2)
         np.testing.assert_allclose(xy, goals.physics["pos"].numpy().astype(np.float64)[pick], atol=1e-6)
     copy = str(tmp_path / "metrics_only")

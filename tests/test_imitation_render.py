@@ -448,9 +448,10 @@ def test_cli_imitate_rejects_bad_input(tmp_path: os.PathLike, capsys: pytest.Cap
     parser = _parser()
     args = parser.parse_args(f"imitate --env maze --policy {tmp_path} --expert {tmp_path} --out {tmp_path}".split())
     assert args.func(args) == 2 and "no forward reward for env 'maze'" in capsys.readouterr().err
-    args = parser.parse_args(f"imitate --env hopper --policy {tmp_path / 'none'} --expert {tmp_path} "
-                             f"--out {tmp_path}".split())
-    assert args.func(args) == 2 and "no C3PO policy" in capsys.readouterr().err
+    from c3po.cli import main  # (main turns an input error raised inside the command into the line)
+
+    assert main(f"imitate --env hopper --policy {tmp_path / 'none'} --expert {tmp_path} --out {tmp_path}".split()) == 2
+    assert "no C3PO policy" in capsys.readouterr().err
     with pytest.raises(SystemExit):  # --expert and --train-expert-steps exclude each other
         parser.parse_args("imitate --env hopper --policy x --expert y --train-expert-steps 5 --out z".split())
 
