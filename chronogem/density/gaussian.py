@@ -89,7 +89,16 @@ class GaussianConfig:
     """Minibatch size (``solver="adam"``)."""
 
 
-class Gaussian(DensityModel):
+class _Solved(DensityModel):
+    """A model whose config chooses between its own maximum-likelihood solver (``solver="exact"``) and
+    ``density.fit``'s minibatch Adam."""
+
+    @property
+    def fits_exactly(self) -> bool:
+        return self.config.solver == "exact"
+
+
+class Gaussian(_Solved):
     """Multivariate normal with a learned mean and full covariance (Cholesky parametrised)."""
 
     name = "gaussian"
@@ -107,10 +116,6 @@ class Gaussian(DensityModel):
     def _sample(self, n: int) -> torch.Tensor:
         eps = torch.randn(n, self.dim, device=self.mean.device)
         return self.mean + eps @ _cholesky_factor(self.chol_raw).T
-
-    @property
-    def fits_exactly(self) -> bool:
-        return self.config.solver == "exact"
 
     @torch.no_grad()
     def fit_exactly(self, z: torch.Tensor, weights: torch.Tensor, reduce: Reduce | None = None,
@@ -194,7 +199,7 @@ def _kmeans_plus_plus(z: torch.Tensor, weights: torch.Tensor, k: int, generator:
     return torch.cat(seeds)
 
 
-class Mixture(DensityModel):
+class Mixture(_Solved):
     """Mixture of ``num_mixtures`` Gaussians with learned weights, means and full covariances."""
 
     name = "mixture"
@@ -220,10 +225,6 @@ class Mixture(DensityModel):
         idx = torch.multinomial(F.softmax(self.logits, -1), n, replacement=True)
         eps = torch.randn(n, self.dim, 1, device=self.means.device)
         return self.means[idx] + (_cholesky_factor(self.chol_raw)[idx] @ eps).squeeze(-1)
-
-    @property
-    def fits_exactly(self) -> bool:
-        return self.config.solver == "exact"
 
     @torch.no_grad()
     def fit_exactly(self, z: torch.Tensor, weights: torch.Tensor, reduce: Reduce | None = None,
