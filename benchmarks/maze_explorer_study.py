@@ -41,6 +41,8 @@ def main() -> None:
     p.add_argument("--horizon", type=int, default=600)
     p.add_argument("--every", type=int, default=25, help="record room shares every this many steps")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--collision", choices=["stay", "stop"], default="stop",
+                   help="the maze's collision rule (default: stop, the rule its committed results were measured under)")
     p.add_argument("--layout", choices=["default", "compact"], default="default",
                    help="the paper-like default maze, or the compact one (rooms 30 x 30, N = 1024)")
     p.add_argument("--tag", default="cpu")
@@ -59,7 +61,7 @@ def main() -> None:
     from chronogem.envs.maze import COMPACT_LAYOUT
     from chronogem.metrics import free_space_coverage
 
-    env = envs.make("maze", **(COMPACT_LAYOUT if args.layout == "compact" else {}))
+    env = envs.make("maze", collision=args.collision, **(COMPACT_LAYOUT if args.layout == "compact" else {}))
     base = dict(BASE, num_states=1024) if args.layout == "compact" else BASE
     rooms = [n for n, _ in env.config.rooms]
     path = os.path.join(args.out, f"maze_explorer_study_{args.tag}")
