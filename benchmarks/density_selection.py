@@ -212,9 +212,9 @@ def write_report(base: str, curves: dict, envs_: list[str], all_envs: list[str],
         shared = [e for e in envs_ if e in before["envs"]]
         rows = [[m] + [v for e in shared for v in (before["auc"][m][e], auc[(e, m, best[m])])]
                 for m in models if m in before["auc"]]
-        before_md = (f"\n## Before and after: AUC of the best configuration (nats)\n\nBefore: `{before['path']}` "
-                     f"as committed before this run ({before['device']}), Gaussian and mixture trained by Adam.\n\n"
-                     + markdown_table(["model"] + [f"{e} {w}" for e in shared for w in ("before", "after")], rows))
+        before_md = (f"\n## Beside a reference result: AUC of the best configuration (nats)\n\nReference: "
+                     f"`{before['path']}` ({before['device']}), read with --before.\n\n"
+                     + markdown_table(["model"] + [f"{e} {w}" for e in shared for w in ("reference", "this run")], rows))
     md = (f"# Density-model selection on random-walk visitations ({args.scale} scale)\n\n"
           f"Device: **{dev_name}**; {scale['num']} rollouts x {scale['horizon']} steps per env, half train / half "
           f"held out; {scale['epochs']} epochs at batch {args.batch_size} (solver=exact: one closed-form or EM "
