@@ -21,9 +21,10 @@ from typing import Any
 import numpy as np
 
 import chronogem
-from chronogem import cpu_threads, density, distributed, envs, errors
+from chronogem import bridge, cpu_threads, density, distributed, envs, errors
 from chronogem.agents import AUTO, UPDATE_MODES
 from chronogem.compare import CompareConfig, check_methods, run_compare
+from chronogem.dataset import distinct_rows
 from chronogem.explorer import (
     ENV_DEFAULTS,
     ENV_PRIORS,
@@ -57,7 +58,7 @@ def _summary(env_name: str, env: envs.Env, result: ExploreResult, wall: float) -
     totals = {k: sum(getattr(s, k) for s in result.stats) for k in ("sim_s", "fit_s", "score_s", "resample_s")}
     summary = {"env": env_name, "interactions": result.interactions, "wall_s": wall,
                "entropy_estimate_last": -result.stats[-1].mean_log_prob,
-               "distinct_states": result.stats[-1].distinct,
+               "distinct_states": len(distinct_rows(bridge.to_torch(result.states.obs))),
                "diverged_total": sum(s.invalid for s in result.stats), **totals}
     if env_name == "maze":
         rooms = np.asarray(env.room_index(result.states.obs))
@@ -105,13 +106,13 @@ def cmd_explore(args: argparse.Namespace) -> int:
             raise
         print(f"error: {err}", file=sys.stderr)
         return 2
-    explorer = Explorer(env, config, prior=prior, device=args.device, dist=dist)  # a bad --device fails here
     if main and not args.overwrite:
         recover_run_folder(args.out)
         if holds_run(args.out):
             print(f"error: {args.out} already holds a run; pass --overwrite to replace it, or choose another --out",
                   file=sys.stderr)
             return 2
+    explorer = Explorer(env, config, prior=prior, device=args.device, dist=dist)  # a bad --device fails here
     errors.inputs_checked(args)
     with run_folder(args.out, args.overwrite, "ChronoGEM run") if main else contextlib.nullcontext(None) as folder:
         if main:
@@ -153,7 +154,9 @@ def cmd_compare(args: argparse.Namespace) -> int:
     entropy = EntropyConfig() if args.entropy_epochs is None else EntropyConfig(epochs=args.entropy_epochs)
     config = CompareConfig(env=args.env, methods=methods, seeds=args.seeds, interactions=args.interactions,
                            entropy=entropy, learner_update_mode=args.learner_update_mode,
-                           measure_states=args.measure_states, measure_device=args.measure_device)
+                           measure_states=args.measure_states, measure_device=args.measure_device,
+                           coordinates=args.coordinates, knn_k=args.knn_k)
+    cpu_threads.set_torch_cpu_threads(bridge.learner_device())
     overrides = dict(parse_pairs(args.env_overrides, "--env-overrides")) if args.env_overrides else {}
     summary = run_compare(config, args.out, explore_config(args.env, args), env_overrides=overrides,
                           progress=not args.no_progress, checked=lambda: errors.inputs_checked(args))
@@ -209,6 +212,10 @@ def _compare_parser(sub: Any) -> None:
                     "sees one, else the CPU)")
     cp.add_argument("--env-overrides", default="", metavar="NAME=VALUE,...",
                     help="overrides passed to chronogem.envs.make (default: none)")
+    cp.add_argument("--coordinates", choices=("intrinsic", "observations"), default="intrinsic",
+                    help="what the entropy estimates see: the env's intrinsic coordinates (Env.coordinates), or "
+                    "the observations, on which the bodies' bound is ill-posed (default: intrinsic)")
+    cp.add_argument("--knn-k", type=int, default=3, help="k of the k-NN entropy estimate (default: 3)")
     cp.add_argument("--learner-update-mode", default=None, choices=(AUTO,) + UPDATE_MODES,
                     help="how RND's and SMM's SAC updates run (default: the baselines' own, auto: one CUDA graph "
                     "per iteration on a GPU, eager on a CPU)")

@@ -27,7 +27,7 @@ import torch
 from tqdm import tqdm
 
 from chronogem import bridge, density, validate
-from chronogem.dataset import save_goals
+from chronogem.dataset import distinct_rows, save_goals
 from chronogem.density.base import num_minibatches
 from chronogem.distributed import Dist, gather_scores, gather_tree, my_draws, shard, take_global
 from chronogem.envs import Env, State, replicate, rollout, take, uniform_actions
@@ -163,7 +163,8 @@ class StepStats:
     score_s: float
     resample_s: float
     exponent: float = 1.0  # beta of the weights density^-beta (below temperature under adaptive tempering)
-    distinct: int = 0  # distinct candidates among the N survivors (resampling keeps copies)
+    distinct: int = 0  # distinct states among this process's survivors (resampling keeps copies; a blocked
+    # move leaves a maze point where it was, so two candidates can coincide)
 
 
 class _WeightSummary(NamedTuple):
@@ -403,7 +404,7 @@ class Explorer:
         t4 = time.perf_counter()
         stats = StepStats(step, summary.mean_log_prob, summary.ess, summary.max_weight, int(summary.invalid),
                           int(summary.rejected), t1 - t0, t2 - t1, t3 - t2, t4 - t3, exponent=summary.exponent,
-                          distinct=int(torch.unique(idx_t).numel()))
+                          distinct=len(distinct_rows(bridge.to_torch(state.obs))))
         return state, parents, kept_actions, stats
 
     def _take_global(self, candidates: State, actions: jax.Array, idx: torch.Tensor):
