@@ -70,7 +70,7 @@ def _config(small: bool, mode: str, precision: str) -> Any:
     config = C3POConfig()
     if small:
         config = dataclasses.replace(config, num_envs=16, batch_size=64, hidden=(32, 32), learning_starts=64,
-                                     buffer_size=4096, updates_per_step=4.0, num_train_goals=64, num_eval_goals=8)
+                                     buffer_size=4096, updates_per_step=2.0, num_train_goals=64, num_eval_goals=8)
     return dataclasses.replace(config, total_env_steps=2**62, eval_every=0, log_every=2**62, checkpoint_every=0,
                                checkpoint_replay=False, tensorboard=False, update_mode=mode, precision=precision)
 
@@ -217,7 +217,7 @@ def _report(rows: list[dict[str, Any]], out: str, small: bool) -> None:
     header = ["env", "update mode", "precision", "iteration: env steps/s", "iteration: updates/s", "ms/iteration",
               "x reference loop", "updates alone: /s", "ms/update", "TFLOP/s", "collector alone: env steps/s",
               "host syncs", "error"]
-    sizes = "16 envs, batch 64, 2 x 32 networks, 4 updates per step" if small else \
+    sizes = "16 envs, batch 64, 2 x 32 networks, 2 updates per step" if small else \
         "1024 envs, batch 1024, 4 x 1024 networks, 32 updates per vectorised step"
     md = [f"# C3PO training iteration: {', '.join(devices) or 'no device'}\n",
           f"{sizes}. Each row is a fresh process; the reference loop is another checkout's, timed by its own "
