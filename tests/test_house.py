@@ -170,3 +170,40 @@ def test_files_and_functions_hold_one_idea(module: str) -> None:
     long = [f"{n.name} ({n.end_lineno - n.lineno + 1} lines)" for n in ast.walk(_tree(path))
             if isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef)) and n.end_lineno - n.lineno + 1 > MAX_FUNCTION_LINES]
     assert not long, f"{path}: {long}"
+
+
+def _defined(module: str) -> set[str]:
+    """The names a project module's top level binds: functions, classes, assignments and imports."""
+    names: set[str] = set()
+    for node in _tree(MODULES[module]).body:
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
+            names.add(node.name)
+        elif isinstance(node, (ast.Assign, ast.AnnAssign)):
+            targets = node.targets if isinstance(node, ast.Assign) else [node.target]
+            names |= {n.id for t in targets for n in ast.walk(t) if isinstance(n, ast.Name)}
+        elif isinstance(node, (ast.Import, ast.ImportFrom)):
+            names |= {(a.asname or a.name).split(".")[0] for a in node.names}
+        elif isinstance(node, (ast.If, ast.Try)):  # TYPE_CHECKING blocks, optional imports
+            names |= {(a.asname or a.name).split(".")[0] for n in ast.walk(node)
+                      if isinstance(n, (ast.Import, ast.ImportFrom)) for a in n.names}
+    return names
+
+
+SCRIPTS = sorted(os.path.join(ROOT, "benchmarks", f) for f in os.listdir(os.path.join(ROOT, "benchmarks"))
+                 if f.endswith(".py"))
+
+
+@pytest.mark.parametrize("path", SCRIPTS + sorted(MODULES.values()), ids=lambda p: os.path.relpath(p, ROOT))
+def test_every_project_import_names_something_that_exists(path: str) -> None:
+    """A name moved between modules leaves no stale ``from chronogem.x import name`` behind, in the packages
+    or in the benchmark scripts (which no test runs end to end), wherever the import sits."""
+    stale = []
+    for node in ast.walk(_tree(path)):
+        if isinstance(node, ast.ImportFrom) and not node.level and (node.module or "").split(".")[0] in PACKAGES:
+            if node.module not in MODULES:
+                stale.append(f"{node.lineno}: no module {node.module}")
+                continue
+            defined = _defined(node.module)
+            stale += [f"{node.lineno}: {node.module} has no {a.name}" for a in node.names
+                      if a.name != "*" and a.name not in defined and f"{node.module}.{a.name}" not in MODULES]
+    assert not stale, f"{path}: {stale}"
