@@ -60,11 +60,13 @@ def main() -> None:
     args = p.parse_args()
 
     from benchmarks.common import device_name, write_json
-    from chronogem import envs
+    from chronogem import bridge, envs
+    from chronogem.cpu_threads import set_torch_cpu_threads
     from chronogem.explorer import Explorer, env_config
     from chronogem.plots import bar_chart
     from chronogem.report import markdown_table
 
+    set_torch_cpu_threads(bridge.learner_device())  # torch beside JAX on a CPU: see chronogem.cpu_threads
     env = envs.make("maze")
     walls = np.asarray(env.walls, np.float64)
     rows = [{"setting": "uniform over the free space", "share": float(np.mean(

@@ -19,7 +19,8 @@ NUM = 4  # batch size of the env contract tests: small, but more than one so bat
 
 
 def pytest_configure(config: pytest.Config) -> None:
-    cache_dir = config.cache.mkdir("jax-compilation-cache") if config.cache else None
+    cache = getattr(config, "cache", None)  # absent under -p no:cacheprovider: then no compilation cache
+    cache_dir = cache.mkdir("jax-compilation-cache") if cache else None
     if cache_dir is not None:
         # the command-line tools that tests run in this process turn the cache on there too (CACHE_VARIABLE)
         os.environ[chronogem.CACHE_VARIABLE] = str(cache_dir)
