@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import glob
+import json
 import os
 import re
 import sys
@@ -69,7 +70,8 @@ def main() -> None:
     rows, result = [], {}
     fig, axes = plt.subplots(1, len(args.folders), figsize=(4 * len(args.folders), 3.6), squeeze=False)
     for ax, folder in zip(axes[0], args.folders):
-        env = os.path.basename(os.path.normpath(folder)).replace("compare_", "")
+        with open(os.path.join(folder, "summary.json")) as f:
+            env = json.load(f)["env"]
         per_method: dict[str, list[dict]] = {}
         for path in sorted(glob.glob(os.path.join(folder, "metrics", "*_seed*.coords.npy"))):
             method, seed = re.match(r"(.+)_seed(\d+)\.coords\.npy", os.path.basename(path)).groups()
