@@ -29,8 +29,10 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 import torch  # noqa: E402
 
+from chronogem.dataset import distinct_rows  # noqa: E402
 from chronogem.files import write_json, write_text  # noqa: E402
-from chronogem.metrics import knn_entropy, nearest_neighbours  # noqa: E402
+from chronogem.metrics import constant_axes, knn_entropy, nearest_neighbours  # noqa: E402
+from chronogem.plots import pyplot  # noqa: E402
 from chronogem.report import markdown_table, pm  # noqa: E402
 
 
@@ -48,12 +50,12 @@ def _pm(values: list[float]) -> str:
 
 def measure(coords: np.ndarray, big_k: int) -> dict[str, float]:
     """The measures above for one set of coordinates (n, d)."""
-    x = coords.astype(np.float64)
-    x = x[:, x.std(0) > 1e-9 * np.maximum(1.0, np.abs(x).max(0))]
-    t = torch.from_numpy(np.unique(x, axis=0))
+    t = torch.from_numpy(coords.astype(np.float64))
+    t = t[:, ~constant_axes(t)]  # the columns and rows the estimators see
+    t = t[distinct_rows(t)]
     nn, _ = nearest_neighbours(t, torch.arange(len(t)), 1)
-    return {"dims": x.shape[1], "gaussian": gaussian_entropy(x), "nn_median": float(nn[:, 0].median()),
-            "knn3": float(knn_entropy(x, k=3).entropy), f"knn{big_k}": float(knn_entropy(x, k=big_k).entropy)}
+    return {"dims": t.shape[1], "gaussian": gaussian_entropy(t.numpy()), "nn_median": float(nn[:, 0].median()),
+            "knn3": float(knn_entropy(t, k=3).entropy), f"knn{big_k}": float(knn_entropy(t, k=big_k).entropy)}
 
 
 def main() -> None:
@@ -62,11 +64,7 @@ def main() -> None:
     p.add_argument("--out", required=True, help="output path without extension")
     p.add_argument("--big-k", type=int, default=20, help="the larger k of the k-NN entropy (default: 20)")
     args = p.parse_args()
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     rows, result = [], {}
     fig, axes = plt.subplots(1, len(args.folders), figsize=(4 * len(args.folders), 3.6), squeeze=False)
     for ax, folder in zip(axes[0], args.folders):
