@@ -136,6 +136,7 @@ def policy_state(trainer: Trainer) -> dict[str, Any]:
     return {
         "format": POLICY_FORMAT, "env": trainer.env_name, "env_overrides": trainer.env_overrides,
         "obs_dim": trainer.env.obs_dim, "action_dim": trainer.env.action_dim,
+        "velocity_dim": trainer.task.velocity_dim, "obs_tie": sac.obs_norm.tie,
         "hidden": tuple(trainer.config.hidden), "normalize_obs": trainer.config.normalize_obs,
         "obs_clip": sac.config.obs_clip,
         "action_low": torch.as_tensor(trainer.task.action_low),

@@ -44,8 +44,9 @@ from c3po.imitation import (
 from c3po.policy import load_policy
 from c3po.render import policy_goal_frames, policy_video, render_video
 from c3po.report import plot_training_curves, report_table, write_report
+from c3po.config import CPU_DEFAULTS, device_config
 from c3po.train import C3POConfig, Trainer, read_checkpoint_config
-from chronogem import bridge, distributed, envs, errors
+from chronogem import bridge, cpu_threads, distributed, envs, errors
 from chronogem.dataset import load_goals, split
 from chronogem.metrics import EntropyConfig
 from chronogem.options import add_config_options, given_fields, parse_pairs
@@ -83,7 +84,8 @@ def _train(args: argparse.Namespace, goals: Any, dist: Any) -> int:
     say = print if main else (lambda *a, **k: None)
     given = given_fields(args, C3POConfig)
     try:
-        base = read_checkpoint_config(args.out) if args.resume else C3POConfig()
+        device = bridge.learner_device(args.device)
+        base = read_checkpoint_config(args.out) if args.resume else device_config(device)
         config = dataclasses.replace(base, **given)
         trainer = Trainer(args.env, goals, args.out, config, resume=args.resume, device=args.device,
                           env_overrides=_overrides(args.env_overrides), dist=dist)
@@ -95,6 +97,7 @@ def _train(args: argparse.Namespace, goals: Any, dist: Any) -> int:
         f"{config.total_env_steps} steps" + (f", resumed at {trainer.env_steps}" if args.resume else "")
         + (f" on {dist.world} processes" if dist is not None else ""), flush=True)
     errors.inputs_checked(args)
+    cpu_threads.set_torch_cpu_threads(trainer.device)  # torch beside JAX on a CPU (chronogem.cpu_threads)
     history = trainer.run(progress=not args.no_progress)
     last = history[-1] if history else {}
     say(json.dumps({k: last[k] for k in ("env_steps", "success_rate_running", "eps", "episode_return") if k in last}))
@@ -202,7 +205,8 @@ def _train_parser(sub: Any) -> None:
     tr.add_argument("--env-overrides", default="", metavar="NAME=VALUE,...",
                     help="env overrides (default: those the goal set was generated with; must agree with them)")
     tr.add_argument("--no-progress", action="store_true", help="no progress bar")
-    add_config_options(tr, C3POConfig, aliases={"total_env_steps": ["--steps"]})
+    add_config_options(tr, C3POConfig, aliases={"total_env_steps": ["--steps"]},
+                       alternative=("without a GPU", CPU_DEFAULTS))
     tr.set_defaults(func=cmd_train)
 
 

@@ -7,6 +7,8 @@ import dataclasses
 import math
 from typing import Any
 
+import torch
+
 from chronogem import validate
 from chronogem.agents import AUTO, PRECISIONS, UPDATE_MODES, SACConfig
 
@@ -86,6 +88,19 @@ class C3POConfig:
     """Reward subtracted per step with the torso below ``fall_height`` (>= 0): the paper's "high penalty",
     ten times the squared distance of a goal 1 m away, so staying up dominates reaching."""
 
+    observe_velocity: bool = False
+    """The policy and the critics also observe the env's generalised velocities (``Env.velocities``; the
+    maze has none) beside the body positions; goals and the reward stay on positions, as in the paper
+    (whose policy sees positions only: false)."""
+
+    relabel_success: bool = False
+    """Recompute each sampled transition's termination (success) at the eps in force when it is learned
+    from, not the eps it was collected with (``GoalTask.relabel``); false: as stored (the paper's reading)."""
+
+    tie_goal_norm: bool = False
+    """Standardise the goal with the observation's running statistics (one affine map for both, so that a
+    pose equal to its goal looks equal to the networks); false: separate statistics per column."""
+
     num_train_goals: int = 4096
     """Training goals drawn from the goal file (the paper: 4096; >= 1)."""
 
@@ -143,9 +158,28 @@ class C3POConfig:
         validate.require(self, "fall_height", lambda v: v is None or (isinstance(v, (int, float))
                                                                       and not isinstance(v, bool)),
                          "a number (inf or nan: no penalty) or None")
-        validate.boolean(self, "normalize_obs", "checkpoint_replay", "tensorboard")
+        validate.boolean(self, "normalize_obs", "checkpoint_replay", "tensorboard", "observe_velocity",
+                         "relabel_success", "tie_goal_norm")
         validate.one_of(self, "update_mode", (AUTO,) + UPDATE_MODES)
         validate.one_of(self, "precision", PRECISIONS)
+
+
+# C3PO without a GPU: settings for a small CPU, on top of C3POConfig's defaults (the paper's, for a GPU), chosen
+# by measurement on 2 cores (benchmarks/c3po_cpu_speed.py, docs/c3po.md "On a CPU"). The env step of 512 hoppers
+# sharded over both cores (chronogem.envs.batch_placement) costs about 130 ms and a SAC update of 2 x 256
+# networks on a batch of 256 about 24 ms of one core, near its peak arithmetic rate: at the paper's 32 updates
+# per 1024 transitions the updates would take three quarters of the time, so the recipe makes 4 updates per
+# step of 512 envs (1 per 128 transitions) with a 10x larger learning rate, about 2.6e3 env steps/s. Evaluation
+# and logging come more often, since a CPU run is 10 to 100 times shorter.
+CPU_DEFAULTS: dict[str, Any] = dict(num_envs=512, hidden=(256, 256), batch_size=256, lr=3e-4, updates_per_step=4.0,
+                                    eval_every=250_000, log_every=50_000)
+
+
+def device_config(device: Any, **given: Any) -> C3POConfig:
+    """The C3POConfig for learning on ``device`` (a torch device): C3POConfig's defaults (the paper's), then
+    ``CPU_DEFAULTS`` where ``device`` is a CPU, then ``given``."""
+    cpu = torch.device(device).type == "cpu"
+    return C3POConfig(**{**(CPU_DEFAULTS if cpu else {}), **given})
 
 
 # Fields that may change when a run is resumed; every other field must match the checkpoint's.

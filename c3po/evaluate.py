@@ -32,7 +32,7 @@ import torch
 from torch import Tensor
 
 from c3po.goals import GoalTask, body_points, goal_distance
-from c3po.policy import GoalPolicy, load_policy
+from c3po.policy import GoalPolicy, call_policy, load_policy
 from chronogem import bridge
 from chronogem.agents import Collector, Policy
 from chronogem.dataset import GoalSet
@@ -54,11 +54,13 @@ BODY_EPS_RANGE: tuple[float, float] = (1e-3, 1e1)
 
 
 def make_evaluator(env: Env, goals: Tensor, episode_length: int, key: jax.Array,
-                   device: torch.device | str | None = None) -> Collector:
+                   device: torch.device | str | None = None, observe_velocity: bool = True) -> Collector:
     """A collector with one env per goal (env i pursues goal i), never terminating. Build it once and pass
-    it to ``evaluate_success`` as often as needed: it compiles once."""
+    it to ``evaluate_success`` as often as needed: it compiles once. Its observations hold the env's
+    velocities unless ``observe_velocity`` is false (``evaluate_policy`` gives them to the policies that
+    take them; a trainer's evaluator observes what its learner does)."""
     eps = torch.zeros((), dtype=torch.float32, device=device)  # distance < 0 never holds: no termination
-    task = GoalTask(env, goals.detach().cpu().numpy(), eps, sequential=True)
+    task = GoalTask(env, goals.detach().cpu().numpy(), eps, sequential=True, observe_velocity=observe_velocity)
     return Collector(task, len(goals), episode_length, key, device)
 
 
@@ -200,11 +202,12 @@ def goal_array(goals: Any) -> Tensor:
     return x
 
 
-def _flat_policy(policy: GoalPolicyFn, obs_dim: int) -> Policy:
-    """The evaluator's interface (policy observations (num, 2 * obs_dim) -> actions) of an (obs, goal)
-    policy."""
+def _flat_policy(policy: GoalPolicyFn, task: GoalTask) -> Policy:
+    """The evaluator's interface (its task's policy observations -> actions) of an (obs, goal) policy, or
+    (obs, goal, velocity) for a C3PO policy that observes velocities."""
     def act(x: Tensor) -> Tensor:
-        return torch.as_tensor(policy(x[:, :obs_dim], x[:, obs_dim:]))
+        obs, goal = task.split_obs(x)
+        return torch.as_tensor(call_policy(policy, obs, goal, task.velocity(x)))
 
     return act
 
@@ -235,7 +238,10 @@ def evaluate_policy(policy: str | GoalPolicyFn, env: Env, eval_goals: Any, episo
     elif evaluator.num_envs != len(goals) or evaluator.episode_length != episode_length:
         raise ValueError(f"evaluate_policy: the evaluator runs {evaluator.num_envs} goals for "
                          f"{evaluator.episode_length} steps, not {len(goals)} for {episode_length}")
-    act = _flat_policy(policy, env.obs_dim)
+    if getattr(policy, "velocity_dim", 0) and not evaluator.task.velocity_dim:
+        raise ValueError("evaluate_policy: the policy observes velocities, the evaluator does not (build it with "
+                         "make_evaluator's default observe_velocity=True)")
+    act = _flat_policy(policy, evaluator.task)
     distances = np.stack([rollout_distances(evaluator, act, jax.random.key(s))[0].cpu().numpy() for s in seeds])
     eps = np.asarray(eps, np.float64).reshape(-1)
     return {"min_distance": distances, **summarize_distances(distances, eps), "eps": eps, "seeds": seeds,

@@ -6,9 +6,10 @@ A goal is an observation taken from a goal dataset, i.e. the positions of every 
 
     r(s, g) = -max_i ||b_i - g_i||^2        success S(s, g, eps) = |r(s, g)| < eps
 
-(the paper's section "C3PO"). The policy observes its env observation with the goal appended; the reward
-and the termination are computed in torch from the transition's observations, whose second half is the
-goal, so the learner needs nothing but (obs, action, next_obs). ``eps`` is a 0-d tensor the task holds by
+(the paper's section "C3PO"). The policy observes its env observation with the goal appended (and, with
+``observe_velocity``, the env's generalised velocities between the two: positions alone do not say where a
+body is going); the reward and the termination are computed in torch from the transition's observations,
+whose last ``obs_dim`` columns are the goal, so the learner needs nothing but (obs, action, next_obs). ``eps`` is a 0-d tensor the task holds by
 reference: the curriculum anneals it in place and the next reward sees the new value, eager or compiled.
 """
 
@@ -88,11 +89,11 @@ def success(distance: Tensor, eps: Tensor) -> Tensor:
 def goal_reward(next_obs: Tensor, layout: GoalLayout, eps: Tensor, fall_height: float | None = None,
                 fall_penalty: float = 0.0) -> tuple[Tensor, Tensor, Tensor]:
     """Reward (num,), termination (num,) bool and distance (num,) of arriving at ``next_obs``
-    (num, 2 * obs_dim) = (env observation, goal). The reward is -goal_distance, minus ``fall_penalty``
+    (num, 2 * obs_dim + v) = (env observation, v velocities, goal). The reward is -goal_distance, minus ``fall_penalty``
     where the torso is below ``fall_height``; the episode terminates on success only (a fall is
     penalised, not ended: with negative rewards an ending would be a way out)."""
     d = layout.obs_dim
-    distance = goal_distance(body_points(layout, next_obs[:, :d]), body_points(layout, next_obs[:, d:]))
+    distance = goal_distance(body_points(layout, next_obs[:, :d]), body_points(layout, next_obs[:, -d:]))
     reward = -distance
     if fall_height is not None:
         fallen = next_obs[:, layout.torso_z] < fall_height
@@ -121,12 +122,13 @@ class GoalTask:
     ``reset`` draws, with its key, a fresh env state and a goal per env uniformly from ``goals`` (a JAX
     array on the device), so the Collector's in-graph reset of finished envs gives them fresh goals without
     leaving the device; with ``sequential`` env i gets goal i mod len(goals) instead (evaluation: every goal
-    once). The policy observes (env observation, goal), (num, 2 * obs_dim). ``reward`` is ``goal_reward``
-    with the current ``eps``; termination is success.
+    once). The policy observes (env observation, goal), (num, 2 * obs_dim), or with ``observe_velocity``
+    (env observation, the env's velocities, goal), (num, 2 * obs_dim + env.velocity_dim). ``reward`` is
+    ``goal_reward`` with the current ``eps``; termination is success.
     """
 
     def __init__(self, env: Env, goals: Any, eps: Tensor, fall_height: float | None = None,
-                 fall_penalty: float = 10.0, sequential: bool = False):
+                 fall_penalty: float = 10.0, sequential: bool = False, observe_velocity: bool = False):
         self.env = env
         self.layout = goal_layout(env)
         goals = jnp.asarray(np.asarray(goals, np.float32) if not isinstance(goals, jax.Array) else goals,
@@ -144,7 +146,9 @@ class GoalTask:
         self.fall_height = fall_height
         self.fall_penalty = float(fall_penalty)
         self.sequential = sequential
-        self.obs_dim = 2 * env.obs_dim
+        self.velocity_dim = int(env.velocity_dim) if observe_velocity else 0
+        """Velocity columns in the policy observation (0 without ``observe_velocity``)."""
+        self.obs_dim = 2 * env.obs_dim + self.velocity_dim
         self.action_dim = env.action_dim
         self.action_low = np.asarray(env.action_low, np.float32)
         self.action_high = np.asarray(env.action_high, np.float32)
@@ -165,7 +169,8 @@ class GoalTask:
         return dataclasses.replace(state, env=self.env.step(state.env, action))
 
     def observe(self, state: GoalState) -> jax.Array:
-        return jnp.concatenate([self.env.observe(state.env), state.goal], axis=1)
+        velocity = [self.env.velocities(state.env.physics)] if self.velocity_dim else []
+        return jnp.concatenate([self.env.observe(state.env), *velocity, state.goal], axis=1)
 
     def reward(self, obs: Tensor, action: Tensor, next_obs: Tensor) -> tuple[Tensor, Tensor]:
         reward, terminated, _ = goal_reward(next_obs, self.layout, self.eps, self.fall_height, self.fall_penalty)
@@ -174,7 +179,26 @@ class GoalTask:
     def split_obs(self, obs: Tensor) -> tuple[Tensor, Tensor]:
         """(env observation (num, obs_dim), goal (num, obs_dim)) of policy observations."""
         d = self.env.obs_dim
-        return obs[:, :d], obs[:, d:]
+        return obs[:, :d], obs[:, -d:]
+
+    def velocity(self, obs: Tensor) -> Tensor:
+        """(num, velocity_dim) the velocity columns of policy observations (none without them)."""
+        d = self.env.obs_dim
+        return obs[:, d:d + self.velocity_dim]
+
+    def relabel(self, batch: dict[str, Tensor]) -> dict[str, Tensor]:
+        """A replay minibatch with its terminations recomputed at today's ``eps``: a transition stored while
+        eps was looser may no longer be a success (and its target must then bootstrap). The reward does not
+        depend on eps, so it stays. Pure tensor work on the 0-d ``eps``: safe inside a captured graph."""
+        _, terminated, _ = goal_reward(batch["next_obs"], self.layout, self.eps)
+        return {**batch, "terminated": terminated}
+
+    def goal_tie(self) -> tuple[int, ...]:
+        """For each policy-observation column, the column whose statistics standardise it
+        (``RunningNorm(tie=...)``): every column its own, except the goal's, which take the body positions'
+        (the first ``obs_dim`` columns), so that a pose equal to its goal maps to equal normalised halves."""
+        d = self.env.obs_dim
+        return tuple(range(d + self.velocity_dim)) + tuple(range(d))
 
 
 def default_fall_height(env_name: str, fall_height: float | None) -> float | None:

@@ -34,6 +34,7 @@ from torch import Tensor
 
 from c3po.expert import GYM_REWARDS, ForwardReward, ForwardTask, forward_reward
 from c3po.goals import body_points, goal_distance, goal_layout
+from c3po.policy import call_policy
 from chronogem import bridge
 from chronogem.envs import Env, State
 from chronogem.explorer import Ancestry
@@ -185,12 +186,12 @@ def pursue(policy: GoalConditioned, env: Env, targets: Any, steps: int, budget: 
     k = torch.zeros(num, dtype=torch.int64, device=obs.device)
     on_target = torch.zeros_like(k)
     threshold = torch.tensor(-math.inf if eps is None else float(eps), device=obs.device)
-    q, _ = _positions(state)
+    q, v = _positions(state)
     rec: dict[str, list[Tensor]] = {n: [] for n in ("obs", "qpos", "action", "reward", "target", "distance", "reached")}
     rec["obs"].append(obs), rec["qpos"].append(q)
     for _ in range(steps):
         goal = goals[k]
-        action = policy(obs, goal).to(device=obs.device, dtype=torch.float32)
+        action = call_policy(policy, obs, goal, v).to(device=obs.device, dtype=torch.float32)
         nxt = _step(env, state, bridge.to_jax(action.contiguous()))
         next_obs = bridge.to_torch(nxt.obs)
         nq, nv = _positions(nxt)
@@ -205,7 +206,7 @@ def pursue(policy: GoalConditioned, env: Env, targets: Any, steps: int, budget: 
         advance = reached | (on_target >= budget)
         k = torch.clamp(k + advance.to(k.dtype), max=last)
         on_target = torch.where(advance, torch.zeros_like(on_target), on_target)
-        state, obs, q = nxt, next_obs, nq
+        state, obs, q, v = nxt, next_obs, nq, nv
     out = {n: torch.stack(v).cpu().numpy() for n, v in rec.items() if v}
     return Pursuit(out["obs"], out["qpos"], out["action"], out.get("reward"), out["target"], out["distance"],
                    out["reached"], len(goals))

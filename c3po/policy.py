@@ -1,4 +1,5 @@
-"""A trained C3PO policy as a plain torch module: ``c3po.load_policy(DIR)(obs, goal) -> action``.
+"""A trained C3PO policy as a plain torch module: ``c3po.load_policy(DIR)(obs, goal) -> action`` (and
+``(obs, goal, velocity)`` for a policy trained with ``observe_velocity``).
 
 Needs only ``policy.pt`` (written with every checkpoint): the actor, the observation normaliser and the
 shapes; neither the trainer, the critics nor the replay buffer. Actions are deterministic (the squashed
@@ -8,7 +9,7 @@ mean of the policy) and lie inside the env's action bounds.
 from __future__ import annotations
 
 import os
-from typing import Any
+from typing import Any, Callable
 
 import torch
 from torch import Tensor, nn
@@ -28,26 +29,35 @@ class GoalPolicy(nn.Module):
     synchronisation at every step of a rollout; shapes are (a clear error)."""
 
     def __init__(self, actor: Actor, obs_norm: RunningNorm, obs_dim: int, normalize_obs: bool,
-                 meta: dict[str, Any] | None = None):
+                 meta: dict[str, Any] | None = None, velocity_dim: int = 0):
         super().__init__()
         self.actor = actor
         self.obs_norm = obs_norm
         self.obs_dim = obs_dim
+        self.velocity_dim = velocity_dim
+        """Velocity columns the policy observes between obs and goal (``C3POConfig.observe_velocity``)."""
         self.action_dim = actor.action_dim
         self.normalize_obs = normalize_obs
         self.meta = dict(meta or {})
         """Where the policy comes from: env, env_overrides, eps reached, env_steps."""
 
     @torch.no_grad()
-    def forward(self, obs: Tensor, goal: Tensor) -> Tensor:
+    def forward(self, obs: Tensor, goal: Tensor, velocity: Tensor | None = None) -> Tensor:
         obs, goal = torch.as_tensor(obs), torch.as_tensor(goal)
         if obs.shape[-1:] != (self.obs_dim,) or goal.shape != obs.shape:
             raise ValueError(f"C3PO policy for {self.meta.get('env', '?')}: obs and goal must both have shape "
                              f"(..., {self.obs_dim}), got {tuple(obs.shape)} and {tuple(goal.shape)}")
+        parts = [obs]
+        if self.velocity_dim:
+            if velocity is None or tuple(torch.as_tensor(velocity).shape) != (*obs.shape[:-1], self.velocity_dim):
+                raise ValueError(f"C3PO policy for {self.meta.get('env', '?')}: it observes the env's velocities; "
+                                 f"pass velocity of shape (..., {self.velocity_dim}) (Env.velocities), got "
+                                 f"{None if velocity is None else tuple(torch.as_tensor(velocity).shape)}")
+            parts.append(torch.as_tensor(velocity).to(obs.device))
         device = self.actor.low.device
-        x = torch.cat([obs, goal], -1).to(device=device, dtype=torch.float32)
+        x = torch.cat([*parts, goal], -1).to(device=device, dtype=torch.float32)
         lead = x.shape[:-1]
-        x = x.reshape(-1, 2 * self.obs_dim)
+        x = x.reshape(-1, 2 * self.obs_dim + self.velocity_dim)
         z = self.obs_norm(x) if self.normalize_obs else x
         return self.actor.deterministic(z).reshape(*lead, self.action_dim).to(obs.device)
 
@@ -57,10 +67,24 @@ def load_policy(path: str, device: torch.device | str | None = None) -> GoalPoli
     file = os.path.join(path, POLICY_FILE) if os.path.isdir(path) else path
     saved = load_torch(file, POLICY_FORMAT, "C3PO policy")
     obs_dim, action_dim = int(saved["obs_dim"]), int(saved["action_dim"])
-    actor = Actor(2 * obs_dim, action_dim, tuple(saved["hidden"]), saved["action_low"], saved["action_high"])
-    actor.load_state_dict(saved["actor"])
-    norm = RunningNorm(2 * obs_dim, saved["obs_clip"])
-    norm.load_state_dict(saved["obs_norm"])
+    velocity_dim = int(saved.get("velocity_dim", 0))
+    tie = saved.get("obs_tie")
+    width = 2 * obs_dim + velocity_dim
+    try:
+        actor = Actor(width, action_dim, tuple(saved["hidden"]), saved["action_low"], saved["action_high"])
+        actor.load_state_dict(saved["actor"])
+        norm = RunningNorm(width, saved["obs_clip"], tie=tuple(tie) if tie is not None else None)
+        norm.load_state_dict(saved["obs_norm"])
+    except (RuntimeError, ValueError, KeyError, TypeError) as err:
+        raise ValueError(f"{file}: corrupt C3PO policy ({type(err).__name__}: {str(err).splitlines()[0]})") from err
     meta = {k: saved[k] for k in ("env", "env_overrides", "eps", "env_steps")}
-    policy = GoalPolicy(actor, norm, obs_dim, bool(saved["normalize_obs"]), meta).eval()
+    policy = GoalPolicy(actor, norm, obs_dim, bool(saved["normalize_obs"]), meta, velocity_dim).eval()
     return policy.to(device) if device is not None else policy
+
+
+def call_policy(policy: Callable[..., Tensor], obs: Tensor, goal: Tensor, velocity: Tensor | None) -> Tensor:
+    """``policy(obs, goal)``, or ``policy(obs, goal, velocity)`` for a policy that observes velocities (a
+    ``GoalPolicy`` with ``velocity_dim``); other callables take (obs, goal)."""
+    if getattr(policy, "velocity_dim", 0):
+        return policy(obs, goal, velocity)
+    return policy(obs, goal)

@@ -197,9 +197,10 @@ class Trainer:
         self.curriculum = Curriculum(config.initial_eps, config.eps_threshold, config.eps_multiplier,
                                      config.success_window, self.device)
         self.task = GoalTask(self.env, self.train_goals.numpy(), self.curriculum.eps, self.fall_height,
-                             config.fall_penalty)
+                             config.fall_penalty, observe_velocity=config.observe_velocity)
         self.sac = SAC(self.task.obs_dim, self.task.action_dim, self.task.action_low, self.task.action_high,
-                       sac_config(config), self.device, grad_mean=dist.mean if dist is not None else None)
+                       sac_config(config), self.device, grad_mean=dist.mean if dist is not None else None,
+                       obs_tie=self.task.goal_tie() if config.tie_goal_norm else None)
         if dist is not None:  # identical already (same seed); made certain, since every step assumes it
             broadcast_module_(self.sac.modules(), dist)
             # From here on each process draws its own actions and policy noise.
@@ -210,7 +211,8 @@ class Trainer:
             key_collect = jax.random.fold_in(key_collect, self.rank)
         collector = Collector(self.task, self.local_envs, config.episode_length, key_collect, self.device)
         self.loop = Loop(self.sac, buffer, collector, self.local_batch, generator, world=self.world,
-                         reduce=self._reduce, reward_scale=config.reward_scale)
+                         reduce=self._reduce, reward_scale=config.reward_scale,
+                         relabel=self.task.relabel if config.relabel_success else None)
         self.buffer, self.collector, self.generator = buffer, collector, generator
 
     # -- construction helpers -----------------------------------------------------------------------------
@@ -358,7 +360,8 @@ class Trainer:
         is built (compiled) on first use, then reused."""
         if self._evaluator is None:
             self._evaluator = make_evaluator(self.env, self.eval_goals, self.config.episode_length,
-                                             jax.random.key(0), self.device)
+                                             jax.random.key(0), self.device,
+                                             observe_velocity=self.config.observe_velocity)
         thresholds = torch.tensor(eps if eps is not None else self.config.eval_eps, dtype=torch.float32)
         if policy is None:
             policy = lambda o: self.sac.act(o, deterministic=True)  # noqa: E731

@@ -5,6 +5,13 @@ card up front: JAX simulates, torch learns, and both live in one process on one 
 applied when the user has not chosen JAX's memory behaviour already (any of ``XLA_PYTHON_CLIENT_PREALLOCATE``,
 ``XLA_PYTHON_CLIENT_MEM_FRACTION`` or ``XLA_PYTHON_CLIENT_ALLOCATOR`` set), and only takes effect if
 JAX's backend has not been initialised yet, so import ``chronogem`` before running any JAX computation.
+
+On the CPU, XLA runs one computation on one core, however many the machine has. Importing this package
+therefore also asks JAX for one host device per CPU this process may use
+(``--xla_force_host_platform_device_count`` in ``XLA_FLAGS``, unless the user's ``XLA_FLAGS`` names it
+already), so that a batch of envs sharded over them (``chronogem.envs.batch_placement``, which the SAC
+collectors use on a CPU) steps on every core. Unsharded computations still run on the first device, as
+before; on a GPU machine the flag changes only the host platform, which JAX does not compute on.
 """
 
 import os as _os
@@ -16,6 +23,14 @@ _JAX_MEMORY_VARIABLES = (
 )
 if not any(v in _os.environ for v in _JAX_MEMORY_VARIABLES):
     _os.environ["XLA_PYTHON_CLIENT_PREALLOCATE"] = "false"
+
+_HOST_DEVICES_FLAG = "--xla_force_host_platform_device_count"
+if _HOST_DEVICES_FLAG not in _os.environ.get("XLA_FLAGS", ""):
+    try:
+        _cpus = len(_os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        _cpus = _os.cpu_count() or 1
+    _os.environ["XLA_FLAGS"] = f"{_os.environ.get('XLA_FLAGS', '')} {_HOST_DEVICES_FLAG}={_cpus}".strip()
 
 import jax  # noqa: E402  (after the memory setting above, which JAX reads when it starts)
 

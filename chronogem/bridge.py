@@ -14,6 +14,11 @@ JAX buffer, so write to it only if no JAX value is used afterwards; a JAX array 
 not be donated to a jitted function while torch still uses the tensor. Non-contiguous torch tensors are
 made contiguous first (one copy, unavoidable since XLA buffers are dense row-major), and 64-bit tensors
 are narrowed to 32 bits by JAX unless ``jax_enable_x64`` is on (a copy too).
+
+A JAX array split over several devices (a batch of envs sharded over the CPU's cores,
+``chronogem.envs.batch_placement``) has no single buffer to share: ``to_torch`` gathers it onto its first
+device first (one copy), and ``to_jax(tree, placement)`` puts torch's tensors where the batch lives (one
+copy when that is more than one device).
 """
 
 from __future__ import annotations
@@ -33,6 +38,8 @@ def _array_to_torch(x: Any) -> torch.Tensor:
         return x
     if not isinstance(x, jax.Array):
         x = jnp.asarray(x)
+    if len(x.sharding.device_set) > 1:
+        x = jax.device_put(x, min(x.sharding.device_set, key=lambda d: d.id))
     return torch.from_dlpack(x)
 
 
@@ -72,10 +79,14 @@ def to_torch(tree: PyTree) -> PyTree:
     return jax.tree_util.tree_map(_array_to_torch, tree)
 
 
-def to_jax(tree: PyTree) -> PyTree:
+def to_jax(tree: PyTree, placement: jax.sharding.Sharding | None = None) -> PyTree:
     """Every torch tensor leaf of ``tree`` as a JAX array on the same device, sharing its memory
-    (after a copy only for non-contiguous tensors)."""
-    return jax.tree_util.tree_map(_tensor_to_jax, tree, is_leaf=lambda x: isinstance(x, torch.Tensor))
+    (after a copy only for non-contiguous tensors); with ``placement`` (a batch's sharding over several
+    devices), put there, which copies."""
+    out = jax.tree_util.tree_map(_tensor_to_jax, tree, is_leaf=lambda x: isinstance(x, torch.Tensor))
+    if placement is not None and len(placement.device_set) > 1:
+        out = jax.device_put(out, placement)
+    return out
 
 
 def to_host(x: Any, dtype: torch.dtype | None = None) -> torch.Tensor:

@@ -81,17 +81,22 @@ def _shown(value: Any) -> str:
 
 
 def add_config_options(parser: argparse.ArgumentParser, cls: type, defaults: dict[str, Any] | None = None,
-                       aliases: dict[str, list[str]] | None = None, skip: tuple[str, ...] = ()) -> None:
+                       aliases: dict[str, list[str]] | None = None, skip: tuple[str, ...] = (),
+                       alternative: tuple[str, dict[str, Any]] | None = None) -> None:
     """One option per field of the dataclass ``cls`` (but ``skip``), default None (= not given), help from
     its docstring ending with the default shown once: ``defaults`` (e.g. an env's) where given, else the
-    field's. ``aliases``: more option names of a field."""
+    field's. ``aliases``: more option names of a field. ``alternative`` (when, defaults): other defaults
+    that apply in some case, shown beside the default of each field they change (e.g. ("on a CPU", ...))."""
     docs = field_docs(cls)
     hints = typing.get_type_hints(cls)
     for f in dataclasses.fields(cls):
         if f.name in skip:
             continue
         default = (defaults or {}).get(f.name, f.default)
-        help_text = (docs.get(f.name, "") + f" (default: {_shown(default)})").replace("%", "%%")
+        shown = f"default: {_shown(default)}"
+        if alternative is not None and f.name in alternative[1]:
+            shown += f"; {alternative[0]}: {_shown(alternative[1][f.name])}"
+        help_text = (docs.get(f.name, "") + f" ({shown})").replace("%", "%%")
         names = ["--" + f.name.replace("_", "-")] + list((aliases or {}).get(f.name, []))
         kind = f.type if isinstance(f.type, str) else getattr(f.type, "__name__", str(f.type))
         choices = typing.get_args(hints[f.name]) if typing.get_origin(hints[f.name]) is typing.Literal else None

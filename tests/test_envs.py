@@ -166,6 +166,43 @@ def test_intrinsic_coordinates_have_a_name_per_column_and_no_copies(any_env: Com
     assert not dup, [(env.coordinate_names[i], env.coordinate_names[j]) for i, j in dup]
 
 
+def test_velocities_have_the_declared_width(any_env: CompiledEnv) -> None:
+    """Declared width, finite, and for the bodies MuJoCo's generalised velocities (one per degree of freedom,
+    so a free joint's six, not its seven position numbers); the maze has none (its point moves by its action
+    alone)."""
+    env, state = any_env.env, any_env.reset(jax.random.key(5))
+    state = any_env.step(state, envs.uniform_actions(env, jax.random.key(6), NUM))
+    v = np.asarray(env.velocities(state.physics))
+    assert v.shape == (NUM, env.velocity_dim) and np.isfinite(v).all()
+    if env.name == "maze":
+        assert env.velocity_dim == 0
+        return
+    assert env.velocity_dim == env.mj_model.nv
+    np.testing.assert_array_equal(v, np.asarray(state.physics["qvel"]))
+    assert np.abs(v).max() > 0  # a random step moves the body
+
+
+def test_a_batch_placed_over_several_cpu_devices_steps_as_one_device_does() -> None:
+    """``batch_placement`` splits a batch over the CPU devices that chronogem's import asks JAX for (one per
+    core), falls back to one device when they do not divide the batch, and a sharded maze step computes the
+    one-device step's states (the maze's arithmetic is exact per row; the bodies agree to rounding)."""
+    devices = jax.devices()
+    one = envs.batch_placement(7, devices[:1])
+    assert len(one.device_set) == 1 and len(envs.batch_placement(7, [devices[0]] * 1).device_set) == 1
+    if len(devices) < 2:
+        pytest.skip("one JAX device: chronogem asks for one per CPU core, and this machine has one")
+    split = envs.batch_placement(2 * len(devices))
+    assert split.device_set == set(devices)
+    assert len(envs.batch_placement(2 * len(devices) + 1).device_set) == 1  # not divisible: one device
+    env = envs.make("maze")
+    state = env.reset(jax.random.key(0), 2 * len(devices))
+    action = envs.uniform_actions(env, jax.random.key(1), 2 * len(devices))
+    step = jax.jit(env.step)
+    sharded = step(jax.device_put(state, split), jax.device_put(action, split))
+    assert len(sharded.obs.sharding.device_set) == len(devices)
+    np.testing.assert_array_equal(np.asarray(sharded.obs), np.asarray(step(state, action).obs))
+
+
 def test_rotation_vectors_of_quaternions_closed_form() -> None:
     """The rotation vector of a quaternion is its axis times its angle, the same for q and -q."""
     from chronogem.envs.core import quat_to_rotvec

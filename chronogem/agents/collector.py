@@ -19,7 +19,7 @@ import torch
 from torch import Tensor
 
 from chronogem import bridge
-from chronogem.envs.core import Env
+from chronogem.envs.core import Env, batch_placement
 
 PyTree = Any
 Policy = Callable[[Tensor], Tensor]  # (num, obs_dim) observations -> (num, action_dim) actions
@@ -131,16 +131,19 @@ class Collector:
     fixed shapes, so one compilation and no branch on the host, at the price of one batched reset per step
     (cheaper than a step for the bodies, which reset with one forward pass and step several substeps).
     ``device`` is where the returned tensors live; by default the device JAX simulates on, so nothing is
-    copied.
+    copied. ``devices`` are the JAX devices the batch is split over (``chronogem.envs.batch_placement``;
+    default: every CPU core's device on a CPU, one device on a GPU), so that on a CPU the env step runs
+    on every core while torch learns; the hand-overs then copy (small next to a step).
     """
 
     def __init__(self, task: Task, num_envs: int, episode_length: int, key: jax.Array,
-                 device: torch.device | str | None = None):
+                 device: torch.device | str | None = None, devices: list[jax.Device] | None = None):
         if num_envs < 1 or episode_length < 1:
             raise ValueError(f"Collector: num_envs and episode_length must be >= 1, got {num_envs}, {episode_length}")
         self.task = task
         self.num_envs = num_envs
         self.episode_length = episode_length
+        self.placement = batch_placement(num_envs, devices)
         self._reset_fn = jax.jit(lambda k: _reset_observed(task, k, num_envs))
         self._step_fn = jax.jit(lambda s, a: step_observed(task, s, a))
         self._reset_done_fn = jax.jit(lambda s, d, k: _reset_done(task, num_envs, s, d, k))
@@ -154,9 +157,9 @@ class Collector:
         successor); step counters and running returns start from zero. Reuses the compiled reset."""
         self.key, key_reset = jax.random.split(key)
         state, obs = self._reset_fn(key_reset)
-        # Committed to the device like every later state (those come back from arrays handed over by
-        # DLPack), so the jitted functions always see one signature.
-        self.state, obs = jax.device_put((state, obs), jax.devices()[0])
+        # Committed to the batch's placement like every later state (those come back from arrays handed
+        # over by DLPack), so the jitted functions always see one signature.
+        self.state, obs = jax.device_put((state, obs), self.placement)
         self.device = self._device if self._device is not None else bridge.to_torch(obs).device
         self.obs = self._to_torch(obs)  # (num_envs, obs_dim)
         self.steps = torch.zeros(self.num_envs, dtype=torch.int64, device=self.device)
@@ -191,7 +194,7 @@ class Collector:
                 raise ValueError(f"Collector.load_state_dict: a saved state leaf has shape {x.shape}, the "
                                  f"task's has {now.shape}")
             restored.append(x)
-        self.state = jax.device_put(jax.tree_util.tree_unflatten(treedef, restored), jax.devices()[0])
+        self.state = jax.device_put(jax.tree_util.tree_unflatten(treedef, restored), self.placement)
         self.key = bridge.key_from_torch(saved["key"], saved["typed_key"])
         self.obs = saved["obs"].to(self.device)
         self.steps = saved["steps"].to(self.device)
@@ -205,7 +208,7 @@ class Collector:
         self.key, key_reset = jax.random.split(self.key)
         obs = self.obs
         action = policy(obs).detach().to(torch.float32)
-        next_state, next_obs, finite = self._step_fn(self.state, bridge.to_jax(action))
+        next_state, next_obs, finite = self._step_fn(self.state, bridge.to_jax(action, self.placement))
         return PendingStep(obs, action, next_state, next_obs, finite, key_reset)
 
     def finish(self, pending: "PendingStep") -> dict[str, Tensor]:
@@ -228,7 +231,8 @@ class Collector:
         episode_done = terminated | truncated
         done = episode_done | ~keep
         episode_return = self.episode_return + reward
-        self.state, new_obs = self._reset_done_fn(pending.next_state, bridge.to_jax(done), pending.key_reset)
+        self.state, new_obs = self._reset_done_fn(pending.next_state, bridge.to_jax(done, self.placement),
+                                                  pending.key_reset)
         self.obs = self._to_torch(new_obs)
         self.steps = torch.where(done, torch.zeros_like(steps), steps)
         self.episode_return = torch.where(done, torch.zeros_like(episode_return), episode_return)

@@ -48,12 +48,13 @@ class SAC:
     def __init__(self, obs_dim: int, action_dim: int, action_low: np.ndarray | Tensor,
                  action_high: np.ndarray | Tensor, config: SACConfig = SACConfig(),
                  device: torch.device | str | None = None,
-                 grad_mean: Callable[[Tensor], Tensor] | None = None):
+                 grad_mean: Callable[[Tensor], Tensor] | None = None, obs_tie: tuple[int, ...] | None = None):
         self.config = config
         self.grad_mean = grad_mean
         """Data-parallel learning: the element-wise mean over processes (``Dist.mean``) applied to each
         optimiser's flattened gradients before its step, so that every process takes the step of the
-        union of their batches (DDP's semantics). None: one process."""
+        union of their batches (DDP's semantics). None: one process. ``obs_tie``: the normaliser's column
+        tie (``RunningNorm``), e.g. a goal's columns standardised with the observation's statistics."""
         self.obs_dim = obs_dim
         self.action_dim = action_dim
         self.device = torch.device(device) if device is not None else torch.device("cpu")
@@ -64,7 +65,7 @@ class SAC:
         self.critic = Critic(obs_dim, action_dim, config.hidden).to(self.device)
         self.target_critic = copy.deepcopy(self.critic).requires_grad_(False)
         self.log_alpha = nn.Parameter(torch.tensor(math.log(config.init_alpha), device=self.device))
-        self.obs_norm = RunningNorm(obs_dim, config.obs_clip).to(self.device)
+        self.obs_norm = RunningNorm(obs_dim, config.obs_clip, tie=obs_tie).to(self.device)
         on_gpu = self.device.type == "cuda"
         opt = dict(lr=config.lr, capturable=on_gpu, fused=True if on_gpu else None)
         self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), **opt)

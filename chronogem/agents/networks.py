@@ -22,18 +22,29 @@ class RunningNorm(nn.Module):
     Statistics are float64 buffers (saved with the module) merged batch by batch with Chan et al.'s
     parallel update, so they stay exact over billions of samples; ``update`` runs on the device without
     host synchronisation. Before the first update the map is the identity (mean 0, variance 1).
+
+    ``tie`` (dim,) says, for each column, whose statistics standardise it (default: its own). A goal-
+    conditioned learner ties the goal's columns to the observation's, so that one affine map applies to
+    both and an observation equal to its goal stays equal to it after standardisation. The statistics of
+    every column are still kept (a tied column's own are unused).
     """
 
-    def __init__(self, dim: int, clip: float = 10.0, eps: float = 1e-8):
+    def __init__(self, dim: int, clip: float = 10.0, eps: float = 1e-8, tie: tuple[int, ...] | None = None):
         super().__init__()
         if dim < 1:
             raise ValueError(f"RunningNorm: dim must be >= 1, got {dim}")
+        if tie is not None and (len(tie) != dim or not all(isinstance(t, int) and 0 <= t < dim for t in tie)):
+            raise ValueError(f"RunningNorm: tie must be {dim} column indices in [0, {dim}), got {tie}")
         self.dim = dim
         self.clip = float(clip)
         self.eps = float(eps)
+        self.tie = tuple(tie) if tie is not None else None
         self.register_buffer("mean", torch.zeros(dim, dtype=torch.float64))
         self.register_buffer("var", torch.ones(dim, dtype=torch.float64))
         self.register_buffer("count", torch.zeros((), dtype=torch.float64))
+        # Not saved with the statistics: the tie is part of how the owner builds the normaliser.
+        self.register_buffer("_tie", torch.tensor(self.tie if tie is not None else range(dim), dtype=torch.int64),
+                             persistent=False)
 
     @torch.no_grad()
     def update(self, x: Tensor, mask: Tensor | None = None,
@@ -68,7 +79,8 @@ class RunningNorm(nn.Module):
 
     def forward(self, x: Tensor) -> Tensor:
         """(..., dim) standardised and clipped ``x``, in ``x``'s dtype."""
-        z = (x - self.mean.to(x.dtype)) * torch.rsqrt(self.var.to(x.dtype) + self.eps)
+        mean, var = (self.mean, self.var) if self.tie is None else (self.mean[self._tie], self.var[self._tie])
+        z = (x - mean.to(x.dtype)) * torch.rsqrt(var.to(x.dtype) + self.eps)
         return z.clamp(-self.clip, self.clip)
 
 

@@ -83,6 +83,14 @@ class Env(Protocol):
         lie on a lower-dimensional manifold."""
         ...
 
+    velocity_dim: int
+    """Columns of ``velocities`` (the maze: 0, its point has no velocity)."""
+
+    def velocities(self, physics: PyTree) -> jax.Array:
+        """(num, velocity_dim) the generalised velocities of physics states (the bodies: MuJoCo's qvel), what
+        a policy needs beside the positions to know where the body is going."""
+        ...
+
 
 def quat_to_rotvec(q: jax.Array) -> jax.Array:
     """(..., 3) rotation vectors (axis times angle in [0, pi]) of unit quaternions (..., 4) in MuJoCo's
@@ -95,6 +103,21 @@ def quat_to_rotvec(q: jax.Array) -> jax.Array:
     # angle / s -> 2 as s -> 0 (the small-angle limit), without dividing by zero
     scale = jnp.where(s > 1e-7, angle / jnp.where(s > 1e-7, s, 1.0), 2.0)
     return v * scale[..., None]
+
+
+def batch_placement(num: int, devices: list[jax.Device] | None = None) -> jax.sharding.Sharding:
+    """Where a batch of ``num`` states lives: split along the batch axis over ``devices`` (default: JAX's
+    CPU devices when JAX computes on the CPU, which ``chronogem``'s import makes one per core), so that a
+    jitted step runs on every core; one device (the default device) on a GPU, when there is one device, or
+    when the devices do not divide ``num``. Rows are computed independently either way, but XLA may
+    vectorise a shard's shape differently from the whole batch's, so the two agree to rounding, not
+    bit for bit."""
+    if devices is None:
+        devices = jax.devices() if jax.devices()[0].platform == "cpu" else jax.devices()[:1]
+    if len(devices) < 2 or num % len(devices):
+        return jax.sharding.SingleDeviceSharding(devices[0])
+    mesh = jax.sharding.Mesh(np.array(devices), ("batch",))
+    return jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("batch"))
 
 
 def replicate(state: PyTree, k: int) -> PyTree:

@@ -266,6 +266,7 @@ class Locomotion:
         self.n_substeps = config.frame_skip * config.action_repeat
         self.control_dt = float(m.opt.timestep) * self.n_substeps
         self._joints, self.coordinate_names = _joint_coordinates(m)
+        self.velocity_dim = m.nv
 
     # -- physics of one (unbatched) state; the public methods vmap these --------------------------------
     def _finish(self, d: mjx.Data) -> tuple[dict, jax.Array]:
@@ -321,6 +322,10 @@ class Locomotion:
             else:
                 parts.append(q[:, adr:adr + 1])
         return jnp.concatenate(parts, axis=1)
+
+    def velocities(self, physics: dict) -> jax.Array:
+        """(num, nv) MuJoCo's generalised velocities (a free joint: linear, then angular)."""
+        return jnp.asarray(physics["qvel"])
 
     def center_of_mass(self, qpos: jax.Array) -> jax.Array:
         """(num, 3) the centre of mass of the whole body at poses ``qpos`` (num, nq): the mass-weighted mean

@@ -225,6 +225,12 @@ class Maze:
     def coordinates(self, physics: dict) -> jax.Array:
         return jnp.asarray(physics["pos"])
 
+    velocity_dim = 0  # the point moves by its action alone: nothing to observe beside its position
+
+    def velocities(self, physics: dict) -> jax.Array:
+        pos = jnp.asarray(physics["pos"])
+        return jnp.zeros((pos.shape[0], 0), pos.dtype)
+
     def torso_height(self, state: State) -> jax.Array:
         return jnp.zeros(state.num, jnp.float32)
 

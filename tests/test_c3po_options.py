@@ -1,0 +1,142 @@
+"""C3PO's learning options, each against what it promises: successes relabelled at today's eps
+(``relabel_success``), one standardisation for an observation and its goal (``tie_goal_norm``), and the
+env's velocities beside the positions (``observe_velocity``), through training, the saved policy and its
+evaluation."""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+
+import jax
+import numpy as np
+import pytest
+import torch
+
+import c3po
+from c3po.evaluate import evaluate_policy
+from c3po.train import C3POConfig, Trainer
+from chronogem import dataset, envs
+from chronogem.agents import RunningNorm
+from chronogem.agents.updates import EagerUpdates
+
+pytestmark = pytest.mark.usefixtures("one_torch_thread")  # tests/conftest.py
+
+
+def _maze_batch(distances: list[float], goal: np.ndarray) -> dict[str, torch.Tensor]:
+    """Maze transitions whose next positions lie ``distances`` (squared) from ``goal`` along x."""
+    n = len(distances)
+    pos = torch.as_tensor(goal, dtype=torch.float32).repeat(n, 1)
+    pos[:, 0] += torch.tensor(distances).sqrt()
+    next_obs = torch.cat([pos, torch.as_tensor(goal, dtype=torch.float32).repeat(n, 1)], 1)
+    return {"obs": next_obs.clone(), "action": torch.zeros(n, 2), "reward": -torch.tensor(distances),
+            "next_obs": next_obs, "terminated": torch.ones(n, dtype=torch.bool)}
+
+
+def test_relabelled_successes_are_those_at_todays_eps() -> None:
+    """Stored as successes at eps 10, transitions at squared distances 0.5, 2, 5 and 20 are relabelled, after
+    eps anneals in place to 3, as successes exactly where the distance is below 3; the reward, which does
+    not depend on eps, is kept."""
+    goal = np.array([50.0, 0.0], np.float32)
+    eps = torch.tensor(10.0)
+    task = c3po.GoalTask(envs.make("maze"), goal[None], eps)
+    distances = [0.5, 2.0, 5.0, 20.0]
+    batch = _maze_batch(distances, goal)
+    assert task.relabel(batch)["terminated"].tolist() == [True, True, True, False]
+    eps.fill_(3.0)  # the curriculum anneals the same tensor
+    out = task.relabel(batch)
+    assert out["terminated"].tolist() == [d < 3.0 for d in distances]
+    torch.testing.assert_close(out["reward"], batch["reward"])
+    reward, terminated = task.reward(batch["obs"], batch["action"], batch["next_obs"])
+    assert torch.equal(terminated, out["terminated"])  # what a transition collected today would store
+
+
+def test_an_observation_equal_to_its_goal_stays_equal_under_the_tied_normaliser() -> None:
+    """With the goal's columns tied to the observation's, one affine map standardises both halves, so a pose
+    equal to its goal gives equal halves, though the goal columns' own statistics differ; untied, it does
+    not. The velocity columns keep their own statistics."""
+    goals = np.zeros((1, 2), np.float32)
+    for env, velocity in ((envs.make("maze"), False), (envs.make("maze"), True)):
+        task = c3po.GoalTask(env, goals, torch.tensor(1.0), observe_velocity=velocity)
+        d, width = env.obs_dim, task.obs_dim
+        assert task.goal_tie() == tuple(range(d + task.velocity_dim)) + tuple(range(d))
+        rng = torch.Generator().manual_seed(0)
+        data = torch.randn(256, width, generator=rng, dtype=torch.float64)
+        data[:, -d:] = 5.0 + 3.0 * data[:, -d:]  # goals elsewhere and wider than the visited positions
+        tied, free = RunningNorm(width, tie=task.goal_tie()), RunningNorm(width)
+        for norm in (tied, free):
+            norm.update(data)
+        pose = torch.randn(8, d, generator=rng)
+        x = torch.cat([pose, torch.zeros(8, task.velocity_dim), pose], 1)
+        z, z_free = tied(x), free(x)
+        assert torch.equal(z[:, :d], z[:, -d:])
+        assert not torch.allclose(z_free[:, :d], z_free[:, -d:])
+        torch.testing.assert_close(z[:, :d], z_free[:, :d])  # the observation's own map is unchanged
+    with pytest.raises(ValueError, match="tie must be 3 column indices"):
+        RunningNorm(3, tie=(0, 1, 3))
+
+
+def test_the_goal_task_can_observe_the_velocities_between_positions_and_goal() -> None:
+    """Hopper's policy observation with velocities: its 12 body positions, its 6 joint velocities (qvel),
+    then the goal; the reward and success read the positions and the goal only, so they equal the
+    velocity-free task's."""
+    hopper = envs.make("hopper")
+    goals = np.random.default_rng(0).normal(size=(10, 12)).astype(np.float32)
+    with_v = c3po.GoalTask(hopper, goals, torch.tensor(1.0), observe_velocity=True)
+    without = c3po.GoalTask(hopper, goals, torch.tensor(1.0))
+    assert with_v.velocity_dim == hopper.velocity_dim == 6 and with_v.obs_dim == 30 and without.obs_dim == 24
+    state = jax.jit(lambda k: with_v.reset(k, 4))(jax.random.key(0))
+    obs = np.array(with_v.observe(state))
+    np.testing.assert_array_equal(obs[:, :12], np.asarray(hopper.observe(state.env)))
+    np.testing.assert_array_equal(obs[:, 12:18], np.asarray(state.env.physics["qvel"]))
+    np.testing.assert_array_equal(obs[:, 18:], goals[np.asarray(state.goal_index)])
+    t_obs = torch.as_tensor(obs)
+    np.testing.assert_array_equal(with_v.velocity(t_obs).numpy(), obs[:, 12:18])
+    plain = torch.cat([t_obs[:, :12], t_obs[:, 18:]], 1)
+    for a, b in zip(with_v.reward(t_obs, None, t_obs), without.reward(plain, None, plain)):
+        assert torch.equal(a, b)
+
+
+TINY_HOPPER = C3POConfig(total_env_steps=96, num_envs=8, episode_length=6, batch_size=16, lr=1e-3, hidden=(16, 16),
+                         learning_starts=32, buffer_size=200, updates_per_step=1.0, num_train_goals=24,
+                         num_eval_goals=8, eval_every=0, log_every=48, checkpoint_every=0, tensorboard=False,
+                         observe_velocity=True, relabel_success=True, tie_goal_norm=True)
+
+
+def test_a_policy_trained_with_every_option_saves_loads_and_is_evaluated_with_its_velocities(tmp_path) -> None:
+    """Hopper with the three options: the loop relabels with the task's rule, the normaliser is tied, and
+    the saved policy observes velocities: it refuses to act without them, acts like the learner with them,
+    and ``evaluate_policy`` (whose evaluator observes velocities) runs it."""
+    rng = np.random.default_rng(1)
+    obs = rng.normal(size=(40, 12)).astype(np.float32)
+    goals = os.path.join(tmp_path, "goals.npz")
+    dataset.save_goals(goals, env="hopper", obs=obs, physics={"qpos": np.zeros((40, 6), np.float32)}, method="test",
+                       config={}, seed=0, interactions=0)
+    trainer = Trainer("hopper", goals, os.path.join(tmp_path, "run"), TINY_HOPPER)
+    assert isinstance(trainer.loop.run_updates, EagerUpdates)
+    assert trainer.loop.run_updates.relabel == trainer.task.relabel
+    assert trainer.sac.obs_norm.tie == trainer.task.goal_tie()
+    trainer.run(progress=False)
+    assert trainer.updates > 0
+
+    policy = c3po.load_policy(os.path.join(tmp_path, "run"))
+    assert policy.velocity_dim == 6 and policy.obs_norm.tie == trainer.task.goal_tie()
+    x = trainer.collector.obs[:4]
+    pos, goal = trainer.task.split_obs(x)
+    with pytest.raises(ValueError, match="observes the env's velocities"):
+        policy(pos, goal)
+    action = policy(pos, goal, trainer.task.velocity(x))
+    torch.testing.assert_close(action, trainer.sac.act(x, deterministic=True))
+    result = evaluate_policy(policy, trainer.env, trainer.eval_goals, episode_length=4, seeds=(0,),
+                             eps=np.array([0.1, 1.0]))
+    assert result["min_distance"].shape == (1, 8) and np.isfinite(result["min_distance"]).all()
+
+
+def test_the_options_are_part_of_a_run_and_cannot_change_on_resume() -> None:
+    """A run trained with an option cannot be resumed without it (they change what is learned)."""
+    from c3po.config import RESUMABLE_FIELDS
+
+    for name in ("observe_velocity", "relabel_success", "tie_goal_norm"):
+        assert name not in RESUMABLE_FIELDS
+        with pytest.raises(ValueError, match=name):
+            dataclasses.replace(C3POConfig(), **{name: 1})
