@@ -87,7 +87,7 @@ def evaluate_run(run: str, env_name: str, goals: str) -> dict[str, Any]:
     eps = eps_grid(env_name)
     result = evaluate_policy(load_policy(run), env, eval_goals, config.episode_length, (0, 1, 2), eps)
     at = {f"success@{e:g}": float(np.mean(result["min_distance"] < e)) for e in SUMMARY_EPS}
-    return {"eps": eps.tolist(), "curve_mean": result["curve_mean"].tolist(), "auc": float(result["auc_mean"]),
+    return {"eps_grid": eps.tolist(), "curve_mean": result["curve_mean"].tolist(), "auc": float(result["auc_mean"]),
             "auc_std": float(result["auc_std"]), **at}
 
 
@@ -135,7 +135,7 @@ def report(out: str, runs: list[dict[str, Any]], title: str) -> None:
         curves = [r["curve_mean"] for r in runs if r["arm"] == a and r.get("curve_mean")]
         if curves:
             mean = [sum(c[k] for c in curves) / len(curves) for k in range(len(curves[0]))]
-            ax.plot(runs[0]["eps"], mean, color=f"C{i}", label=f"{a} (AUC {_mean([r['auc'] for r in runs if r['arm'] == a]):.2f})")
+            ax.plot(runs[0]["eps_grid"], mean, color=f"C{i}", label=f"{a} (AUC {_mean([r['auc'] for r in runs if r['arm'] == a]):.2f})")
     ax.set_xscale("log"), ax.set_ylim(-0.02, 1.02), ax.set_xlabel("eps (squared distance, m^2)")
     ax.set_ylabel("held-out goals reached"), ax.legend(fontsize=8), ax.set_title(title, fontsize=9)
     save_png(fig, os.path.join(out, "success_curves.png"))
