@@ -13,10 +13,11 @@ import jax
 import torch
 
 from c3po.config import C3POConfig, config_from_dict
-from c3po.policy import POLICY_FORMAT
+from c3po.policy import POLICY_FILE, POLICY_FORMAT
 from chronogem import bridge
 from chronogem.agents import ReplayBuffer
 from chronogem.distributed import Dist
+from chronogem.files import load_torch
 
 Trainer = Any  # c3po.train.Trainer (which imports this module)
 
@@ -145,6 +146,16 @@ def policy_state(trainer: Trainer) -> dict[str, Any]:
         "obs_norm": {k: v.cpu() for k, v in sac.obs_norm.state_dict().items()},
         "eps": float(trainer.curriculum.eps), "env_steps": trainer.env_steps,
     }
+
+
+def policy_matches(trainer: Trainer) -> bool:
+    """Whether the run folder's ``policy.pt`` is the one of the trainer's state (the same env steps), so
+    that a policy never belongs to another checkpoint than the one the run stands at."""
+    try:
+        saved = load_torch(os.path.join(trainer.out, POLICY_FILE), POLICY_FORMAT, "C3PO policy")
+    except (FileNotFoundError, ValueError):
+        return False
+    return int(saved.get("env_steps", -1)) == trainer.env_steps
 
 
 def _gather_collector(local: dict[str, Any], dist: Dist) -> dict[str, Any]:

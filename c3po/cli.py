@@ -48,6 +48,7 @@ from c3po.config import CPU_DEFAULTS, device_config
 from c3po.train import C3POConfig, Trainer, read_checkpoint_config
 from chronogem import bridge, cpu_threads, distributed, envs, errors
 from chronogem.dataset import load_goals, split
+from chronogem.files import check_output_folder, holds_run, recover_run_folder, run_folder
 from chronogem.metrics import EntropyConfig
 from chronogem.options import add_config_options, given_fields, parse_pairs
 
@@ -59,6 +60,16 @@ def _overrides(text: str) -> dict[str, Any] | None:
 def _error(message: str) -> int:
     print(f"error: {errors.one_line(message)}", file=sys.stderr)
     return 2
+
+
+def _check_out(args: argparse.Namespace, what: str) -> None:
+    """--out before any work: a folder that can be written, holding no earlier run unless --overwrite (the
+    run is staged beside it and moved in whole when complete: ``chronogem.files.run_folder``)."""
+    check_output_folder(args.out)
+    recover_run_folder(args.out)
+    if holds_run(args.out) and not args.overwrite:
+        raise FileExistsError(f"{args.out} already holds a {what}; pass --overwrite to replace it, or choose another "
+                              "--out")
 
 
 def cmd_train(args: argparse.Namespace) -> int:
@@ -87,7 +98,8 @@ def _train(args: argparse.Namespace, goals: Any, dist: Any) -> int:
         device = bridge.learner_device(args.device)
         base = read_checkpoint_config(args.out) if args.resume else device_config(device)
         config = dataclasses.replace(base, **given)
-        trainer = Trainer(args.env, goals, args.out, config, resume=args.resume, device=args.device,
+        trainer = Trainer(args.env, goals, args.out, config, resume=args.resume, overwrite=args.overwrite,
+                          device=args.device,
                           env_overrides=_overrides(args.env_overrides), dist=dist)
     except (FileNotFoundError, FileExistsError, ValueError, TypeError) as err:
         if errors.debugging(args):  # --debug: the traceback instead of the line
@@ -146,6 +158,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     if args.seeds < 1:
         return _error(f"--seeds must be >= 1, got {args.seeds}")
     try:  # everything about the inputs, before anything is built or compiled
+        check_output_folder(args.out)
         policies = _named(args.policies, "--policies")
         eval_sets = _named(args.eval_goals, "--eval-goals", compare_eval_sets)
         found = training_settings(policies)
@@ -173,7 +186,8 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
                                  f"other: unknown {unknown}, missing {missing}")
         inputs = prepare_inputs(args.env, policies, eval_sets, config)
         eps_grid(args.env, config.eps_min, config.eps_max, config.num_eps)  # a bad grid fails now, not after rollouts
-    except (FileNotFoundError, ValueError) as err:
+        _check_out(args, "C3PO evaluation")
+    except (FileNotFoundError, FileExistsError, ValueError) as err:
         if errors.debugging(args):  # --debug: the traceback instead of the line
             raise
         return _error(str(err))
@@ -182,17 +196,19 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
           f"{config.episode_length} steps", flush=True)
     errors.inputs_checked(args)
     results = run_cross_validation(inputs, config, entropies, device=args.device, log=print)
-    write_report(args.out, results)
     runs = {k: v if os.path.isdir(v) else os.path.dirname(v) for k, v in policies.items()}
     runs = {k: v for k, v in runs.items() if os.path.isfile(os.path.join(v, "metrics.csv"))}
-    if runs:  # policies given as run folders: their training curves side by side
-        plot_training_curves(os.path.join(args.out, "training_curves.png"), runs, f"C3PO training on {args.env}")
+    with run_folder(args.out, args.overwrite, "C3PO evaluation") as folder:
+        write_report(folder, results)
+        if runs:  # policies given as run folders: their training curves side by side
+            plot_training_curves(os.path.join(folder, "training_curves.png"), runs, f"C3PO training on {args.env}")
     print(report_table(results))
     print(f"wrote {args.out}")
     return 0
 
 
 _NAMES = ", ".join(envs.NAMES)
+_OVERWRITE_HELP = "replace the run in --out (its files are replaced all at once, when the new run is complete)"
 
 
 def _train_parser(sub: Any) -> None:
@@ -201,6 +217,7 @@ def _train_parser(sub: Any) -> None:
     tr.add_argument("--goals", required=True, help="goal dataset (.npz written by `chronogem explore` or a baseline)")
     tr.add_argument("--out", required=True, help="run folder: checkpoint.pt, policy.pt, metrics.csv, tensorboard/")
     tr.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint")
+    tr.add_argument("--overwrite", action="store_true", help="start afresh in --out, removing the run there")
     tr.add_argument("--device", default=None, help="torch device (default: the GPU if JAX runs on one, else the CPU)")
     tr.add_argument("--env-overrides", default="", metavar="NAME=VALUE,...",
                     help="env overrides (default: those the goal set was generated with; must agree with them)")
@@ -243,6 +260,7 @@ def _evaluate_parser(sub: Any) -> None:
     ev.add_argument("--entropies", default="", metavar="NAME=NATS,...",
                     help="entropies of the evaluation sets, instead of estimating them")
     ev.add_argument("--device", default=None, help="torch device (default: the GPU if JAX runs on one, else the CPU)")
+    ev.add_argument("--overwrite", action="store_true", help=_OVERWRITE_HELP)
     ev.set_defaults(func=cmd_evaluate)
 
 
@@ -259,6 +277,7 @@ def _render_parser(sub: Any) -> None:
     rd.add_argument("--steps", type=int, default=None, help="steps per episode (default: the policy's training T)")
     rd.add_argument("--seed", type=int, default=0, help="env seed of the start state (default: 0)")
     rd.add_argument("--no-video", action="store_true", help="only the picture")
+    rd.add_argument("--overwrite", action="store_true", help=_OVERWRITE_HELP)
     rd.set_defaults(func=cmd_render)
 
 
@@ -292,6 +311,7 @@ def _imitate_parser(sub: Any) -> None:
     p.add_argument("--device", default=None, help="torch device (default: the GPU if JAX runs on one, else the CPU)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar while the expert trains")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    p.add_argument("--overwrite", action="store_true", help=_OVERWRITE_HELP)
     p.set_defaults(func=cmd_imitate)
 
 
@@ -310,6 +330,7 @@ def cmd_render(args: argparse.Namespace) -> int:
     if args.num_goals < 1:
         return _error(f"--num-goals must be >= 1, got {args.num_goals}")
     try:
+        check_output_folder(args.out)
         policy = load_policy(args.policy)
         if policy.meta["env"] != args.env:
             raise ValueError(f"{args.policy} is a policy for {policy.meta['env']!r}, not {args.env!r}")
@@ -328,16 +349,17 @@ def cmd_render(args: argparse.Namespace) -> int:
     k = min(args.num_goals, len(held_out))
     goals = {"obs": held_out.obs[:k].numpy(), "qpos": held_out.physics["qpos"][:k].numpy()}
     steps = _from_training(args.steps, "episode_length", "--steps", found, C3POConfig.episode_length)
+    _check_out(args, "rendering")
     errors.inputs_checked(args)
-    os.makedirs(args.out, exist_ok=True)
-    frames = policy_goal_frames(env, policy, goals, os.path.join(args.out, "goal_frames.png"), steps=steps,
-                                seed=args.seed)
-    print(f"goal_frames.png: {k} held-out goals, closest squared distances "
-          + ", ".join(f"{d:.3g}" for d in frames["distance"]))
-    if not args.no_video:
-        path = policy_video(env, policy, goals, os.path.join(args.out, "reaching.mp4"), seed=args.seed,
-                            steps_per_goal=steps)
-        print(f"wrote {path}")
+    with run_folder(args.out, args.overwrite, "rendering") as folder:
+        frames = policy_goal_frames(env, policy, goals, os.path.join(folder, "goal_frames.png"), steps=steps,
+                                    seed=args.seed)
+        print(f"goal_frames.png: {k} held-out goals, closest squared distances "
+              + ", ".join(f"{d:.3g}" for d in frames["distance"]))
+        if not args.no_video:
+            path = policy_video(env, policy, goals, os.path.join(folder, "reaching.mp4"), seed=args.seed,
+                                steps_per_goal=steps)
+            print(f"wrote {os.path.join(args.out, os.path.basename(path))}")
     return 0
 
 
@@ -394,8 +416,14 @@ def cmd_imitate(args: argparse.Namespace) -> int:
     """`c3po imitate`: see its parser. Returns the exit status."""
     if args.env not in GYM_REWARDS:
         return _error(f"no forward reward for env {args.env!r}; supported: {', '.join(GYM_REWARDS)}")
-    if args.every < 1 or args.every > args.steps or args.seeds < 1:
-        return _error(f"--every must be in [1, --steps={args.steps}] and --seeds >= 1")
+    if args.steps < 1 or args.every < 1 or args.every > args.steps or args.seeds < 1:
+        return _error(f"--steps must be >= 1, --every in [1, --steps={args.steps}] and --seeds >= 1")
+    for name in ("budget", "trajectories", "goal_every"):  # (the expert's sizes: ExpertConfig checks them)
+        value = getattr(args, name)
+        if value is not None and value < 1:
+            return _error(f"--{name.replace('_', '-')} must be >= 1, got {value}")
+    if args.eps is not None and not args.eps > 0:
+        return _error(f"--eps must be > 0, got {args.eps}")
     # Everything about the inputs before anything is trained or compiled (a ValueError: `error:` and exit 2).
     device = bridge.learner_device(args.device)
     config = None if args.expert is not None else ExpertConfig(total_env_steps=args.train_expert_steps,
@@ -406,6 +434,19 @@ def cmd_imitate(args: argparse.Namespace) -> int:
         if goals.ancestry is None:
             return _error(f"{args.goals}: saved without its ancestry, so its trajectories cannot be rebuilt")
     policies, overrides = _imitation_policies(args, device)
+    _check_out(args, "C3PO imitation")
+    with run_folder(args.out, args.overwrite, "C3PO imitation") as folder:
+        status = _imitate_into(folder, args, device, config, goals, policies, overrides)
+    print(f"wrote {args.out}")
+    return status
+
+
+def _imitate_into(folder: str, args: argparse.Namespace, device: Any, config: ExpertConfig | None, goals: Any,
+                  policies: list[tuple[str, Any]], overrides: dict[str, Any]) -> int:
+    """`c3po imitate`'s work, written into the staging ``folder`` (moved to --out when complete); the files
+    the report names are named where they will be, under --out."""
+    final = args.out
+    args = argparse.Namespace(**{**vars(args), "out": folder})
     env = envs.make(args.env, **overrides)
     expert = _expert(args, env, overrides, device, config)
     demo = expert_trajectory(expert, env, args.steps, seed=0)
@@ -423,9 +464,12 @@ def cmd_imitate(args: argparse.Namespace) -> int:
             extra["videos"] = _demo_videos(env, policies[0][1], demo, args, seeds[0])
         except RuntimeError as err:
             print(f"warning: no videos: {err}", file=sys.stderr)
+    for entry in [extra.get("videos") or {}] + list(extra.get("chronogem") or []):
+        for key, path in list(entry.items()):
+            if isinstance(path, str) and path.startswith(folder + os.sep):
+                entry[key] = os.path.join(final, os.path.relpath(path, folder))
     write_table(args.out, [row], extra)
     print(table_markdown([row]), end="")
-    print(f"wrote {args.out}")
     return 0
 
 

@@ -207,7 +207,7 @@ def _flat_policy(policy: GoalPolicyFn, task: GoalTask) -> Policy:
     (obs, goal, velocity) for a C3PO policy that observes velocities."""
     def act(x: Tensor) -> Tensor:
         obs, goal = task.split_obs(x)
-        return torch.as_tensor(call_policy(policy, obs, goal, task.velocity(x)))
+        return torch.as_tensor(call_policy(policy, obs, goal, task.velocity(x), check_finite=False))
 
     return act
 

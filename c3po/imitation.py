@@ -191,7 +191,7 @@ def pursue(policy: GoalConditioned, env: Env, targets: Any, steps: int, budget: 
     rec["obs"].append(obs), rec["qpos"].append(q)
     for _ in range(steps):
         goal = goals[k]
-        action = call_policy(policy, obs, goal, v).to(device=obs.device, dtype=torch.float32)
+        action = call_policy(policy, obs, goal, v, check_finite=False).to(device=obs.device, dtype=torch.float32)
         nxt = _step(env, state, bridge.to_jax(action.contiguous()))
         next_obs = bridge.to_torch(nxt.obs)
         nq, nv = _positions(nxt)
@@ -249,20 +249,29 @@ def imitation_table(env: Env, policies: Sequence[tuple[str, GoalConditioned]], t
         result = imitate(policy, env, trajectory, every_n, eps, budget, seeds)
         for seed, ret in zip(result.seeds, result.returns):
             runs.append({"policy": label, "seed": seed, "return": float(ret)})
-    returns = np.asarray([r["return"] for r in runs])
-    return {"env": env.name, "expert_return": trajectory.ret, "imitation_mean": float(returns.mean()),
-            "imitation_std": float(returns.std()), "ratio": float(returns.mean() / trajectory.ret)
-            if trajectory.ret else math.nan, "every_n": every_n, "steps": len(trajectory),
-            "eps": eps, "budget": budget or every_n, "runs": runs}
+    def summary(rets: list[float]) -> dict[str, float]:
+        a = np.asarray(rets)
+        return {"imitation_mean": float(a.mean()), "imitation_std": float(a.std()),
+                "ratio": float(a.mean() / trajectory.ret) if trajectory.ret else math.nan}
+
+    per_policy = [{"policy": label, **summary([r["return"] for r in runs if r["policy"] == label]),
+                   "runs": len([r for r in runs if r["policy"] == label])} for label, _ in policies]
+    return {"env": env.name, "expert_return": trajectory.ret, **summary([r["return"] for r in runs]),
+            "every_n": every_n, "steps": len(trajectory), "eps": eps, "budget": budget or every_n, "runs": runs,
+            "per_policy": per_policy}
 
 
 def table_markdown(rows: Sequence[dict[str, Any]]) -> str:
-    """Rows of ``imitation_table`` as the paper's markdown table."""
-    lines = ["| Environment | Expert | Zero-shot imitation | Imitation / expert | Runs |",
-             "|---|---|---|---|---|"]
+    """Rows of ``imitation_table`` as the paper's markdown table: each policy on its own line (mean and
+    standard deviation over its env seeds), then, with several policies, all of them pooled."""
+    lines = ["| Environment | Policy | Expert | Zero-shot imitation | Imitation / expert | Runs |",
+             "|---|---|---|---|---|---|"]
     for r in rows:
-        lines.append(f"| {r['env']} | {r['expert_return']:.2f} | {r['imitation_mean']:.2f} ± "
-                     f"{r['imitation_std']:.2f} | {r['ratio']:.2f} | {len(r['runs'])} |")
+        per = r.get("per_policy") or []
+        shown = per + ([{**r, "policy": "all pooled", "runs": len(r["runs"])}] if len(per) != 1 else [])
+        for p in shown:
+            lines.append(f"| {r['env']} | {p['policy']} | {r['expert_return']:.2f} | {p['imitation_mean']:.2f} ± "
+                         f"{p['imitation_std']:.2f} | {p['ratio']:.2f} | {p['runs']} |")
     return "\n".join(lines) + "\n"
 
 

@@ -24,9 +24,10 @@ POLICY_FORMAT = "c3po.policy/1"
 class GoalPolicy(nn.Module):
     """obs (..., obs_dim) and goal (..., obs_dim) -> action (..., action_dim), deterministic.
 
-    NaN in, NaN out: a row whose obs or goal holds NaN gets an action of NaN, and every other row the
-    action it gets without that row. Values are not checked, since that would cost a host
-    synchronisation at every step of a rollout; shapes are (a clear error)."""
+    Shapes are checked (a clear error), and so are values: an obs, goal or velocity holding NaN or inf is
+    refused by name, which reads one flag back from the device. Rollouts that feed the policy from a
+    collector (finite by construction: diverged envs are reset) pass ``check_finite=False`` and skip that
+    host synchronisation; then NaN in a row gives NaN for that row's action only."""
 
     def __init__(self, actor: Actor, obs_norm: RunningNorm, obs_dim: int, normalize_obs: bool,
                  meta: dict[str, Any] | None = None, velocity_dim: int = 0):
@@ -42,7 +43,8 @@ class GoalPolicy(nn.Module):
         """Where the policy comes from: env, env_overrides, eps reached, env_steps."""
 
     @torch.no_grad()
-    def forward(self, obs: Tensor, goal: Tensor, velocity: Tensor | None = None) -> Tensor:
+    def forward(self, obs: Tensor, goal: Tensor, velocity: Tensor | None = None, *,
+                check_finite: bool = True) -> Tensor:
         obs, goal = torch.as_tensor(obs), torch.as_tensor(goal)
         if obs.shape[-1:] != (self.obs_dim,) or goal.shape != obs.shape:
             raise ValueError(f"C3PO policy for {self.meta.get('env', '?')}: obs and goal must both have shape "
@@ -56,6 +58,11 @@ class GoalPolicy(nn.Module):
             parts.append(torch.as_tensor(velocity).to(obs.device))
         device = self.actor.low.device
         x = torch.cat([*parts, goal], -1).to(device=device, dtype=torch.float32)
+        if check_finite and not bool(torch.isfinite(x).all()):
+            names = ["obs", "goal"] + (["velocity"] if self.velocity_dim else [])
+            tensors = [obs, goal] + ([parts[1]] if self.velocity_dim else [])
+            bad = [n for n, t in zip(names, tensors) if not bool(torch.isfinite(torch.as_tensor(t)).all())]
+            raise ValueError(f"C3PO policy for {self.meta.get('env', '?')}: {' and '.join(bad)} hold NaN or inf")
         lead = x.shape[:-1]
         x = x.reshape(-1, 2 * self.obs_dim + self.velocity_dim)
         z = self.obs_norm(x) if self.normalize_obs else x
@@ -82,9 +89,11 @@ def load_policy(path: str, device: torch.device | str | None = None) -> GoalPoli
     return policy.to(device) if device is not None else policy
 
 
-def call_policy(policy: Callable[..., Tensor], obs: Tensor, goal: Tensor, velocity: Tensor | None) -> Tensor:
+def call_policy(policy: Callable[..., Tensor], obs: Tensor, goal: Tensor, velocity: Tensor | None,
+                check_finite: bool = True) -> Tensor:
     """``policy(obs, goal)``, or ``policy(obs, goal, velocity)`` for a policy that observes velocities (a
-    ``GoalPolicy`` with ``velocity_dim``); other callables take (obs, goal)."""
-    if getattr(policy, "velocity_dim", 0):
-        return policy(obs, goal, velocity)
+    ``GoalPolicy`` with ``velocity_dim``); other callables take (obs, goal). ``check_finite=False`` skips a
+    GoalPolicy's check of its inputs (a collector's observations are finite by construction)."""
+    if isinstance(policy, GoalPolicy):
+        return policy(obs, goal, velocity if policy.velocity_dim else None, check_finite=check_finite)
     return policy(obs, goal)

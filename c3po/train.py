@@ -40,6 +40,7 @@ import csv
 import dataclasses
 import math
 import os
+import shutil
 import signal
 import threading
 import time
@@ -62,7 +63,8 @@ from chronogem import bridge, envs
 from chronogem.agents import SAC, Collector, Loop, ReplayBuffer
 from chronogem.dataset import GoalSet, load_goals, split
 from chronogem.distributed import Dist, broadcast_module_
-from chronogem.files import atomic_file, tuplify, write_json
+from chronogem.files import (atomic_file, check_output_folder, holds_run, remove_stale_temporaries, tuplify,
+                             write_json)
 
 METRICS = "metrics.csv"
 
@@ -130,8 +132,11 @@ class Trainer:
     """
 
     def __init__(self, env: str, goals: str | GoalSet, out: str, config: C3POConfig = C3POConfig(), *,
-                 env_overrides: dict[str, Any] | None = None, resume: bool = False,
+                 env_overrides: dict[str, Any] | None = None, resume: bool = False, overwrite: bool = False,
                  device: torch.device | str | None = None, dist: Dist | None = None):
+        if resume and overwrite:
+            raise ValueError("resume and overwrite exclude each other")
+        check_output_folder(out)
         train_goals, eval_goals, overrides = goal_split(env, goals, config, env_overrides)
         self.dist = dist
         self.world = dist.world if dist is not None else 1
@@ -144,7 +149,9 @@ class Trainer:
         self.env_name = env
         self.env_overrides = overrides
         self.checkpoint_path = os.path.join(out, CHECKPOINT)
-        saved = self._saved_run(resume, config, overrides, train_goals.obs)
+        saved = self._saved_run(resume, overwrite, config, overrides, train_goals.obs)
+        if self.is_main and overwrite and not resume and os.path.isdir(out):
+            shutil.rmtree(out)  # --overwrite: the earlier run goes (every process checked the folder first)
         self.config = config
         self.train_goals = train_goals.obs.to(torch.float32).cpu()  # (num_train_goals, obs_dim)
         self.eval_goals = eval_goals.obs.to(torch.float32).cpu()  # (num_eval_goals, obs_dim)
@@ -160,6 +167,12 @@ class Trainer:
         self.interrupted = False
         if saved is not None:
             checkpoint.restore(self, saved)
+        if self.is_main:
+            # What a killed write left (atomic_write's temporaries); then the policy of the checkpoint resumed
+            # from, should a kill have come between the checkpoint's write and the policy's.
+            remove_stale_temporaries(out)
+            if saved is not None and not checkpoint.policy_matches(self):
+                self.save_policy()
         self._last_mark = (self.env_steps, self.updates, time.perf_counter())
         self.start_time = time.perf_counter()
         os.makedirs(out, exist_ok=True)
@@ -167,18 +180,23 @@ class Trainer:
         if self.is_main:
             self._prepare_metrics_files(resumed=saved is not None)
 
-    def _saved_run(self, resume: bool, config: C3POConfig, overrides: dict[str, Any],
+    def _saved_run(self, resume: bool, overwrite: bool, config: C3POConfig, overrides: dict[str, Any],
                    train_goals: Tensor) -> dict[str, Any] | None:
-        """The checkpoint to resume from (checked against this run), None for a new run in an empty folder;
-        with several processes all agree before the first collective, so an error on one stops all."""
+        """The checkpoint to resume from (checked against this run), None for a new run in an empty folder
+        (or, with ``overwrite``, in place of the run there); with several processes all agree before the
+        first collective, so an error on one stops all."""
         saved, error = None, None
         try:  # every process reads the folder (several hosts need a shared file system)
             if resume:
                 saved = load_checkpoint(self.checkpoint_path)
                 self._check_resumable(saved, config, overrides, train_goals)
-            elif os.path.exists(self.checkpoint_path):
-                raise FileExistsError(f"{self.out} already holds a C3PO run ({CHECKPOINT}); resume it or use another "
-                                      "folder")
+            elif os.path.exists(self.checkpoint_path) and not overwrite:
+                raise FileExistsError(f"{self.out} already holds a C3PO run ({CHECKPOINT}); resume it, pass "
+                                      "--overwrite to replace it, or use another folder")
+            elif holds_run(self.out) and not overwrite:
+                raise FileExistsError(f"{self.out} already holds files but no {CHECKPOINT} (another command's output, or "
+                                      "a run stopped before its first checkpoint); pass --overwrite to replace them, "
+                                      "or use another folder")
         except (FileNotFoundError, FileExistsError, ValueError) as err:
             error = err
         if self.dist is not None and self.dist.any(error is not None) and error is None:
@@ -439,8 +457,9 @@ class Trainer:
         if state is not None:
             try:
                 atomic_file(self.checkpoint_path, lambda f: torch.save(state, f), mode="wb")
-                policy = policy_state(self)
-                atomic_file(os.path.join(self.out, POLICY_FILE), lambda f: torch.save(policy, f), mode="wb")
+                # The policy second: a kill between the two leaves the previous policy, which records its
+                # env_steps, and a resume rewrites it from the checkpoint (checkpoint.policy_matches).
+                self.save_policy()
             except OSError as err:  # disk full, permissions: every process must hear of it, not wait
                 error = err
         # Nobody goes on (to resume, say) before the files are in place, or all stop if they are not.
@@ -448,6 +467,13 @@ class Trainer:
             raise RuntimeError(f"rank 0 could not write the checkpoint in {self.out}")
         if error is not None:
             raise error
+
+
+    def save_policy(self) -> None:
+        """Write ``policy.pt`` (rank 0) atomically: the actor and normaliser as they are now."""
+        if self.is_main:
+            policy = policy_state(self)
+            atomic_file(os.path.join(self.out, POLICY_FILE), lambda f: torch.save(policy, f), mode="wb")
 
 
 def train(env: str, goals: str | GoalSet, out: str, config: C3POConfig = C3POConfig(), *, resume: bool = False,

@@ -36,7 +36,7 @@ from chronogem.explorer import (
     env_prior,
     save_result,
 )
-from chronogem.files import RUN_MANIFEST, holds_run, recover_run_folder, run_folder, write_json
+from chronogem.files import RUN_MANIFEST, check_output_folder, holds_run, recover_run_folder, run_folder, write_json
 from chronogem.metrics import EntropyConfig
 from chronogem.options import add_config_options, given_fields, parse_pairs
 from chronogem.plots import maze_heatmap, sky_view
@@ -106,6 +106,7 @@ def cmd_explore(args: argparse.Namespace) -> int:
             raise
         print(f"error: {err}", file=sys.stderr)
         return 2
+    check_output_folder(args.out)
     if main and not args.overwrite:
         recover_run_folder(args.out)
         if holds_run(args.out):
@@ -159,7 +160,8 @@ def cmd_compare(args: argparse.Namespace) -> int:
     cpu_threads.set_torch_cpu_threads(bridge.learner_device())
     overrides = dict(parse_pairs(args.env_overrides, "--env-overrides")) if args.env_overrides else {}
     summary = run_compare(config, args.out, explore_config(args.env, args), env_overrides=overrides,
-                          progress=not args.no_progress, checked=lambda: errors.inputs_checked(args))
+                          progress=not args.no_progress, checked=lambda: errors.inputs_checked(args),
+                          overwrite=args.overwrite)
     with open(os.path.join(args.out, "table.md")) as f:
         print(f.read())
     print(f"ordering by entropy: {' > '.join(summary['ordering_by_entropy'])}; wrote {args.out}")
@@ -222,6 +224,8 @@ def _compare_parser(sub: Any) -> None:
     cp.add_argument("--out", default="runs/compare",
                     help="output folder: goal sets, metrics, table, plots (default: runs/compare)")
     cp.add_argument("--no-progress", action="store_true", help="no progress bars")
+    cp.add_argument("--overwrite", action="store_true",
+                    help="start the comparison in --out again (its runs were made with other settings)")
     add_config_options(cp, ExplorerConfig, defaults=ENV_DEFAULTS["maze"])
     cp.set_defaults(func=cmd_compare)
 

@@ -19,6 +19,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import shutil
 import time
 from typing import Any, Callable
 
@@ -35,7 +36,7 @@ from chronogem.dataset import distinct_rows, load_goals
 from chronogem.envs import NAMES as ENV_NAMES
 from chronogem.envs import State
 from chronogem.explorer import Explorer, env_prior, save_result
-from chronogem.files import atomic_write, write_json
+from chronogem.files import atomic_write, check_output_folder, remove_stale_temporaries, write_json
 from chronogem.metrics import EntropyConfig
 
 METHODS = ("chronogem", "random", "rnd", "smm")
@@ -310,6 +311,59 @@ def _root_xy(goals: Any, env: Any) -> np.ndarray:
     return np.asarray(env.root_xy(State(physics=physics, obs=bridge.from_host(goals.obs))), np.float64)
 
 
+# -- the settings a folder's runs were made with ---------------------------------------------------------------
+SETTINGS = "settings.json"
+
+
+def run_settings(config: CompareConfig, explorer_config: Any, env_overrides: dict, budget: int,
+                 measured: int) -> dict[str, Any]:
+    """Everything a comparison folder's goal sets and metrics depend on, as plain JSON values: the env and its
+    overrides, the explorer's config, every method's budget, the baselines' update mode, and how the sets
+    are measured. (The methods and seeds may grow from one call to the next: they are not in it.)"""
+    return json.loads(json.dumps({
+        "env": config.env, "env_overrides": env_overrides, "interactions": budget,
+        "explorer": dataclasses.asdict(explorer_config), "learner_update_mode": config.learner_update_mode,
+        "entropy": dataclasses.asdict(config.entropy), "measure_states": measured,
+        "coordinates": config.coordinates, "knn_k": config.knn_k}, default=str))
+
+
+def _flat(tree: Any, prefix: str = "") -> dict[str, Any]:
+    if isinstance(tree, dict):
+        return {k: v for key, sub in tree.items() for k, v in _flat(sub, f"{prefix}{key}.").items()}
+    return {prefix[:-1]: tree}
+
+
+def settings_changes(saved: dict[str, Any], settings: dict[str, Any]) -> list[str]:
+    """Each setting that differs between two ``run_settings``, as "name: saved -> new"."""
+    old, new = _flat(saved), _flat(settings)
+    return [f"{k}: {old.get(k, '(none)')!r} -> {new.get(k, '(none)')!r}" for k in sorted(set(old) | set(new))
+            if old.get(k) != new.get(k)]
+
+
+def claim_folder(out: str, settings: dict[str, Any], overwrite: bool = False) -> None:
+    """Make ``out`` the folder of a comparison with ``settings``: a new folder records them; one that
+    holds runs is reused only if they were made with the same settings (field by field), else it is an
+    error naming each field that differs, unless ``overwrite``, which removes the folder's runs first. The
+    temporary files of writes that a kill cut short are removed."""
+    path = os.path.join(out, SETTINGS)
+    for folder in (out, os.path.join(out, "goals"), os.path.join(out, "metrics")):
+        remove_stale_temporaries(folder)  # what a killed write left (one comparison per folder)
+    held = [d for d in ("goals", "metrics") if os.path.isdir(os.path.join(out, d)) and os.listdir(os.path.join(out, d))]
+    if overwrite and os.path.isdir(out):
+        shutil.rmtree(out)
+    elif os.path.exists(path):
+        with open(path) as f:
+            changes = settings_changes(json.load(f), settings)
+        if changes:
+            raise ValueError(f"{out} holds a comparison made with other settings ({'; '.join(changes)}); pass "
+                             "--overwrite to start it again, or choose another --out")
+        return
+    elif held:
+        raise ValueError(f"{out} holds runs ({', '.join(held)}) without a record of the settings that made them "
+                         f"({SETTINGS}); pass --overwrite to start again, or choose another --out")
+    write_json(path, settings)
+
+
 # -- the whole comparison --------------------------------------------------------------------------------------
 def _measure_run(out: str, method: str, seed: int, env: Any, config: CompareConfig, measured: int) -> dict[str, Any]:
     """Measure one run's goal set on ``measured`` distinct states; write its metrics (with the run's timing),
@@ -334,21 +388,24 @@ def _measure_run(out: str, method: str, seed: int, env: Any, config: CompareConf
 
 def run_compare(config: CompareConfig, out: str, explorer_config: Any, env_overrides: dict | None = None,
                 progress: bool = True, log: Callable[[str], None] = print,
-                checked: Callable[[], None] | None = None) -> dict[str, Any]:
+                checked: Callable[[], None] | None = None, overwrite: bool = False) -> dict[str, Any]:
     """Run (or load) every method and seed, measure each goal set, write the report; returns the summary.
-    ``checked`` is called once the inputs have passed their checks, before the first run (the command
-    line's ``chronogem.errors.inputs_checked``)."""
+    A folder that holds runs is continued only if they were made with the same settings (``claim_folder``);
+    ``overwrite`` starts it again. ``checked`` is called once the inputs have passed their checks, before
+    the first run (the command line's ``chronogem.errors.inputs_checked``)."""
     check_methods(config.methods)
     if config.learner_update_mode is not None:
         learned_config("rnd", explorer_config, 0, config.learner_update_mode)  # a bad mode fails before any run
     check_measure_device(config)
+    check_output_folder(out)
     env_overrides = dict(env_overrides or {})
     env = envs.make(config.env, **env_overrides)
-    if checked is not None:
-        checked()
     budget = config.interactions or explorer_config.num_states * explorer_config.branching * explorer_config.horizon
     # every method at one size
     measured = min(config.measure_states or explorer_config.num_states, config.entropy_max_states)
+    claim_folder(out, run_settings(config, explorer_config, env_overrides, budget, measured), overwrite)
+    if checked is not None:
+        checked()
     # Seed-major: every method's seed 0 before any seed 1, so that a run cut short still compares them all.
     jobs = [(m, s) for s in range(config.seeds) for m in config.methods]
     records: dict[str, list[dict]] = {m: [] for m in config.methods}

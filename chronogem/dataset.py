@@ -115,6 +115,9 @@ def load_goals(path: str, env: str | None = None, device: str | torch.device = "
     are a ValueError of one line naming the file and the problem."""
     if not os.path.exists(path):
         raise FileNotFoundError(f"goal dataset {path!r} does not exist")
+    if os.path.isdir(path):
+        raise ValueError(f"goal dataset {path!r} is a folder, not a goal file (an .npz written by `chronogem "
+                         f"explore` or a baseline)")
     with open(path, "rb") as f:  # np.load reads a .npy or a pickle too, as something else entirely
         magic = f.read(6)
     if magic == b"\x93NUMPY":

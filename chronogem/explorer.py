@@ -15,6 +15,7 @@ counted, is never fitted on and never survives; so is a candidate that the optio
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import time
 import warnings
@@ -301,13 +302,14 @@ class Explorer:
         self.model = density.make(config.density, env.obs_dim, **dict(config.density_hparams),
                                   lr=config.lr, batch_size=config.batch_size).to(self.device)
         self.optimizer = density.make_optimizer(self.model)
-        self._fit_step, self._score = density.fit_step, self.model.log_prob
+        # Scored unchecked: invalid candidates (diverged physics) are masked after scoring.
+        self._fit_step, self._score = density.fit_step, functools.partial(self.model.log_prob, check_finite=False)
         if self.device.type == "cuda":  # before compiling: kernels keep the precision they were traced with
             torch.set_float32_matmul_precision("high" if config.tf32 else "highest")
         if config.compile_density and self.device.type == "cuda" and getattr(self.model.config, "backend", "") != "nflows":
             if dist is None:  # the data-parallel step holds a collective: eager
                 self._fit_step = torch.compile(density.fit_step)
-            self._score = torch.compile(self.model.log_prob)
+            self._score = torch.compile(functools.partial(self.model.log_prob, check_finite=False))
         self._reduce = None if dist is None else dist.sum
         self._batch_size = None if dist is None else max(1, config.batch_size // dist.world)
         n, k = shard(config.num_states, dist), config.branching  # this process's states

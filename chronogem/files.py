@@ -9,6 +9,7 @@ import contextlib
 import ctypes
 import json
 import os
+import re
 import shutil
 import tempfile
 from typing import IO, Any, Callable, Iterator
@@ -82,6 +83,38 @@ def tuplify(x: Any) -> Any:
 
 
 # -- run folders --------------------------------------------------------------------------------------------
+def check_output_folder(out: str, option: str = "--out") -> None:
+    """That a run's output folder ``out`` can be made and written: ``out`` is a folder or does not exist yet,
+    and its nearest existing ancestor is a folder this process may write in. A ValueError naming ``option``
+    otherwise, so a command refuses a bad folder before any work rather than failing at its first write."""
+    path = os.path.abspath(out)
+    if os.path.exists(path) and not os.path.isdir(path):
+        raise ValueError(f"{option} {out}: a file, not a folder")
+    probe = path
+    while not os.path.exists(probe):
+        probe = os.path.dirname(probe)
+    if not os.path.isdir(probe):
+        raise ValueError(f"{option} {out}: {probe} is a file, not a folder")
+    if not os.access(probe, os.W_OK | os.X_OK):
+        raise ValueError(f"{option} {out}: cannot write in {probe}")
+
+
+# atomic_write's temporary names: "." + the target's name + "-" + mkstemp's 8 random characters + a suffix
+_TEMPORARY = re.compile(r"^\..+-[A-Za-z0-9_]{8}\.[A-Za-z0-9]+$")
+
+
+def remove_stale_temporaries(folder: str) -> list[str]:
+    """Remove the temporary files that ``atomic_write`` leaves in ``folder`` when the process is killed
+    mid-write (``.NAME-XXXXXXXX.tmp``, or another suffix); returns their names. Call it only where no other process writes into
+    the same folder (one run per folder)."""
+    if not os.path.isdir(folder):
+        return []
+    stale = [f for f in os.listdir(folder) if _TEMPORARY.match(f) and os.path.isfile(os.path.join(folder, f))]
+    for f in stale:
+        os.remove(os.path.join(folder, f))
+    return stale
+
+
 RUN_MANIFEST = "run.json"
 _STAGING, _RETIRED = ".partial-", ".retired-"
 

@@ -33,18 +33,40 @@ def field_docs(cls: type) -> dict[str, str]:
     return docs
 
 
+def _top_level_items(text: str) -> list[str]:
+    """``text`` split at the commas outside brackets: 'a=1,start=[5,6]' -> ['a=1', 'start=[5,6]']."""
+    items, depth, start = [], 0, 0
+    for i, ch in enumerate(text):
+        if ch in "[(":
+            depth += 1
+        elif ch in "])":
+            depth -= 1
+        elif ch == "," and depth == 0:
+            items.append(text[start:i])
+            start = i + 1
+    return items + [text[start:]]
+
+
+def _tuples(value: Any) -> Any:
+    return tuple(_tuples(v) for v in value) if isinstance(value, list) else value
+
+
 def parse_pairs(text: str, option: str | None = None) -> tuple[tuple[str, Any], ...]:
     """'hidden_features=64,num_layers=4' -> (("hidden_features", 64), ("num_layers", 4)); values are read
-    as JSON where they parse (numbers, true/false, null), else kept as strings. ``option`` names the option
-    in the error (argparse names the ones it parses itself)."""
+    as JSON where they parse (numbers, true/false, null, and lists, which become tuples: 'start=[500,500]'),
+    else kept as strings. ``option`` names the option in the error (argparse names the ones it parses
+    itself)."""
     out = []
-    for item in filter(None, (s.strip() for s in text.split(","))):
+    for item in filter(None, (s.strip() for s in _top_level_items(text))):
         if "=" not in item:
             raise argparse.ArgumentTypeError(f"{option + ': ' if option else ''}expected name=value, got {item!r}")
         k, v = item.split("=", 1)
         try:
-            val: Any = json.loads(v)
+            val: Any = _tuples(json.loads(v))
         except json.JSONDecodeError:
+            if v.strip()[:1] and v.strip()[0] in "[(":
+                raise argparse.ArgumentTypeError(f"{option + ': ' if option else ''}{k.strip()}: a list must be "
+                                                 f"JSON, as [500, 500], got {v!r}") from None
             val = v
         out.append((k.strip(), val))
     return tuple(out)

@@ -213,6 +213,22 @@ CLI_CASES: list[tuple[str, str, tuple[str, ...]]] = [
     ("c3po", "render --env hopper --policy {missing} --goals {hopper_goals} --out {out}", ("no C3PO policy",)),
     ("c3po", "render --env hopper --policy {hopper_policy} --goals {hopper_goals} --num-goals 0 --out {out}",
      ("--num-goals",)),
+    # issue 27: a folder for a goal file, outputs under a file, a zero budget, list values
+    ("c3po", "train --env maze --goals {dir}", ("is a folder, not a goal file",)),
+    ("c3po", "train --env maze --goals {goals} --out {goals}/sub", ("--out", "goals.npz is a file, not a folder")),
+    ("chronogem", "explore --out {goals}/sub", ("--out", "is a file, not a folder")),
+    ("chronogem", "compare --out {goals}/sub", ("--out", "is a file, not a folder")),
+    ("c3po", "evaluate --env maze --policies a={maze_policy} --eval-goals g={goals} --whole-file --out {goals}/sub",
+     ("--out", "is a file")),
+    ("c3po", "imitate --env hopper --policy {hopper_policy} --expert {dir} --budget 0 --out {out}",
+     ("--budget", ">= 1")),
+    ("c3po", "imitate --env hopper --policy {hopper_policy} --expert {dir} --steps 0 --out {out}", ("--steps",)),
+    ("c3po", "imitate --env hopper --policy {hopper_policy} --expert {dir} --eps -1 --out {out}", ("--eps", "> 0")),
+    ("c3po", "imitate --env hopper --policy {hopper_policy} --expert {dir} --out {goals}/sub", ("--out", "a file")),
+    ("c3po", "render --env hopper --policy {hopper_policy} --goals {hopper_goals} --out {goals}/sub",
+     ("--out", "a file")),
+    ("chronogem", "explore --env-overrides start=[500,500]", ("MazeConfig.start = (500, 500)", "free space")),
+    ("chronogem", "explore --env-overrides start=(500,500)", ("--env-overrides", "a list must be JSON")),
 ]
 
 
@@ -384,6 +400,13 @@ API_CASES: list[tuple[str, Callable[[dict], Any], type[Exception], tuple[str, ..
     ("log_prob integers", lambda f: _log_prob(torch.zeros(3, 2, dtype=torch.int32)), ValueError, ("int32",)),
     ("log_prob_batched chunk 0", lambda f: density.log_prob_batched(density.make("gaussian", 2), ROWS, 0),
      ValueError, ("batch_size",)),
+    ("density dim 2.5", lambda f: density.make("nsf", 2.5), ValueError, ("'nsf'", "dim must be an integer", "2.5")),
+    ("density load missing", lambda f: density.load(f["missing"]), FileNotFoundError,
+     ("no density-model file", "missing.npz")),
+    ("density load a folder", lambda f: density.load(f["dir"]), FileNotFoundError, ("(a folder)",)),
+    ("goals a folder", lambda f: dataset.load_goals(f["dir"]), ValueError, ("is a folder, not a goal file",)),
+    ("log_prob NaN", lambda f: _log_prob(torch.tensor([[0.0, 1.0], [float("nan"), 0.0]])), ValueError,
+     ("gaussian", "1 of 2 input rows", "NaN")),
     ("density hidden_features 0", lambda f: density.make("nsf", 2, hidden_features=0), validate.ConfigError,
      ("NSFConfig.hidden_features",)),
     ("density num_layers abc", lambda f: density.make("maf", 2, num_layers="abc"), validate.ConfigError,
@@ -495,9 +518,9 @@ def test_api_refuses_bad_input_by_name(case: str, call: Callable[[dict], Any], k
         assert word in message, (word, message)
 
 
-def test_a_policy_fed_nan_gives_nan_for_that_row_only(files: dict[str, str]) -> None:
-    """NaN in, NaN out (GoalPolicy's documented behaviour): the NaN rows get NaN actions, every other row the
-    action it gets alone."""
+def test_a_policy_refuses_nan_by_name_or_unchecked_gives_nan_for_that_row_only(files: dict[str, str]) -> None:
+    """A loaded policy refuses non-finite input, naming which; unchecked (the rollouts that feed it from a
+    collector) NaN rows get NaN actions, every other row the action it gets alone."""
     from c3po import load_policy
 
     policy = load_policy(files["maze_policy"])
@@ -505,7 +528,9 @@ def test_a_policy_fed_nan_gives_nan_for_that_row_only(files: dict[str, str]) -> 
     clean = policy(obs, goal)
     obs[1, 0] = float("nan")
     goal[4, 1] = float("nan")
-    actions = policy(obs, goal)
+    with pytest.raises(ValueError, match="C3PO policy for maze: obs and goal hold NaN or inf"):
+        policy(obs, goal)
+    actions = policy(obs, goal, check_finite=False)
     assert torch.isnan(actions[[1, 4]]).all()
     keep = [0, 2, 3, 5]
     torch.testing.assert_close(actions[keep], clean[keep])

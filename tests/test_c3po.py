@@ -340,6 +340,55 @@ def test_interrupt_then_resume_equals_one_straight_run(tmp_path) -> None:
     assert math.isfinite(float(rows[-1]["eval_success@1"]))
 
 
+def test_a_folder_holding_another_run_is_refused_unless_overwritten(tmp_path) -> None:
+    """`c3po train` never writes beside another command's output: a folder holding files but no checkpoint
+    (here a `chronogem explore` run's manifest and goals) is refused; with overwrite the run replaces it."""
+    goals = _goal_file(os.path.join(tmp_path, "goals.npz"))
+    out = os.path.join(tmp_path, "explore_run")
+    os.makedirs(out)
+    for name in ("run.json", "goals.npz", "heatmap.png"):
+        with open(os.path.join(out, name), "w") as f:
+            f.write("{}")
+    with pytest.raises(FileExistsError, match="already holds files but no checkpoint.pt"):
+        Trainer("maze", goals, out, TINY)
+    assert sorted(os.listdir(out)) == ["goals.npz", "heatmap.png", "run.json"]
+    with pytest.raises(ValueError, match="exclude each other"):
+        Trainer("maze", goals, out, TINY, resume=True, overwrite=True)
+    trainer = Trainer("maze", goals, out, dataclasses.replace(TINY, total_env_steps=80), overwrite=True)
+    trainer.run(progress=False)
+    assert sorted(os.listdir(out)) == ["checkpoint.pt", "config.json", "metrics.csv", "policy.pt", "training.png"]
+    with pytest.raises(ValueError, match="is a file, not a folder"):
+        Trainer("maze", goals, os.path.join(goals, "sub"), TINY)
+
+
+def test_a_resume_removes_killed_writes_and_rewrites_a_policy_of_another_checkpoint(tmp_path) -> None:
+    """A kill mid-write leaves atomic_write's temporaries, and a kill between the checkpoint's write and the
+    policy's leaves a policy of another step: a resume removes the first and rewrites the second from the
+    checkpoint it resumes, and the completed run leaves no temporary behind."""
+    goals = _goal_file(os.path.join(tmp_path, "goals.npz"))
+    out = os.path.join(tmp_path, "run")
+
+    def stop_at_160(record, trainer):
+        return record["env_steps"] == 160
+
+    first = Trainer("maze", goals, out, TINY)
+    first.run(progress=False, callback=stop_at_160)
+    older = torch.load(os.path.join(out, "policy.pt"), weights_only=True)
+    assert older["env_steps"] == 160
+    stale = {**older, "env_steps": 80}  # as if the kill came after the checkpoint at 160, before its policy
+    torch.save(stale, os.path.join(out, "policy.pt"))
+    for junk in (".checkpoint.pt-k2j3x8_q.tmp", ".policy.pt-a81xq0zz.tmp", ".metrics.csv-q0w9e8r7.tmp"):
+        with open(os.path.join(out, junk), "wb") as f:
+            f.write(b"half")
+    second = Trainer("maze", goals, out, TINY, resume=True)
+    assert sorted(f for f in os.listdir(out) if f.startswith(".")) == []
+    assert c3po.load_policy(out).meta["env_steps"] == 160  # the checkpoint's policy again
+    second.run(progress=False)
+    assert sorted(os.listdir(out)) == ["checkpoint.pt", "config.json", "metrics.csv", "policy.pt", "training.png"]
+    assert c3po.load_policy(out).meta["env_steps"] == c3po.load_checkpoint(os.path.join(out, "checkpoint.pt"))[
+        "counters"]["env_steps"] == 480
+
+
 def test_missing_or_corrupt_checkpoint_is_a_clear_error(tmp_path, capsys) -> None:
     goals = _goal_file(os.path.join(tmp_path, "goals.npz"))
     out = os.path.join(tmp_path, "run")
@@ -391,6 +440,14 @@ def test_cli_trains_resumes_and_writes_a_loadable_policy(tmp_path, capsys) -> No
         policy(torch.zeros(5, 4), torch.zeros(5, 4))
     with pytest.raises(FileNotFoundError):
         c3po.load_policy(os.path.join(tmp_path, "nowhere"))
+    bad = obs.clone()
+    bad[3, 1] = float("nan")
+    with pytest.raises(ValueError, match="maze: obs hold NaN or inf"):
+        policy(bad, goal)
+    with pytest.raises(ValueError, match="maze: goal hold NaN or inf"):
+        policy(obs, goal / torch.tensor([1.0, 0.0]))  # inf in the second coordinate
+    unchecked = policy(bad, goal, check_finite=False)  # a collector's rollouts: NaN in, NaN out, row by row
+    assert torch.isnan(unchecked[3]).all() and torch.equal(unchecked[:3], action[:3])
 
 
 # -- learning -----------------------------------------------------------------------------------------

@@ -276,3 +276,61 @@ def test_run_devices_name_a_mixed_comparison() -> None:
     counts = compare_report.run_devices(mixed)
     assert counts == {"H200": 1, "H100": 2, "unrecorded": 1}
     assert compare_report.devices_text(counts) == "H100: 2 runs; H200: 1 run; unrecorded: 1 run"
+
+
+class _Stop(Exception):
+    pass
+
+
+def _stop_at_first_run(*args, **kwargs):
+    raise _Stop
+
+
+def test_a_folder_made_with_other_settings_is_refused_field_by_field(compared, tmp_path, monkeypatch) -> None:
+    """Cached runs are reused only with the settings that made them: another horizon is refused with every
+    field that differs named (the horizon, and with it every method's budget), before anything runs; a folder
+    holding runs but no record of their settings is refused too; --overwrite starts again."""
+    import dataclasses
+    import shutil
+
+    out, cfg, _ = compared
+    copy = str(tmp_path / "copy")
+    shutil.copytree(out, copy)
+    monkeypatch.setattr(compare, "RUNNERS", {m: _stop_at_first_run for m in compare.METHODS})
+    longer = dataclasses.replace(TINY_EXPLORER, horizon=21)
+    with pytest.raises(ValueError, match=r"other settings \(explorer\.horizon: 20 -> 21; interactions: 10240 -> "
+                                         r"10752\); pass --overwrite"):
+        run_compare(cfg, copy, longer, env_overrides=COMPACT_LAYOUT, progress=False, log=lambda s: None)
+    with pytest.raises(ValueError, match=r"knn_k: 3 -> 5"):
+        run_compare(dataclasses.replace(cfg, knn_k=5), copy, TINY_EXPLORER, env_overrides=COMPACT_LAYOUT,
+                    progress=False, log=lambda s: None)
+    with pytest.raises(ValueError, match=r"env_overrides\.start: \[35\.0, -15\.0\] -> \[30\.0, -15\.0\]"):
+        run_compare(cfg, copy, TINY_EXPLORER, env_overrides={**COMPACT_LAYOUT, "start": (30.0, -15.0)},
+                    progress=False, log=lambda s: None)
+    assert sorted(os.listdir(copy)) == sorted(os.listdir(out))  # nothing was touched
+
+    os.remove(os.path.join(copy, compare.SETTINGS))
+    with pytest.raises(ValueError, match="without a record of the settings"):
+        run_compare(cfg, copy, TINY_EXPLORER, env_overrides=COMPACT_LAYOUT, progress=False, log=lambda s: None)
+
+    with pytest.raises(_Stop):  # --overwrite: the old runs go, the new settings are recorded, the runs start
+        run_compare(cfg, copy, longer, env_overrides=COMPACT_LAYOUT, progress=False, log=lambda s: None,
+                    overwrite=True)
+    assert sorted(os.listdir(copy)) == ["goals", compare.SETTINGS] and os.listdir(os.path.join(copy, "goals")) == []
+    with open(os.path.join(copy, compare.SETTINGS)) as f:
+        assert json.load(f)["explorer"]["horizon"] == 21
+
+
+def test_cli_compare_refuses_a_folder_made_with_another_horizon(compared, tmp_path, capsys) -> None:
+    """The command line: one error line naming the field, exit status 2."""
+    import shutil
+
+    from chronogem.cli import main
+
+    out, _, _ = compared
+    copy = str(tmp_path / "copy")
+    shutil.copytree(out, copy)
+    assert main(["compare", "--env", "maze", "--methods", "chronogem,random", "--seeds", "2", "--num-states", "128",
+                 "--horizon", "21", "--out", copy, "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and "explorer.horizon: 20 -> 21" in err and err.count("\n") == 1

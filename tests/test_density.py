@@ -327,4 +327,11 @@ def test_log_prob_is_finite_however_far(name: str) -> None:
     assert torch.isfinite(far).all(), far
     assert (far < near.min()).all() and (far >= density.base.LOG_PROB_FLOOR).all()
     torch.testing.assert_close(near, unguarded)
-    assert torch.isnan(model.log_prob(torch.full((1, FAR_DIM), float("nan")))).all()  # NaN in, NaN out
+    nan_row = torch.cat([x[:2], torch.full((1, FAR_DIM), float("nan"))])
+    with pytest.raises(ValueError, match=rf"{model.name}: log_prob got 1 of 3 input rows with NaN or inf"):
+        model.log_prob(nan_row)
+    with pytest.raises(ValueError, match="NaN or inf"):
+        model.log_prob(torch.full((1, FAR_DIM), float("inf")))
+    unchecked = model.log_prob(nan_row, check_finite=False)  # the hot paths' form: NaN in, NaN out, row by row
+    assert torch.isnan(unchecked[2])
+    torch.testing.assert_close(unchecked[:2], model.log_prob(x[:2]))

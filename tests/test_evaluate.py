@@ -266,7 +266,7 @@ def test_cli_evaluates_a_compare_folder_with_the_training_settings(trained, tmp_
     assert len(saved["eps"]) == 9 and saved["seeds"] == [0] and saved["entropy"]["random_seed0"] == 3.0
     assert np.asarray(saved["auc"]).shape == (2, 2)
     # policies given as run folders: their training curves come too
-    assert sorted(os.listdir(out)) == sorted(report.REPORT_FILES + ("training_curves.png",))
+    assert sorted(os.listdir(out)) == sorted(report.REPORT_FILES + ("training_curves.png", "run.json"))  # run.json: the manifest
     with open(os.path.join(out, "training_curves.png"), "rb") as f:
         assert f.read(8) == b"\x89PNG\r\n\x1a\n"
 

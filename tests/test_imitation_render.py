@@ -196,7 +196,10 @@ def test_oracle_imitation_earns_the_expert_return(hopper: envs.Env) -> None:
     assert [r["policy"] for r in table["runs"]] == ["a", "b"]
     assert table["imitation_mean"] == pytest.approx(demo.ret, rel=1e-6, abs=1e-6)
     assert table["imitation_std"] == pytest.approx(0.0, abs=1e-6) and table["ratio"] == pytest.approx(1.0)
-    assert "| hopper |" in im.table_markdown([table])
+    assert [(p["policy"], p["runs"]) for p in table["per_policy"]] == [("a", 1), ("b", 1)]
+    assert all(p["ratio"] == pytest.approx(1.0) for p in table["per_policy"])
+    md = im.table_markdown([table]).splitlines()
+    assert [line.split(" | ")[1] for line in md[2:]] == ["a", "b", "all pooled"]  # per policy, then pooled
 
 
 def test_train_expert_saves_and_loads(hopper: envs.Env, tmp_path: os.PathLike) -> None:
@@ -437,8 +440,8 @@ def test_cli_imitate_end_to_end(hopper: envs.Env, backend: str | None, tmp_path:
     assert row["expert_return"] == pytest.approx(float(demo["rewards"].sum()), rel=1e-5)
     chronogem = report["chronogem"]
     assert [r["index"] for r in chronogem] == [0, 1]
-    assert all(r["replay_error"] < 1e-4 for r in chronogem)  # MJX (float32) against MuJoCo C (float64)
-    assert (out / "imitation.md").read_text().startswith("| Environment | Expert |")
+    assert all(r["replay_error"] < 1e-4 for r in chronogem), chronogem  # MJX (float32) against MuJoCo C (float64)
+    assert (out / "imitation.md").read_text().startswith("| Environment | Policy | Expert |")
     if backend:
         assert all(os.path.exists(p) for p in report["videos"].values())
         assert all(os.path.exists(r["video"]) for r in chronogem)

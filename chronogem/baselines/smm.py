@@ -258,8 +258,8 @@ class SMM(nn.Module):
     def log_q(self, s: Tensor, skill: Tensor) -> Tensor:
         """(n,) log q_z(s) of env observations s (n, obs_dim) under their own skill's density (n,)."""
         if self.num_skills == 1:
-            return self.densities[0].log_prob(s)
-        every = torch.stack([q.log_prob(s) for q in self.densities], -1)  # (n, M)
+            return self.densities[0].log_prob(s, check_finite=False)  # inside the (captured) update
+        every = torch.stack([q.log_prob(s, check_finite=False) for q in self.densities], -1)  # (n, M)
         return every.gather(1, skill[:, None])[:, 0]
 
     def log_d(self, s: Tensor, skill: Tensor) -> Tensor:

@@ -92,12 +92,19 @@ class DensityModel(nn.Module):
         return (x - self.loc) / self.scale
 
     # -- the interface --------------------------------------------------------------------------------
-    def log_prob(self, x: torch.Tensor) -> torch.Tensor:
+    def log_prob(self, x: torch.Tensor, check_finite: bool = True) -> torch.Tensor:
         """(batch,) log-density of the raw inputs x (batch, dim), finite for finite x (see the module
-        docstring); NaN in a row gives NaN for that row. No host synchronisation."""
+        docstring). A non-finite input is refused by name (one host read of a flag); the hot paths
+        (ChronoGEM's scoring, the fits, SMM's reward: compiled or captured code, masked rows that may hold
+        anything) pass ``check_finite=False``, and then NaN in a row gives NaN for that row, with no host
+        synchronisation."""
         x = self._check(x)
         if x.device != self.loc.device:
             raise ValueError(f"{self.name}: inputs are on {x.device}, the model on {self.loc.device}")
+        if check_finite:
+            bad = (~torch.isfinite(x).all(-1)).sum()
+            if bad.item():
+                raise ValueError(f"{self.name}: log_prob got {bad.item()} of {x.shape[0]} input rows with NaN or inf")
         z = self.standardize(x.to(self.loc.dtype))
         inside = z.clamp(-MAX_STANDARDIZED, MAX_STANDARDIZED)
         tail = (z - inside).abs().sum(-1)
@@ -174,10 +181,10 @@ def fit_step(
     if reduce is not None:
         return _data_parallel_step(model, optimizer, batch, mask, reduce)
     if mask is None:
-        loss = -model.log_prob(batch).mean()
+        loss = -model.log_prob(batch, check_finite=False).mean()
     else:
         safe = torch.where(mask[:, None], batch, model.loc.expand_as(batch))
-        loss = -(model.log_prob(safe) * mask).sum() / mask.sum().clamp(min=1)
+        loss = -(model.log_prob(safe, check_finite=False) * mask).sum() / mask.sum().clamp(min=1)
     loss.backward()
     optimizer.step()
     return loss.detach()
@@ -191,7 +198,7 @@ def _data_parallel_step(model: DensityModel, optimizer: torch.optim.Optimizer, b
     if mask is None:
         mask = torch.ones(batch.shape[0], device=batch.device, dtype=torch.bool)
     safe = torch.where(mask[:, None], batch, model.loc.expand_as(batch))
-    loss_sum = -(model.log_prob(safe) * mask).sum()
+    loss_sum = -(model.log_prob(safe, check_finite=False) * mask).sum()
     loss_sum.backward()
     # The same graph on every process, so the same parameters have gradients everywhere.
     params = [p for p in model.parameters() if p.grad is not None]

@@ -4,6 +4,8 @@ and loaded by name."""
 from __future__ import annotations
 
 import dataclasses
+import numbers
+import os
 from typing import Any
 
 import torch
@@ -47,8 +49,10 @@ def make_config(name: str, **hparams: Any) -> Any:
 def make(name: str, dim: int, **hparams: Any) -> DensityModel:
     """The density model ``name`` over ``dim`` coordinates; ``hparams`` replace fields of its config
     (``make_config``)."""
+    if not isinstance(dim, numbers.Integral) or isinstance(dim, bool) or dim < 1:
+        raise ValueError(f"density model {name!r}: dim must be an integer >= 1, got {dim!r}")
     config = make_config(name, **hparams)
-    return MODELS[name][0](dim, config)
+    return MODELS[name][0](int(dim), config)
 
 
 def check_fields(config: Any, name_field: str, hparams_field: str, **fixed: Any) -> None:
@@ -86,10 +90,10 @@ def save(model: DensityModel, path: str) -> None:
 
 def load(path: str, map_location: str | torch.device = "cpu") -> DensityModel:
     """A model written by ``save``; a missing, corrupt or foreign file is a clear error."""
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"no density-model file at {path}" + (" (a folder)" if os.path.isdir(path) else ""))
     try:
         payload = torch.load(path, map_location=map_location, weights_only=True)
-    except FileNotFoundError:
-        raise
     except Exception as err:
         first = str(err).strip().splitlines()[0] if str(err).strip() else ""  # torch adds paragraphs of advice
         raise ValueError(f"{path}: not a readable density-model file ({type(err).__name__}: {first})") from err
