@@ -155,7 +155,7 @@ def _report(rows: list[dict[str, Any]], out: str, load: tuple[tuple[float, ...],
     header = ["envs", "hidden", "batch", "updates / step", "JAX devices", "torch threads", "iteration: env steps/s",
               "iteration: updates/s", "ms / iteration", "env step ms", "collect ms", "updates ms", "ms / update",
               "rest ms", "env step alone: env steps/s", "error"]
-    md = [f"# C3PO training iteration on the CPU: {', '.join(devices) or 'no device'}\n",
+    md = [f"# C3PO training iteration on the CPU: {', '.join(devices) or 'no device'}, {time.strftime('%Y-%m-%d')}\n",
           f"Hopper, one process per row; `rest` is the iteration minus collect and updates (negative where "
           f"the env step and the updates overlap). Load average (1, 5, 15 min) before {load[0]}, after "
           f"{load[1]}.\n",

@@ -218,6 +218,36 @@ def test_critic_target_bootstraps_through_truncation_but_not_termination() -> No
     assert b["terminated"].any() and (tq - 0.3 * next_lp)[b["terminated"]].abs().min() > 0
 
 
+def test_losses_match_their_closed_forms_on_hand_made_numbers() -> None:
+    """Each loss of chronogem.agents.losses on numbers small enough to do by hand, and the gradients that
+    make it what SAC needs: the temperature rises when the policy's entropy is below the target."""
+    from chronogem.agents import actor_loss, alpha_loss, critic_loss, critic_target
+
+    reward, terminated = torch.tensor([1.0, -2.0]), torch.tensor([False, True])
+    nq1, nq2, nlp = torch.tensor([3.0, 5.0]), torch.tensor([4.0, 1.0]), torch.tensor([-1.0, 2.0])
+    y = critic_target(reward, terminated, nq1, nq2, nlp, torch.tensor(0.5), 0.9)
+    # row 0: 1 + 0.9 * (min(3, 4) - 0.5 * -1) = 1 + 0.9 * 3.5 = 4.15; row 1 terminated: -2
+    torch.testing.assert_close(y, torch.tensor([4.15, -2.0]))
+    q1, q2 = torch.tensor([4.0, 0.0]), torch.tensor([5.0, -1.0])
+    # ((4 - 4.15)^2 + (0 + 2)^2) / 2 / 2 + ((5 - 4.15)^2 + (-1 + 2)^2) / 2 / 2
+    expected = 0.5 * (0.0225 + 4.0) / 2 + 0.5 * (0.7225 + 1.0) / 2
+    torch.testing.assert_close(critic_loss(q1, q2, y), torch.tensor(expected))
+    lp = torch.tensor([-1.0, 0.5], requires_grad=True)
+    a_loss = actor_loss(lp, torch.tensor([2.0, 1.0]), torch.tensor([1.5, 3.0]), torch.tensor(0.2))
+    torch.testing.assert_close(a_loss, torch.tensor(((0.2 * -1.0 - 1.5) + (0.2 * 0.5 - 1.0)) / 2))
+    a_loss.backward()
+    torch.testing.assert_close(lp.grad, torch.tensor([0.1, 0.1]))  # d/d log pi = alpha / batch
+    log_alpha = torch.tensor(0.3, requires_grad=True)
+    low_entropy = torch.tensor([1.0, 2.0])  # log pi: entropy -1.5, below the target entropy -1
+    loss = alpha_loss(log_alpha, low_entropy, target_entropy=-1.0)
+    torch.testing.assert_close(loss, -(0.3 * torch.tensor([0.0, 1.0])).mean())
+    loss.backward()
+    assert log_alpha.grad < 0  # gradient descent raises alpha
+    log_alpha.grad = None
+    alpha_loss(log_alpha, torch.tensor([-3.0, -2.0]), target_entropy=-1.0).backward()  # entropy 2.5
+    assert log_alpha.grad > 0  # entropy above the target: alpha falls
+
+
 def test_state_dict_round_trip_resumes_identically(tmp_path) -> None:
     sac = _sac()
     for seed in range(3):

@@ -4,7 +4,8 @@ the parallel JAX collector and the one training loop they share.
 config.py     SACConfig, the update modes and precisions
 networks.py   RunningNorm, Actor, Critic
 replay.py     ReplayBuffer
-learner.py    SAC: the update over a batch of tensors
+losses.py     critic_target, critic_loss, actor_loss, alpha_loss: pure functions of tensors
+learner.py    SAC: the update over a batch of tensors (the optimiser steps around the losses)
 updates.py    a loop iteration's updates in each mode (eager, compiled, captured in CUDA graphs)
 collector.py  Task, EnvTask, Collector (begin/finish of a vectorised env step), evaluate
 loop.py       Loop.step, the iteration every learner calls; train() for a plain task
@@ -13,6 +14,7 @@ loop.py       Loop.step, the iteration every learner calls; train() for a plain 
 from chronogem.agents.collector import Collector, EnvTask, PendingStep, Policy, Task, evaluate, uniform_policy
 from chronogem.agents.config import AUTO, GRAPH_MODES, PRECISIONS, UPDATE_MODES, SACConfig, resolve_update_mode
 from chronogem.agents.learner import SAC, polyak_update
+from chronogem.agents.losses import actor_loss, alpha_loss, critic_loss, critic_target
 from chronogem.agents.loop import EpisodeSums, Loop, build_loop, run_loop, train
 from chronogem.agents.networks import Actor, Critic, RunningNorm, mlp
 from chronogem.agents.replay import ReplayBuffer
@@ -21,6 +23,6 @@ from chronogem.agents.updates import EagerUpdates, GraphedUpdates, make_updates
 __all__ = [
     "AUTO", "GRAPH_MODES", "PRECISIONS", "UPDATE_MODES", "Actor", "Collector", "Critic", "EagerUpdates", "EnvTask",
     "EpisodeSums", "GraphedUpdates", "Loop", "PendingStep", "Policy", "ReplayBuffer", "RunningNorm", "SAC",
-    "SACConfig", "Task", "build_loop", "evaluate", "make_updates", "mlp", "polyak_update", "resolve_update_mode",
+    "SACConfig", "Task", "actor_loss", "alpha_loss", "build_loop", "critic_loss", "critic_target", "evaluate", "make_updates", "mlp", "polyak_update", "resolve_update_mode",
     "run_loop", "train", "uniform_policy",
 ]

@@ -3,8 +3,9 @@
 The maths follows the usual SAC with twin critics and a learned temperature (Haarnoja et al. 2018):
 critic targets ``r + gamma * (1 - terminated) * (min(Q1', Q2')(s', a') - alpha * log pi(a'|s'))`` with
 ``a' ~ pi(.|s')`` and target critics moved by Polyak averaging; actor loss ``alpha * log pi - min(Q1, Q2)``;
-temperature loss ``-log alpha * (log pi + target_entropy)``. Only termination stops bootstrapping: an
-episode cut by the time limit still bootstraps from its last observation.
+temperature loss ``-log alpha * (log pi + target_entropy)``, each a pure function in
+``chronogem.agents.losses``. Only termination stops bootstrapping: an episode cut by the time limit still
+bootstraps from its last observation.
 
 ``SAC.update`` is one function over tensors with no host synchronisation and every state written in
 place, so that ``chronogem.agents.updates`` can compile it or capture it in a CUDA graph.
@@ -22,6 +23,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
+from chronogem.agents import losses
 from chronogem.agents.config import SACConfig, set_matmul_precision
 from chronogem.agents.networks import Actor, Critic, RunningNorm
 
@@ -108,12 +110,11 @@ class SAC:
         with torch.no_grad(), self._autocast():
             next_action, next_log_prob = self.actor(next_obs)
             tq1, tq2 = self.target_critic(next_obs, next_action)
-        soft_value = torch.minimum(tq1, tq2) - alpha * next_log_prob
-        target = reward + cfg.gamma * (~terminated).to(reward.dtype) * soft_value
+        target = losses.critic_target(reward, terminated, tq1, tq2, next_log_prob, alpha, cfg.gamma)
 
         with self._autocast():
             q1, q2 = self.critic(obs, action)
-        critic_loss = 0.5 * ((q1 - target) ** 2).mean() + 0.5 * ((q2 - target) ** 2).mean()
+        critic_loss = losses.critic_loss(q1, q2, target)
         self.critic_optimizer.zero_grad(set_to_none=True)
         critic_loss.backward()
         if self.grad_mean is not None:  # (checked here: on one process no graph break is added)
@@ -123,11 +124,11 @@ class SAC:
         with self._autocast():
             new_action, log_prob = self.actor(obs)
             pq1, pq2 = self.critic(obs, new_action)
-        actor_loss = (alpha * log_prob - torch.minimum(pq1, pq2)).mean()
+        actor_loss = losses.actor_loss(log_prob, pq1, pq2, alpha)
         self.actor_optimizer.zero_grad(set_to_none=True)
         # Gradients into the actor only: the critics were stepped already and must not accumulate these.
         actor_loss.backward(inputs=list(self.actor.parameters()))
-        alpha_loss = -(self.log_alpha * (log_prob.detach() + self.target_entropy)).mean()
+        alpha_loss = losses.alpha_loss(self.log_alpha, log_prob, self.target_entropy)
         if cfg.learn_alpha:  # the temperature's gradient does not depend on the actor's step
             self.alpha_optimizer.zero_grad(set_to_none=True)
             alpha_loss.backward()
