@@ -202,7 +202,7 @@ def goal_array(goals: Any) -> Tensor:
     return x
 
 
-def _flat_policy(policy: GoalPolicyFn, task: GoalTask) -> Policy:
+def flat_policy(policy: GoalPolicyFn, task: GoalTask) -> Policy:
     """The evaluator's interface (its task's policy observations -> actions) of an (obs, goal) policy, or
     (obs, goal, velocity) for a C3PO policy that observes velocities."""
     def act(x: Tensor) -> Tensor:
@@ -241,7 +241,7 @@ def evaluate_policy(policy: str | GoalPolicyFn, env: Env, eval_goals: Any, episo
     if getattr(policy, "velocity_dim", 0) and not evaluator.task.velocity_dim:
         raise ValueError("evaluate_policy: the policy observes velocities, the evaluator does not (build it with "
                          "make_evaluator's default observe_velocity=True)")
-    act = _flat_policy(policy, evaluator.task)
+    act = flat_policy(policy, evaluator.task)
     distances = np.stack([rollout_distances(evaluator, act, jax.random.key(s))[0].cpu().numpy() for s in seeds])
     eps = np.asarray(eps, np.float64).reshape(-1)
     return {"min_distance": distances, **summarize_distances(distances, eps), "eps": eps, "seeds": seeds,
@@ -251,6 +251,6 @@ def evaluate_policy(policy: str | GoalPolicyFn, env: Env, eval_goals: Any, episo
 # -- cross-validation ------------------------------------------------------------------------------------
 
 
-__all__ = ["BODY_EPS_RANGE", "EPS_RANGE", "GoalPolicyFn", "auc", "check_policy_env", "default_eps_range",
+__all__ = ["BODY_EPS_RANGE", "EPS_RANGE", "GoalPolicyFn", "auc", "check_policy_env", "default_eps_range", "flat_policy",
            "entropy_weights", "eps_grid", "evaluate_policy", "evaluate_success", "ewga", "make_evaluator",
            "rollout_distances", "success_curve", "summarize_distances"]
