@@ -4,8 +4,8 @@
 #
 #   bash benchmarks/c3po_cpu_campaign.sh [STAGE...]     # default: every stage, in this order
 #   train         hopper on ChronoGEM's goals and on the random walk's (N = 2^14 each), STEPS env steps each
-#                 (default 5M), with the CPU defaults and OPTIONS (default: the learning options the CPU A/Bs
-#                 kept, docs/c3po.md); into OUT/hopper_chronogem and OUT/hopper_random_walk
+#                 (default 5M), with the CPU defaults (c3po.CPU_DEFAULTS: the learning options the CPU A/Bs
+#                 kept, docs/c3po.md) and OPTIONS; into OUT/hopper_chronogem and OUT/hopper_random_walk
 #   crossval      both policies on both goal sets' held-out goals (c3po evaluate, 3 seeds): OUT/crossval
 #   imitation     both policies imitating the CPU-trained expert of benchmarks/results/imitate_hopper_cpu, 3 env
 #                 seeds, per policy: OUT/imitation
@@ -19,7 +19,7 @@ cd "$(dirname "$0")/.."
 OUT=${OUT:-runs/c3po_cpu}
 STEPS=${STEPS:-5000000}
 MAZE_STEPS=${MAZE_STEPS:-1000000}
-OPTIONS=${OPTIONS:---observe-velocity}
+OPTIONS=${OPTIONS:-}
 HG=benchmarks/results/explore_scale_hopper_gpu_tempered_goals.npz   # ChronoGEM, N = 2^14 (H200)
 RG=benchmarks/results/random_walk_hopper_goals.npz                  # random walk, N = 2^14, T = 128
 EXPERT=benchmarks/results/imitate_hopper_cpu/expert                 # SAC on the forward reward, 300k steps, CPU

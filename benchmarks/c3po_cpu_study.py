@@ -167,6 +167,7 @@ def main() -> None:
     p.add_argument("--steps", type=int, default=1_000_000, help="env steps per run")
     p.add_argument("--out", required=True)
     p.add_argument("--title", default="C3PO A/B on hopper, CPU")
+    p.add_argument("--report-only", action="store_true", help="train nothing: the report of the finished runs")
     args = p.parse_args()
     base = dict(item.split("=", 1) for item in filter(None, args.base.split(",")))
     os.makedirs(args.out, exist_ok=True)
@@ -176,6 +177,8 @@ def main() -> None:
         for seed in args.seeds:
             run = os.path.join(args.out, f"{arm}_seed{seed}")
             done = os.path.join(run, "done.json")
+            if not os.path.exists(done) and args.report_only:
+                continue
             if not os.path.exists(done):
                 print(f"[{time.strftime('%H:%M:%S')}] {arm} seed {seed}: training", flush=True)
                 train_run(run, args.env, args.goals, settings, seed, args.steps)

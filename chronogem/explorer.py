@@ -17,9 +17,10 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+import shutil
 import time
 import warnings
-from typing import Callable, Literal, NamedTuple
+from typing import Any, Callable, Literal, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -96,9 +97,10 @@ class ExplorerConfig:
     score_chunk: int = 2**16
     """States scored per log_prob call (bounds memory; >= 1)."""
 
-    compile_density: bool = True
-    """torch.compile the density fit step and scoring when the model is on a GPU (not for nflows models,
-    whose splines fail to compile)."""
+    compile_density: bool | None = None
+    """torch.compile the density fit step and scoring: None on a GPU only, True on a CPU too (where a C++
+    compiler is found: inductor needs one; else a warning, and eager), False never. Never for nflows models,
+    whose splines fail to compile."""
 
     tf32: bool = True
     """On a GPU, let the density model's float32 matrix products use TF32 tensor cores
@@ -119,7 +121,8 @@ class ExplorerConfig:
             validate.positive(self, "max_log_weight_ratio")
         if self.min_ess_fraction is not None:
             validate.in_interval(self, "min_ess_fraction", 0.0, 1.0, closed_low=False)
-        validate.boolean(self, "compile_density", "tf32")
+        validate.boolean(self, "tf32")
+        validate.require(self, "compile_density", lambda v: v is None or isinstance(v, bool), "true, false or none")
         density.check_fields(self, "density", "density_hparams", lr=self.lr, batch_size=self.batch_size)
 
 
@@ -135,6 +138,20 @@ ENV_DEFAULTS: dict[str, dict[str, object]] = {
     "humanoid": dict(num_states=2**15, branching=64),
 }
 ENV_PRIORS: dict[str, float] = {"humanoid": 0.8}  # minimum torso height (the paper's humanoid prior)
+
+
+def compiles_density(config: ExplorerConfig, device: torch.device, model: Any) -> bool:
+    """Whether the explorer compiles its density's fit step and scoring (``ExplorerConfig.compile_density``)."""
+    if config.compile_density is False or getattr(model.config, "backend", "") == "nflows":
+        return False
+    if device.type == "cuda":
+        return True
+    if config.compile_density is None:
+        return False
+    if not (shutil.which("c++") or shutil.which("g++") or shutil.which("clang++")):
+        warnings.warn("compile_density: no C++ compiler found for torch.compile on the CPU; the density runs eagerly")
+        return False
+    return True
 
 
 def env_config(env_name: str, **given: object) -> ExplorerConfig:
@@ -306,7 +323,7 @@ class Explorer:
         self._fit_step, self._score = density.fit_step, functools.partial(self.model.log_prob, check_finite=False)
         if self.device.type == "cuda":  # before compiling: kernels keep the precision they were traced with
             torch.set_float32_matmul_precision("high" if config.tf32 else "highest")
-        if config.compile_density and self.device.type == "cuda" and getattr(self.model.config, "backend", "") != "nflows":
+        if compiles_density(config, self.device, self.model):
             if dist is None:  # the data-parallel step holds a collective: eager
                 self._fit_step = torch.compile(density.fit_step)
             self._score = torch.compile(functools.partial(self.model.log_prob, check_finite=False))

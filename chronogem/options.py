@@ -122,7 +122,7 @@ def add_config_options(parser: argparse.ArgumentParser, cls: type, defaults: dic
         names = ["--" + f.name.replace("_", "-")] + list((aliases or {}).get(f.name, []))
         kind = f.type if isinstance(f.type, str) else getattr(f.type, "__name__", str(f.type))
         choices = typing.get_args(hints[f.name]) if typing.get_origin(hints[f.name]) is typing.Literal else None
-        if kind == "bool":
+        if kind in ("bool", "bool | None"):  # --name / --no-name; not given: the config's own (None or a bool)
             parser.add_argument(*names, dest=f.name, action=argparse.BooleanOptionalAction, default=None,
                                 help=help_text)
         elif choices:

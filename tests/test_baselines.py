@@ -311,6 +311,7 @@ def _cells(xy: np.ndarray) -> int:
     return coverage(xy, (-100.0, 100.0, -100.0, 100.0), 2.0)["occupied"]
 
 
+@pytest.mark.slow
 def test_rnd_and_smm_spread_wider_than_a_random_walk_with_the_same_budget() -> None:
     """The default maze, T = 32, 8192 training steps + the rollout of N = 128 episodes (12288 interactions,
     about 15 s for the three learners here). Measured over seeds 0-7: RND's final states spread 8.4-9.5 (RMS

@@ -181,7 +181,7 @@ def _checks(dist, out: str, goals: str) -> dict:
             "training": _check_training(dist, out, goals)}
 
 
-@pytest.fixture(scope="module", params=[2, 3], ids=lambda w: f"W={w}")
+@pytest.fixture(scope="module", params=[2, pytest.param(3, marks=pytest.mark.slow)], ids=lambda w: f"W={w}")
 def runs(request, tmp_path_factory):
     world = request.param
     out = str(tmp_path_factory.mktemp(f"c3po_dist{world}"))

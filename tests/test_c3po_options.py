@@ -140,3 +140,23 @@ def test_the_options_are_part_of_a_run_and_cannot_change_on_resume() -> None:
         assert name not in RESUMABLE_FIELDS
         with pytest.raises(ValueError, match=name):
             dataclasses.replace(C3POConfig(), **{name: 1})
+
+
+def test_without_a_gpu_the_cpu_defaults_apply_and_the_help_says_which() -> None:
+    """device_config: the paper's defaults on a GPU, CPU_DEFAULTS on top of them on a CPU, given values last;
+    `c3po train --help` shows each CPU default beside the paper's."""
+    import contextlib
+    import io
+
+    from c3po import cli
+
+    paper, cpu = c3po.device_config("cuda"), c3po.device_config("cpu")
+    assert paper == C3POConfig() and not paper.observe_velocity
+    assert {k: getattr(cpu, k) for k in c3po.CPU_DEFAULTS} == c3po.CPU_DEFAULTS and cpu.observe_velocity
+    assert c3po.device_config("cpu", num_envs=7, observe_velocity=False).num_envs == 7
+    assert not c3po.device_config("cpu", observe_velocity=False).observe_velocity
+    text = io.StringIO()
+    with contextlib.redirect_stdout(text), pytest.raises(SystemExit):
+        cli.main(["train", "--help"])
+    flat = " ".join(text.getvalue().split())
+    assert "(default: 1024; without a GPU: 512)" in flat and "(default: False; without a GPU: True)" in flat

@@ -119,7 +119,7 @@ def _checks(dist, out: str) -> dict:
             "gradient": _check_gradient(dist), "run": _check_run(dist, out)}
 
 
-@pytest.fixture(scope="module", params=[2, 3], ids=lambda w: f"W={w}")
+@pytest.fixture(scope="module", params=[2, pytest.param(3, marks=pytest.mark.slow)], ids=lambda w: f"W={w}")
 def runs(request, tmp_path_factory):
     world = request.param
     out = str(tmp_path_factory.mktemp(f"dist{world}"))

@@ -235,3 +235,30 @@ def test_default_density_is_zukos_nsf_at_paper_size_and_runs() -> None:
                            density_hparams=(("hidden_features", 16), ("num_layers", 2), ("backend", "zuko")))
     res = Explorer(envs.make("maze"), small).run(progress=False)
     assert res.interactions == 32 * 2 * 3 and np.isfinite(res.stats[-1].mean_log_prob)
+
+
+def test_compile_density_is_gpu_only_unless_asked_and_never_for_nflows(monkeypatch) -> None:
+    """None compiles on a GPU only; True on a CPU too where a C++ compiler exists (inductor needs one; else a
+    warning and eager); False never; nflows' splines never compile. On the command line: --compile-density,
+    --no-compile-density, or neither (None)."""
+    import argparse
+
+    from chronogem import explorer
+    from chronogem.options import add_config_options
+
+    cpu, gpu = torch.device("cpu"), torch.device("cuda")
+    zuko_model = density.make("nsf", 2, hidden_features=8, num_layers=1, backend="zuko")
+    nflows_model = density.make("nsf", 2, hidden_features=8, num_layers=1, backend="nflows")
+    monkeypatch.setattr(explorer.shutil, "which", lambda name: "/usr/bin/" + name)
+    decide = {flag: [explorer.compiles_density(ExplorerConfig(compile_density=flag), d, m)
+                     for d in (cpu, gpu) for m in (zuko_model, nflows_model)] for flag in (None, True, False)}
+    assert decide == {None: [False, False, True, False], True: [True, False, True, False],
+                      False: [False, False, False, False]}
+    monkeypatch.setattr(explorer.shutil, "which", lambda name: None)
+    with pytest.warns(UserWarning, match="no C\\+\\+ compiler"):
+        assert not explorer.compiles_density(ExplorerConfig(compile_density=True), cpu, zuko_model)
+    with pytest.raises(ValueError, match="compile_density"):
+        ExplorerConfig(compile_density="yes")
+    parser = argparse.ArgumentParser()
+    add_config_options(parser, ExplorerConfig, {})
+    assert [vars(parser.parse_args(a))["compile_density"] for a in ([], ["--compile-density"], ["--no-compile-density"])] == [None, True, False]

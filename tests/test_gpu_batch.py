@@ -39,6 +39,7 @@ def _steps(files: dict[str, bytes]) -> list[int]:
     return [int(float(r["env_steps"])) for r in rows]
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(os.name != "posix", reason="the stage is a bash script")
 def test_long_run_resumes_across_calls_and_brings_back_only_small_files(tmp_path) -> None:
     goals = str(tmp_path / "goals.npz")
