@@ -91,12 +91,15 @@ case "$stage" in
     job 200 density_speed python benchmarks/density_speed.py --out "$R" --variants "nflows eager" "zuko compiled" ;;&
   density|density_selection|density_speed) ;;
   compare)
-    # First the GPU tests of the CUDA-graph update inside the training loops (RND's and SMM's among them);
-    # if they fail, the baselines' SAC runs eager rather than not at all. COMPARE_GRAPH_TEST=0 skips them
-    # (a resumed call on a machine where they already ran: pass its outcome through COMPARE_ARGS).
-    if [ "${COMPARE_GRAPH_TEST:-1}" != 0 ]; then
-      job 240 graph_test_loops python -m pytest -q tests/test_sac.py tests/test_baselines.py -k graphed \
-          || COMPARE_ARGS="--learner-update-mode eager ${COMPARE_ARGS:-}"
+    # First the GPU tests of the CUDA-graph update inside the training loops (RND's and SMM's among them):
+    # if one fails, the stage stops with a line saying so, never switching mode behind the reader's back.
+    # COMPARE_GRAPH_TEST=0 skips them (a resumed call on a machine where they passed; or, on purpose, with
+    # COMPARE_ARGS="--learner-update-mode eager").
+    if [ "${COMPARE_GRAPH_TEST:-1}" != 0 ] && ! job 240 graph_test_loops python -m pytest -q tests/test_sac.py \
+        tests/test_baselines.py -k graphed; then
+      echo "STOPPED compare: the CUDA-graph loop tests failed ($R/graph_test_loops.log); rerun with" \
+           "COMPARE_GRAPH_TEST=0 COMPARE_ARGS='--learner-update-mode eager' to compare with eager updates"
+      continue
     fi
     echo "compare options: ${COMPARE_ARGS:-}"
     # The goal sets stay on the machine (OUT/r/compare_BODY/goals/*.npz; KEEP=DIR keeps them after the
@@ -128,8 +131,10 @@ case "$stage" in
         --no-progress --out "$R/explore_maze_gpu"
     rm -f "$R/explore_maze_gpu/goals.npz" ;;  # ancestry of 16384 x 1000 steps: too big to bring back
   c3po)
+    # A failing GPU test is reported on its own line; the speed benchmark still runs every mode (each row
+    # records its own error), and c3po_long should then be given a mode that passed (LONG_ARGS=--update-mode).
     job "${GRAPH_TEST_S:-300}" graph_tests python -m pytest -q -rs -s tests/test_sac.py tests/test_baselines.py tests/test_c3po.py \
-        -k "${GRAPH_TEST_K:-gpu or cuda}"
+        -k "${GRAPH_TEST_K:-gpu or cuda}" || echo "FAILED graph_tests: see $R/graph_tests.log before trusting a mode"
     base=${BASELINE_ROOT:-.old}; [ -d "$base/c3po" ] && base_arg=(--baseline-root "$base") || base_arg=()
     job "${SPEED_S:-420}" c3po_speed python benchmarks/c3po_speed.py --goals "$HG" "${base_arg[@]}" --out "$R/c3po_speed" \
         ${SPEED_ARGS:-} ;;
