@@ -11,7 +11,8 @@
 #                 seeds, per policy: OUT/imitation
 #   render        the ChronoGEM-trained policy reaching 8 held-out goals: OUT/render
 #   maze          ChronoGEM on the maze (chronogem explore, the CPU defaults, no ancestry), then C3PO on its
-#                 goals for MAZE_STEPS (default 1M) and the evaluation of where it reaches: OUT/maze_chronogem
+#                 goals for MAZE_STEPS (default 1M) into OUT/maze_chronogem, its evaluation (OUT/maze_eval)
+#                 and where it reaches, by room (benchmarks/c3po_maze_reach.py: OUT/maze_reach)
 #
 # OUT defaults to runs/c3po_cpu (git-ignored); benchmarks/results/c3po_cpu/ holds the committed copy.
 set -euo pipefail
@@ -80,6 +81,11 @@ stage_maze() {
     log "maze: evaluate"
     python -m c3po.cli evaluate --env maze --policies "chronogem=$OUT/maze_chronogem" --eval-goals "chronogem=$goals" \
         --out "$OUT/maze_eval" --overwrite > "$OUT/maze_eval.log" 2>&1
+  fi
+  if [ ! -f "$OUT/maze_reach/reach.json" ]; then
+    log "maze: where it reaches"
+    python benchmarks/c3po_maze_reach.py --run "$OUT/maze_chronogem" --goals "$goals" --out "$OUT/maze_reach" \
+        > "$OUT/maze_reach.log" 2>&1
   fi
 }
 
