@@ -1,10 +1,11 @@
 """ChronoGEM (Algorithm 1 of the paper): N states; at each of T steps branch K uniform actions from each,
-fit a density model on the N*K next observations, and keep N of them drawn with probability proportional
-to 1/density. After T steps the N states approximate a uniform sample of what is reachable in T steps.
+fit a density model on the N*K next observations (or their intrinsic coordinates, ``density_on``), and
+keep N of them drawn with probability proportional to 1/density. After T steps the N states approximate a
+uniform sample of what is reachable in T steps.
 
-Simulation, branching and resampling stay on the device in JAX; only observations go to torch (the
-density model) and only the N survivor indices come back, both through ``chronogem.bridge``. The jitted
-step is compiled once (its shapes never change) and reused for all T steps.
+Simulation, branching and resampling stay on the device in JAX; only what the density sees goes to torch
+and only the N survivor indices come back, both through ``chronogem.bridge``. The jitted step is compiled
+once (its shapes never change) and reused for all T steps.
 
 Resampling weights are computed in log space, ``log w = -temperature * log_prob``, optionally bounded
 (``max_log_weight_ratio``). A candidate whose physics holds NaN/inf or whose observation leaves
@@ -53,6 +54,12 @@ class ExplorerConfig:
 
     density: str = "nsf"
     """Density model name (chronogem.density.NAMES)."""
+
+    density_on: Literal["obs", "coordinates"] = "obs"
+    """What the density is fitted on and scores: the candidates' observations (the paper), or their
+    intrinsic coordinates (``Env.coordinates``: the bodies' generalised positions with a free or ball
+    joint's orientation as a rotation vector; the maze: its point, the same as its observation). The
+    bodies' observations lie on a lower-dimensional manifold of their space, where a density is ill-posed."""
 
     density_hparams: tuple[tuple[str, object], ...] = (("hidden_features", 512), ("num_layers", 8), ("backend", "zuko"))
     """Hyperparameters of the density model, as (name, value) pairs, checked against its config (lr and
@@ -117,6 +124,7 @@ class ExplorerConfig:
         validate.integer_at_least(self, 0, "seed")
         validate.positive(self, "lr", "temperature", "max_abs_obs")
         validate.one_of(self, "resampling", ("multinomial", "systematic"))
+        validate.one_of(self, "density_on", ("obs", "coordinates"))
         if self.max_log_weight_ratio is not None:
             validate.positive(self, "max_log_weight_ratio")
         if self.min_ess_fraction is not None:
@@ -316,7 +324,8 @@ class Explorer:
         self.device = bridge.learner_device(device)
         torch.manual_seed(config.seed)
         self.generator = torch.Generator(device=self.device).manual_seed(config.seed)
-        self.model = density.make(config.density, env.obs_dim, **dict(config.density_hparams),
+        features_dim = env.obs_dim if config.density_on == "obs" else len(env.coordinate_names)
+        self.model = density.make(config.density, features_dim, **dict(config.density_hparams),
                                   lr=config.lr, batch_size=config.batch_size).to(self.device)
         self.optimizer = density.make_optimizer(self.model)
         # Scored unchecked: invalid candidates (diverged physics) are masked after scoring.
@@ -335,9 +344,10 @@ class Explorer:
             candidates = replicate(state, k)
             actions = uniform_actions(env, key, n * k)
             nxt = env.step(candidates, actions)
-            valid = _valid(nxt, config.max_abs_obs)
+            features = nxt.obs if config.density_on == "obs" else env.coordinates(nxt.physics)
+            valid = _valid(nxt, config.max_abs_obs) & jnp.all(jnp.isfinite(features), axis=1)
             allowed = valid if prior is None else valid & prior(env, nxt)
-            return nxt, actions, valid, allowed
+            return nxt, actions, valid, allowed, features
 
         self._branch = jax.jit(branch)
         self._take = jax.jit(lambda st, acts, idx: (take(st, idx), acts[idx], (idx // k).astype(jnp.int32)))
@@ -390,9 +400,9 @@ class Explorer:
         if self.dist is not None:
             key = jax.random.fold_in(key, self.dist.rank)
         t0 = time.perf_counter()
-        candidates, actions, valid, allowed = self._branch(state, key)
-        obs_t, valid_t, allowed_t = bridge.to_torch((candidates.obs, valid, allowed))
-        jax.block_until_ready(candidates.obs)
+        candidates, actions, valid, allowed, features = self._branch(state, key)
+        obs_t, valid_t, allowed_t = bridge.to_torch((features, valid, allowed))  # obs_t: what the density sees
+        jax.block_until_ready(features)
         t1 = time.perf_counter()
         density.fit(self.model, obs_t, mask=valid_t, epochs=cfg.fit_epochs, optimizer=self.optimizer,
                     generator=self.generator, batch_size=self._batch_size,

@@ -262,3 +262,26 @@ def test_compile_density_is_gpu_only_unless_asked_and_never_for_nflows(monkeypat
     parser = argparse.ArgumentParser()
     add_config_options(parser, ExplorerConfig, {})
     assert [vars(parser.parse_args(a))["compile_density"] for a in ([], ["--compile-density"], ["--no-compile-density"])] == [None, True, False]
+
+
+def test_density_on_coordinates_fits_and_scores_the_joint_coordinates(monkeypatch) -> None:
+    """density_on="coordinates": the density has the env's coordinate dimension (hopper: its 6 generalised
+    positions, where its observation has 11 columns) and is fitted on Env.coordinates of the very
+    candidates that the step branches; the survivors are still full states with their observations."""
+    from conftest import compiled_env
+
+    env = compiled_env("hopper").env
+    cfg = ExplorerConfig(num_states=8, branching=2, horizon=1, seed=3, density_on="coordinates", **TINY)
+    explorer = Explorer(env, cfg)
+    assert explorer.model.dim == len(env.coordinate_names) == 6 != env.obs_dim
+    seen = []
+    real_fit = density.fit
+    monkeypatch.setattr(density, "fit", lambda model, data, **kw: (seen.append(data.clone()), real_fit(model, data, **kw))[1])
+    state = jax.device_put(explorer._reset(jax.random.key(0)), jax.devices()[0])
+    key = jax.random.key(1)
+    candidates = explorer._branch(state, key)[0]
+    survivors, parents, _, stats = explorer.step(state, key, 1)
+    np.testing.assert_allclose(seen[0].numpy(), np.asarray(env.coordinates(candidates.physics)), rtol=1e-6)
+    assert survivors.obs.shape == (8, env.obs_dim) and np.isfinite(stats.mean_log_prob)
+    with pytest.raises(ValueError, match="density_on"):
+        ExplorerConfig(density_on="qpos")
