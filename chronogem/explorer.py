@@ -56,10 +56,9 @@ class ExplorerConfig:
     """Density model name (chronogem.density.NAMES)."""
 
     density_on: Literal["obs", "coordinates"] = "obs"
-    """What the density is fitted on and scores: the candidates' observations (the paper), or their
-    intrinsic coordinates (``Env.coordinates``: the bodies' generalised positions with a free or ball
-    joint's orientation as a rotation vector; the maze: its point, the same as its observation). The
-    bodies' observations lie on a lower-dimensional manifold of their space, where a density is ill-posed."""
+    """What the density is fitted on: the observations (the paper), or ``Env.coordinates`` (the bodies'
+    generalised positions, a free or ball joint's orientation as a rotation vector; the maze: its point),
+    since the bodies' observations lie on a lower-dimensional manifold, where a density is ill-posed."""
 
     density_hparams: tuple[tuple[str, object], ...] = (("hidden_features", 512), ("num_layers", 8), ("backend", "zuko"))
     """Hyperparameters of the density model, as (name, value) pairs, checked against its config (lr and
@@ -152,10 +151,8 @@ def compiles_density(config: ExplorerConfig, device: torch.device, model: Any) -
     """Whether the explorer compiles its density's fit step and scoring (``ExplorerConfig.compile_density``)."""
     if config.compile_density is False or getattr(model.config, "backend", "") == "nflows":
         return False
-    if device.type == "cuda":
-        return True
-    if config.compile_density is None:
-        return False
+    if device.type == "cuda" or config.compile_density is None:
+        return device.type == "cuda"
     if not (shutil.which("c++") or shutil.which("g++") or shutil.which("clang++")):
         warnings.warn("compile_density: no C++ compiler found for torch.compile on the CPU; the density runs eagerly")
         return False
