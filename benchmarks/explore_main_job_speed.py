@@ -1,15 +1,16 @@
 """The main job (`chronogem explore`: ChronoGEM on the maze, N = 2048, K = 4, T = 1000) timed with its
-settings before and after the CPU speed-up, one after the other in one call, on the same machine:
+settings before and after a candidate CPU speed-up, one after the other in one call, on the same machine:
 
     python benchmarks/explore_main_job_speed.py --out benchmarks/results/explore_main_job_speed_cpu
 
-- before: the density as the maze defaults had it, nflows' NSF (32 x 3) run eagerly;
-- after: the defaults now, zuko's NSF of the same size with the fit step and the scoring compiled by
-  ``torch.compile`` (``ExplorerConfig.compile_density``; on a CPU too).
+- before: the maze's defaults, nflows' NSF (32 x 3) run eagerly;
+- after: the candidate, zuko's NSF of the same size with the fit step and the scoring compiled by
+  ``torch.compile`` on the CPU too (``ExplorerConfig.compile_density``). The maze's defaults take it only
+  once this measures it faster with room shares no worse.
 
 Each run's wall time, its fit, scoring and simulation seconds, and its final room shares (the share of the
 N states in each room) are written to OUT/explore_main_job_speed.json and .md; the runs' own folders
-(goals, heatmap, summary) go to OUT/runs unless --keep-runs is off. A run's compilation counts in its
+(goals, heatmap, summary) go to OUT/runs. A run's compilation counts in its
 wall time (the first call on a machine; torch's and JAX's caches make later calls faster).
 """
 
@@ -28,7 +29,7 @@ sys.path.insert(0, ROOT)
 
 VARIANTS = {
     "before": ["--density-hparams", "hidden_features=32,num_layers=3,backend=nflows", "--no-compile-density"],
-    "after": [],
+    "after": ["--density-hparams", "hidden_features=32,num_layers=3,backend=zuko", "--compile-density"],
 }
 
 
