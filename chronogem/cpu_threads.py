@@ -39,6 +39,14 @@ def torch_cpu_threads(cpus: int, jax_on_cpu: bool) -> int:
     return max(1, cpus // 2) if jax_on_cpu else cpus
 
 
+def threads_per_process(cpus: int, processes: int) -> int:
+    """Torch's intra-op threads in each of ``processes`` processes that share ``cpus`` CPUs (pytest-xdist's
+    workers, W ranks on one host): the CPUs shared out, at least one each."""
+    if cpus < 1 or processes < 1:
+        raise ValueError(f"need at least one CPU and one process, got {cpus} and {processes}")
+    return max(1, cpus // processes)
+
+
 def set_torch_cpu_threads(torch_device: str | torch.device) -> int | None:
     """Apply ``torch_cpu_threads`` for this process when torch computes on the CPU (``torch_device``) and
     the user has not chosen through ``USER_VARIABLES``; returns the count set, or None when left alone (a

@@ -13,12 +13,16 @@ import pytest
 import torch
 
 import chronogem  # noqa: F401  (sets JAX's memory behaviour before any JAX computation)
-from chronogem import envs
+from chronogem import cpu_threads, envs
 
 NUM = 4  # batch size of the env contract tests: small, but more than one so batching is exercised
 
 
 def pytest_configure(config: pytest.Config) -> None:
+    workers = os.environ.get("PYTEST_XDIST_WORKER_COUNT")
+    if workers and not any(os.environ.get(v) for v in cpu_threads.USER_VARIABLES):
+        # one thread per core in every worker oversubscribes the CPU: chronogem/cpu_threads.py says what that costs
+        torch.set_num_threads(cpu_threads.threads_per_process(cpu_threads.available_cpus(), int(workers)))
     cache = getattr(config, "cache", None)  # absent under -p no:cacheprovider: then no compilation cache
     cache_dir = cache.mkdir("jax-compilation-cache") if cache else None
     if cache_dir is not None:

@@ -23,6 +23,13 @@ def test_half_the_cpus_beside_jax_on_the_cpu() -> None:
     assert 1 <= cpu_threads.available_cpus()
 
 
+def test_processes_sharing_the_cpus_share_them_out() -> None:
+    assert [cpu_threads.threads_per_process(c, p) for c, p in ((2, 2), (2, 3), (16, 2), (16, 3), (1, 1))] == [
+        1, 1, 8, 5, 1]
+    with pytest.raises(ValueError, match="one process"):
+        cpu_threads.threads_per_process(2, 0)
+
+
 @pytest.mark.usefixtures("restore_threads")
 def test_set_torch_cpu_threads_applies_only_to_a_cpu_without_a_user_choice(monkeypatch) -> None:
     """JAX runs on the CPU in the tests: 6 CPUs give torch 3 threads; a GPU device, or a thread count the
