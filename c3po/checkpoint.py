@@ -1,44 +1,46 @@
-"""C3PO checkpoints: what a ``Trainer`` saves and restores (networks, optimisers, normaliser, curriculum,
-replay, collector, random states, counters, history), across any number of processes, and the small
-``policy.pt`` that ``c3po.load_policy`` reads."""
+"""C3PO checkpoints on disk: the file, its layout, and the parts of every process assembled into one
+(``gather``) and dealt back out to any number of processes (``share``). What goes in is each object's own
+``state_dict`` (learner, curriculum, loop, replay, collector), which ``c3po.Trainer`` collects."""
 
 from __future__ import annotations
 
-import dataclasses
 import os
-import time
 from typing import Any
 
 import jax
 import torch
 
 from c3po.config import C3POConfig, config_from_dict
-from c3po.policy import POLICY_FILE, POLICY_FORMAT
 from chronogem import bridge
 from chronogem.agents import ReplayBuffer
 from chronogem.distributed import Dist
-from chronogem.files import load_torch
-
-Trainer = Any  # c3po.train.Trainer (which imports this module)
 
 CHECKPOINT = "checkpoint.pt"
-CHECKPOINT_FORMAT = "c3po.checkpoint/2"
-READABLE_FORMATS = ("c3po.checkpoint/1", CHECKPOINT_FORMAT)  # /1: one process (buffer, key, RNG not lists)
+CHECKPOINT_FORMAT = "c3po.checkpoint/3"
+OLD_FORMATS = ("c3po.checkpoint/1", "c3po.checkpoint/2")  # other layouts of the same parts: refused, not migrated
+PARTS = ("env", "env_overrides", "config", "train_goals", "world", "sac", "curriculum", "loop", "buffer", "collector",
+         "rng", "schedule", "history")
+"""A checkpoint's entries beside ``format``: the run's identity, then each object's ``state_dict``. ``buffer``
+(None when the replay is not saved), ``collector`` and ``rng`` hold every process's part; the rest is the
+same on every process (``loop``'s episode sums: summed over them)."""
 
 
 def load_checkpoint(path: str) -> dict[str, Any]:
-    """A checkpoint written by ``Trainer``; a missing, corrupt or foreign file is a clear error."""
+    """A checkpoint written by ``c3po.Trainer``; a missing, corrupt, foreign or older-layout file is a clear
+    error."""
     if not os.path.exists(path):
         raise FileNotFoundError(f"no checkpoint at {path}: nothing to resume")
     try:
         ckpt = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as err:  # torch raises many kinds (pickle, zip, EOF, runtime) for a damaged file
         raise ValueError(f"{path}: corrupt or unreadable checkpoint ({type(err).__name__}: {err})") from err
-    if not isinstance(ckpt, dict) or ckpt.get("format") not in READABLE_FORMATS:
+    found = ckpt.get("format") if isinstance(ckpt, dict) else None
+    if found in OLD_FORMATS:
+        raise ValueError(f"{path}: a checkpoint of the older layout {found!r}; this version resumes "
+                         f"{CHECKPOINT_FORMAT!r} only: start the run again, or resume it with the version that wrote it")
+    if found != CHECKPOINT_FORMAT:
         raise ValueError(f"{path}: not a C3PO checkpoint (expected format {CHECKPOINT_FORMAT!r})")
-    required = {"env", "env_overrides", "config", "train_goals", "sac", "curriculum", "collector", "rng", "counters",
-                "history", "buffer"}
-    missing = sorted(required - set(ckpt))
+    missing = sorted(set(PARTS) - set(ckpt))
     if missing:
         raise ValueError(f"{path}: corrupt C3PO checkpoint, missing {missing}")
     return ckpt
@@ -49,113 +51,39 @@ def read_checkpoint_config(out: str) -> C3POConfig:
     return config_from_dict(load_checkpoint(os.path.join(out, CHECKPOINT))["config"])
 
 
-def trainer_state(trainer: Trainer) -> dict[str, Any] | None:
-    """Everything a resumed ``Trainer`` needs (reads the device back: checkpoint time only). With several
-    processes every one must call it (it gathers their actors, replay and RNG states); rank 0 gets the
-    whole run, the others None."""
-    rng: dict[str, Any] = {"torch": torch.get_rng_state(), "generator": trainer.generator.get_state()}
-    if trainer.device.type == "cuda":
-        rng["cuda"] = torch.cuda.get_rng_state(trainer.device)
-    buffer = trainer.buffer.state_dict() if trainer.config.checkpoint_replay else None
-    collector = trainer.collector.state_dict()
-    sums = trainer.loop.episodes.sums.clone()
-    if trainer.dist is not None:
-        rng = {k: trainer.dist.gather_host(v) for k, v in rng.items()}  # per process, in rank order
-        buffer = _gather_buffer(buffer, trainer.dist) if buffer is not None else None
-        collector = _gather_collector(collector, trainer.dist)
-        sums = trainer.dist.sum(sums)
+def gather(local: dict[str, Any], dist: Dist | None) -> dict[str, Any] | None:
+    """The checkpoint of a run from each process's part (``Trainer.state_dict``: ``PARTS``, with this
+    process's ``buffer``, ``collector``, ``rng`` and episode sums): those gathered in rank order, the rest
+    from rank 0. Every process calls it; rank 0 gets the checkpoint, the others None."""
+    buffer, collector, rng = local["buffer"], local["collector"], local["rng"]
+    sums = local["loop"]["episodes"]["sums"]
+    if dist is not None:
+        rng = {k: dist.gather_host(v) for k, v in rng.items()}
+        buffer = _gather_buffer(buffer, dist) if buffer is not None else None
+        collector = _gather_collector(collector, dist)
+        sums = dist.sum(sums)
+        if dist.rank != 0:
+            return None
     else:
         buffer = [buffer] if buffer is not None else None
         rng = {k: [v] for k, v in rng.items()}
         collector = {**collector, "key": [collector["key"]]}
-    if not trainer.is_main:
-        return None
-    return {
-        "format": CHECKPOINT_FORMAT, "env": trainer.env_name, "env_overrides": trainer.env_overrides,
-        "config": dataclasses.asdict(trainer.config), "train_goals": trainer.train_goals.clone(), "world": trainer.world,
-        "sac": trainer.sac.state_dict(), "curriculum": trainer.curriculum.state_dict(),
-        "buffer": buffer, "collector": collector, "rng": rng,
-        "episode_sums": sums.cpu(),
-        "counters": {"env_steps": trainer.env_steps, "updates": trainer.updates, "update_budget": trainer.update_budget,
-                     "next_log": trainer.next_log, "next_eval": trainer.next_eval,
-                     "next_checkpoint": trainer.next_checkpoint,
-                     "elapsed": trainer.elapsed_before + time.perf_counter() - trainer.start_time},
-        "history": list(trainer.history),
-    }
+    loop = {**local["loop"], "episodes": {"sums": sums.cpu()}}
+    return {"format": CHECKPOINT_FORMAT, **local, "loop": loop, "buffer": buffer, "collector": collector, "rng": rng}
 
 
-def restore(trainer: Trainer, saved: dict[str, Any]) -> None:
-    """Put ``saved`` (``trainer_state``'s output) into ``trainer``, in place: exactly on the same number of
-    processes, with new random streams on another."""
-    try:
-        trainer.sac.load_state_dict(saved["sac"])
-        trainer.curriculum.load_state_dict(saved["curriculum"])
-        saved_world = int(saved.get("world", 1))
-        same_world = saved_world == trainer.world
-        if saved["buffer"] is not None:
-            trainer.buffer.load_state_dict(_deal_buffer(saved["buffer"], trainer.rank, trainer.world, trainer.buffer.capacity))
-        trainer.collector.load_state_dict(_collector_share(saved["collector"], trainer.rank, trainer.world))
-        sums = saved["episode_sums"] if trainer.is_main else torch.zeros_like(saved["episode_sums"])
-        trainer.loop.episodes.sums.copy_(sums.to(trainer.device))
-        c = saved["counters"]
-        trainer.env_steps, trainer.updates = int(c["env_steps"]), int(c["updates"])
-        trainer.update_budget = float(c["update_budget"])
-        trainer.next_log, trainer.next_eval = int(c["next_log"]), int(c["next_eval"])
-        trainer.next_checkpoint, trainer.elapsed_before = int(c["next_checkpoint"]), float(c["elapsed"])
-        trainer.history = list(saved["history"])
-        rng = {k: v if isinstance(v, list) else [v] for k, v in saved["rng"].items()}  # format 1: one process
-        if same_world:
-            torch.set_rng_state(rng["torch"][trainer.rank])
-            trainer.generator.set_state(rng["generator"][trainer.rank])
-            if "cuda" in rng and trainer.device.type == "cuda":
-                torch.cuda.set_rng_state(rng["cuda"][trainer.rank], trainer.device)
-        else:  # another number of processes: new streams, distinct per process and from the old ones
-            torch.manual_seed(trainer.stream_seed(trainer.config.seed, salt=1 + trainer.env_steps))
-            trainer.generator.manual_seed(trainer.stream_seed(trainer.config.seed, salt=2 + trainer.env_steps))
-    except (KeyError, RuntimeError, ValueError, TypeError) as err:
-        raise ValueError(f"{trainer.checkpoint_path}: corrupt C3PO checkpoint ({type(err).__name__}: {err})") from err
-    if saved["buffer"] is None:
-        # Without the stored transitions, learning waits for learning_starts new ones again.
-        trainer.buffer.offered = 0
-    # Interval schedules follow the current config (they may have changed on resume).
-    cfg = trainer.config
-    trainer.next_log = _next_multiple(trainer.env_steps, cfg.log_every)
-    if cfg.eval_every:
-        trainer.next_eval = _next_multiple(trainer.env_steps, cfg.eval_every)
-    if cfg.checkpoint_every:
-        trainer.next_checkpoint = _next_multiple(trainer.env_steps, cfg.checkpoint_every)
-
-
-def _next_multiple(value: int, every: int) -> int:
-    """The smallest multiple of ``every`` above ``value``."""
-    return (value // every + 1) * every
-
-
-def policy_state(trainer: Trainer) -> dict[str, Any]:
-    """What ``load_policy`` needs: the actor, the normaliser and the shapes (no critics, no buffer)."""
-    sac = trainer.sac
-    return {
-        "format": POLICY_FORMAT, "env": trainer.env_name, "env_overrides": trainer.env_overrides,
-        "obs_dim": trainer.env.obs_dim, "action_dim": trainer.env.action_dim,
-        "velocity_dim": trainer.task.velocity_dim, "obs_tie": sac.obs_norm.tie,
-        "hidden": tuple(trainer.config.hidden), "normalize_obs": trainer.config.normalize_obs,
-        "obs_clip": sac.config.obs_clip,
-        "action_low": torch.as_tensor(trainer.task.action_low),
-        "action_high": torch.as_tensor(trainer.task.action_high),
-        "actor": {k: v.cpu() for k, v in sac.actor.state_dict().items()},
-        "obs_norm": {k: v.cpu() for k, v in sac.obs_norm.state_dict().items()},
-        "eps": float(trainer.curriculum.eps), "env_steps": trainer.env_steps,
-    }
-
-
-def policy_matches(trainer: Trainer) -> bool:
-    """Whether the run folder's ``policy.pt`` is the one of the trainer's state (the same env steps), so
-    that a policy never belongs to another checkpoint than the one the run stands at."""
-    try:
-        saved = load_torch(os.path.join(trainer.out, POLICY_FILE), POLICY_FORMAT, "C3PO policy")
-    except (FileNotFoundError, ValueError):
-        return False
-    return int(saved.get("env_steps", -1)) == trainer.env_steps
+def share(saved: dict[str, Any], rank: int, world: int, capacity: int) -> dict[str, Any]:
+    """Process ``rank``'s part of checkpoint ``saved`` on ``world`` processes (``Trainer.load_state_dict``'s
+    input): its replay (re-dealt, oldest first, when ``world`` is not the saved one; ``capacity`` its
+    buffer's), its envs and key, its random states (None on another number of processes: new streams
+    then), and the unread episode sums on rank 0 alone (they are summed when logged)."""
+    same_world = int(saved["world"]) == world
+    sums = saved["loop"]["episodes"]["sums"]
+    return {**saved, "buffer": _deal_buffer(saved["buffer"], rank, world, capacity) if saved["buffer"] is not None
+            else None,
+            "collector": _collector_share(saved["collector"], rank, world),
+            "rng": {k: v[rank] for k, v in saved["rng"].items()} if same_world else None,
+            "loop": {**saved["loop"], "episodes": {"sums": sums if rank == 0 else torch.zeros_like(sums)}}}
 
 
 def _gather_collector(local: dict[str, Any], dist: Dist) -> dict[str, Any]:
@@ -174,7 +102,7 @@ def _collector_share(saved: dict[str, Any], rank: int, world: int) -> dict[str, 
     """This process's ``Collector.load_state_dict`` input from a checkpoint's global collector state:
     its slice of the env rows, its key (a new one derived from the first when the number of processes
     changed), and the divergence count on rank 0 alone (they are summed when logged)."""
-    keys = saved["key"] if isinstance(saved["key"], list) else [saved["key"]]  # format 1: one process
+    keys = saved["key"]
     rows = saved["obs"].shape[0]
     if rows % world:
         raise ValueError(f"the checkpoint holds {rows} envs, not divisible by {world} processes")
@@ -201,28 +129,21 @@ def _gather_buffer(local: dict[str, Any], dist: Dist) -> list[dict[str, Any]] | 
              "written": written[r][0], "offered": int(offered[r][0])} for r in range(dist.world)]
 
 
-def _deal_buffer(segments: dict[str, Any] | list[dict[str, Any]], rank: int, world: int,
-                 capacity: int) -> dict[str, Any]:
+def _deal_buffer(segments: list[dict[str, Any]], rank: int, world: int, capacity: int) -> dict[str, Any]:
     """This process's ``ReplayBuffer.load_state_dict`` input from a checkpoint's per-process buffers: its
     own segment when the number of processes is the one saved (an exact resume), else every ``world``-th
     of all stored transitions, starting at ``rank`` (each process gets its share, as a buffer that has
     written exactly those)."""
-    segments = segments if isinstance(segments, list) else [segments]  # format 1: one process
     if len(segments) == world and segments[rank]["capacity"] == capacity:
         return segments[rank]
-    # Each segment oldest first (a wrapped ring starts at its write position), then all of them merged by
-    # relative age, so that the new rings overwrite the oldest transitions first, as the old ones would.
-    ordered, age = [], []
-    for seg in segments:
-        n, written = seg["obs"].shape[0], int(seg["written"])
-        shift = written % seg["capacity"] if written > seg["capacity"] else 0
-        ordered.append({name: seg[name].roll(-shift, 0) for name in ReplayBuffer.FIELDS})
-        age.append((torch.arange(n, dtype=torch.float64) + 0.5) / max(n, 1))
+    # Each segment oldest first, then all of them merged by relative age, so that the new rings overwrite
+    # the oldest transitions first, as the old ones would.
+    ordered = [ReplayBuffer.oldest_first(seg) for seg in segments]
+    age = [(torch.arange(len(seg["obs"]), dtype=torch.float64) + 0.5) / max(len(seg["obs"]), 1) for seg in ordered]
     order = torch.argsort(torch.cat(age), stable=True)
     every = {name: torch.cat([seg[name] for seg in ordered])[order][rank::world] for name in ReplayBuffer.FIELDS}
-    n = every["obs"].shape[0]
-    if n > capacity:
-        raise ValueError(f"the checkpoint's replay holds {n} transitions for this process, more than its capacity "
-                         f"{capacity}")
+    if every["obs"].shape[0] > capacity:
+        raise ValueError(f"the checkpoint's replay holds {every['obs'].shape[0]} transitions for this process, more "
+                         f"than its capacity {capacity}")
     offered = sum(int(seg["offered"]) for seg in segments) // world
-    return {**every, "capacity": capacity, "written": torch.tensor(n, dtype=torch.int64), "offered": offered}
+    return ReplayBuffer.written_in_order(every, capacity, offered)

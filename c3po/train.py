@@ -35,16 +35,12 @@ the previous checkpoint stays.
 
 from __future__ import annotations
 
-import contextlib
-import csv
 import dataclasses
 import math
 import os
 import shutil
-import signal
-import threading
 import time
-from typing import Any, Callable, Iterator
+from typing import Any, Callable
 
 import jax
 import torch
@@ -52,21 +48,21 @@ from torch import Tensor
 from tqdm import tqdm
 
 from c3po import checkpoint
-from c3po.checkpoint import CHECKPOINT, load_checkpoint, policy_state, read_checkpoint_config
+from c3po.checkpoint import CHECKPOINT, load_checkpoint, read_checkpoint_config
 from c3po.config import RESUMABLE_FIELDS, C3POConfig, config_from_dict, sac_config
 from c3po.curriculum import Curriculum
 from c3po.evaluate import evaluate_success, make_evaluator
 from c3po.goals import GoalTask, default_fall_height
-from c3po.policy import POLICY_FILE
+from c3po.policy import POLICY_FILE, POLICY_FORMAT
 from c3po.report import plot_training_curves
+from c3po.run_log import LOSSES, METRICS, RunLog
 from chronogem import bridge, envs
+from chronogem.interrupt import deferred_interrupt
 from chronogem.agents import SAC, Collector, Loop, ReplayBuffer
 from chronogem.dataset import GoalSet, load_goals, split
 from chronogem.distributed import Dist, broadcast_module_
-from chronogem.files import (atomic_file, check_output_folder, holds_run, remove_stale_temporaries, tuplify,
-                             write_json)
-
-METRICS = "metrics.csv"
+from chronogem.files import (atomic_file, check_output_folder, holds_run, load_torch, remove_stale_temporaries,
+                             tuplify, write_json)
 
 
 def goal_split(env: str, goals: str | GoalSet, config: C3POConfig,
@@ -85,39 +81,6 @@ def goal_split(env: str, goals: str | GoalSet, config: C3POConfig,
     overrides = tuplify(dict(env_overrides)) if env_overrides is not None else saved
     train_goals, eval_goals = split(goal_set, config.num_train_goals, config.num_eval_goals, seed=config.seed)
     return train_goals, eval_goals, overrides
-
-
-@contextlib.contextmanager
-def _deferred_interrupt() -> Iterator[Callable[[], bool]]:
-    """Turn the first Ctrl-C (or SIGTERM: what torchrun and batch schedulers send) into a flag the loop
-    checks between steps (so the checkpoint it then writes is of a consistent state); a second one raises
-    KeyboardInterrupt at once. Outside the main thread signals cannot be caught, and the flag stays false."""
-    flag = [False]
-    if threading.current_thread() is not threading.main_thread():
-        yield lambda: flag[0]
-        return
-
-    def handler(signum: int, frame: Any) -> None:
-        if flag[0]:
-            raise KeyboardInterrupt
-        flag[0] = True
-
-    previous = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        yield lambda: flag[0]
-    finally:
-        for sig, old in previous.items():
-            signal.signal(sig, old)
-
-
-LOSSES = ("critic_loss", "actor_loss", "alpha_loss", "alpha", "q", "entropy")
-
-
-def metric_columns(config: C3POConfig) -> list[str]:
-    """The metrics file's columns (fixed, so rows appended after a resume line up)."""
-    return (["env_steps", "updates", "episodes", "success_rate", "success_rate_running", "eps", "anneals",
-             "episode_return", "episode_length", "diverged", *LOSSES, "env_steps_per_s", "updates_per_s", "time_s"]
-            + [f"eval_success@{e:g}" for e in config.eval_eps] + ["eval_min_distance", "eval_final_distance"])
 
 
 class Trainer:
@@ -166,19 +129,21 @@ class Trainer:
         self.history: list[dict[str, float]] = []
         self.interrupted = False
         if saved is not None:
-            checkpoint.restore(self, saved)
+            self.load_state_dict(checkpoint.share(saved, self.rank, self.world, self.buffer.capacity))
         if self.is_main:
             # What a killed write left (atomic_write's temporaries); then the policy of the checkpoint resumed
             # from, should a kill have come between the checkpoint's write and the policy's.
             remove_stale_temporaries(out)
-            if saved is not None and not checkpoint.policy_matches(self):
+            if saved is not None and not self._policy_matches():
                 self.save_policy()
         self._last_mark = (self.env_steps, self.updates, time.perf_counter())
         self.start_time = time.perf_counter()
         os.makedirs(out, exist_ok=True)
-        self._writer = None
+        self.log_file: RunLog | None = None
         if self.is_main:
-            self._prepare_metrics_files(resumed=saved is not None)
+            self.log_file = RunLog(out, config, self.env_steps if saved is not None else None, config.tensorboard)
+            write_json(os.path.join(out, "config.json"), {"env": self.env_name, "env_overrides": self.env_overrides,
+                                                         "config": dataclasses.asdict(config)}, default=str)
 
     def _saved_run(self, resume: bool, overwrite: bool, config: C3POConfig, overrides: dict[str, Any],
                    train_goals: Tensor) -> dict[str, Any] | None:
@@ -247,11 +212,14 @@ class Trainer:
         a single-process run), distinct per process otherwise (``salt`` starts new streams on resume)."""
         return seed if self.world == 1 and salt == 0 else int(hash((seed, self.rank, self.world, salt)) % 2**62)
 
-    # The loop's counters, read and restored through the trainer.
-    env_steps = property(lambda self: self.loop.env_steps, lambda self, v: setattr(self.loop, "env_steps", v))
-    updates = property(lambda self: self.loop.updates, lambda self, v: setattr(self.loop, "updates", v))
-    update_budget = property(lambda self: self.loop.update_budget,
-                             lambda self, v: setattr(self.loop, "update_budget", v))
+    @property
+    def env_steps(self) -> int:
+        """Transitions collected so far on all processes (the loop's count)."""
+        return self.loop.env_steps
+
+    @property
+    def updates(self) -> int:
+        return self.loop.updates
 
     def _check_resumable(self, saved: dict[str, Any], config: C3POConfig, overrides: dict[str, Any],
                          train_goals: Tensor) -> None:
@@ -269,33 +237,6 @@ class Trainer:
                              f"{sorted(RESUMABLE_FIELDS)} may change")
         if not torch.equal(saved["train_goals"], train_goals.to(torch.float32).cpu()):
             raise ValueError(f"{path} was trained on other goals than this goal file's training split")
-
-    def _prepare_metrics_files(self, resumed: bool) -> None:
-        self.columns = metric_columns(self.config)
-        path = os.path.join(self.out, METRICS)
-        # Rows logged after the checkpoint (a crash) are dropped, so the file continues from the checkpoint.
-        rows = []
-        if resumed and os.path.exists(path):
-            with open(path, newline="") as f:
-                rows = [r for r in csv.DictReader(f) if float(r.get("env_steps") or math.inf) <= self.env_steps]
-        atomic_file(path, lambda f: self._write_rows(f, rows))
-        write_json(os.path.join(self.out, "config.json"), {"env": self.env_name, "env_overrides": self.env_overrides,
-                                                          "config": dataclasses.asdict(self.config)}, default=str)
-        self._writer = None
-        if self.config.tensorboard:
-            try:
-                from torch.utils.tensorboard import SummaryWriter
-            except ImportError:  # TensorBoard is optional: the CSV holds the same numbers
-                SummaryWriter = None
-            if SummaryWriter is not None:
-                # purge_step drops events a crashed run wrote past the checkpoint.
-                self._writer = SummaryWriter(os.path.join(self.out, "tensorboard"),
-                                             purge_step=self.env_steps if resumed else None)
-
-    def _write_rows(self, f: Any, rows: list[dict[str, Any]]) -> None:
-        w = csv.DictWriter(f, fieldnames=self.columns, extrasaction="ignore")
-        w.writeheader()
-        w.writerows(rows)
 
     # -- the loop -----------------------------------------------------------------------------------------
 
@@ -323,7 +264,7 @@ class Trainer:
                    unit="step", disable=not (progress and self.is_main), dynamic_ncols=True)
         logged_at = self.env_steps
         try:
-            with _deferred_interrupt() as interrupted:
+            with deferred_interrupt() as interrupted:
                 while self.env_steps < cfg.total_env_steps:
                     self.step()
                     bar.update(cfg.num_envs)
@@ -355,8 +296,8 @@ class Trainer:
                 self._plot_curves()
         finally:
             bar.close()
-            if self._writer is not None:
-                self._writer.flush()
+            if self.log_file is not None:
+                self.log_file.flush()
         return self.history
 
     def _plot_curves(self) -> None:
@@ -431,28 +372,67 @@ class Trainer:
             self._eval_result = None
         self._last_mark = (self.env_steps, self.updates, now)
         self.history.append(record)
-        if self.is_main:
-            self._write_record(record)
+        if self.log_file is not None:
+            self.log_file.write(record)
         return record
-
-    def _write_record(self, record: dict[str, float]) -> None:
-        with open(os.path.join(self.out, METRICS), "a", newline="") as f:
-            csv.DictWriter(f, fieldnames=self.columns, extrasaction="ignore").writerow(record)
-        if self._writer is not None:
-            for name, value in record.items():
-                if name != "env_steps" and isinstance(value, (int, float)) and math.isfinite(value):
-                    self._writer.add_scalar(f"c3po/{name}", value, self.env_steps)
 
     # -- checkpoints --------------------------------------------------------------------------------------
 
-    def state_dict(self) -> dict[str, Any] | None:
-        """Everything ``resume`` needs (``c3po.checkpoint.trainer_state``); rank 0 gets it, the others None."""
-        return checkpoint.trainer_state(self)
+    def state_dict(self) -> dict[str, Any]:
+        """This process's part of a checkpoint (``c3po.checkpoint.PARTS``): the run's identity and each
+        object's own ``state_dict``, with this process's replay, envs and random states. Reads the device
+        back: checkpoint time only."""
+        rng: dict[str, Tensor] = {"torch": torch.get_rng_state(), "generator": self.generator.get_state()}
+        if self.device.type == "cuda":
+            rng["cuda"] = torch.cuda.get_rng_state(self.device)
+        elapsed = self.elapsed_before + time.perf_counter() - self.start_time
+        return {"env": self.env_name, "env_overrides": self.env_overrides, "config": dataclasses.asdict(self.config),
+                "train_goals": self.train_goals.clone(), "world": self.world, "sac": self.sac.state_dict(),
+                "curriculum": self.curriculum.state_dict(), "loop": self.loop.state_dict(),
+                "buffer": self.buffer.state_dict() if self.config.checkpoint_replay else None,
+                "collector": self.collector.state_dict(), "rng": rng, "history": list(self.history),
+                "schedule": {"next_log": self.next_log, "next_eval": self.next_eval,
+                             "next_checkpoint": self.next_checkpoint, "elapsed": elapsed}}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Continue from this process's part of a checkpoint (``c3po.checkpoint.share``): exactly, or with
+        new random streams where ``state["rng"]`` is None (another number of processes)."""
+        try:
+            self.sac.load_state_dict(state["sac"])
+            self.curriculum.load_state_dict(state["curriculum"])
+            self.loop.load_state_dict(state["loop"])
+            if state["buffer"] is not None:
+                self.buffer.load_state_dict(state["buffer"])
+            self.collector.load_state_dict(state["collector"])
+            schedule = state["schedule"]
+            self.next_log, self.next_eval = int(schedule["next_log"]), int(schedule["next_eval"])
+            self.next_checkpoint, self.elapsed_before = int(schedule["next_checkpoint"]), float(schedule["elapsed"])
+            self.history = list(state["history"])
+            rng = state["rng"]
+            if rng is not None:
+                torch.set_rng_state(rng["torch"])
+                self.generator.set_state(rng["generator"])
+                if "cuda" in rng and self.device.type == "cuda":
+                    torch.cuda.set_rng_state(rng["cuda"], self.device)
+            else:  # new streams, distinct per process and from the old ones
+                torch.manual_seed(self.stream_seed(self.config.seed, salt=1 + self.env_steps))
+                self.generator.manual_seed(self.stream_seed(self.config.seed, salt=2 + self.env_steps))
+        except (KeyError, RuntimeError, ValueError, TypeError) as err:
+            raise ValueError(f"{self.checkpoint_path}: corrupt C3PO checkpoint ({type(err).__name__}: {err})") from err
+        if state["buffer"] is None:  # without the stored transitions, learning waits for learning_starts again
+            self.buffer.offered = 0
+        # Interval schedules follow the current config (they may have changed on resume).
+        cfg = self.config
+        self.next_log = _next_multiple(self.env_steps, cfg.log_every)
+        if cfg.eval_every:
+            self.next_eval = _next_multiple(self.env_steps, cfg.eval_every)
+        if cfg.checkpoint_every:
+            self.next_checkpoint = _next_multiple(self.env_steps, cfg.checkpoint_every)
 
     def save_checkpoint(self) -> None:
         """Write ``checkpoint.pt`` and ``policy.pt`` atomically (a crash mid-write leaves the previous ones).
         With several processes every one calls it, and rank 0 writes."""
-        state = self.state_dict()
+        state = checkpoint.gather(self.state_dict(), self.dist)
         error = None
         if state is not None:
             try:
@@ -472,8 +452,37 @@ class Trainer:
     def save_policy(self) -> None:
         """Write ``policy.pt`` (rank 0) atomically: the actor and normaliser as they are now."""
         if self.is_main:
-            policy = policy_state(self)
+            policy = self.policy_state()
             atomic_file(os.path.join(self.out, POLICY_FILE), lambda f: torch.save(policy, f), mode="wb")
+
+
+    def policy_state(self) -> dict[str, Any]:
+        """What ``load_policy`` needs: the actor, the normaliser and the shapes (no critics, no buffer)."""
+        sac, cfg = self.sac, self.config
+        return {
+            "format": POLICY_FORMAT, "env": self.env_name, "env_overrides": self.env_overrides,
+            "obs_dim": self.env.obs_dim, "action_dim": self.env.action_dim, "velocity_dim": self.task.velocity_dim,
+            "obs_tie": sac.obs_norm.tie, "hidden": tuple(cfg.hidden), "normalize_obs": cfg.normalize_obs,
+            "obs_clip": sac.config.obs_clip, "action_low": torch.as_tensor(self.task.action_low),
+            "action_high": torch.as_tensor(self.task.action_high),
+            "actor": {k: v.cpu() for k, v in sac.actor.state_dict().items()},
+            "obs_norm": {k: v.cpu() for k, v in sac.obs_norm.state_dict().items()},
+            "eps": float(self.curriculum.eps), "env_steps": self.env_steps,
+        }
+
+    def _policy_matches(self) -> bool:
+        """Whether the folder's ``policy.pt`` is the one of this state (the same env steps), so that a policy
+        never belongs to another checkpoint than the one the run stands at."""
+        try:
+            saved = load_torch(os.path.join(self.out, POLICY_FILE), POLICY_FORMAT, "C3PO policy")
+        except (FileNotFoundError, ValueError):
+            return False
+        return int(saved.get("env_steps", -1)) == self.env_steps
+
+
+def _next_multiple(value: int, every: int) -> int:
+    """The smallest multiple of ``every`` above ``value``."""
+    return (value // every + 1) * every
 
 
 def train(env: str, goals: str | GoalSet, out: str, config: C3POConfig = C3POConfig(), *, resume: bool = False,
@@ -484,6 +493,6 @@ def train(env: str, goals: str | GoalSet, out: str, config: C3POConfig = C3POCon
     return trainer
 
 
-__all__ = ["C3POConfig", "RESUMABLE_FIELDS", "Trainer", "config_from_dict", "goal_split", "load_checkpoint", "policy_state", "read_checkpoint_config", "sac_config", "train"]
+__all__ = ["C3POConfig", "RESUMABLE_FIELDS", "Trainer", "config_from_dict", "goal_split", "load_checkpoint", "read_checkpoint_config", "sac_config", "train"]
 
 

@@ -386,7 +386,7 @@ def test_a_resume_removes_killed_writes_and_rewrites_a_policy_of_another_checkpo
     second.run(progress=False)
     assert sorted(os.listdir(out)) == ["checkpoint.pt", "config.json", "metrics.csv", "policy.pt", "training.png"]
     assert c3po.load_policy(out).meta["env_steps"] == c3po.load_checkpoint(os.path.join(out, "checkpoint.pt"))[
-        "counters"]["env_steps"] == 480
+        "loop"]["env_steps"] == 480
 
 
 def test_missing_or_corrupt_checkpoint_is_a_clear_error(tmp_path, capsys) -> None:

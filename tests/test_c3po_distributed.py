@@ -273,9 +273,10 @@ def test_cli_train_under_torchrun_writes_once(tmp_path) -> None:
     assert len(open(out / "metrics.csv").read().splitlines()) == 3
 
 
-def test_a_single_process_checkpoint_of_format_1_still_resumes(tmp_path) -> None:
-    """Before several processes, checkpoints held the replay as one dict and the collector's key and the
-    RNG states as single tensors (format /1); such a file resumes and continues exactly."""
+def test_a_checkpoint_of_an_older_layout_is_refused_by_name(tmp_path) -> None:
+    """Layouts /1 (one process) and /2 (the trainer's attributes) are refused with the format named and what
+    to do, before anything is built; the current one resumes and continues exactly (``_learner`` equal)."""
+    from c3po.checkpoint import CHECKPOINT_FORMAT, OLD_FORMATS
     from c3po.train import Trainer, load_checkpoint
 
     goals = _goal_file(str(tmp_path / "goals.npz"))
@@ -283,16 +284,15 @@ def test_a_single_process_checkpoint_of_format_1_still_resumes(tmp_path) -> None
     whole = dataclasses.replace(half, total_env_steps=CFG.total_env_steps)
     straight = Trainer("maze", goals, str(tmp_path / "straight"), whole)
     straight.run(progress=False)
-    Trainer("maze", goals, str(tmp_path / "old"), half).run(progress=False)
-    path = tmp_path / "old" / "checkpoint.pt"
+    Trainer("maze", goals, str(tmp_path / "run"), half).run(progress=False)
+    path = tmp_path / "run" / "checkpoint.pt"
     ckpt = load_checkpoint(str(path))
-    assert ckpt["format"] == "c3po.checkpoint/2" and ckpt["world"] == 1
-    ckpt.update(format="c3po.checkpoint/1", buffer=ckpt["buffer"][0],
-                collector={**ckpt["collector"], "key": ckpt["collector"]["key"][0]},
-                rng={k: v[0] for k, v in ckpt["rng"].items()})
-    del ckpt["world"]
-    torch.save(ckpt, path)
-    resumed = Trainer("maze", goals, str(tmp_path / "old"), whole, resume=True)
+    assert ckpt["format"] == CHECKPOINT_FORMAT and ckpt["world"] == 1 and ckpt["loop"]["env_steps"] == STOP_AT
+    for old in OLD_FORMATS:
+        torch.save({**ckpt, "format": old}, tmp_path / "old.pt")
+        with pytest.raises(ValueError, match=f"older layout '{old}'.*start the run again"):
+            load_checkpoint(str(tmp_path / "old.pt"))
+    resumed = Trainer("maze", goals, str(tmp_path / "run"), whole, resume=True)
     resumed.run(progress=False)
     a, b = _learner(straight), _learner(resumed)
     assert all(torch.equal(a[k], b[k]) for k in a)

@@ -112,7 +112,7 @@ def test_killed_c3po_training_resumes_to_the_straight_runs_end(tmp_path) -> None
     out = str(tmp_path / "killed")
     # Killed between checkpoints: a random moment after the first one (a checkpoint every 5 iterations).
     _killed(_train(goals, out), env, when=os.path.join(out, "checkpoint.pt"), then=random.Random(1).uniform(0.2, 0.6))
-    steps = c3po.load_checkpoint(os.path.join(out, "checkpoint.pt"))["counters"]["env_steps"]
+    steps = c3po.load_checkpoint(os.path.join(out, "checkpoint.pt"))["loop"]["env_steps"]
     assert 0 < steps <= 960 and c3po.load_policy(out).meta["env_steps"] in (steps, steps - 40)
     subprocess.run(_train(goals, out, "--resume"), cwd=ROOT, env=env, check=True, capture_output=True)
     assert sorted(os.listdir(out)) == sorted(os.listdir(straight))

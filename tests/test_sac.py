@@ -110,6 +110,17 @@ def test_replay_buffer_wraps_around_and_samples_what_it_holds() -> None:
     torch.testing.assert_close(s["next_obs"], s["obs"] + 0.5)
     torch.testing.assert_close(s["reward"], s["obs"][:, 0])
     assert s["terminated"].dtype == torch.bool
+    # its state read oldest first, then written in that order into a smaller ring: the newest 6 survive
+    oldest = ReplayBuffer.oldest_first(buf.state_dict())
+    assert oldest["obs"][:, 0].tolist() == list(range(13, 23))
+    small = ReplayBuffer(6, 1, 1)
+    small.load_state_dict(ReplayBuffer.written_in_order({k: v[-6:] for k, v in oldest.items()}, 6, offered=23))
+    assert ReplayBuffer.oldest_first(small.state_dict())["obs"][:, 0].tolist() == list(range(17, 23))
+    small.add(*(torch.full((1, 1), 99.0),) * 2, torch.full((1,), 99.0), torch.full((1, 1), 99.0),
+              torch.zeros(1, dtype=torch.bool))  # overwrites the oldest, 17
+    assert sorted(small.obs[:6, 0].tolist()) == [18, 19, 20, 21, 22, 99] and small.offered == 24
+    with pytest.raises(ValueError, match="do not fit"):
+        ReplayBuffer.written_in_order(oldest, 6, offered=23)
 
 
 def test_replay_buffer_never_samples_masked_out_transitions() -> None:

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import math
 import time
-from typing import Callable
+from typing import Any, Callable
 
 import jax
 import torch
@@ -50,6 +50,12 @@ class EpisodeSums:
         self.sums.zero_()
         return sums
 
+    def state_dict(self) -> dict[str, Tensor]:
+        return {"sums": self.sums.cpu().clone()}
+
+    def load_state_dict(self, state: dict[str, Tensor]) -> None:
+        self.sums.copy_(state["sums"].to(self.sums.device))
+
 
 class Loop:
     """SAC, its replay buffer and a collector, stepped together (see the module docstring).
@@ -79,6 +85,18 @@ class Loop:
         self.updates = 0
         self.update_budget = 0.0
         """The fraction of an update carried over to the next step (fractional ``updates_per_step``)."""
+
+    COUNTERS = ("env_steps", "updates", "update_budget")
+
+    def state_dict(self) -> dict[str, Any]:
+        """The loop's own counters and its unread episode sums (the learner, buffer and collector it steps
+        have their own ``state_dict``: a checkpoint assembles them, per process where they differ)."""
+        return {**{name: getattr(self, name) for name in self.COUNTERS}, "episodes": self.episodes.state_dict()}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.env_steps, self.updates = int(state["env_steps"]), int(state["updates"])
+        self.update_budget = float(state["update_budget"])
+        self.episodes.load_state_dict(state["episodes"])
 
     def offered(self) -> int:
         """Transitions offered to the replay so far on all processes."""

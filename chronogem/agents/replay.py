@@ -94,3 +94,21 @@ class ReplayBuffer:
         self._written.copy_(state["written"].to(self.device))
         self.offered = int(state["offered"])
 
+    @classmethod
+    def oldest_first(cls, state: dict[str, Any]) -> dict[str, Tensor]:
+        """The transitions of a ``state_dict`` from the oldest to the newest, by ``FIELDS``: a ring that
+        wrapped starts at its write position."""
+        written, capacity = int(state["written"]), int(state["capacity"])
+        shift = written % capacity if written > capacity else 0
+        return {name: state[name].roll(-shift, 0) for name in cls.FIELDS}
+
+    @classmethod
+    def written_in_order(cls, transitions: dict[str, Tensor], capacity: int, offered: int) -> dict[str, Any]:
+        """The ``state_dict`` of a buffer of ``capacity`` that was given exactly ``transitions`` (by
+        ``FIELDS``, oldest first, at most ``capacity`` of them), ``offered`` counting dropped ones too."""
+        n = transitions["obs"].shape[0]
+        if n > capacity:
+            raise ValueError(f"{n} transitions do not fit a replay buffer of capacity {capacity}")
+        return {**{name: transitions[name] for name in cls.FIELDS}, "capacity": int(capacity),
+                "written": torch.tensor(n, dtype=torch.int64), "offered": int(offered)}
+
