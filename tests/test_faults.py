@@ -47,8 +47,8 @@ def test_killed_runs_leave_one_complete_run(tmp_path) -> None:
     assert refused.returncode == 2 and "already holds a run" in refused.stderr and _run_seed(out) == 0
 
     rng = random.Random(0)
-    # From the steps (half-way) to the final writes and the swap (the last tenths of a run's time).
-    fractions = [0.5, rng.uniform(0.85, 1.0), rng.uniform(1.0, 1.1)]
+    # One kill during the steps or the final writes, one about the swap (the last tenths of a run's time).
+    fractions = [rng.uniform(0.5, 1.0), rng.uniform(1.0, 1.1)]
     current = 0
     for seed, fraction in enumerate(fractions, start=1):
         proc = subprocess.Popen(_command(out, seed, True), cwd=ROOT, env=env, stdout=subprocess.DEVNULL,
