@@ -29,10 +29,12 @@ from c3po.expert import train_expert  # noqa: E402
 from c3po.imitation import (  # noqa: E402
     Imitation,
     Pursuit,
+    StudyConfig,
     Trajectory,
     expert_trajectory,
     imitate,
     imitate_chronogem,
+    imitation_study,
     imitation_table,
     pursue,
 )
@@ -47,7 +49,8 @@ __all__ = [
     "evaluate_success", "ewga", "goal_distance", "goal_layout", "goal_reward", "load_checkpoint", "load_policy",
     "make_evaluator", "success", "success_curve", "write_report",
     # zero-shot imitation and pictures
-    "ExpertConfig", "ExpertPolicy", "ForwardReward", "ForwardTask", "Imitation", "Pursuit", "Trajectory",
-    "expert_trajectory", "forward_reward", "goal_frames", "imitate", "imitate_chronogem", "imitation_table",
+    "ExpertConfig", "ExpertPolicy", "ForwardReward", "ForwardTask", "Imitation", "Pursuit", "StudyConfig",
+    "Trajectory", "expert_trajectory", "forward_reward", "goal_frames", "imitate", "imitate_chronogem", "imitation_study",
+    "imitation_table",
     "load_expert", "policy_video", "pursue", "render_video", "train_expert",
 ]

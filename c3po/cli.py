@@ -26,21 +26,12 @@ import sys
 from typing import Any, Callable
 
 import jax
-import numpy as np
 
 import chronogem
 from c3po.crossval import EvalConfig, compare_eval_sets, prepare_inputs, run_cross_validation, training_settings
 from c3po.evaluate import eps_grid
 from c3po.expert import GYM_REWARDS, ExpertConfig, load_expert, train_expert
-from c3po.imitation import (
-    expert_trajectory,
-    imitate,
-    imitate_chronogem,
-    imitation_table,
-    save_trajectory,
-    table_markdown,
-    write_table,
-)
+from c3po.imitation import StudyConfig, imitation_study, table_markdown
 from c3po.policy import load_policy
 from c3po.render import policy_goal_frames, policy_video, render_video
 from c3po.report import plot_training_curves, report_table, write_report
@@ -295,18 +286,21 @@ def _imitate_parser(sub: Any) -> None:
                         help="train the expert with SAC for N transitions first (saved under OUT/expert)")
     p.add_argument("--expert-num-envs", type=int, default=ExpertConfig.num_envs,
                    help=f"parallel envs of the expert's SAC (default: {ExpertConfig.num_envs})")
-    p.add_argument("--every", type=int, default=10, metavar="N",
-                   help="target every N-th demonstrated state (default: 10)")
-    p.add_argument("--seeds", type=int, default=3, help="env seeds per policy (default: 3)")
-    p.add_argument("--steps", type=int, default=300,
-                   help="length of the demonstration and of the imitation (default: 300)")
+    p.add_argument("--every", type=int, default=StudyConfig.every, metavar="N",
+                   help=f"target every N-th demonstrated state (default: {StudyConfig.every})")
+    p.add_argument("--seeds", type=int, default=StudyConfig.seeds,
+                   help=f"env seeds per policy (default: {StudyConfig.seeds})")
+    p.add_argument("--steps", type=int, default=StudyConfig.steps,
+                   help=f"length of the demonstration and of the imitation (default: {StudyConfig.steps})")
     p.add_argument("--eps", type=float, default=None,
                    help="move to the next target once within this squared distance (default: on the clock only)")
     p.add_argument("--budget", type=int, default=None, help="steps per target at most (default: --every)")
     p.add_argument("--goals", default=None, metavar="FILE",
                    help="a ChronoGEM goal dataset saved with its ancestry: also imitate its trajectories")
-    p.add_argument("--trajectories", type=int, default=4, help="ChronoGEM trajectories to imitate (default: 4)")
-    p.add_argument("--goal-every", type=int, default=4, help="target every N-th state of those (default: 4)")
+    p.add_argument("--trajectories", type=int, default=StudyConfig.trajectories,
+                   help=f"ChronoGEM trajectories to imitate (default: {StudyConfig.trajectories})")
+    p.add_argument("--goal-every", type=int, default=StudyConfig.goal_every,
+                   help=f"target every N-th state of those (default: {StudyConfig.goal_every})")
     p.add_argument("--no-video", action="store_true", help="no videos")
     p.add_argument("--device", default=None, help="torch device (default: the GPU if JAX runs on one, else the CPU)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar while the expert trains")
@@ -394,24 +388,6 @@ def _expert(args: argparse.Namespace, env: envs.Env, overrides: dict[str, Any], 
     return expert
 
 
-def _chronogem_imitation(args: argparse.Namespace, policy: Any, env: envs.Env, goals: Any) -> list[dict[str, Any]]:
-    indices = np.unique(np.linspace(0, len(goals) - 1, max(1, args.trajectories)).round().astype(int)).tolist()
-    video = None if args.no_video else render_video
-    try:
-        return imitate_chronogem(policy, env, goals, indices, args.goal_every, args.eps, None, out=args.out, video=video)
-    except RuntimeError as err:  # no OpenGL backend: imitate without the videos
-        print(f"warning: {err}; ChronoGEM imitation without videos", file=sys.stderr)
-        return imitate_chronogem(policy, env, goals, indices, args.goal_every, args.eps, None, out=args.out)
-
-
-def _demo_videos(env: envs.Env, policy: Any, demo: Any, args: argparse.Namespace, seed: int) -> dict[str, str]:
-    """The demonstration alone, and the imitation of env seed ``seed`` with the demonstration as the ghost."""
-    run = imitate(policy, env, demo, args.every, args.eps, args.budget, seeds=(seed,))
-    return {"expert": render_video(env, demo.qpos, os.path.join(args.out, "expert.mp4")),
-            "imitation": render_video(env, run.pursuit.qpos[:, 0], os.path.join(args.out, "imitation.mp4"),
-                                      ghost_qpos=demo.qpos)}
-
-
 def cmd_imitate(args: argparse.Namespace) -> int:
     """`c3po imitate`: see its parser. Returns the exit status."""
     if args.env not in GYM_REWARDS:
@@ -443,32 +419,16 @@ def cmd_imitate(args: argparse.Namespace) -> int:
 
 def _imitate_into(folder: str, args: argparse.Namespace, device: Any, config: ExpertConfig | None, goals: Any,
                   policies: list[tuple[str, Any]], overrides: dict[str, Any]) -> int:
-    """`c3po imitate`'s work, written into the staging ``folder`` (moved to --out when complete); the files
-    the report names are named where they will be, under --out."""
-    final = args.out
-    args = argparse.Namespace(**{**vars(args), "out": folder})
+    """`c3po imitate`'s work (``c3po.imitation.imitation_study``), written into the staging ``folder`` (moved
+    to --out when complete); the files the report names are named where they will be, under --out."""
     env = envs.make(args.env, **overrides)
-    expert = _expert(args, env, overrides, device, config)
-    demo = expert_trajectory(expert, env, args.steps, seed=0)
-    save_trajectory(os.path.join(args.out, "expert_trajectory.npz"), demo)
-    seeds = tuple(range(args.seeds))
-    row = imitation_table(env, policies, demo, args.every, seeds, args.eps, args.budget)
-    extra: dict[str, Any] = {
-        "device": str(jax.devices()[0].device_kind), "expert_env_steps": expert.meta.get("total_env_steps"),
-        "policy_env_steps": {label: p.meta.get("env_steps") for label, p in policies},
-        "env_overrides": overrides, "expert_seed": 0, "seeds": list(seeds)}
-    if goals is not None:
-        extra["chronogem"] = _chronogem_imitation(args, policies[0][1], env, goals)
-    if not args.no_video:
-        try:
-            extra["videos"] = _demo_videos(env, policies[0][1], demo, args, seeds[0])
-        except RuntimeError as err:
-            print(f"warning: no videos: {err}", file=sys.stderr)
-    for entry in [extra.get("videos") or {}] + list(extra.get("chronogem") or []):
-        for key, path in list(entry.items()):
-            if isinstance(path, str) and path.startswith(folder + os.sep):
-                entry[key] = os.path.join(final, os.path.relpath(path, folder))
-    write_table(args.out, [row], extra)
+    expert = _expert(argparse.Namespace(**{**vars(args), "out": folder}), env, overrides, device, config)
+    study = StudyConfig(steps=args.steps, every=args.every, seeds=args.seeds, eps=args.eps, budget=args.budget,
+                        trajectories=args.trajectories, goal_every=args.goal_every)
+    extra = {"device": str(jax.devices()[0].device_kind), "expert_env_steps": expert.meta.get("total_env_steps"),
+             "env_overrides": overrides}
+    row = imitation_study(folder, env, policies, expert, study, extra, goals=goals,
+                          video=None if args.no_video else render_video, shown_as=args.out)
     print(table_markdown([row]), end="")
     return 0
 

@@ -15,7 +15,7 @@ reach, in turn, every n-th state of a demonstration, scored by the environment's
 - ``chronogem_demo`` / ``imitate_chronogem``: demonstrations rebuilt from a ChronoGEM dataset's ancestry (a
   final state's lineage replayed from its initial state with its recorded actions), imitated the same way.
 
-The command ``c3po imitate`` (``c3po.cli``) runs all of it.
+- ``imitation_study``: all of it into one folder, as the command ``c3po imitate`` (``c3po.cli``) runs it.
 """
 
 from __future__ import annotations
@@ -24,6 +24,7 @@ import dataclasses
 import json
 import math
 import os
+import sys
 from typing import Any, Callable, Sequence
 
 import jax
@@ -340,3 +341,84 @@ def imitate_chronogem(policy: GoalConditioned, env: Env, goals: Any, indices: Se
 def save_trajectory(path: str, trajectory: Trajectory) -> None:
     """A Trajectory as an .npz of its arrays, atomically."""
     atomic_write(path, lambda tmp: np.savez(tmp, **dataclasses.asdict(trajectory)), ".npz")
+
+
+# --------------------------------------------------------------------------------------------------------
+# The whole study (what `c3po imitate` runs)
+# --------------------------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class StudyConfig:
+    """The sizes of one imitation study (``c3po imitate``'s options)."""
+
+    steps: int = 300
+    """Length of the demonstration and of the imitation."""
+
+    every: int = 10
+    """Target every N-th demonstrated state."""
+
+    seeds: int = 3
+    """Env seeds per policy."""
+
+    eps: float | None = None
+    """Move to the next target once within this squared distance; None: on the clock only."""
+
+    budget: int | None = None
+    """Steps per target at most; None: ``every``."""
+
+    trajectories: int = 4
+    """ChronoGEM trajectories to imitate (with a goal set saved with its ancestry)."""
+
+    goal_every: int = 4
+    """Target every N-th state of those."""
+
+
+def imitation_study(folder: str, env: Env, policies: Sequence[tuple[str, GoalConditioned]],
+                    expert: Callable[[Tensor], Tensor], config: StudyConfig, extra: dict[str, Any],
+                    goals: Any = None, video: VideoFn | None = None, shown_as: str | None = None) -> dict[str, Any]:
+    """The expert's demonstration (``expert_trajectory.npz``) imitated by every policy on ``config.seeds``
+    env seeds (``imitation.json`` and ``.md``, with ``extra`` beside the rows), the first policy's imitation
+    of ChronoGEM trajectories when ``goals`` has their ancestry, and with ``video`` the demonstration and
+    an imitation as videos, all written into ``folder``. Paths in the report name the folder as
+    ``shown_as`` (where a staged folder will be moved). Returns the table's row."""
+    demo = expert_trajectory(expert, env, config.steps, seed=0)
+    save_trajectory(os.path.join(folder, "expert_trajectory.npz"), demo)
+    seeds = tuple(range(config.seeds))
+    row = imitation_table(env, policies, demo, config.every, seeds, config.eps, config.budget)
+    extra = {**extra, "policy_env_steps": {label: getattr(p, "meta", {}).get("env_steps") for label, p in policies},
+             "expert_seed": 0, "seeds": list(seeds)}
+    first = policies[0][1]
+    if goals is not None:
+        extra["chronogem"] = _chronogem_rows(folder, env, first, goals, config, video)
+    if video is not None:
+        try:
+            run = imitate(first, env, demo, config.every, config.eps, config.budget, seeds=seeds[:1])
+            extra["videos"] = {"expert": video(env, demo.qpos, os.path.join(folder, "expert.mp4")),
+                               "imitation": video(env, run.pursuit.qpos[:, 0], os.path.join(folder, "imitation.mp4"),
+                                                  ghost_qpos=demo.qpos)}
+        except RuntimeError as err:  # no OpenGL backend
+            print(f"warning: no videos: {err}", file=sys.stderr)
+    if shown_as is not None:
+        for entry in [extra.get("videos") or {}] + list(extra.get("chronogem") or []):
+            for key, path in list(entry.items()):
+                if isinstance(path, str) and path.startswith(folder + os.sep):
+                    entry[key] = os.path.join(shown_as, os.path.relpath(path, folder))
+    write_table(folder, [row], extra)
+    return row
+
+
+def _chronogem_rows(folder: str, env: Env, policy: GoalConditioned, goals: Any, config: StudyConfig,
+                    video: VideoFn | None) -> list[dict[str, Any]]:
+    """``imitate_chronogem`` on ``config.trajectories`` final states spread over the dataset; without
+    videos where no OpenGL backend can draw them."""
+    spread = np.linspace(0, len(goals) - 1, max(1, config.trajectories)).round().astype(int)
+    indices = np.unique(spread).tolist()
+    try:
+        return imitate_chronogem(policy, env, goals, indices, config.goal_every, config.eps, None, out=folder,
+                                 video=video)
+    except RuntimeError as err:
+        if video is None:
+            raise
+        print(f"warning: {err}; ChronoGEM imitation without videos", file=sys.stderr)
+        return imitate_chronogem(policy, env, goals, indices, config.goal_every, config.eps, None, out=folder)

@@ -237,7 +237,7 @@ def nothing_is_built(monkeypatch: pytest.MonkeyPatch) -> None:
     """Building an MJX body, running an explorer, a comparison's methods, a C3PO training or an expert's
     fails the test: every case must be refused before. (The maze is a few numpy arrays and compiles
     nothing until it runs, so building it stays allowed.)"""
-    from c3po import cli, train
+    from c3po import cli, imitation, train
     from chronogem import compare, explorer
     from chronogem.envs import locomotion
 
@@ -249,7 +249,8 @@ def nothing_is_built(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(train.Trainer, "run", no_work)
     monkeypatch.setattr(compare, "RUNNERS", {m: no_work for m in compare.METHODS})
     monkeypatch.setattr(cli, "train_expert", no_work)
-    monkeypatch.setattr(cli, "expert_trajectory", no_work)
+    monkeypatch.setattr(cli, "imitation_study", no_work)
+    monkeypatch.setattr(imitation, "expert_trajectory", no_work)
     monkeypatch.delenv(errors.DEBUG_VARIABLE, raising=False)
 
 
