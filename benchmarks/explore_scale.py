@@ -117,7 +117,7 @@ def main() -> None:
     write_atomic(base + ".md", md)
     xy = np.asarray(env.root_xy(result.states))
     title = f"ChronoGEM {args.env}: N={cfg.num_states} K={cfg.branching} T={cfg.horizon} ({dev})"
-    (maze_heatmap(base + ".png", xy, env.walls, title) if args.env == "maze" else sky_view(base + ".png", xy, title))
+    (maze_heatmap(base + ".png", xy, env.walls, title) if envs.traits(args.env).rooms else sky_view(base + ".png", xy, title))
     print(md)
 
 

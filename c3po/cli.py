@@ -319,8 +319,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def cmd_render(args: argparse.Namespace) -> int:
-    if args.env not in envs.NAMES or args.env == "maze":
-        return _error(f"render needs a body, one of: {', '.join(n for n in envs.NAMES if n != 'maze')}")
+    if args.env not in envs.BODY_NAMES:
+        return _error(f"render needs a body, one of: {', '.join(envs.BODY_NAMES)}")
     if args.num_goals < 1:
         return _error(f"--num-goals must be >= 1, got {args.num_goals}")
     try:

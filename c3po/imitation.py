@@ -36,7 +36,7 @@ from torch import Tensor
 from c3po.expert import GYM_REWARDS, ForwardReward, ForwardTask, forward_reward
 from c3po.goals import body_points, goal_distance, goal_layout
 from c3po.policy import call_policy
-from chronogem import bridge
+from chronogem import bridge, envs
 from chronogem.envs import Env, State
 from chronogem.explorer import Ancestry
 from chronogem.files import atomic_write, write_text
@@ -331,7 +331,7 @@ def imitate_chronogem(policy: GoalConditioned, env: Env, goals: Any, indices: Se
         row = {"index": int(i), "replay_error": replay_error, "steps": len(demo), "every_n": every_n,
                "mean_target_distance": float(np.mean(run.target_min_distance())),
                "final_distance": float(final[0])}
-        if out is not None and video is not None and env.name != "maze":
+        if out is not None and video is not None and envs.traits(env.name).body:
             row["video"] = video(env, run.qpos[:, 0], os.path.join(out, f"chronogem_{int(i)}.mp4"),
                                         ghost_qpos=demo.qpos)
         rows.append(row)

@@ -60,7 +60,7 @@ def _summary(env_name: str, env: envs.Env, result: ExploreResult, wall: float) -
                "entropy_estimate_last": -result.stats[-1].mean_log_prob,
                "distinct_states": len(distinct_rows(bridge.to_torch(result.states.obs))),
                "diverged_total": sum(s.invalid for s in result.stats), **totals}
-    if env_name == "maze":
+    if envs.traits(env_name).rooms:
         rooms = np.asarray(env.room_index(result.states.obs))
         summary["room_shares"] = {n: float(np.mean(rooms == i)) for i, (n, _) in enumerate(env.config.rooms)}
     return summary
@@ -74,7 +74,7 @@ def _write_outputs(folder: str, args: argparse.Namespace, env: envs.Env, config:
     xy = np.asarray(env.root_xy(result.states))
     title = f"ChronoGEM {args.env}: N={config.num_states} K={config.branching} T={config.horizon}"
     picture = os.path.join(folder, "heatmap.png")
-    if args.env == "maze":
+    if envs.traits(args.env).rooms:
         maze_heatmap(picture, xy, env.walls, title)
     else:
         sky_view(picture, xy, title)

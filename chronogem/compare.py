@@ -31,7 +31,7 @@ from tqdm import tqdm
 from chronogem import baselines, bridge, envs, metrics, validate
 from chronogem.agents import AUTO, UPDATE_MODES
 from chronogem.baselines import RandomWalkConfig, random_walk_goals, save_random_walk
-from chronogem.compare_report import GRIDS, PLANAR, device_name, summarize, write_report
+from chronogem.compare_report import device_name, summarize, write_report
 from chronogem.dataset import distinct_rows, load_goals
 from chronogem.envs import NAMES as ENV_NAMES
 from chronogem.envs import State
@@ -238,15 +238,16 @@ def measure(goals: Any, env: Any, env_name: str, config: CompareConfig,
     record.update(entropies(coords[pick], config))
     record["coords"] = coords[pick]
     xy = _root_xy(goals, env)[pick]
-    extent, cell = GRIDS[env_name]
+    traits = envs.traits(env_name)
+    extent, cell = traits.grid
     cov = metrics.coverage(xy, extent, cell)
     record.update({f"grid_{k}": v for k, v in cov.items()})
-    if env_name == "maze":
+    if traits.rooms:
         free = env.free_cell_mask(cell)
         record.update({f"free_{k}": v for k, v in metrics.free_space_coverage(xy, free, extent, cell).items()})
         rooms = np.asarray(env.room_index(jnp.asarray(xy, jnp.float32)))
         record["room_shares"] = {name: float(np.mean(rooms == i)) for i, (name, _) in enumerate(env.config.rooms)}
-    if env_name in PLANAR:
+    if traits.planar:
         h = metrics.x_histogram(xy[:, 0], bins=int((extent[1] - extent[0]) / cell), range=(extent[0], extent[1]))
         record.update({f"x_{k}": v for k, v in h.items() if k not in ("counts", "edges")})
     record["root_xy"] = xy  # (n, 2): run_compare stores it beside the metrics, not in their JSON

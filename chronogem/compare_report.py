@@ -10,23 +10,10 @@ from typing import Any
 
 import numpy as np
 
-from chronogem import plots
+from chronogem import envs, plots
 from chronogem.files import write_json, write_text
 from chronogem.report import device_name, pm
 
-PLANAR = ("hopper", "walker2d", "halfcheetah")  # bodies that move along x only
-
-# The fixed grid of each env's coverage: (extent (x0, x1, y0, y1), cell). The maze is its square; the
-# bodies a square around the origin wide enough for what ChronoGEM reached on the GPU (points outside are
-# counted as outside, never dropped silently).
-GRIDS: dict[str, tuple[tuple[float, float, float, float], float]] = {
-    "maze": ((-100.0, 100.0, -100.0, 100.0), 2.0),
-    "hopper": ((-20.0, 20.0, -20.0, 20.0), 0.25),
-    "walker2d": ((-20.0, 20.0, -20.0, 20.0), 0.25),
-    "halfcheetah": ((-40.0, 40.0, -40.0, 40.0), 0.5),
-    "ant": ((-40.0, 40.0, -40.0, 40.0), 0.5),
-    "humanoid": ((-20.0, 20.0, -20.0, 20.0), 0.25),
-}
 
 
 def _mean_std(values: list[float]) -> tuple[float, float]:
@@ -42,14 +29,15 @@ def summarize(config: Any, records: dict[str, list[dict]], budget: int,
     of the methods by mean entropy; ``measured_states``: how many states of each set were measured."""
     keys = ["entropy", "entropy_knn", "num_distinct", "grid_occupied", "grid_kl_to_uniform_occupied", "root_spread",
             "run_wall_s"]
-    if config.env == "maze":
+    traits = envs.traits(config.env)
+    if traits.rooms:
         keys += ["free_visited_fraction", "free_kl_to_uniform"]
-    if config.env in PLANAR:
+    if traits.planar:
         keys += ["x_occupied"]
     methods = {}
     for method, recs in records.items():
         row = {k: _mean_std([r.get(k) for r in recs]) for k in keys}
-        if config.env == "maze":
+        if traits.rooms:
             rooms = sorted({name for r in recs for name in r["room_shares"]})
             row["room_shares"] = {name: _mean_std([r["room_shares"][name] for r in recs]) for name in rooms}
         methods[method] = row
@@ -120,12 +108,13 @@ def _table_lines(config: Any, summary: dict[str, Any]) -> list[str]:
     header = ["method", "entropy upper bound (nats)", "k-NN entropy (nats)", "distinct states", "occupied grid cells",
               "KL to uniform (occupied)"]
     extra, rooms = [], []
-    if config.env == "maze":
+    traits = envs.traits(config.env)
+    if traits.rooms:
         header += ["free cells visited", "KL to uniform (free)"]
         extra = ["free_visited_fraction", "free_kl_to_uniform"]
         rooms = list(next(iter(summary["methods"].values()))["room_shares"])
         header += [f"share in {r}" for r in rooms]
-    if config.env in PLANAR:
+    if traits.planar:
         header += ["occupied x bins"]
         extra = ["x_occupied"]
     header += ["root spread (RMS)", "wall time per run (s)"]
@@ -139,7 +128,7 @@ def _table_lines(config: Any, summary: dict[str, Any]) -> list[str]:
 
 
 def _report_text(config: Any, summary: dict[str, Any]) -> str:
-    extent, cell = GRIDS[config.env]
+    extent, cell = envs.traits(config.env).grid
     mixed = len(summary.get("run_devices", {})) > 1
     coords = ", ".join(summary.get("coordinates") or ["observations"])
     knn = summary.get("ordering_by_knn_entropy")
@@ -170,7 +159,7 @@ def write_report(out: str, config: Any, env: Any, records: dict[str, list[dict]]
     the measured states: ``chronogem.compare.heatmap_roots``) heatmaps.png and, for the planar bodies,
     x_hist.png. ``config``: the run's ``CompareConfig``."""
     write_json(os.path.join(out, "summary.json"), summary, default=float)
-    extent, cell = GRIDS[config.env]
+    extent, cell = envs.traits(config.env).grid
     text = _report_text(config, summary)
     write_text(os.path.join(out, "table.md"), text)
     plots.entropy_boxplot(os.path.join(out, "entropy_box.png"),
@@ -181,11 +170,11 @@ def write_report(out: str, config: Any, env: Any, records: dict[str, list[dict]]
     if not found:
         return
     panels = [(m if s == 0 else f"{m} (seed {s})", xy) for m, s, xy in found]
-    if config.env == "maze":  # the whole maze, walls drawn
+    if envs.traits(config.env).rooms:  # the whole maze, walls drawn
         plots.heatmap_grid(os.path.join(out, "heatmaps.png"), panels, extent, cell, walls=np.asarray(env.walls))
-    else:  # the bodies: zoomed to where the roots are (at small N and T they cover a few cells of GRIDS)
+    else:  # the bodies: zoomed to where the roots are (at small N and T they cover a few cells of the grid)
         plots.heatmap_grid(os.path.join(out, "heatmaps.png"), panels, *view_extent([xy for _, xy in panels], extent))
-    if config.env in PLANAR:
+    if envs.traits(config.env).planar:
         plots.x_histograms(os.path.join(out, "x_hist.png"), {m: xy[:, 0] for m, xy in panels},
                            title=f"{config.env}: root x of the goal sets (seed 0 unless named)")
 

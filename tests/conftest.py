@@ -57,7 +57,7 @@ def any_env(request: pytest.FixtureRequest) -> CompiledEnv:
     return compiled_env(request.param)
 
 
-@pytest.fixture(params=[n for n in envs.NAMES if n != "maze"])
+@pytest.fixture(params=list(envs.BODY_NAMES))
 def body(request: pytest.FixtureRequest) -> CompiledEnv:
     return compiled_env(request.param)
 

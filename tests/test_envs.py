@@ -29,6 +29,22 @@ def test_unknown_env_and_override_are_clear_errors() -> None:
         envs.make("hopper", gravity=0.0)
     with pytest.raises(ValueError, match=r"PhysicsOptions.integrator = 'leapfrog': must be one of 'euler'"):
         envs.make("hopper", integrator="leapfrog")
+    with pytest.raises(ValueError, match="unknown env 'pong'.*maze"):
+        envs.traits("pong")
+
+
+def test_each_env_has_the_traits_its_table_declares(any_env: CompiledEnv) -> None:
+    """The per-env table the tools ask instead of an env's name: rooms with walls and room shares, a MuJoCo
+    body to render, a root that moves along x only; and a coverage grid with a positive cell."""
+    env = any_env.env
+    traits = envs.traits(env.name)
+    assert set(envs.TRAITS) == set(envs.NAMES)
+    assert traits.rooms == all(hasattr(env, a) for a in ("walls", "room_index", "free_cell_mask"))
+    assert traits.body == hasattr(env, "mj_model") == (env.name in envs.BODY_NAMES)
+    (x0, x1, y0, y1), cell = traits.grid
+    assert x0 < x1 and y0 < y1 and cell > 0
+    # a planar body's root slides along x and z only (its "rooty" is the pitch hinge); the others slide on y too
+    assert traits.planar == (traits.body and "rootx" in env.coordinate_names and "root_y" not in env.coordinate_names)
 
 
 def test_shapes_and_declared_sizes(any_env: CompiledEnv) -> None:
@@ -39,7 +55,7 @@ def test_shapes_and_declared_sizes(any_env: CompiledEnv) -> None:
     assert all(leaf.shape[0] == NUM for leaf in jax.tree_util.tree_leaves(s))
     assert env.action_low.shape == env.action_high.shape == (env.action_dim,)
     assert np.all(env.action_low < env.action_high)
-    if env.name != "maze":
+    if envs.traits(env.name).body:
         assert env.obs_dim == 3 * len(env.body_names)
     s1 = any_env.step(s, _actions(env, jax.random.key(1), 1)[0])
     assert s1.obs.shape == (NUM, env.obs_dim)
@@ -69,7 +85,7 @@ def test_deterministic_for_a_key(any_env: CompiledEnv) -> None:
     s2 = any_env.step(any_env.reset(jax.random.key(4)), a)
     for x, y in zip(jax.tree_util.tree_leaves(s1), jax.tree_util.tree_leaves(s2)):
         np.testing.assert_array_equal(x, y)
-    if env.name != "maze":  # the bodies draw reset noise: another key, another start
+    if envs.traits(env.name).body:  # the bodies draw reset noise: another key, another start
         other = any_env.reset(jax.random.key(6))
         assert not np.array_equal(np.asarray(other.obs), np.asarray(any_env.reset(jax.random.key(4)).obs))
 

@@ -2,7 +2,7 @@
 
 from chronogem.envs.core import (Env, State, batch_placement, clip_actions, random_walk, replicate, rollout, take,
                                  uniform_actions)
-from chronogem.envs.registry import NAMES, make, obs_dim
+from chronogem.envs.registry import BODY_NAMES, NAMES, TRAITS, Traits, make, obs_dim, traits
 
-__all__ = ["Env", "NAMES", "State", "batch_placement", "clip_actions", "make", "obs_dim", "random_walk", "replicate",
-           "rollout", "take", "uniform_actions"]
+__all__ = ["BODY_NAMES", "Env", "NAMES", "State", "TRAITS", "Traits", "batch_placement", "clip_actions", "make",
+           "obs_dim", "random_walk", "replicate", "rollout", "take", "traits", "uniform_actions"]
