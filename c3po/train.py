@@ -58,6 +58,7 @@ from c3po.report import plot_training_curves
 from c3po.run_log import LOSSES, METRICS, RunLog
 from chronogem import bridge, envs
 from chronogem.interrupt import deferred_interrupt
+from chronogem.precision import matmul_precision
 from chronogem.agents import SAC, Collector, Loop, ReplayBuffer
 from chronogem.dataset import GoalSet, load_goals, split
 from chronogem.distributed import Dist, broadcast_module_
@@ -257,14 +258,15 @@ class Trainer:
             callback: Callable[[dict[str, float], "Trainer"], bool | None] | None = None) -> list[dict[str, float]]:
         """Train up to ``config.total_env_steps``, logging, evaluating and checkpointing at their intervals,
         and checkpoint at the end. ``callback`` gets every metrics record; returning True stops the run
-        (checkpointed). Ctrl-C stops it too, checkpointed, with ``interrupted`` set. Returns the history."""
+        (checkpointed). Ctrl-C stops it too, checkpointed, with ``interrupted`` set. ``config.precision`` is in
+        force throughout (``chronogem.precision``). Returns the history."""
 
         cfg = self.config
         bar = tqdm(total=cfg.total_env_steps, initial=min(self.env_steps, cfg.total_env_steps), desc="C3PO",
                    unit="step", disable=not (progress and self.is_main), dynamic_ncols=True)
         logged_at = self.env_steps
         try:
-            with deferred_interrupt() as interrupted:
+            with deferred_interrupt() as interrupted, matmul_precision(cfg.precision, self.device):
                 while self.env_steps < cfg.total_env_steps:
                     self.step()
                     bar.update(cfg.num_envs)

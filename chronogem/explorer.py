@@ -34,6 +34,7 @@ from chronogem.dataset import distinct_rows, save_goals
 from chronogem.density.base import num_minibatches
 from chronogem.distributed import Dist, gather_scores, gather_tree, my_draws, shard, take_global
 from chronogem.envs import Env, State, replicate, rollout, take, uniform_actions
+from chronogem.precision import matmul_precision
 from chronogem.resampling import resample, tempered_exponent
 
 Prior = Callable[[Env, State], jax.Array]  # (env, candidate states) -> (num,) bool, true = allowed
@@ -108,10 +109,9 @@ class ExplorerConfig:
     compiler is found: inductor needs one; else a warning, and eager), False never. Never for nflows models,
     whose splines fail to compile."""
 
-    tf32: bool = True
-    """On a GPU, let the density model's float32 matrix products use TF32 tensor cores
-    (``torch.set_float32_matmul_precision("high")``, a process-wide setting; density_speed.py measured
-    with it). False keeps full float32 (torch's default)."""
+    precision: str = "tf32"
+    """The density model's float32 matrix products on a GPU, held by ``run`` (``chronogem.precision``): tf32
+    (TF32 tensor cores; density_speed.py measured with it) or fp32 (torch's default). A CPU: float32."""
 
     seed: int = 0
     """Seed of the JAX key (reset, actions, resampling offsets) and of torch (model init, minibatches);
@@ -128,7 +128,7 @@ class ExplorerConfig:
             validate.positive(self, "max_log_weight_ratio")
         if self.min_ess_fraction is not None:
             validate.in_interval(self, "min_ess_fraction", 0.0, 1.0, closed_low=False)
-        validate.boolean(self, "tf32")
+        validate.one_of(self, "precision", ("fp32", "tf32"))
         validate.require(self, "compile_density", lambda v: v is None or isinstance(v, bool), "true, false or none")
         density.check_fields(self, "density", "density_hparams", lr=self.lr, batch_size=self.batch_size)
 
@@ -327,8 +327,6 @@ class Explorer:
         self.optimizer = density.make_optimizer(self.model)
         # Scored unchecked: invalid candidates (diverged physics) are masked after scoring.
         self._fit_step, self._score = density.fit_step, functools.partial(self.model.log_prob, check_finite=False)
-        if self.device.type == "cuda":  # before compiling: kernels keep the precision they were traced with
-            torch.set_float32_matmul_precision("high" if config.tf32 else "highest")
         if compiles_density(config, self.device, self.model):
             if dist is None:  # the data-parallel step holds a collective: eager
                 self._fit_step = torch.compile(density.fit_step)
@@ -374,17 +372,19 @@ class Explorer:
         state = jax.device_put(self._reset(key_reset), jax.devices()[0])
         ancestry = Ancestry(initial=state, parents=[], actions=[])
         stats: list[StepStats] = []
-        for t in (bar := tqdm(range(cfg.horizon), desc=f"ChronoGEM {self.env.name}", disable=not progress)):
-            key, key_act = jax.random.split(key)
-            state, parents, kept_actions, s = self.step(state, key_act, t + 1)
-            ancestry.parents.append(parents)
-            ancestry.actions.append(kept_actions)
-            stats.append(s)
-            bar.set_postfix(H=f"{-s.mean_log_prob:.2f}", ess=f"{s.ess:.0f}", beta=f"{s.exponent:.2g}", bad=s.invalid)
-            if log is not None:
-                log(s)
-            if on_step is not None:
-                on_step(t + 1, state)
+        with matmul_precision(cfg.precision, self.device):  # compiled kernels trace lazily, under it
+            for t in (bar := tqdm(range(cfg.horizon), desc=f"ChronoGEM {self.env.name}", disable=not progress)):
+                key, key_act = jax.random.split(key)
+                state, parents, kept_actions, s = self.step(state, key_act, t + 1)
+                ancestry.parents.append(parents)
+                ancestry.actions.append(kept_actions)
+                stats.append(s)
+                bar.set_postfix(H=f"{-s.mean_log_prob:.2f}", ess=f"{s.ess:.0f}", beta=f"{s.exponent:.2g}",
+                                bad=s.invalid)
+                if log is not None:
+                    log(s)
+                if on_step is not None:
+                    on_step(t + 1, state)
         interactions = cfg.horizon * shard(cfg.num_states, self.dist) * cfg.branching
         result = ExploreResult(states=state, ancestry=ancestry, stats=stats, interactions=interactions)
         return result if self.dist is None else gather_result(result, self.dist)

@@ -489,10 +489,21 @@ def test_graphed_training_loop_learns_on_a_gpu(precision: str) -> None:
 
 def _learns_to_reach_a_point(device: str, precision: str = "tf32") -> Loop:
     task = CountingTask(envs.make("maze"))
-    records = []
+    records, settings = [], set()
     torch.manual_seed(0)
+    before = torch.get_float32_matmul_precision()
     loop = build_loop(task, dataclasses.replace(LEARN, precision=precision), 16, EPISODE, 6000, torch.device(device), 0)
-    history = run_loop(loop, 6000, progress=False, log_every=1000, callback=lambda r, _: records.append(r["env_steps"]))
+    assert torch.get_float32_matmul_precision() == before, "building the learner changed a process-wide setting"
+
+    def record(r: dict[str, float], _: SAC) -> None:
+        records.append(r["env_steps"])
+        settings.add(torch.get_float32_matmul_precision())
+
+    history = run_loop(loop, 6000, progress=False, log_every=1000, callback=record)
+    # the loop holds the learner's precision while it runs (TF32 on a GPU; a CPU's setting untouched), then
+    # puts the setting back
+    assert settings == {"high" if device == "cuda" else before}
+    assert torch.get_float32_matmul_precision() == before
     sac = loop.sac
     assert task.traces == {"reset": 2, "step": 1}, "the training loop retraced the jitted env functions"
     assert [h["env_steps"] for h in history] == records and len(records) == 6 and records[-1] == 6000

@@ -7,6 +7,7 @@ import dataclasses
 import torch
 
 from chronogem import validate
+from chronogem.precision import PRECISIONS
 
 # How a training loop runs its gradient updates:
 #   eager                 plain PyTorch, one kernel launch at a time (the CPU's mode)
@@ -19,9 +20,6 @@ UPDATE_MODES = ("eager", "compile", "reduce-overhead", "cuda-graph", "cuda-graph
 GRAPH_MODES = ("cuda-graph", "cuda-graph-compiled")
 AUTO = "auto"
 
-# Arithmetic of the networks' matrix products on a GPU: full float32, TF32 tensor cores, or bf16 autocast
-# (float32 weights and optimiser state, bf16 products). On a CPU every precision computes in float32.
-PRECISIONS = ("fp32", "tf32", "bf16")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -76,9 +74,9 @@ class SACConfig:
     than it saves."""
 
     precision: str = "tf32"
-    """Matrix-product arithmetic on a GPU (``PRECISIONS``): fp32, tf32 (TF32 tensor cores) or bf16
-    (autocast; float32 weights). tf32 and bf16 set torch's process-wide float32 matmul precision to
-    "high", fp32 to "highest"."""
+    """Matrix-product arithmetic on a GPU (``chronogem.precision.PRECISIONS``): fp32, tf32 (TF32 tensor
+    cores) or bf16 (autocast; float32 weights). The training loop holds it for its run
+    (``chronogem.precision.matmul_precision``); a constructor never sets it."""
 
     seed: int = 0
     """Seed of torch (initialisation, exploration noise, minibatches) and of the collector's JAX key (>= 0)."""
@@ -115,11 +113,3 @@ def resolve_update_mode(mode: str, device: torch.device, data_parallel: bool = F
         raise ValueError(f"update mode {mode!r} cannot run with several processes (the gradient collectives "
                          f"are not captured); use eager, compile or reduce-overhead")
     return mode
-
-
-def set_matmul_precision(precision: str, device: torch.device) -> None:
-    """Apply ``precision`` to torch's float32 matrix products (process-wide) when learning on a GPU."""
-    if precision not in PRECISIONS:
-        raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
-    if device.type == "cuda":
-        torch.set_float32_matmul_precision("highest" if precision == "fp32" else "high")

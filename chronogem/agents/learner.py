@@ -24,7 +24,7 @@ import torch
 from torch import Tensor, nn
 
 from chronogem.agents import losses
-from chronogem.agents.config import SACConfig, set_matmul_precision
+from chronogem.agents.config import SACConfig
 from chronogem.agents.networks import Actor, Critic, RunningNorm
 
 Batch = dict[str, Tensor]  # ReplayBuffer.FIELDS -> (batch, ...) tensors
@@ -43,8 +43,9 @@ class SAC:
 
     Observations are given raw; ``act`` and ``update`` normalise them with ``obs_norm``, whose statistics
     the training loop (not ``update``) advances from the collected observations. On a GPU the optimisers
-    are fused and capturable (one kernel per step, step counters on the device) and ``config.precision``
-    sets the matrix-product arithmetic.
+    are fused and capturable (one kernel per step, step counters on the device), and ``config.precision``
+    "bf16" runs the update under bf16 autocast; torch's process-wide float32 matmul setting is left to
+    the training loop that runs it (``chronogem.precision.matmul_precision``).
     """
 
     def __init__(self, obs_dim: int, action_dim: int, action_low: np.ndarray | Tensor,
@@ -60,7 +61,6 @@ class SAC:
         self.obs_dim = obs_dim
         self.action_dim = action_dim
         self.device = torch.device(device) if device is not None else torch.device("cpu")
-        set_matmul_precision(config.precision, self.device)
         self.target_entropy = float(-action_dim if config.target_entropy is None else config.target_entropy)
         self.actor = Actor(obs_dim, action_dim, config.hidden, torch.as_tensor(action_low),
                            torch.as_tensor(action_high)).to(self.device)

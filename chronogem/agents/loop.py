@@ -26,6 +26,7 @@ from chronogem.agents.config import SACConfig, resolve_update_mode
 from chronogem.agents.learner import SAC, Losses
 from chronogem.agents.replay import ReplayBuffer
 from chronogem.agents.updates import Relabel, make_updates
+from chronogem.precision import matmul_precision
 
 Reduce = Callable[[Tensor], Tensor]  # a sum over processes (chronogem.distributed.Dist.sum)
 
@@ -169,12 +170,14 @@ def run_loop(loop: Loop, total_env_steps: int, progress: bool = True, log_every:
              desc: str = "SAC") -> list[dict[str, float]]:
     """``loop.step`` until ``total_env_steps`` transitions. Every ``log_every`` transitions (and at the end)
     the host reads the statistics back once and appends a record to the history (``Loop.read`` plus wall
-    time and steps per second). ``callback`` gets each record and the learner; returning True stops."""
+    time and steps per second). ``callback`` gets each record and the learner; returning True stops. The
+    learner's ``config.precision`` is in force throughout (``chronogem.precision``)."""
 
     history: list[dict[str, float]] = []
     next_log = loop.env_steps + log_every
     start = time.perf_counter()
-    with tqdm(total=total_env_steps, initial=loop.env_steps, desc=desc, unit="step", disable=not progress) as bar:
+    with (matmul_precision(loop.sac.config.precision, loop.sac.device),
+          tqdm(total=total_env_steps, initial=loop.env_steps, desc=desc, unit="step", disable=not progress) as bar):
         while loop.env_steps < total_env_steps:
             loop.step()
             bar.update(loop.collector.num_envs * loop.world)

@@ -46,6 +46,7 @@ from chronogem import bridge, validate
 from chronogem.agents import SAC, EnvTask, Loop, Policy, RunningNorm, SACConfig, Task, build_loop, mlp
 from chronogem.agents.collector import step_observed
 from chronogem.dataset import save_goals
+from chronogem.precision import matmul_precision
 from chronogem.envs import Env, State
 
 # SAC as the baselines run it: the usual MuJoCo settings, a replay ratio of one update per vectorised step
@@ -268,7 +269,8 @@ def train_intrinsic(task: Task, bonus: Bonus, config: SACConfig, *, num_envs: in
     snapshot_at = {max(1, round(iterations * (i + 1) / snapshots)) for i in range(snapshots)} if snapshots else set()
     frozen: list[Policy] = []
     start = time.perf_counter()
-    with tqdm(total=train_steps, desc=desc, unit="step", disable=not progress) as bar:
+    with (matmul_precision(config.precision, device),
+          tqdm(total=train_steps, desc=desc, unit="step", disable=not progress) as bar):
         for it in range(1, iterations + 1):
             batch = loop.step()
             logged = bonus.update(batch["next_obs"], batch["keep"])
