@@ -26,6 +26,7 @@ from chronogem.agents import (
     Task,
     EagerUpdates,
     GraphedUpdates,
+    Hooks,
     Loop,
     build_loop,
     evaluate,
@@ -495,11 +496,11 @@ def _learns_to_reach_a_point(device: str, precision: str = "tf32") -> Loop:
     loop = build_loop(task, dataclasses.replace(LEARN, precision=precision), 16, EPISODE, 6000, torch.device(device), 0)
     assert torch.get_float32_matmul_precision() == before, "building the learner changed a process-wide setting"
 
-    def record(r: dict[str, float], _: SAC) -> None:
+    def record(r: dict[str, float], _: Loop) -> None:
         records.append(r["env_steps"])
         settings.add(torch.get_float32_matmul_precision())
 
-    history = run_loop(loop, 6000, progress=False, log_every=1000, callback=record)
+    history = run_loop(loop, 6000, progress=False, log_every=1000, hooks=Hooks(on_log=record))
     # the loop holds the learner's precision while it runs (TF32 on a GPU; a CPU's setting untouched), then
     # puts the setting back
     assert settings == {"high" if device == "cuda" else before}

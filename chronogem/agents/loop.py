@@ -11,6 +11,7 @@ step's updates. No host synchronisation: the host reads the device only when the
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from typing import Any, Callable
@@ -165,13 +166,31 @@ def build_loop(task: Task, config: SACConfig, num_envs: int, episode_length: int
     return Loop(sac, buffer, collector, config.batch_size, generator, relabel=relabel)
 
 
+@dataclasses.dataclass(frozen=True)
+class Hooks:
+    """What a learner adds around ``run_loop``, the driver its training runs through; each is optional."""
+
+    after_step: Callable[[Loop, dict[str, Tensor]], bool | None] | None = None
+    """Called after every vectorised step with the step's batch (device tensors; read nothing back here):
+    a bonus learns from the next observations, a snapshot of the policy is taken. True stops the run."""
+
+    read: Callable[[Loop], dict[str, float]] | None = None
+    """The values of a log record, read back from the device once (default ``Loop.read()``); ``run_loop``
+    adds the wall time (time_s) and steps_per_s."""
+
+    on_log: Callable[[dict[str, float], Loop], bool | None] | None = None
+    """Gets each record as it is logged (to write it, evaluate, checkpoint). True stops the run."""
+
+    shown: tuple[str, ...] = ("episode_return", "q")
+    """The record's values the progress bar shows."""
+
+
 def run_loop(loop: Loop, total_env_steps: int, progress: bool = True, log_every: int = 10_000,
-             callback: Callable[[dict[str, float], SAC], bool | None] | None = None,
-             desc: str = "SAC") -> list[dict[str, float]]:
-    """``loop.step`` until ``total_env_steps`` transitions. Every ``log_every`` transitions (and at the end)
-    the host reads the statistics back once and appends a record to the history (``Loop.read`` plus wall
-    time and steps per second). ``callback`` gets each record and the learner; returning True stops. The
-    learner's ``config.precision`` is in force throughout (``chronogem.precision``)."""
+             hooks: Hooks = Hooks(), desc: str = "SAC") -> list[dict[str, float]]:
+    """``loop.step`` until ``total_env_steps`` transitions, each step followed by ``hooks.after_step``.
+    Every ``log_every`` transitions (and at the end) the host reads the statistics back once
+    (``hooks.read``) and appends the record to the history, which is returned; a hook returning True
+    stops the run. The learner's ``config.precision`` is in force throughout (``chronogem.precision``)."""
 
     history: list[dict[str, float]] = []
     next_log = loop.env_steps + log_every
@@ -179,17 +198,19 @@ def run_loop(loop: Loop, total_env_steps: int, progress: bool = True, log_every:
     with (matmul_precision(loop.sac.config.precision, loop.sac.device),
           tqdm(total=total_env_steps, initial=loop.env_steps, desc=desc, unit="step", disable=not progress) as bar):
         while loop.env_steps < total_env_steps:
-            loop.step()
+            batch = loop.step()
+            stop = bool(hooks.after_step is not None and hooks.after_step(loop, batch))
             bar.update(loop.collector.num_envs * loop.world)
             if loop.env_steps >= next_log or loop.env_steps >= total_env_steps:
                 next_log += log_every
-                record = loop.read()
+                record = loop.read() if hooks.read is None else hooks.read(loop)
                 record["time_s"] = time.perf_counter() - start
                 record["steps_per_s"] = loop.env_steps / max(record["time_s"], 1e-9)
                 history.append(record)
-                bar.set_postfix(ret=f"{record['episode_return']:.3g}", q=f"{record.get('q', math.nan):.3g}")
-                if callback is not None and callback(record, loop.sac):
-                    break
+                bar.set_postfix({k: f"{record.get(k, math.nan):.3g}" for k in hooks.shown})
+                stop = bool(hooks.on_log is not None and hooks.on_log(record, loop)) or stop
+            if stop:
+                break
     return history
 
 
@@ -206,4 +227,5 @@ def train(task: Task, config: SACConfig, total_env_steps: int, num_envs: int, ep
     torch.manual_seed(config.seed)
     loop = build_loop(task, config, num_envs, episode_length, min(config.buffer_size, max(total_env_steps, num_envs)),
                       device, config.seed)
-    return loop.sac, run_loop(loop, total_env_steps, progress, log_every, callback)
+    hooks = Hooks(on_log=None if callback is None else lambda record, _loop: callback(record, _loop.sac))
+    return loop.sac, run_loop(loop, total_env_steps, progress, log_every, hooks)

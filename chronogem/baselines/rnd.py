@@ -40,13 +40,11 @@ import jax
 import numpy as np
 import torch
 from torch import Tensor, nn
-from tqdm import tqdm
 
 from chronogem import bridge, validate
-from chronogem.agents import SAC, EnvTask, Loop, Policy, RunningNorm, SACConfig, Task, build_loop, mlp
+from chronogem.agents import SAC, EnvTask, Hooks, Loop, Policy, RunningNorm, SACConfig, Task, build_loop, mlp, run_loop
 from chronogem.agents.collector import step_observed
 from chronogem.dataset import save_goals
-from chronogem.precision import matmul_precision
 from chronogem.envs import Env, State
 
 # SAC as the baselines run it: the usual MuJoCo settings, a replay ratio of one update per vectorised step
@@ -261,27 +259,20 @@ def train_intrinsic(task: Task, bonus: Bonus, config: SACConfig, *, num_envs: in
 
     loop = build_loop(task, config, num_envs, episode_length, min(config.buffer_size, max(train_steps, num_envs)),
                       device, seed, relabel=relabel)
-    history: list[dict[str, float]] = []
     interval = _Interval(device)
-    next_log = log_every
     iterations = train_steps // num_envs
     # Snapshot after these iterations (1-based): the i-th of S evenly spaced points, the last one the end.
     snapshot_at = {max(1, round(iterations * (i + 1) / snapshots)) for i in range(snapshots)} if snapshots else set()
     frozen: list[Policy] = []
-    start = time.perf_counter()
-    with (matmul_precision(config.precision, device),
-          tqdm(total=train_steps, desc=desc, unit="step", disable=not progress) as bar):
-        for it in range(1, iterations + 1):
-            batch = loop.step()
-            logged = bonus.update(batch["next_obs"], batch["keep"])
-            interval.add({"intrinsic_reward": masked_mean(batch["reward"], batch["keep"]), **logged})
-            bar.update(num_envs)
-            if loop.env_steps >= next_log or loop.env_steps == train_steps:
-                next_log += log_every
-                history.append(_record(loop, interval, time.perf_counter() - start))
-                bar.set_postfix(r=f"{history[-1]['intrinsic_reward']:.3g}")
-            if it in snapshot_at:
-                frozen.append(frozen_policy(loop.sac))
+
+    def after_step(loop: Loop, batch: dict[str, Tensor]) -> None:
+        logged = bonus.update(batch["next_obs"], batch["keep"])
+        interval.add({"intrinsic_reward": masked_mean(batch["reward"], batch["keep"]), **logged})
+        if loop.env_steps // num_envs in snapshot_at:
+            frozen.append(frozen_policy(loop.sac))
+
+    hooks = Hooks(after_step=after_step, read=lambda loop: _record(loop, interval), shown=("intrinsic_reward",))
+    history = run_loop(loop, train_steps, progress, log_every, hooks, desc=desc)
     return loop.sac, history, frozen
 
 
@@ -308,13 +299,12 @@ def mixture_policy(policies: list[Policy], num: int) -> Policy:
     return act
 
 
-def _record(loop: Loop, interval: _Interval, elapsed: float) -> dict[str, float]:
-    """One history entry: the only place the training loop reads values back from the device (once)."""
+def _record(loop: Loop, interval: _Interval) -> dict[str, float]:
+    """One history entry (``run_loop`` adds the times): the only place the training loop reads values
+    back from the device (once)."""
     record = loop.read(interval.take())
     for k in ("episode_return", "episode_length", "episodes", "terminated"):  # no episodes to speak of here
         record.pop(k)
-    record["time_s"] = elapsed
-    record["steps_per_s"] = loop.env_steps / max(elapsed, 1e-9)
     return record
 
 
