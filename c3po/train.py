@@ -45,7 +45,6 @@ from typing import Any, Callable
 import jax
 import torch
 from torch import Tensor
-from tqdm import tqdm
 
 from c3po import checkpoint
 from c3po.checkpoint import CHECKPOINT, load_checkpoint, read_checkpoint_config
@@ -59,7 +58,7 @@ from c3po.run_log import LOSSES, METRICS, RunLog
 from chronogem import bridge, envs
 from chronogem.interrupt import deferred_interrupt
 from chronogem.precision import matmul_precision
-from chronogem.agents import SAC, Collector, Loop, ReplayBuffer
+from chronogem.agents import SAC, Collector, Every, Hooks, Loop, ReplayBuffer, run_loop
 from chronogem.dataset import GoalSet, load_goals, split
 from chronogem.distributed import Dist, broadcast_module_
 from chronogem.files import (atomic_file, check_output_folder, holds_run, load_torch, remove_stale_temporaries,
@@ -123,9 +122,9 @@ class Trainer:
         self._build(config, overrides)
         self._evaluator: Collector | None = None
         self._eval_result: dict[str, Tensor] | None = None
-        self.next_log = config.log_every
-        self.next_eval = config.eval_every
-        self.next_checkpoint = config.checkpoint_every
+        self.log_schedule = Every(config.log_every, config.log_every)
+        self.eval_schedule = Every(config.eval_every, config.eval_every)
+        self.checkpoint_schedule = Every(config.checkpoint_every, config.checkpoint_every)
         self.elapsed_before = 0.0  # wall seconds of the run before this process (resumed runs)
         self.history: list[dict[str, float]] = []
         self.interrupted = False
@@ -250,54 +249,49 @@ class Trainer:
         curriculum folds in the episodes that finished. Returns the collected batch. No host
         synchronisation."""
         batch = self.loop.step()
+        self._fold_in(batch)
+        return batch
+
+    def _fold_in(self, batch: dict[str, Tensor]) -> None:
         # Success is the only termination, so a finished episode succeeded iff it terminated.
         self.curriculum.update(batch["terminated"], batch["episode_done"], reduce=self._reduce)
-        return batch
 
     def run(self, progress: bool = True,
             callback: Callable[[dict[str, float], "Trainer"], bool | None] | None = None) -> list[dict[str, float]]:
-        """Train up to ``config.total_env_steps``, logging, evaluating and checkpointing at their intervals,
-        and checkpoint at the end. ``callback`` gets every metrics record; returning True stops the run
-        (checkpointed). Ctrl-C stops it too, checkpointed, with ``interrupted`` set. ``config.precision`` is in
-        force throughout (``chronogem.precision``). Returns the history."""
+        """Train up to ``config.total_env_steps`` (``chronogem.agents.run_loop``), logging, evaluating and
+        checkpointing at their intervals, and checkpoint at the end. ``callback`` gets every metrics record;
+        returning True stops the run (checkpointed). Ctrl-C stops it too, checkpointed, with ``interrupted``
+        set. ``config.precision`` is in force throughout (``chronogem.precision``). Returns the history."""
+        cfg, dist = self.config, self.dist
+        logged_at = [self.env_steps]
 
-        cfg = self.config
-        bar = tqdm(total=cfg.total_env_steps, initial=min(self.env_steps, cfg.total_env_steps), desc="C3PO",
-                   unit="step", disable=not (progress and self.is_main), dynamic_ncols=True)
-        logged_at = self.env_steps
+        def after_step(loop: Loop, batch: dict[str, Tensor]) -> None:
+            self._fold_in(batch)
+            if self.eval_schedule.due(self.env_steps):
+                self._eval_result = self.evaluate(self._eval_key())
+
+        def on_log(record: dict[str, float], loop: Loop) -> bool:
+            logged_at[0] = self.env_steps
+            stop = bool(callback is not None and callback(record, self))
+            return dist.any(stop) if dist is not None else stop  # every process stops at the same step, or none
+
+        def end_step(loop: Loop) -> bool:
+            if self.env_steps < cfg.total_env_steps and self.checkpoint_schedule.due(self.env_steps):
+                self.save_checkpoint()
+            # A Ctrl-C may reach the processes at different steps: they agree on it each step.
+            self.interrupted = self.interrupted or (interrupted() if dist is None else dist.any(interrupted()))
+            return self.interrupted
+
+        hooks = Hooks(after_step=after_step, read=lambda loop, elapsed: self.log(), on_log=on_log, end_step=end_step,
+                      shown=("success_rate_running", "eps", "episode_return"))
         try:
-            with deferred_interrupt() as interrupted, matmul_precision(cfg.precision, self.device):
-                while self.env_steps < cfg.total_env_steps:
-                    self.step()
-                    bar.update(cfg.num_envs)
-                    finished = self.env_steps >= cfg.total_env_steps
-                    if cfg.eval_every and self.env_steps >= self.next_eval:
-                        self.next_eval += cfg.eval_every
-                        self._eval_result = self.evaluate(self._eval_key())
-                    stop = False
-                    if self.env_steps >= self.next_log or finished:
-                        self.next_log += cfg.log_every
-                        record = self.log()
-                        logged_at = self.env_steps
-                        bar.set_postfix(success=f"{record['success_rate_running']:.2f}", eps=f"{record['eps']:.3g}",
-                                        ret=f"{record['episode_return']:.3g}")
-                        stop = bool(callback is not None and callback(record, self))
-                        if self.dist is not None:  # every process stops at the same step, or none does
-                            stop = self.dist.any(stop)
-                    if cfg.checkpoint_every and self.env_steps >= self.next_checkpoint and not finished:
-                        self.next_checkpoint += cfg.checkpoint_every
-                        self.save_checkpoint()
-                    # A Ctrl-C may reach the processes at different steps: they agree on it each step.
-                    if interrupted() if self.dist is None else self.dist.any(interrupted()):
-                        self.interrupted = True
-                    if stop or self.interrupted:
-                        break
-                if logged_at != self.env_steps:
+            with deferred_interrupt() as interrupted:
+                run_loop(self.loop, cfg.total_env_steps, progress and self.is_main, self.log_schedule, hooks, "C3PO")
+                if logged_at[0] != self.env_steps:
                     self.log()
                 self.save_checkpoint()
                 self._plot_curves()
         finally:
-            bar.close()
             if self.log_file is not None:
                 self.log_file.flush()
         return self.history
@@ -393,8 +387,8 @@ class Trainer:
                 "curriculum": self.curriculum.state_dict(), "loop": self.loop.state_dict(),
                 "buffer": self.buffer.state_dict() if self.config.checkpoint_replay else None,
                 "collector": self.collector.state_dict(), "rng": rng, "history": list(self.history),
-                "schedule": {"next_log": self.next_log, "next_eval": self.next_eval,
-                             "next_checkpoint": self.next_checkpoint, "elapsed": elapsed}}
+                "schedule": {"next_log": self.log_schedule.next, "next_eval": self.eval_schedule.next,
+                             "next_checkpoint": self.checkpoint_schedule.next, "elapsed": elapsed}}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """Continue from this process's part of a checkpoint (``c3po.checkpoint.share``): exactly, or with
@@ -407,8 +401,9 @@ class Trainer:
                 self.buffer.load_state_dict(state["buffer"])
             self.collector.load_state_dict(state["collector"])
             schedule = state["schedule"]
-            self.next_log, self.next_eval = int(schedule["next_log"]), int(schedule["next_eval"])
-            self.next_checkpoint, self.elapsed_before = int(schedule["next_checkpoint"]), float(schedule["elapsed"])
+            self.log_schedule.next, self.eval_schedule.next = int(schedule["next_log"]), int(schedule["next_eval"])
+            self.checkpoint_schedule.next = int(schedule["next_checkpoint"])
+            self.elapsed_before = float(schedule["elapsed"])
             self.history = list(state["history"])
             rng = state["rng"]
             if rng is not None:
@@ -425,11 +420,10 @@ class Trainer:
             self.buffer.offered = 0
         # Interval schedules follow the current config (they may have changed on resume).
         cfg = self.config
-        self.next_log = _next_multiple(self.env_steps, cfg.log_every)
-        if cfg.eval_every:
-            self.next_eval = _next_multiple(self.env_steps, cfg.eval_every)
-        if cfg.checkpoint_every:
-            self.next_checkpoint = _next_multiple(self.env_steps, cfg.checkpoint_every)
+        self.log_schedule = Every(cfg.log_every, _next_multiple(self.env_steps, cfg.log_every))
+        for name, every in (("eval_schedule", cfg.eval_every), ("checkpoint_schedule", cfg.checkpoint_every)):
+            if every:
+                setattr(self, name, Every(every, _next_multiple(self.env_steps, every)))
 
     def save_checkpoint(self) -> None:
         """Write ``checkpoint.pt`` and ``policy.pt`` atomically (a crash mid-write leaves the previous ones).
@@ -450,13 +444,11 @@ class Trainer:
         if error is not None:
             raise error
 
-
     def save_policy(self) -> None:
         """Write ``policy.pt`` (rank 0) atomically: the actor and normaliser as they are now."""
         if self.is_main:
             policy = self.policy_state()
             atomic_file(os.path.join(self.out, POLICY_FILE), lambda f: torch.save(policy, f), mode="wb")
-
 
     def policy_state(self) -> dict[str, Any]:
         """What ``load_policy`` needs: the actor, the normaliser and the shapes (no critics, no buffer)."""

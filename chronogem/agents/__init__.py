@@ -15,14 +15,14 @@ from chronogem.agents.collector import Collector, EnvTask, PendingStep, Policy, 
 from chronogem.agents.config import AUTO, GRAPH_MODES, PRECISIONS, UPDATE_MODES, SACConfig, resolve_update_mode
 from chronogem.agents.learner import SAC, polyak_update
 from chronogem.agents.losses import actor_loss, alpha_loss, critic_loss, critic_target
-from chronogem.agents.loop import EpisodeSums, Hooks, Loop, build_loop, run_loop, train
+from chronogem.agents.loop import EpisodeSums, Every, Hooks, Loop, build_loop, run_loop, timed_read, train
 from chronogem.agents.networks import Actor, Critic, RunningNorm, mlp
 from chronogem.agents.replay import ReplayBuffer
 from chronogem.agents.updates import EagerUpdates, GraphedUpdates, make_updates
 
 __all__ = [
     "AUTO", "GRAPH_MODES", "PRECISIONS", "UPDATE_MODES", "Actor", "Collector", "Critic", "EagerUpdates", "EnvTask",
-    "EpisodeSums", "GraphedUpdates", "Hooks", "Loop", "PendingStep", "Policy", "ReplayBuffer", "RunningNorm", "SAC",
+    "EpisodeSums", "Every", "GraphedUpdates", "Hooks", "Loop", "PendingStep", "Policy", "ReplayBuffer", "RunningNorm", "SAC",
     "SACConfig", "Task", "actor_loss", "alpha_loss", "build_loop", "critic_loss", "critic_target", "evaluate", "make_updates", "mlp", "polyak_update", "resolve_update_mode",
-    "run_loop", "train", "uniform_policy",
+    "run_loop", "timed_read", "train", "uniform_policy",
 ]

@@ -166,49 +166,73 @@ def build_loop(task: Task, config: SACConfig, num_envs: int, episode_length: int
     return Loop(sac, buffer, collector, config.batch_size, generator, relabel=relabel)
 
 
+@dataclasses.dataclass
+class Every:
+    """A cadence in env steps: due once the count reaches ``next``, which then moves on by ``every``;
+    ``every`` = 0: never due."""
+
+    every: int
+    next: int
+
+    def due(self, env_steps: int) -> bool:
+        if not self.every or env_steps < self.next:
+            return False
+        self.next += self.every
+        return True
+
+
+def timed_read(loop: Loop, elapsed: float) -> dict[str, float]:
+    """``Loop.read`` with the wall seconds since the run started (time_s) and the steps per second."""
+    return {**loop.read(), "time_s": elapsed, "steps_per_s": loop.env_steps / max(elapsed, 1e-9)}
+
+
 @dataclasses.dataclass(frozen=True)
 class Hooks:
-    """What a learner adds around ``run_loop``, the driver its training runs through; each is optional."""
+    """What a learner adds around ``run_loop``, the driver its training runs through. The step hooks read
+    nothing back from the device; each may return True to stop the run."""
 
     after_step: Callable[[Loop, dict[str, Tensor]], bool | None] | None = None
-    """Called after every vectorised step with the step's batch (device tensors; read nothing back here):
-    a bonus learns from the next observations, a snapshot of the policy is taken. True stops the run."""
+    """After every vectorised step, with its batch: a bonus learns from the next observations, a
+    curriculum counts successes, an evaluation runs when due, a snapshot of the policy is taken."""
 
-    read: Callable[[Loop], dict[str, float]] | None = None
-    """The values of a log record, read back from the device once (default ``Loop.read()``); ``run_loop``
-    adds the wall time (time_s) and steps_per_s."""
+    read: Callable[[Loop, float], dict[str, float]] = timed_read
+    """A log record from the loop and the wall seconds since ``run_loop`` started: the one read-back of a
+    log interval."""
 
     on_log: Callable[[dict[str, float], Loop], bool | None] | None = None
-    """Gets each record as it is logged (to write it, evaluate, checkpoint). True stops the run."""
+    """Gets each record as it is logged."""
+
+    end_step: Callable[[Loop], bool | None] | None = None
+    """Last in every step, after its log if any: a checkpoint when due, a Ctrl-C noticed."""
 
     shown: tuple[str, ...] = ("episode_return", "q")
     """The record's values the progress bar shows."""
 
 
-def run_loop(loop: Loop, total_env_steps: int, progress: bool = True, log_every: int = 10_000,
+def run_loop(loop: Loop, total_env_steps: int, progress: bool = True, log_every: int | Every = 10_000,
              hooks: Hooks = Hooks(), desc: str = "SAC") -> list[dict[str, float]]:
-    """``loop.step`` until ``total_env_steps`` transitions, each step followed by ``hooks.after_step``.
-    Every ``log_every`` transitions (and at the end) the host reads the statistics back once
-    (``hooks.read``) and appends the record to the history, which is returned; a hook returning True
-    stops the run. The learner's ``config.precision`` is in force throughout (``chronogem.precision``)."""
+    """``loop.step`` until ``total_env_steps`` transitions, with ``hooks`` around each step. When
+    ``log_every`` is due (transitions; an ``Every`` the caller keeps, e.g. in a checkpoint) and at the end,
+    the host reads a record back once (``hooks.read``) and appends it to the history, which is returned.
+    The learner's ``config.precision`` is in force throughout (``chronogem.precision``)."""
 
     history: list[dict[str, float]] = []
-    next_log = loop.env_steps + log_every
+    schedule = log_every if isinstance(log_every, Every) else Every(log_every, loop.env_steps + log_every)
     start = time.perf_counter()
     with (matmul_precision(loop.sac.config.precision, loop.sac.device),
-          tqdm(total=total_env_steps, initial=loop.env_steps, desc=desc, unit="step", disable=not progress) as bar):
+          tqdm(total=total_env_steps, initial=min(loop.env_steps, total_env_steps), desc=desc, unit="step",
+               disable=not progress, dynamic_ncols=True) as bar):
         while loop.env_steps < total_env_steps:
             batch = loop.step()
             stop = bool(hooks.after_step is not None and hooks.after_step(loop, batch))
             bar.update(loop.collector.num_envs * loop.world)
-            if loop.env_steps >= next_log or loop.env_steps >= total_env_steps:
-                next_log += log_every
-                record = loop.read() if hooks.read is None else hooks.read(loop)
-                record["time_s"] = time.perf_counter() - start
-                record["steps_per_s"] = loop.env_steps / max(record["time_s"], 1e-9)
+            if loop.env_steps >= schedule.next or loop.env_steps >= total_env_steps:
+                schedule.next += schedule.every
+                record = hooks.read(loop, time.perf_counter() - start)
                 history.append(record)
                 bar.set_postfix({k: f"{record.get(k, math.nan):.3g}" for k in hooks.shown})
                 stop = bool(hooks.on_log is not None and hooks.on_log(record, loop)) or stop
+            stop = bool(hooks.end_step is not None and hooks.end_step(loop)) or stop
             if stop:
                 break
     return history

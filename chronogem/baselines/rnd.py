@@ -271,7 +271,7 @@ def train_intrinsic(task: Task, bonus: Bonus, config: SACConfig, *, num_envs: in
         if loop.env_steps // num_envs in snapshot_at:
             frozen.append(frozen_policy(loop.sac))
 
-    hooks = Hooks(after_step=after_step, read=lambda loop: _record(loop, interval), shown=("intrinsic_reward",))
+    hooks = Hooks(after_step=after_step, read=lambda loop, elapsed: _record(loop, interval, elapsed), shown=("intrinsic_reward",))
     history = run_loop(loop, train_steps, progress, log_every, hooks, desc=desc)
     return loop.sac, history, frozen
 
@@ -299,12 +299,13 @@ def mixture_policy(policies: list[Policy], num: int) -> Policy:
     return act
 
 
-def _record(loop: Loop, interval: _Interval) -> dict[str, float]:
-    """One history entry (``run_loop`` adds the times): the only place the training loop reads values
-    back from the device (once)."""
+def _record(loop: Loop, interval: _Interval, elapsed: float) -> dict[str, float]:
+    """One history entry: the only place the training loop reads values back from the device (once)."""
     record = loop.read(interval.take())
     for k in ("episode_return", "episode_length", "episodes", "terminated"):  # no episodes to speak of here
         record.pop(k)
+    record["time_s"] = elapsed
+    record["steps_per_s"] = loop.env_steps / max(elapsed, 1e-9)
     return record
 
 
