@@ -6,7 +6,8 @@
 #   train         hopper on ChronoGEM's goals and on the random walk's (N = 2^14 each), STEPS env steps each
 #                 (default 5M), with the CPU defaults (c3po.CPU_DEFAULTS: the learning options the CPU A/Bs
 #                 kept, docs/c3po.md) and OPTIONS; into OUT/hopper_chronogem and OUT/hopper_random_walk
-#   crossval      both policies on both goal sets' held-out goals (c3po evaluate, 3 seeds): OUT/crossval
+#   crossval      both policies on both goal sets' held-out goals (c3po evaluate, 3 seeds; the sets' entropies on
+#                 the joint coordinates, of the whole goal files): OUT/crossval
 #   imitation     both policies imitating the CPU-trained expert of benchmarks/results/imitate_hopper_cpu, 3 env
 #                 seeds, per policy: OUT/imitation
 #   render        the ChronoGEM-trained policy reaching 8 held-out goals: OUT/render
@@ -49,7 +50,7 @@ stage_crossval() {
   [ -f "$OUT/crossval/run.json" ] && { log "crossval: done"; return; }
   log "crossval"
   python -m c3po.cli evaluate --env hopper --policies "chronogem=$OUT/hopper_chronogem,random_walk=$OUT/hopper_random_walk" \
-      --eval-goals "chronogem=$HG,random_walk=$RG" --entropy-of file --out "$OUT/crossval" --overwrite \
+      --eval-goals "chronogem=$HG,random_walk=$RG" --entropy-of file --entropy-on coordinates --out "$OUT/crossval" --overwrite \
       > "$OUT/crossval.log" 2>&1
 }
 

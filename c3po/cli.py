@@ -164,7 +164,8 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
             num_eval_goals=_from_training(args.num_eval_goals, "num_eval_goals", "--num-eval-goals", found,
                                           default.num_eval_goals),
             split_seed=_from_training(args.split_seed, "seed", "--split-seed", found, default.seed),
-            whole_file=args.whole_file, entropy=entropy, entropy_of=args.entropy_of)
+            whole_file=args.whole_file, entropy=entropy, entropy_of=args.entropy_of,
+            entropy_on=args.entropy_on)
         entropies = None
         if args.entropies:
             try:
@@ -247,6 +248,8 @@ def _evaluate_parser(sub: Any) -> None:
                     help="seed of the split (default: the policies' training seed, else 0)")
     ev.add_argument("--entropy-of", choices=("eval", "file"), default="eval",
                     help="entropy of each set's evaluation goals (default) or of its whole goal file")
+    ev.add_argument("--entropy-on", choices=("obs", "coordinates"), default="obs",
+                    help="entropy of the goals as observations (default) or of their joint coordinates")
     ev.add_argument("--entropy-epochs", type=int, default=None, help="epochs of the entropy estimate's fit")
     ev.add_argument("--entropies", default="", metavar="NAME=NATS,...",
                     help="entropies of the evaluation sets, instead of estimating them")

@@ -29,6 +29,7 @@ from c3po.evaluate import (
 )
 from c3po.policy import GoalPolicy, load_policy
 from chronogem import bridge, envs, validate
+from chronogem.compare import goal_coordinates
 from chronogem.dataset import GoalSet, load_goals, split
 from chronogem.files import tuplify
 from chronogem.metrics import EntropyConfig, entropy_upper_bound
@@ -77,6 +78,11 @@ class EvalConfig:
     """Which states give an evaluation set's entropy: "eval" (its evaluation goals) or "file" (every goal of
     the file it was taken from: more states, a steadier estimate of the same distribution)."""
 
+    entropy_on: str = "obs"
+    """What the entropy is measured on: "obs" (the goals as observations, the space they are reached in) or
+    "coordinates" (the env's intrinsic coordinates, ``Env.coordinates``: the joint positions, a free joint's
+    orientation as a rotation vector; goal files only, from their physics states)."""
+
     entropy_max_states: int = 2**14
     """Entropy of at most this many states (>= 1; a random subset of larger sets, as in chronogem compare)."""
 
@@ -94,6 +100,7 @@ class EvalConfig:
         validate.boolean(self, "whole_file")
         validate.instance(self, "entropy", EntropyConfig)
         validate.one_of(self, "entropy_of", ("eval", "file"))
+        validate.one_of(self, "entropy_on", ("obs", "coordinates"))
 
 
 @dataclasses.dataclass
@@ -130,18 +137,27 @@ def _subsample(x: Tensor, limit: int) -> Tensor:
     return x[torch.randperm(x.shape[0], generator=torch.Generator().manual_seed(0))[:limit]]
 
 
-def evaluation_states(source: Any, config: EvalConfig) -> tuple[Tensor, Tensor]:
+def evaluation_states(source: Any, config: EvalConfig, env: envs.Env | None = None) -> tuple[Tensor, Tensor]:
     """(goals, entropy states) of one evaluation set: of a GoalSet, its evaluation split (all of it with
     ``config.whole_file``); of a tensor or array, all of it. The entropy is measured on those goals, or
-    with ``config.entropy_of`` = "file" on the whole set, at most ``config.entropy_max_states`` of them."""
+    with ``config.entropy_of`` = "file" on the whole set, at most ``config.entropy_max_states`` of them;
+    with ``config.entropy_on`` = "coordinates" on their coordinates in ``env`` (a GoalSet's only)."""
     if isinstance(source, GoalSet):
         chosen = source if config.whole_file else split(source, config.num_train_goals, config.num_eval_goals,
                                                         config.split_seed)[1]
-        whole = goal_array(source)
+        whole: Any = source
     else:
+        if config.entropy_on == "coordinates":
+            raise ValueError("the entropy on coordinates needs a goal file (its physics states), not an array")
         chosen = whole = goal_array(source)
-    goals = goal_array(chosen)
-    return goals, _subsample(goals if config.entropy_of == "eval" else whole, config.entropy_max_states)
+    measured = chosen if config.entropy_of == "eval" else whole
+    if config.entropy_on == "coordinates":
+        if env is None:
+            raise ValueError("the entropy on coordinates needs the env")
+        states = torch.as_tensor(goal_coordinates(measured, env))
+    else:
+        states = goal_array(measured)
+    return goal_array(chosen), _subsample(states, config.entropy_max_states)
 
 
 def _load_policies(policies: Mapping[str, str | GoalPolicyFn], env: str, device: torch.device | str | None,
@@ -171,8 +187,10 @@ def _load_eval_sets(eval_sets: Mapping[str, Any], env: str, config: EvalConfig, 
             if source.env != env:
                 raise ValueError(f"evaluation set {name!r} is for env {source.env!r}, not {env!r}")
             overrides.append((f"evaluation set {name!r}", source.meta.get("env_overrides") or {}))
+        made = (envs.make(env, **dict(tuplify(source.meta.get("env_overrides") or {})))
+                if config.entropy_on == "coordinates" and isinstance(source, GoalSet) else None)
         try:
-            goals[name], entropy_states[name] = evaluation_states(source, config)
+            goals[name], entropy_states[name] = evaluation_states(source, config, made)
         except ValueError as err:
             raise ValueError(f"evaluation set {name!r} ({sources[name]}): {err} (set the split's sizes, or "
                              "evaluate on the whole file)") from err

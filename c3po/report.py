@@ -52,7 +52,8 @@ def report_table(results: dict[str, Any]) -> str:
             f"curve over log(eps) on {len(eps)} thresholds from {eps[0]:g} to {eps[-1]:g}, divided by the grid's "
             f"log-width (1: every goal reached within {eps[0]:g}). Mean ± standard deviation over seeds. "
             f"EWGA = sum_s e^H(s) AUC(policy, s) / sum_s e^H(s), H the entropy upper bound of the set's "
-            f"{'evaluation goals' if cfg['entropy_of'] == 'eval' else 'goal file'} (held-out cross-entropy of a "
+            f"{'evaluation goals' if cfg['entropy_of'] == 'eval' else 'goal file'}"
+            f"{' on the joint coordinates' if cfg.get('entropy_on') == 'coordinates' else ''} (held-out cross-entropy of a "
             f"{entropy['density']} fitted on {entropy['train_fraction']:.0%} of them, one model for every set).\n\n"
             f"Goals per set: {', '.join(f'{k} {v}' for k, v in results['num_goals'].items())}.\n\n"
             + "\n".join(lines) + "\n")

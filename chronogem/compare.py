@@ -202,12 +202,18 @@ def measure_subset(n: int, limit: int, seed: int = 0) -> np.ndarray:
     return np.sort(np.random.default_rng(seed).choice(n, size=limit, replace=False))
 
 
+def goal_coordinates(goals: Any, env: Any) -> np.ndarray:
+    """(n, d) float32 intrinsic coordinates (``Env.coordinates``) of every state of a goal set
+    (chronogem.dataset.GoalSet), from its physics states."""
+    physics = {k: bridge.from_host(v) for k, v in goals.physics.items()}
+    return np.array(env.coordinates(physics), np.float32)
+
+
 def measured_coordinates(goals: Any, env: Any, config: CompareConfig) -> tuple[np.ndarray, tuple[str, ...]]:
     """(n, d) float32 coordinates of every state of a goal set for the entropy estimates, and their names."""
     if config.coordinates == "observations":
         return np.array(goals.obs, np.float32), tuple(f"obs_{i}" for i in range(goals.obs.shape[1]))
-    physics = {k: bridge.from_host(v) for k, v in goals.physics.items()}
-    return np.array(env.coordinates(physics), np.float32), tuple(env.coordinate_names)
+    return goal_coordinates(goals, env), tuple(env.coordinate_names)
 
 
 def entropies(coords: np.ndarray, config: CompareConfig) -> dict[str, Any]:

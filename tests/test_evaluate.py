@@ -50,6 +50,27 @@ def _goal_file(path: str, obs: np.ndarray, env: str = "maze", overrides: dict | 
 # -- closed forms -------------------------------------------------------------------------------------
 
 
+def test_the_entropy_states_on_coordinates_are_the_goals_own_coordinates(tmp_path) -> None:
+    """The maze's intrinsic coordinates are its point, which is also its observation: measured on
+    coordinates, an evaluation set's entropy states are the very rows measured on observations, for the
+    evaluation split and for the whole file alike. An array has no physics states: refused by name."""
+    goals = dataset.load_goals(_goal_file(str(tmp_path / "g.npz"), _disc(300, 10.0, seed=3)))
+    env = envs.make("maze", **COMPACT_LAYOUT)
+    for entropy_of in ("eval", "file"):
+        on_obs = crossval.EvalConfig(num_train_goals=200, num_eval_goals=50, entropy_of=entropy_of,
+                                     entropy_max_states=120)
+        on_coordinates = dataclasses.replace(on_obs, entropy_on="coordinates")
+        chosen, obs_states = crossval.evaluation_states(goals, on_obs)
+        chosen_too, coordinate_states = crossval.evaluation_states(goals, on_coordinates, env)
+        assert torch.equal(chosen, chosen_too) and chosen.shape == (50, 2)
+        assert obs_states.shape == ((50, 2) if entropy_of == "eval" else (120, 2))
+        torch.testing.assert_close(coordinate_states, obs_states, rtol=0, atol=0)
+    with pytest.raises(ValueError, match="coordinates needs a goal file"):
+        crossval.evaluation_states(_disc(10, 1.0, seed=0), on_coordinates, env)
+    with pytest.raises(ValueError, match="entropy_on"):
+        crossval.EvalConfig(entropy_on="velocities")
+
+
 def test_success_curve_and_auc_closed_forms() -> None:
     distances = [0.5, 1.0, 2.0, math.inf, math.nan]  # inf / nan: a diverged episode never succeeds
     curve = c3po.success_curve(distances, [0.5, 1.0, 1.5, 3.0, 1e9])
