@@ -26,26 +26,150 @@ import statistics
 import sys
 import threading
 import time
+from typing import Any, Callable
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 
-def main() -> None:
+def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--rounds", type=int, default=5, help="timed fit steps per (setting, thread count)")
     p.add_argument("--warmup", type=int, default=2, help="untimed fit steps per (setting, thread count)")
     p.add_argument("--threads", type=int, nargs="+", default=[1, 2], help="thread counts beside the default")
     p.add_argument("--out", default="benchmarks/results")
     p.add_argument("--tag", default="cpu")
-    args = p.parse_args()
+    return p
 
+
+def _fit_stepper(config: Any, env: Any) -> tuple[Callable[[], float], Any]:
+    """A function running one explorer step's JAX branch then its fit (returns the fit's seconds), and the
+    population it branches: 200 random steps from the start, spread like a population some way into a run."""
     import jax
     import jax.numpy as jnp
     import torch
 
-    import chronogem  # noqa: F401  (JAX memory setting before JAX starts)
-    from benchmarks.common import device_name, markdown_table, write_atomic, write_json
     from chronogem import bridge, density, envs
+
+    n, k = config.num_states, config.branching
+
+    @jax.jit
+    def branch(key: jax.Array, pos: jax.Array) -> jax.Array:
+        state = envs.State(physics={"pos": jnp.repeat(pos, k, axis=0)}, obs=jnp.repeat(pos, k, axis=0))
+        return env.step(state, envs.uniform_actions(env, key, n * k)).obs  # (n * k, 2)
+
+    pos = jax.jit(lambda key: envs.random_walk(env, key, n, 200)[-1])(jax.random.key(0))
+    torch.manual_seed(0)
+    model = density.make(config.density, 2, **dict(config.density_hparams), lr=config.lr, batch_size=config.batch_size)
+    optimizer = density.make_optimizer(model)
+    generator = torch.Generator().manual_seed(0)
+    keys = iter(jax.random.split(jax.random.key(1), 10_000))
+
+    def fit_step() -> float:
+        obs = branch(next(keys), pos)
+        jax.block_until_ready(obs)
+        obs_t = bridge.to_torch(obs)
+        t0 = time.perf_counter()
+        density.fit(model, obs_t, epochs=config.fit_epochs, optimizer=optimizer, generator=generator)
+        return time.perf_counter() - t0
+
+    return fit_step, pos
+
+
+def _busy_jax(env: Any, pos: Any) -> Callable[[], Callable[[], None]]:
+    """A starter of a background thread that keeps JAX computing maze steps of 2^17 points (compiled here,
+    before any timing); starting returns the function that stops it."""
+    import jax
+    import jax.numpy as jnp
+
+    from chronogem import envs
+
+    busy = jax.jit(lambda key, p: envs.rollout(env, envs.State(physics={"pos": p}, obs=p),
+                                               jax.random.uniform(key, (20,) + p.shape, jnp.float32, -1, 1))[0].obs)
+    big = jnp.tile(pos, (2**17 // pos.shape[0], 1))
+    jax.block_until_ready(busy(jax.random.key(2), big))
+
+    def start() -> Callable[[], None]:
+        stop = threading.Event()
+
+        def loop() -> None:
+            key = jax.random.key(3)
+            while not stop.is_set():
+                key, sub = jax.random.split(key)
+                jax.block_until_ready(busy(sub, big))
+
+        worker = threading.Thread(target=loop, daemon=True)
+        worker.start()
+        return lambda: (stop.set(), worker.join())
+
+    return start
+
+
+def _time_all(fit_step: Callable[[], float], counts: dict[str, int], args: argparse.Namespace,
+              start_busy: Callable[[], Callable[[], None]]) -> dict[tuple[str, str], list[float]]:
+    """Fit-step seconds per (setting, thread label); the thread counts take turns within each round."""
+    import torch
+
+    times: dict[tuple[str, str], list[float]] = {}
+    for setting in ("alternating", "concurrent"):
+        stop = start_busy() if setting == "concurrent" else None
+        for threads in counts.values():
+            torch.set_num_threads(threads)
+            for _ in range(args.warmup):
+                fit_step()
+        for _ in range(args.rounds):
+            for label, threads in counts.items():
+                torch.set_num_threads(threads)
+                times.setdefault((setting, label), []).append(fit_step())
+        if stop is not None:
+            stop()
+    return times
+
+
+def _report(args: argparse.Namespace, config: Any, facts: dict[str, Any], times: dict[tuple[str, str], list[float]],
+            counts: dict[str, int]) -> None:
+    """cpu_threads_TAG.json and .md."""
+    from benchmarks.common import markdown_table, write_atomic, write_json
+
+    n_k = config.num_states * config.branching
+    rows, results = [], []
+    for (setting, label), ts in times.items():
+        med, best = statistics.median(ts), min(ts)
+        rows.append([setting, label, f"{med:.3f}", f"{best:.3f}", f"{max(ts):.3f}"])
+        results.append({"setting": setting, "threads": counts[label], "label": label, "median_s": med,
+                        "min_s": best, "max_s": max(ts), "times_s": ts})
+    base = os.path.join(args.out, f"cpu_threads_{args.tag}")
+    f = facts
+    write_json(base + ".json", {**f, "rounds": args.rounds, "warmup": args.warmup,
+                                "fit": {"density": config.density, "hparams": dict(config.density_hparams),
+                                        "candidates": n_k, "batch_size": config.batch_size,
+                                        "fit_epochs": config.fit_epochs, "lr": config.lr}, "results": results})
+    md = (f"# Torch CPU threads for the maze explorer's density fit, JAX beside it\n\n"
+          f"Device: **{f['device']}** ({f['cpus']} CPUs available; torch {f['torch']}, its default "
+          f"{f['torch_default_threads']} threads; JAX {f['jax']} on the CPU). One fit step: {config.density} "
+          f"{dict(config.density_hparams)} on {n_k} candidates, {config.fit_epochs} epochs of "
+          f"{config.batch_size}-row minibatches ({config.fit_epochs * (n_k // config.batch_size)} Adam steps), "
+          f"as `chronogem explore --env maze` runs it. {args.rounds} timed steps per row after {args.warmup} "
+          f"of warm-up; thread counts take turns within each round. Load average (1, 5, 15 min) before "
+          f"{tuple(round(v, 2) for v in f['load_average_before'])}, after "
+          f"{tuple(round(v, 2) for v in f['load_average_after'])}: the machine "
+          f"is shared, so other jobs held cores too. {f['seconds']:.0f} s in all.\n\n"
+          "- alternating: each fit follows the JAX step that branches the candidates, as in the explorer;\n"
+          "- concurrent: a background thread keeps JAX computing maze steps of 2^17 points meanwhile.\n\n"
+          + markdown_table(["setting", "torch threads", "median s / fit step", "min s", "max s"], rows)
+          + f"\n`chronogem.cpu_threads.torch_cpu_threads({f['cpus']}, jax_on_cpu=True)` = {f['chosen_threads']}.\n")
+    write_atomic(base + ".md", md)
+    print(md)
+
+
+def main() -> None:
+    args = _parser().parse_args()
+
+    import jax
+    import torch
+
+    import chronogem  # noqa: F401  (JAX memory setting before JAX starts)
+    from benchmarks.common import device_name
+    from chronogem import envs
     from chronogem.cli import ENV_DEFAULTS
     from chronogem.cpu_threads import available_cpus, torch_cpu_threads
     from chronogem.explorer import ExplorerConfig
@@ -56,100 +180,18 @@ def main() -> None:
     counts = {f"{t}": t for t in args.threads} | {f"default ({default_threads})": default_threads}
     config = ExplorerConfig(**ENV_DEFAULTS["maze"])
     env = envs.make("maze")
-    n, k = config.num_states, config.branching
-
-    def branch(key: jax.Array, pos: jax.Array) -> jax.Array:
-        state = envs.State(physics={"pos": jnp.repeat(pos, k, axis=0)}, obs=jnp.repeat(pos, k, axis=0))
-        return env.step(state, envs.uniform_actions(env, key, n * k)).obs  # (n * k, 2)
-
-    branch = jax.jit(branch)
-    # Candidates spread like a population some way into a run: 200 random steps from the start.
-    pos = jax.jit(lambda key: envs.random_walk(env, key, n, 200)[-1])(jax.random.key(0))
-    torch.manual_seed(0)
-    model = density.make(config.density, 2, **dict(config.density_hparams), lr=config.lr, batch_size=config.batch_size)
-    optimizer = density.make_optimizer(model)
-    generator = torch.Generator().manual_seed(0)
-    keys = iter(jax.random.split(jax.random.key(1), 10_000))
-
-    def fit_step() -> float:
-        """One explorer step's JAX branch, then its fit; returns the fit's seconds."""
-        obs = branch(next(keys), pos)
-        jax.block_until_ready(obs)
-        obs_t = bridge.to_torch(obs)
-        t0 = time.perf_counter()
-        density.fit(model, obs_t, epochs=config.fit_epochs, optimizer=optimizer, generator=generator)
-        return time.perf_counter() - t0
-
-    stop = threading.Event()
-    busy = jax.jit(lambda key, p: envs.rollout(env, envs.State(physics={"pos": p}, obs=p),
-                                               jax.random.uniform(key, (20,) + p.shape, jnp.float32, -1, 1))[0].obs)
-    big = jnp.tile(pos, (2**17 // n, 1))
-    jax.block_until_ready(busy(jax.random.key(2), big))  # compiled before any timing
-
-    def keep_jax_busy() -> None:
-        key = jax.random.key(3)
-        while not stop.is_set():
-            key, sub = jax.random.split(key)
-            jax.block_until_ready(busy(sub, big))
-
+    fit_step, pos = _fit_stepper(config, env)
+    start_busy = _busy_jax(env, pos)
     load_before = os.getloadavg()
-    times: dict[tuple[str, str], list[float]] = {}
     t_start = time.perf_counter()
-    for setting in ("alternating", "concurrent"):
-        worker = None
-        if setting == "concurrent":
-            stop.clear()
-            worker = threading.Thread(target=keep_jax_busy, daemon=True)
-            worker.start()
-        for label, threads in counts.items():
-            torch.set_num_threads(threads)
-            for _ in range(args.warmup):
-                fit_step()
-        for _ in range(args.rounds):
-            for label, threads in counts.items():
-                torch.set_num_threads(threads)
-                times.setdefault((setting, label), []).append(fit_step())
-        if worker is not None:
-            stop.set()
-            worker.join()
+    times = _time_all(fit_step, counts, args, start_busy)
     torch.set_num_threads(default_threads)
-    elapsed = time.perf_counter() - t_start
-    load_after = os.getloadavg()
-
     cpus = available_cpus()
-    chosen = torch_cpu_threads(cpus, jax_on_cpu=True)
-    dev = device_name()
-    rows, results = [], []
-    for (setting, label), ts in times.items():
-        med, best = statistics.median(ts), min(ts)
-        rows.append([setting, label, f"{med:.3f}", f"{best:.3f}", f"{max(ts):.3f}"])
-        results.append({"setting": setting, "threads": counts[label], "label": label, "median_s": med,
-                        "min_s": best, "max_s": max(ts), "times_s": ts})
-    base = os.path.join(args.out, f"cpu_threads_{args.tag}")
-    payload = {
-        "device": dev, "cpus": cpus, "torch_default_threads": default_threads, "chosen_threads": chosen,
-        "rounds": args.rounds, "warmup": args.warmup, "load_average_before": load_before,
-        "load_average_after": load_after, "seconds": elapsed, "torch": torch.__version__, "jax": jax.__version__,
-        "fit": {"density": config.density, "hparams": dict(config.density_hparams), "candidates": n * k,
-                "batch_size": config.batch_size, "fit_epochs": config.fit_epochs, "lr": config.lr},
-        "results": results,
-    }
-    write_json(base + ".json", payload)
-    md = (f"# Torch CPU threads for the maze explorer's density fit, JAX beside it\n\n"
-          f"Device: **{dev}** ({cpus} CPUs available; torch {torch.__version__}, its default {default_threads} "
-          f"threads; JAX {jax.__version__} on the CPU). One fit step: {config.density} "
-          f"{dict(config.density_hparams)} on {n * k} candidates, {config.fit_epochs} epochs of "
-          f"{config.batch_size}-row minibatches ({config.fit_epochs * (n * k // config.batch_size)} Adam steps), "
-          f"as `chronogem explore --env maze` runs it. {args.rounds} timed steps per row after {args.warmup} "
-          f"of warm-up; thread counts take turns within each round. Load average (1, 5, 15 min) before "
-          f"{tuple(round(v, 2) for v in load_before)}, after {tuple(round(v, 2) for v in load_after)}: the machine "
-          f"is shared, so other jobs held cores too. {elapsed:.0f} s in all.\n\n"
-          "- alternating: each fit follows the JAX step that branches the candidates, as in the explorer;\n"
-          "- concurrent: a background thread keeps JAX computing maze steps of 2^17 points meanwhile.\n\n"
-          + markdown_table(["setting", "torch threads", "median s / fit step", "min s", "max s"], rows)
-          + f"\n`chronogem.cpu_threads.torch_cpu_threads({cpus}, jax_on_cpu=True)` = {chosen}.\n")
-    write_atomic(base + ".md", md)
-    print(md)
+    facts = {"device": device_name(), "cpus": cpus, "torch_default_threads": default_threads,
+             "chosen_threads": torch_cpu_threads(cpus, jax_on_cpu=True), "load_average_before": load_before,
+             "seconds": time.perf_counter() - t_start, "load_average_after": os.getloadavg(),
+             "torch": torch.__version__, "jax": jax.__version__}
+    _report(args, config, facts, times, counts)
 
 
 if __name__ == "__main__":

@@ -32,7 +32,7 @@ class Variant:
     compile_score: str | None
 
 
-def main() -> None:
+def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", default="benchmarks/results")
     p.add_argument("--tag", default=None)
@@ -41,13 +41,50 @@ def main() -> None:
     p.add_argument("--train-steps", type=int, default=300, help="steps of the held-out-likelihood run")
     p.add_argument("--lr", type=float, default=1e-4, help="learning rate of the held-out-likelihood run")
     p.add_argument("--variants", nargs="+", default=None, help="labels of the variants to run (default all)")
-    args = p.parse_args()
+    return p
+
+
+def _variants(dim: int, layers: int, hidden: int) -> list[Variant]:
+    from chronogem import density
+
+    # zuko's NSF has one plain MLP per layer: at the same width it has about half nflows' parameters, so a
+    # wider zuko model is measured too, with the width that matches nflows' parameter count.
+    nflows_params = density.make("nsf", dim, num_layers=layers, hidden_features=hidden).num_parameters()
+    matched = _matched_zuko_width(dim, layers, nflows_params)
+    return [
+        Variant("nflows eager", "nflows", hidden, None, None),
+        Variant("zuko eager", "zuko", hidden, None, None),
+        Variant("zuko compiled", "zuko", hidden, "default", "default"),
+        Variant(f"zuko (width {matched}) compiled", "zuko", matched, "default", "default"),
+        Variant("nflows compiled", "nflows", hidden, "default", "default"),
+        Variant("zuko compiled + CUDA graphs", "zuko", hidden, "reduce-overhead", "reduce-overhead"),
+    ]
+
+
+def _markdown(records: list[dict], tag: str, device_name: str, dim: int, layers: int, batch: int, n_score: int,
+              args: argparse.Namespace) -> str:
+    import torch
+
+    from benchmarks.common import markdown_table
+
+    rows = [[r["variant"], r.get("params", ""), r.get("train_ms_per_step", r.get("error", "")), r.get("score_s", ""),
+             r.get("chronogem_step_s", ""), r.get("held_out_log_likelihood", ""), r.get("compile_s", "")]
+            for r in records]
+    return (f"# NSF speed at ChronoGEM size ({tag})\n\nDevice: **{device_name}**, torch {torch.__version__}, TF32 on. "
+            f"D = {dim}, {layers} layers, batch {batch}; scoring {n_score} states; held-out log-likelihood after "
+            f"{args.train_steps} steps at lr {args.lr} on the same data and seed.\n\n"
+            + markdown_table(["variant", "parameters", "train ms/step", f"score {n_score} s",
+                              "ChronoGEM step s (256 train steps + scoring)", "held-out log-lik (nats)",
+                              "compile s"], rows))
+
+
+def main() -> None:
+    args = _parser().parse_args()
 
     import torch
 
     import chronogem  # noqa: F401
-    from benchmarks.common import markdown_table, write_atomic, write_json
-    from chronogem import density
+    from benchmarks.common import write_atomic, write_json
 
     cuda = torch.cuda.is_available()
     dev = torch.device("cuda" if cuda else "cpu")
@@ -64,22 +101,11 @@ def main() -> None:
     train, held_out = data[:n_train], data[n_train:]
     print(f"data: {tuple(data.shape)} ({'synthetic' if args.synthetic else 'ant random walk'})", flush=True)
 
-    # zuko's NSF has one plain MLP per layer: at the same width it has about half nflows' parameters, so a
-    # wider zuko model is measured too, with the width that matches nflows' parameter count.
-    nflows_params = density.make("nsf", dim, num_layers=layers, hidden_features=hidden).num_parameters()
-    matched = _matched_zuko_width(dim, layers, nflows_params)
-    variants = [
-        Variant("nflows eager", "nflows", hidden, None, None),
-        Variant("zuko eager", "zuko", hidden, None, None),
-        Variant("zuko compiled", "zuko", hidden, "default", "default"),
-        Variant(f"zuko (width {matched}) compiled", "zuko", matched, "default", "default"),
-        Variant("nflows compiled", "nflows", hidden, "default", "default"),
-        Variant("zuko compiled + CUDA graphs", "zuko", hidden, "reduce-overhead", "reduce-overhead"),
-    ]
+    variants = _variants(dim, layers, hidden)
     if args.variants:
         variants = [v for v in variants if v.label in args.variants]
 
-    rows, records = [], []
+    records = []
     path = os.path.join(args.out, f"density_speed_{tag}")
     for v in variants:
         rec = {"variant": v.label, "backend": v.backend, "hidden": v.hidden, "layers": layers}
@@ -94,16 +120,7 @@ def main() -> None:
                                     "torch": torch.__version__, "results": records})
         if cuda:
             torch.cuda.empty_cache()
-    for r in records:
-        rows.append([r["variant"], r.get("params", ""), r.get("train_ms_per_step", r.get("error", "")),
-                     r.get("score_s", ""), r.get("chronogem_step_s", ""), r.get("held_out_log_likelihood", ""),
-                     r.get("compile_s", "")])
-    md = (f"# NSF speed at ChronoGEM size ({tag})\n\nDevice: **{device_name}**, torch {torch.__version__}, TF32 on. "
-          f"D = {dim}, {layers} layers, batch {batch}; scoring {n_score} states; held-out log-likelihood after "
-          f"{args.train_steps} steps at lr {args.lr} on the same data and seed.\n\n"
-          + markdown_table(["variant", "parameters", "train ms/step", f"score {n_score} s",
-                            "ChronoGEM step s (256 train steps + scoring)", "held-out log-lik (nats)",
-                            "compile s"], rows))
+    md = _markdown(records, tag, device_name, dim, layers, batch, n_score, args)
     write_atomic(path + ".md", md)
     print(md)
 
@@ -151,6 +168,27 @@ def _ant_states(n: int, small: bool):
     return bridge.to_torch(obs[perm]).clone().float().cpu()
 
 
+def _time_scoring(score_fn, held_out, sync) -> tuple[float, float]:
+    """(seconds of the first, compiling, chunk; seconds to score all of ``held_out`` in chunks of 2^15)."""
+    import torch
+
+    chunk = 2**15
+    n_score = held_out.shape[0] // chunk * chunk or held_out.shape[0]
+    chunk = min(chunk, n_score)
+    t0 = time.perf_counter()
+    with torch.no_grad():
+        score_fn(held_out[:chunk])
+        sync()
+    compile_score_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    with torch.no_grad():
+        out = [score_fn(held_out[i : i + chunk]) for i in range(0, n_score, chunk)]
+        sync()
+    score_s = (time.perf_counter() - t0) * (held_out.shape[0] / n_score)
+    assert torch.isfinite(torch.cat(out)).all()
+    return compile_score_s, score_s
+
+
 def _measure(v: Variant, dim, layers, batch, train, held_out, args, dev) -> dict:
     import torch
 
@@ -192,20 +230,7 @@ def _measure(v: Variant, dim, layers, batch, train, held_out, args, dev) -> dict
     model.eval()
     held_out_ll = -density.cross_entropy(model, held_out, batch_size=2**15)
 
-    chunk = 2**15
-    n_score = held_out.shape[0] // chunk * chunk or held_out.shape[0]
-    chunk = min(chunk, n_score)
-    t0 = time.perf_counter()
-    with torch.no_grad():
-        score_fn(held_out[:chunk])
-        sync()
-    compile_score_s = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    with torch.no_grad():
-        out = [score_fn(held_out[i : i + chunk]) for i in range(0, n_score, chunk)]
-        sync()
-    score_s = (time.perf_counter() - t0) * (held_out.shape[0] / n_score)
-    assert torch.isfinite(torch.cat(out)).all()
+    compile_score_s, score_s = _time_scoring(score_fn, held_out, sync)
     steps_per_epoch = 2**19 // batch
     return {
         "params": model.num_parameters(),

@@ -54,7 +54,7 @@ def _is_oom(err: BaseException) -> bool:
     return "RESOURCE_EXHAUSTED" in text or "out of memory" in text.lower()
 
 
-def main() -> None:
+def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--bodies", nargs="+", default=list(BODIES), help="bodies to measure")
     p.add_argument("--log2-batches", nargs="+", type=int, default=[10, 12, 14, 16, 17, 18, 19],
@@ -70,121 +70,135 @@ def main() -> None:
                    help="set XLA_FLAGS=--xla_gpu_triton_gemm_any=true before JAX starts")
     p.add_argument("--out", default="benchmarks/results", help="folder for the JSON and markdown results")
     p.add_argument("--tag", default=None, help="file-name suffix (default: cpu or gpu)")
-    args = p.parse_args()
+    return p
 
-    if args.xla_triton_gemm:
-        os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_gpu_triton_gemm_any=true").strip()
 
-    import jax
-    import jax.numpy as jnp
-    import torch
-
-    import chronogem  # noqa: F401
-    from benchmarks.common import device_name, markdown_table, write_atomic, write_json
-    from chronogem import bridge, envs
-
-    platform = jax.devices()[0].platform
-    tag = args.tag or ("gpu" if platform == "gpu" else "cpu")
-    torch_device = "cuda" if platform == "gpu" and torch.cuda.is_available() else "cpu"
-    dev = device_name()
-    print(f"device: {dev}; torch on {torch_device}", flush=True)
-
-    jobs: list[Job] = [Job(b, "default", 2**k, ()) for b in args.bodies for k in args.log2_batches]
+def _jobs(args: argparse.Namespace) -> list[Job]:
+    """The main table's jobs (default options at every batch), then the ablation's."""
+    jobs = [Job(b, "default", 2**k, ()) for b in args.bodies for k in args.log2_batches]
     if not args.no_ablation:
         ablation_bodies = args.ablation_bodies or args.bodies
         if args.ablation_log2_batch not in args.log2_batches:
             jobs += [Job(b, "default", 2**args.ablation_log2_batch, ()) for b in ablation_bodies]
         jobs += [Job(b, label, 2**args.ablation_log2_batch, tuple(sorted(ov.items())))
                  for b in ablation_bodies for label, ov in ABLATION if ov]
+    return jobs
 
-    env_cache: dict[tuple, envs.Env] = {}
 
-    def get_env(job: Job) -> envs.Env:
-        key = (job.body, job.overrides)
-        if key not in env_cache:
-            env_cache[key] = envs.make(job.body, **dict(job.overrides))
-        return env_cache[key]
+def _compile(env, num: int):
+    """``env.step`` compiled ahead of time for a batch of ``num``, and the seconds it took."""
+    import jax
+    import jax.numpy as jnp
 
-    for job in jobs:  # building envs (MuJoCo compile + put_model) is quick; do it on the main thread
-        get_env(job)
+    t0 = time.perf_counter()
+    state_spec = jax.eval_shape(lambda k: env.reset(k, num), jax.random.key(0))
+    act_spec = jax.ShapeDtypeStruct((num, env.action_dim), jnp.float32)
+    return jax.jit(env.step).lower(state_spec, act_spec).compile(), time.perf_counter() - t0
 
-    def compile_job(job: Job):
-        env = get_env(job)
-        t0 = time.perf_counter()
-        state_spec = jax.eval_shape(lambda k: env.reset(k, job.num), jax.random.key(0))
-        act_spec = jax.ShapeDtypeStruct((job.num, env.action_dim), jnp.float32)
-        compiled = jax.jit(env.step).lower(state_spec, act_spec).compile()
-        return compiled, time.perf_counter() - t0
 
+def _loop_seconds(step, state, action, n: int, bridged_action=None):
+    """Seconds for ``n`` compiled steps after two warm-ups, raw or (``bridged_action``, a torch tensor) with
+    the observations handed to torch and the actions back every step. Returns (seconds, last state)."""
+    import jax
+
+    from chronogem import bridge
+
+    def one(state):
+        if bridged_action is None:
+            return step(state, action)
+        obs_t = bridge.to_torch(state.obs)
+        return step(state, bridge.to_jax(bridged_action + 0.0 * obs_t[:, :1]))
+
+    for _ in range(2):  # warm-up
+        state = one(state)
+    jax.block_until_ready(state)
+    t0 = time.perf_counter()
+    for _ in range(n):
+        state = one(state)
+    jax.block_until_ready(state)
+    return time.perf_counter() - t0, state
+
+
+def _measure(job: Job, env, step, state, args: argparse.Namespace, torch_device: str) -> dict:
+    """The raw loop's (and for the default options the bridge loop's) throughput of one compiled job."""
+    import jax
+
+    from chronogem import bridge, envs
+
+    record: dict = {}
+    action = envs.uniform_actions(env, jax.random.key(1), job.num)
+    once, state = _loop_seconds(step, state, action, 1)
+    n = int(min(500, max(3, args.target_seconds / max(once, 1e-6))))
+    raw, state = _loop_seconds(step, state, action, n)
+    record["raw_env_steps_per_s"] = job.num * n / raw
+    record["raw_physics_steps_per_s"] = record["raw_env_steps_per_s"] * env.n_substeps
+    if not args.no_bridge and job.variant == "default":
+        action_t = bridge.to_torch(action).clone().to(torch_device)
+        bridged, state = _loop_seconds(step, state, action, n, bridged_action=action_t)
+        record["bridge_env_steps_per_s"] = job.num * n / bridged
+        record["bridge_over_raw_time"] = bridged / raw
+    record["timed_steps"] = n
+    return record
+
+
+def _initial_state(cache: dict, key: tuple, env, num: int):
+    """``num`` states dealt from one reset of 1024 per env (kept in ``cache``)."""
+    import jax
+    import jax.numpy as jnp
+
+    from chronogem import envs
+
+    if key not in cache:
+        cache[key] = jax.jit(lambda k: env.reset(k, 1024))(jax.random.key(0))
+    return envs.take(cache[key], jnp.arange(num) % 1024)
+
+
+def main() -> None:
+    args = _parser().parse_args()
+    if args.xla_triton_gemm:
+        os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_gpu_triton_gemm_any=true").strip()
+
+    import jax
+    import torch
+
+    import chronogem  # noqa: F401
+    from benchmarks.common import device_name, markdown_table, write_atomic, write_json
+    from chronogem import envs
+
+    platform = jax.devices()[0].platform
+    tag = args.tag or ("gpu" if platform == "gpu" else "cpu")
+    torch_device = "cuda" if platform == "gpu" and torch.cuda.is_available() else "cpu"
+    dev = device_name()
+    print(f"device: {dev}; torch on {torch_device}", flush=True)
+    jobs = _jobs(args)
+    # Building envs (MuJoCo compile + put_model) is quick: on the main thread.
+    made = {key: envs.make(key[0], **dict(key[1])) for key in dict.fromkeys((j.body, j.overrides) for j in jobs)}
     # Everything compiles first, in parallel; timing starts only when no compile thread is left, because
     # compile threads competing for the host's CPUs disturbed the timed loops badly (seen on the first GPU
     # run: hopper's default and an identical variant differed eightfold).
     pool = concurrent.futures.ThreadPoolExecutor(args.compile_threads)
-    futures = {job: pool.submit(compile_job, job) for job in jobs}
+    futures = {job: pool.submit(_compile, made[(job.body, job.overrides)], job.num) for job in jobs}
     concurrent.futures.wait(list(futures.values()))
-
-    def compiled_or_error(job: Job):
-        try:
-            return futures[job].result()
-        except Exception as err:  # a batch too large to compile is recorded, not fatal
-            return err
-
-    base_states = {}
-
-    def initial_state(env: envs.Env, body_key: tuple, num: int):
-        if body_key not in base_states:
-            base_states[body_key] = jax.jit(lambda k: env.reset(k, 1024))(jax.random.key(0))
-        return envs.take(base_states[body_key], jnp.arange(num) % 1024)
-
-    rows = []
+    base_states: dict[tuple, object] = {}
+    rows: list[dict] = []
     results_path = os.path.join(args.out, f"env_throughput_{tag}")
     skip_from: dict[tuple, int] = {}
     for job in jobs:
-        env = get_env(job)
         body_key = (job.body, job.overrides)
+        env = made[body_key]
         record = {"body": job.body, "variant": job.variant, "batch": job.num,
                   "physics_steps_per_env_step": env.n_substeps}
-        comp = compiled_or_error(job)
-        if isinstance(comp, BaseException) or job.num >= skip_from.get(body_key, math.inf):
-            record["error"] = "out of memory" if isinstance(comp, BaseException) and _is_oom(comp) else (
-                repr(comp)[:300] if isinstance(comp, BaseException) else "skipped after a smaller batch failed")
+        err = futures[job].exception()  # a batch too large to compile is recorded, not fatal
+        if err is not None or job.num >= skip_from.get(body_key, math.inf):
+            record["error"] = ("out of memory" if _is_oom(err) else repr(err)[:300]) if err is not None else (
+                "skipped after a smaller batch failed")
             rows.append(record)
             print(job.body, job.variant, job.num, record["error"], flush=True)
             continue
-        step, compile_s = comp
-        record["compile_s"] = compile_s
+        step, record["compile_s"] = futures[job].result()
         try:
-            state = initial_state(env, body_key, job.num)
-            action = envs.uniform_actions(env, jax.random.key(1), job.num)
-            for _ in range(2):  # warm-up
-                state = step(state, action)
-            jax.block_until_ready(state)
-            t0 = time.perf_counter()
-            state = step(state, action)
-            jax.block_until_ready(state)
-            n = int(min(500, max(3, args.target_seconds / max(time.perf_counter() - t0, 1e-6))))
-            t0 = time.perf_counter()
-            for _ in range(n):
-                state = step(state, action)
-            jax.block_until_ready(state)
-            raw = time.perf_counter() - t0
-            record["raw_env_steps_per_s"] = job.num * n / raw
-            record["raw_physics_steps_per_s"] = record["raw_env_steps_per_s"] * env.n_substeps
-            if not args.no_bridge and job.variant == "default":
-                action_t = bridge.to_torch(action).clone().to(torch_device)
-                for _ in range(2):
-                    obs_t = bridge.to_torch(state.obs)
-                    state = step(state, bridge.to_jax(action_t + 0.0 * obs_t[:, :1]))
-                jax.block_until_ready(state)
-                t0 = time.perf_counter()
-                for _ in range(n):
-                    obs_t = bridge.to_torch(state.obs)
-                    state = step(state, bridge.to_jax(action_t + 0.0 * obs_t[:, :1]))
-                jax.block_until_ready(state)
-                bridged = time.perf_counter() - t0
-                record["bridge_env_steps_per_s"] = job.num * n / bridged
-                record["bridge_over_raw_time"] = bridged / raw
-            record["timed_steps"] = n
+            record.update(_measure(job, env, step, _initial_state(base_states, body_key, env, job.num), args,
+                                   torch_device))
         except Exception as err:
             if not _is_oom(err):
                 raise
@@ -192,12 +206,9 @@ def main() -> None:
             skip_from[body_key] = job.num
         rows.append(record)
         print({k: (f"{v:.4g}" if isinstance(v, float) else v) for k, v in record.items()}, flush=True)
-        payload = {"device": dev, "tag": tag, "xla_flags": os.environ.get("XLA_FLAGS", ""),
-                   "ablation_batch": None if args.no_ablation else 2**args.ablation_log2_batch,
-                   "jax": jax.__version__, "results": rows}
+        payload = {"device": dev, "tag": tag, "xla_flags": os.environ.get("XLA_FLAGS", ""), "jax": jax.__version__,
+                   "ablation_batch": None if args.no_ablation else 2**args.ablation_log2_batch, "results": rows}
         write_json(results_path + ".json", payload)
-        del state
-
     pool.shutdown()
     write_atomic(results_path + ".md", render_markdown(payload, markdown_table))
     print(open(results_path + ".md").read())

@@ -40,7 +40,7 @@ def raw_step_time(env, cfg, steps: int) -> float:
     return (time.perf_counter() - t0) / steps
 
 
-def main() -> None:
+def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--env", default="ant")
     p.add_argument("--num-states", type=int, default=None, help="N (default: the env's default)")
@@ -52,44 +52,32 @@ def main() -> None:
     p.add_argument("--save-goals", action="store_true", help="also write the final states as a goal set (no ancestry)")
     p.add_argument("--tag", default=None)
     p.add_argument("--out", default="benchmarks/results")
-    args = p.parse_args()
+    return p
 
-    import jax
-    import numpy as np
 
-    import chronogem  # noqa: F401
-    from benchmarks.common import device_name, markdown_table, write_atomic, write_json
-    from chronogem import envs
-    from chronogem.explorer import ENV_DEFAULTS, ENV_PRIORS
-    from chronogem.explorer import Explorer, ExplorerConfig, torso_above
-    from chronogem.plots import maze_heatmap, sky_view
+def _config(args: argparse.Namespace):
+    """The env's defaults, then N, K, T and ``--set``'s FIELD=VALUE pairs (Python literals, none, true/false)."""
+    import ast
+
+    from chronogem.explorer import ENV_DEFAULTS, ExplorerConfig
 
     values = dict(ENV_DEFAULTS.get(args.env, {}))
     for field, v in (("num_states", args.num_states), ("branching", args.branching), ("horizon", args.horizon)):
         if v is not None:
             values[field] = v
-    import ast
     for item in args.set:
         field, _, text = item.partition("=")
         values[field] = None if text.lower() == "none" else (
             text.lower() == "true" if text.lower() in ("true", "false") else ast.literal_eval(text))
-    cfg = ExplorerConfig(**values)
-    env = envs.make(args.env)
-    prior = torso_above(ENV_PRIORS[args.env]) if args.env in ENV_PRIORS else None
-    tag = args.tag or ("gpu" if jax.devices()[0].platform == "gpu" else "cpu")
-    dev = device_name()
+    return ExplorerConfig(**values)
 
-    # Raw env step at batch N*K, same process, after compilation.
-    raw_step_s = float("nan")
-    if args.raw_steps > 0:
-        raw_step_s = raw_step_time(env, cfg, args.raw_steps)
 
-    t0 = time.perf_counter()
-    result = Explorer(env, cfg, prior=prior).run(progress=True)
-    wall = time.perf_counter() - t0
+def _record(args: argparse.Namespace, env, cfg, result, wall: float, raw_step_s: float, dev: str) -> dict:
+    import numpy as np
+
     stats = result.stats[1:] if len(result.stats) > 1 else result.stats  # step 1 includes compilation
     split = {k: float(np.mean([getattr(s, k) for s in stats])) for k in ("sim_s", "fit_s", "score_s", "resample_s")}
-    record = {
+    return {
         "env": args.env, "device": dev, "config": dataclasses.asdict(cfg), "interactions": result.interactions,
         "wall_s": wall, "per_step_mean_after_step_1": split, "raw_env_step_s_at_NK": raw_step_s,
         "sim_overhead_ratio": split["sim_s"] / raw_step_s,
@@ -101,9 +89,34 @@ def main() -> None:
         "unique_final_states": int(len(np.unique(np.asarray(result.states.obs), axis=0))),
         "root_xy_std": np.asarray(env.root_xy(result.states)).std(0).tolist(),
     }
+
+
+def main() -> None:
+    args = _parser().parse_args()
+
+    import jax
+    import numpy as np
+
+    import chronogem  # noqa: F401
+    from benchmarks.common import device_name, markdown_table, write_atomic, write_json
+    from chronogem import envs
+    from chronogem.explorer import ENV_PRIORS, Explorer, save_result, torso_above
+    from chronogem.plots import maze_heatmap, sky_view
+
+    cfg = _config(args)
+    env = envs.make(args.env)
+    prior = torso_above(ENV_PRIORS[args.env]) if args.env in ENV_PRIORS else None
+    tag = args.tag or ("gpu" if jax.devices()[0].platform == "gpu" else "cpu")
+    dev = device_name()
+    # Raw env step at batch N*K, same process, after compilation.
+    raw_step_s = raw_step_time(env, cfg, args.raw_steps) if args.raw_steps > 0 else float("nan")
+    t0 = time.perf_counter()
+    result = Explorer(env, cfg, prior=prior).run(progress=True)
+    wall = time.perf_counter() - t0
+    record = _record(args, env, cfg, result, wall, raw_step_s, dev)
+    split = record["per_step_mean_after_step_1"]
     base = os.path.join(args.out, f"explore_scale_{args.env}_{tag}")
     if args.save_goals:
-        from chronogem.explorer import save_result
         save_result(base + "_goals.npz", args.env, result, cfg, with_ancestry=False)
     write_json(base + ".json", record)
     rows = [[k.replace("_s", ""), v] for k, v in split.items()] + [["raw env step at N*K", raw_step_s]]

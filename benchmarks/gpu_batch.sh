@@ -86,7 +86,7 @@ case "$stage" in
   bodies|humanoid) job "${HUMANOID_S:-300}" humanoid $E --env humanoid --num-states "${HUMANOID_N:-4096}" ;;&
   bodies|walker2d|humanoid) ;;
   density|density_selection)
-    job 380 density_selection python benchmarks/density_selection.py --batch-size 2048 --envs maze hopper ant --out "$R" ;;&
+    job 380 density_selection python studies/density_selection.py --batch-size 2048 --envs maze hopper ant --out "$R" ;;&
   density|density_speed)
     job 200 density_speed python benchmarks/density_speed.py --out "$R" --variants "nflows eager" "zuko compiled" ;;&
   density|density_selection|density_speed) ;;

@@ -1,5 +1,5 @@
-"""The scripts that summarise `chronogem compare` folders (benchmarks/compare_bodies.py and
-benchmarks/compare_neighbours.py), on a synthetic folder whose answers are known in closed form."""
+"""The scripts that summarise `chronogem compare` folders (studies/compare_bodies.py and
+studies/compare_neighbours.py), on a synthetic folder whose answers are known in closed form."""
 
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ import pytest
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from benchmarks import compare_bodies, compare_neighbours  # noqa: E402
+from studies import compare_bodies, compare_neighbours  # noqa: E402
 
 D = 3
 STD = np.array([1.0, 2.0, 0.5])

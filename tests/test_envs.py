@@ -156,7 +156,7 @@ def test_mjx_matches_mujoco_c_over_twenty_steps_in_float64() -> None:
     """20 hopper steps (480 physics steps with contacts) in float64: MJX reproduces MuJoCo C to 1e-6
     (measured 1.5e-7),
     so the tuned options compute the same physics in both engines. (In float32 the two drift apart
-    chaotically over 20 steps; benchmarks/mujoco_agreement.py records by how much for every body.)"""
+    chaotically over 20 steps; studies/mujoco_agreement.py records by how much for every body.)"""
     from chronogem.envs.locomotion import mujoco_rollout
 
     with jax.enable_x64(True):

@@ -161,9 +161,14 @@ def test_imports_sit_at_the_top_unless_heavy_and_optional() -> None:
     assert not found, "\n".join(found)
 
 
-@pytest.mark.parametrize("module", sorted(MODULES))
-def test_files_and_functions_hold_one_idea(module: str) -> None:
-    path = MODULES[module]
+SCRIPT_FOLDERS = ("benchmarks", "studies")  # speed measurements; experiments and studies
+SCRIPTS = sorted(os.path.join(ROOT, folder, f) for folder in SCRIPT_FOLDERS
+                 for f in os.listdir(os.path.join(ROOT, folder)) if f.endswith(".py"))
+
+
+@pytest.mark.parametrize("path", sorted(MODULES.values()) + SCRIPTS, ids=lambda p: os.path.relpath(p, ROOT))
+def test_files_and_functions_hold_one_idea(path: str) -> None:
+    """The size rules, over the packages and the scripts alike."""
     with open(path) as f:
         lines = f.read().count("\n")
     assert lines <= MAX_FILE_LINES, f"{path}: {lines} lines"
@@ -189,14 +194,10 @@ def _defined(module: str) -> set[str]:
     return names
 
 
-SCRIPTS = sorted(os.path.join(ROOT, "benchmarks", f) for f in os.listdir(os.path.join(ROOT, "benchmarks"))
-                 if f.endswith(".py"))
-
-
 @pytest.mark.parametrize("path", SCRIPTS + sorted(MODULES.values()), ids=lambda p: os.path.relpath(p, ROOT))
 def test_every_project_import_names_something_that_exists(path: str) -> None:
     """A name moved between modules leaves no stale ``from chronogem.x import name`` behind, in the packages
-    or in the benchmark scripts (which no test runs end to end), wherever the import sits."""
+    or in the benchmark and study scripts (which no test runs end to end), wherever the import sits."""
     stale = []
     for node in ast.walk(_tree(path)):
         if isinstance(node, ast.ImportFrom) and not node.level and (node.module or "").split(".")[0] in PACKAGES:

@@ -172,7 +172,7 @@ def test_walls_block_a_straight_dash(collision: str) -> None:
 
 def test_random_walk_rarely_leaves_the_start_room() -> None:
     """1000 uniform random steps from the start: the walkers stay in the start room (the measured
-    fraction is recorded by benchmarks/maze_random_walk.py)."""
+    fraction is recorded by studies/maze_random_walk.py)."""
     from chronogem.envs.maze import random_walk_room_fractions
 
     fractions = random_walk_room_fractions(MAZE, jax.random.key(0), num=1024, steps=1000)

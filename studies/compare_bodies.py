@@ -3,7 +3,7 @@ entropy upper bound and, where the runs measured it, k-NN entropy per env (mean 
 seeds) and whether the paper's ordering holds there (ChronoGEM highest, the random walk lowest; by the means
 and, stricter, by every seed).
 
-    python benchmarks/compare_bodies.py runs/gpu/compare_hopper runs/gpu/compare_ant ... \
+    python studies/compare_bodies.py runs/gpu/compare_hopper runs/gpu/compare_ant ... \
         --out benchmarks/results/compare_bodies_gpu
 
 Writes OUT.md, OUT.json, OUT.png (the bound; one panel per env: every seed as a dot, the mean as a line) and

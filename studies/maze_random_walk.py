@@ -1,6 +1,6 @@
 """Where uniform random walkers end up in the default maze: the fraction in each room after T steps.
 
-    python benchmarks/maze_random_walk.py --out benchmarks/results
+    python studies/maze_random_walk.py --out benchmarks/results
 
 Not a timing; any machine gives the same numbers for the same seed.
 """

@@ -1,6 +1,6 @@
 """How closely the MJX bodies (float32) follow MuJoCo C (float64) on the same model, step by step.
 
-    python benchmarks/mujoco_agreement.py --out benchmarks/results
+    python studies/mujoco_agreement.py --out benchmarks/results
 
 Same initial states (reset with one key), same uniform random actions; the largest difference over every
 body position of every state after 1, 2, 5, 10 and 20 env steps. Variants: the default options, the

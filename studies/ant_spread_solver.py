@@ -3,7 +3,7 @@ options (1 Newton iteration, 4 line-search iterations) and with a converged solv
 seed and settings, on the CPU; prints the spread of the final roots (distance from the start, torso
 height). Small scale (N=256, K=4, T=60): minutes per variant on 2 cores.
 
-    python benchmarks/ant_spread_solver.py > benchmarks/results/ant_spread_solver_cpu_log.txt
+    python studies/ant_spread_solver.py > benchmarks/results/ant_spread_solver_cpu_log.txt
 """
 
 from __future__ import annotations

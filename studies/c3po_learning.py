@@ -1,7 +1,7 @@
 """C3PO runs side by side: evaluation success at the fixed thresholds and the curriculum's eps against env
 steps, from each run's metrics.csv, and the success of each run at the env steps they share.
 
-    python benchmarks/c3po_learning.py --runs new=benchmarks/results/c3po_long_hopper_gpu \\
+    python studies/c3po_learning.py --runs new=benchmarks/results/c3po_long_hopper_gpu \\
         reference=benchmarks/results/c3po_train_hopper_gpu/chronogem --out benchmarks/results/c3po_learning_hopper
 
 Writes OUT.csv (every evaluation row of every run), OUT.md (success at eps 1, 0.25, 0.1 of each run at the

@@ -2,7 +2,7 @@
 # C3PO at CPU scale, every stage resumable (a stage whose output is complete is skipped; a training cut off
 # resumes from its checkpoint, replay included): run it again after an interruption.
 #
-#   bash benchmarks/c3po_cpu_campaign.sh [STAGE...]     # default: every stage, in this order
+#   bash studies/c3po_cpu_campaign.sh [STAGE...]     # default: every stage, in this order
 #   train         hopper on ChronoGEM's goals and on the random walk's (N = 2^14 each), STEPS env steps each
 #                 (default 5M), with the CPU defaults (c3po.CPU_DEFAULTS: the learning options the CPU A/Bs
 #                 kept, docs/c3po.md) and OPTIONS; into OUT/hopper_chronogem and OUT/hopper_random_walk
@@ -13,7 +13,7 @@
 #   render        the ChronoGEM-trained policy reaching 8 held-out goals: OUT/render
 #   maze          ChronoGEM on the maze (chronogem explore, the CPU defaults, no ancestry), then C3PO on its
 #                 goals for MAZE_STEPS (default 1M) into OUT/maze_chronogem, its evaluation (OUT/maze_eval)
-#                 and where it reaches, by room (benchmarks/c3po_maze_reach.py: OUT/maze_reach)
+#                 and where it reaches, by room (studies/c3po_maze_reach.py: OUT/maze_reach)
 #
 # OUT defaults to runs/c3po_cpu (git-ignored); benchmarks/results/c3po_cpu/ holds the committed copy.
 set -euo pipefail
@@ -85,7 +85,7 @@ stage_maze() {
   fi
   if [ ! -f "$OUT/maze_reach/reach.json" ]; then
     log "maze: where it reaches"
-    python benchmarks/c3po_maze_reach.py --run "$OUT/maze_chronogem" --goals "$goals" --out "$OUT/maze_reach" \
+    python studies/c3po_maze_reach.py --run "$OUT/maze_chronogem" --goals "$goals" --out "$OUT/maze_reach" \
         > "$OUT/maze_reach.log" 2>&1
   fi
 }

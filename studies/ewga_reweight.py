@@ -2,7 +2,7 @@
 sets estimated again by ``chronogem.metrics.entropy_upper_bound`` as the library computes it (for instance
 with another entropy model), without the policies, which need not be at hand.
 
-    python benchmarks/ewga_reweight.py benchmarks/results/c3po_eval_hopper/results.json \
+    python studies/ewga_reweight.py benchmarks/results/c3po_eval_hopper/results.json \
         --out benchmarks/results/c3po_eval_hopper/ewga_reweighted
 
 Writes OUT.md and OUT.json: the evaluation's and the re-estimated entropies, weights and EWGA per policy, with

@@ -1,8 +1,8 @@
 """How ChronoGEM's settings decide whether the maze population spreads through the corridors: the share of
 the population in each room over time, for several variants, side by side.
 
-    python benchmarks/maze_explorer_study.py --out benchmarks/results                    # all variants
-    python benchmarks/maze_explorer_study.py --variants paper systematic+cap3 --horizon 400
+    python studies/maze_explorer_study.py --out benchmarks/results                    # all variants
+    python studies/maze_explorer_study.py --variants paper systematic+cap3 --horizon 400
 
 Each variant is a set of ExplorerConfig overrides on a common CPU-sized base (N = 4096, K = 4, a small
 NSF). Writes maze_explorer_study.json/.md (room shares at checkpoints, final ESS, seconds) and a PNG of
@@ -51,15 +51,10 @@ def main() -> None:
                    help="rebuild the markdown and PNG from an existing JSON of this tag (e.g. after a cut-off run)")
     args = p.parse_args()
 
-    import numpy as np
-
     import chronogem  # noqa: F401
     from benchmarks.common import device_name, markdown_table, write_atomic, write_json
     from chronogem import envs
-    from chronogem.explorer import Explorer, ExplorerConfig
-
     from chronogem.envs.maze import COMPACT_LAYOUT
-    from chronogem.metrics import free_space_coverage
 
     env = envs.make("maze", collision=args.collision, **(COMPACT_LAYOUT if args.layout == "compact" else {}))
     base = dict(BASE, num_states=1024) if args.layout == "compact" else BASE
@@ -75,22 +70,7 @@ def main() -> None:
         args.horizon = saved["horizon"]
         base = saved.get("base", base)
     for name in ([] if args.render_only else args.variants):
-        cfg = ExplorerConfig(**{**base, **VARIANTS[name], "horizon": args.horizon, "seed": args.seed})
-        shares, ess = {}, []
-
-        def on_step(t, state, shares=shares):
-            if t % args.every == 0 or t == args.horizon:
-                idx = np.asarray(env.room_index(state.obs))
-                shares[t] = [float(np.mean(idx == i)) for i in range(len(rooms))]
-
-        t0 = time.perf_counter()
-        res = Explorer(env, cfg).run(progress=True, log=lambda s: ess.append(s.ess), on_step=on_step)
-        xy = np.asarray(res.states.obs)
-        cover = free_space_coverage(xy, env.free_cell_mask(5.0), (-100, 100, -100, 100), 5.0)
-        results[name] = {"overrides": {k: v for k, v in VARIANTS[name].items()}, "shares": shares, **cover,
-                         "ess_last": ess[-1], "ess_median": float(np.median(ess)),
-                         "seconds": time.perf_counter() - t0}
-        print(name, shares[args.horizon], f"ess median {np.median(ess):.0f}", flush=True)
+        results[name] = _run_variant(env, name, base, args)
         write_json(path + ".json", {"device": device_name(), "layout": args.layout,
                                     "base": {k: str(v) for k, v in base.items()},
                                     "horizon": args.horizon, "seed": args.seed, "rooms": rooms, "results": results})
@@ -113,6 +93,31 @@ def main() -> None:
     write_atomic(path + ".md", md)
     _plot(path + ".png", results, rooms, uniform)
     print(md)
+
+
+def _run_variant(env, name: str, base: dict, args: argparse.Namespace) -> dict:
+    """One variant's run: room shares every ``args.every`` steps, coverage of the free space, ESS, seconds."""
+    import numpy as np
+
+    from chronogem.explorer import Explorer, ExplorerConfig
+    from chronogem.metrics import free_space_coverage
+
+    rooms = env.config.rooms
+    cfg = ExplorerConfig(**{**base, **VARIANTS[name], "horizon": args.horizon, "seed": args.seed})
+    shares, ess = {}, []
+
+    def on_step(t, state):
+        if t % args.every == 0 or t == args.horizon:
+            idx = np.asarray(env.room_index(state.obs))
+            shares[t] = [float(np.mean(idx == i)) for i in range(len(rooms))]
+
+    t0 = time.perf_counter()
+    res = Explorer(env, cfg).run(progress=True, log=lambda s: ess.append(s.ess), on_step=on_step)
+    xy = np.asarray(res.states.obs)
+    cover = free_space_coverage(xy, env.free_cell_mask(5.0), (-100, 100, -100, 100), 5.0)
+    print(name, shares[args.horizon], f"ess median {np.median(ess):.0f}", flush=True)
+    return {"overrides": {k: v for k, v in VARIANTS[name].items()}, "shares": shares, **cover,
+            "ess_last": ess[-1], "ess_median": float(np.median(ess)), "seconds": time.perf_counter() - t0}
 
 
 def _room_area(env, i: int) -> float:

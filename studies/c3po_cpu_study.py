@@ -1,9 +1,9 @@
 """C3PO learning A/Bs on a CPU: arms (C3POConfig changes over the CPU recipe) x seeds, each trained with
 ``c3po train``, then measured the same way: success-vs-eps on the run's own held-out goals.
 
-    python benchmarks/c3po_cpu_study.py --goals benchmarks/results/explore_scale_hopper_gpu_tempered_goals.npz \\
+    python studies/c3po_cpu_study.py --goals benchmarks/results/explore_scale_hopper_gpu_tempered_goals.npz \\
         --arms recipe velocity relabel tie paper_ratio --seeds 0 1 --steps 1000000 --out runs/c3po_ab
-    python benchmarks/c3po_cpu_study.py ... --base observe_velocity=true --arms ...   # a later round
+    python studies/c3po_cpu_study.py ... --base observe_velocity=true --arms ...   # a later round
 
 Resumable: a finished run (its ``done.json``) is kept, an interrupted one resumes from its checkpoint (replay
 included), so the same command continues a study that was cut off. Each run trains with the CPU defaults

@@ -1,7 +1,7 @@
 """How many of ChronoGEM's maze states sit against a wall, against a uniform sample of the free space, at
 the maze's CPU settings and at settings that weigh the inverse density less.
 
-    python benchmarks/maze_wall_share.py --out benchmarks/results/maze_wall_share_cpu
+    python studies/maze_wall_share.py --out benchmarks/results/maze_wall_share_cpu
 
 Each setting runs ChronoGEM on the default layout (N, K = 4, T steps; the maze's settings of
 ``chronogem.explorer.ENV_DEFAULTS`` with the variant's fields replaced) and measures the share of the final

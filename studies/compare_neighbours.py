@@ -1,7 +1,7 @@
 """Why the two entropy estimators of `chronogem compare` can disagree: spread against clumping, read from the
 measured coordinates that every comparison stores (metrics/METHOD_seedS.coords.npy, no goal set needed).
 
-    python benchmarks/compare_neighbours.py runs/cpu512i/compare_hopper ... \
+    python studies/compare_neighbours.py runs/cpu512i/compare_hopper ... \
         --out benchmarks/results/compare_bodies_cpu_N512_intrinsic/neighbours
 
 Per env, method and seed, over the coordinates that vary:
@@ -91,7 +91,7 @@ def main() -> None:
                             "median nearest-neighbour distance", "k-NN entropy, k = 3", f"k-NN entropy, k = {args.big_k}"],
                            rows)
     write_text(args.out + ".md", "# Spread and clumping of the compared sets\n\nRead from each run's measured "
-               "coordinates (`benchmarks/compare_neighbours.py`); mean ± standard deviation over seeds.\n\n" + table)
+               "coordinates (`studies/compare_neighbours.py`); mean ± standard deviation over seeds.\n\n" + table)
     print(table)
 
 

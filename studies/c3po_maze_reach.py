@@ -2,7 +2,7 @@
 the point of closest approach; success per room at fixed thresholds, and a picture of the goals, the
 points reached and the rooms.
 
-    python benchmarks/c3po_maze_reach.py --run runs/c3po_cpu/maze_chronogem \\
+    python studies/c3po_maze_reach.py --run runs/c3po_cpu/maze_chronogem \\
         --goals runs/c3po_cpu/maze_explore/goals.npz --out benchmarks/results/c3po_cpu/maze_chronogem
 
 Writes OUT/reach.png, OUT/reach.json and OUT/reach.md. The goals are the run's own held-out split (its seed
@@ -66,7 +66,6 @@ def main() -> None:
     p.add_argument("--out", required=True)
     args = p.parse_args()
     from benchmarks.common import device_name, markdown_table, write_atomic, write_json
-    from chronogem.plots import pyplot, save_png
 
     seeds = (0, 1, 2)
     r = closest_points(args.run, args.goals, seeds)
@@ -93,9 +92,18 @@ def main() -> None:
                  f"episode of {r['steps']} steps per goal and env seed ({len(seeds)} seeds), deterministic actions; "
                  f"success: the closest squared distance below eps (maze units^2).\n\n" + markdown_table(header, rows))
 
-    plt = pyplot()
+    _plot(os.path.join(args.out, "reach.png"), r, per_room, overall)
+    print(open(os.path.join(args.out, "reach.md")).read())
+
+
+def _plot(path: str, r: dict, per_room: dict, overall: dict) -> None:
+    """The maze with its walls and rooms, each goal joined to the closest point reached (seed 0)."""
     from matplotlib.patches import Rectangle
 
+    from chronogem.plots import pyplot, save_png
+
+    env, goals, dist = r["env"], r["goals"], r["distance"]
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(6, 5.4))
     for x0, y0, x1, y1 in env.walls:
         x0, y0, x1, y1 = max(-100, x0), max(-100, y0), min(100, x1), min(100, y1)
@@ -119,8 +127,7 @@ def main() -> None:
     ax.set_title(f"C3PO on the maze: {overall['success@10']:.0%} of {len(goals)} held-out goals within 3.2 units",
                  fontsize=9)
     fig.tight_layout()
-    save_png(fig, os.path.join(args.out, "reach.png"))
-    print(open(os.path.join(args.out, "reach.md")).read())
+    save_png(fig, path)
 
 
 if __name__ == "__main__":

@@ -1,8 +1,8 @@
 """The density-model selection study of the paper's appendix, on random-walk state visitations.
 
-    python benchmarks/density_selection.py --out benchmarks/results                 # GPU scale
-    python benchmarks/density_selection.py --scale small --out /tmp/sel             # CPU scale
-    python benchmarks/density_selection.py --scale small --before benchmarks/results/density_selection_cpu.json
+    python studies/density_selection.py --out benchmarks/results                 # GPU scale
+    python studies/density_selection.py --scale small --out /tmp/sel             # CPU scale
+    python studies/density_selection.py --scale small --before benchmarks/results/density_selection_cpu.json
 
 For each environment (data source: a uniform random walk; the paper also used PPO/SAC/ES policies), the
 visited states of many rollouts are split into train and held-out halves. Every configuration of every
@@ -67,7 +67,7 @@ def visitations(name: str, num: int, horizon: int, seed: int):
     return bridge.to_torch(obs).clone().float()
 
 
-def main() -> None:
+def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--envs", nargs="+", default=["maze", "hopper", "halfcheetah", "ant"])
     p.add_argument("--models", nargs="+", default=None, help="models to compare (default: all seven)")
@@ -78,9 +78,27 @@ def main() -> None:
     p.add_argument("--tag", default=None, help="file-name suffix (default: gpu or cpu)")
     p.add_argument("--before", default=None, help="JSON of an earlier run, whose best-configuration AUCs the "
                    "report puts beside the new ones (read before anything is written)")
-    args = p.parse_args()
+    return p
 
+
+def _fit_curve(model, train, test, epochs: int) -> list[float]:
+    """Held-out log-likelihood after each epoch of ``density.fit`` (-1e9 where not finite); a model fitted
+    exactly (closed form or EM) is fitted once and its value repeated for every epoch."""
     import numpy as np
+
+    from chronogem import density
+
+    opt, curve = None, []
+    for _ in range(1 if model.fits_exactly else epochs):
+        opt = density.fit(model, train, optimizer=opt, standardize=opt is None).optimizer
+        ll = -density.cross_entropy(model, test)
+        curve.append(ll if np.isfinite(ll) else -1e9)
+    return curve * epochs if model.fits_exactly else curve
+
+
+def main() -> None:
+    args = _parser().parse_args()
+
     import torch
     from tqdm import tqdm
 
@@ -114,13 +132,8 @@ def main() -> None:
         train, test = data[e]
         torch.manual_seed(args.seed)
         model = density.make(m, train.shape[1], **configs[m][i], batch_size=args.batch_size).to(dev)
-        opt, curve = None, []
         t0 = time.perf_counter()
-        for _ in range(1 if model.fits_exactly else scale["epochs"]):
-            opt = density.fit(model, train, optimizer=opt, standardize=opt is None).optimizer
-            ll = -density.cross_entropy(model, test)
-            curve.append(ll if np.isfinite(ll) else -1e9)
-        curves[(e, m, i)] = curve * scale["epochs"] if model.fits_exactly else curve
+        curves[(e, m, i)] = _fit_curve(model, train, test, scale["epochs"])
         fit_seconds[(e, m, i)] = time.perf_counter() - t0
         if all((e, mm, j) in curves for mm in models for j in range(len(configs[mm]))):
             # A whole environment is done: rewrite the report over the finished ones, so that a run cut
@@ -172,28 +185,7 @@ def write_report(base: str, curves: dict, envs_: list[str], all_envs: list[str],
 
     from benchmarks.common import markdown_table, write_atomic, write_json
 
-    # The paper's Algorithm: AUC, min-max normalised across a model's configs per environment, summed.
-    auc = {k: float(np.mean(v)) for k, v in curves.items()}
-    best, config_rows = {}, []
-    for m in models:
-        sums = np.zeros(len(configs[m]))
-        for e in envs_:
-            s = np.array([auc[(e, m, i)] for i in range(len(configs[m]))])
-            span = s.max() - s.min()
-            sums += (s - s.min()) / span if span > 0 else np.ones_like(s)
-        best[m] = int(np.argmax(sums))
-        for i, c in enumerate(configs[m]):
-            config_rows.append([m, ", ".join(f"{k}={v}" for k, v in c.items()), float(sums[i]),
-                                sum(fit_seconds[(e, m, i)] for e in envs_), "**best**" if i == best[m] else ""])
-    comparison, norm = [], {}
-    for e in envs_:
-        s = np.array([auc[(e, m, best[m])] for m in models])
-        span = s.max() - s.min()
-        for m, v in zip(models, s):
-            norm[(e, m)] = float((v - s.min()) / span) if span > 0 else 1.0
-    for m in models:
-        comparison.append([m] + [auc[(e, m, best[m])] for e in envs_]
-                          + [float(np.mean([norm[(e, m)] for e in envs_]))])
+    auc, best, config_rows, comparison, norm = _select(curves, envs_, models, configs, fit_seconds)
     missing = [e for e in all_envs if e not in envs_]
     write_json(base + ".json", {
         "device": dev_name, "scale": args.scale, "scale_params": scale, "envs": envs_, "envs_missing": missing,
@@ -207,14 +199,7 @@ def write_report(base: str, curves: dict, envs_: list[str], all_envs: list[str],
     shape_rows = [[e] + [shapes[e][k] for k in ("states", "distinct", "dims", "constant", "local_dims")]
                   + ["yes" if shapes[e]["local_dims"] < shapes[e]["dims"] - shapes[e]["constant"] else "no"]
                   for e in envs_]
-    before_md = ""
-    if before is not None:
-        shared = [e for e in envs_ if e in before["envs"]]
-        rows = [[m] + [v for e in shared for v in (before["auc"][m][e], auc[(e, m, best[m])])]
-                for m in models if m in before["auc"]]
-        before_md = (f"\n## Beside a reference result: AUC of the best configuration (nats)\n\nReference: "
-                     f"`{before['path']}` ({before['device']}), read with --before.\n\n"
-                     + markdown_table(["model"] + [f"{e} {w}" for e in shared for w in ("reference", "this run")], rows))
+    before_md = "" if before is None else _before_markdown(before, envs_, models, auc, best)
     md = (f"# Density-model selection on random-walk visitations ({args.scale} scale)\n\n"
           f"Device: **{dev_name}**; {scale['num']} rollouts x {scale['horizon']} steps per env, half train / half "
           f"held out; {scale['epochs']} epochs at batch {args.batch_size} (solver=exact: one closed-form or EM "
@@ -236,6 +221,47 @@ def write_report(base: str, curves: dict, envs_: list[str], all_envs: list[str],
     write_atomic(base + ".md", md)
     _bar_plot(base + ".png", models, envs_, norm, dev_name)
     return md
+
+
+def _select(curves: dict, envs_: list[str], models: list[str], configs: dict, fit_seconds: dict) -> tuple:
+    """The paper's Algorithm: each curve's AUC, min-max normalised across a model's configurations per
+    environment and summed; the best configuration of each model; and the models' best AUCs normalised
+    across models per environment. Returns (auc, best, config table rows, comparison rows, normalised)."""
+    import numpy as np
+
+    auc = {k: float(np.mean(v)) for k, v in curves.items()}
+    best, config_rows = {}, []
+    for m in models:
+        sums = np.zeros(len(configs[m]))
+        for e in envs_:
+            s = np.array([auc[(e, m, i)] for i in range(len(configs[m]))])
+            span = s.max() - s.min()
+            sums += (s - s.min()) / span if span > 0 else np.ones_like(s)
+        best[m] = int(np.argmax(sums))
+        for i, c in enumerate(configs[m]):
+            config_rows.append([m, ", ".join(f"{k}={v}" for k, v in c.items()), float(sums[i]),
+                                sum(fit_seconds[(e, m, i)] for e in envs_), "**best**" if i == best[m] else ""])
+    comparison, norm = [], {}
+    for e in envs_:
+        s = np.array([auc[(e, m, best[m])] for m in models])
+        span = s.max() - s.min()
+        for m, v in zip(models, s):
+            norm[(e, m)] = float((v - s.min()) / span) if span > 0 else 1.0
+    for m in models:
+        comparison.append([m] + [auc[(e, m, best[m])] for e in envs_]
+                          + [float(np.mean([norm[(e, m)] for e in envs_]))])
+    return auc, best, config_rows, comparison, norm
+
+
+def _before_markdown(before: dict, envs_: list[str], models: list[str], auc: dict, best: dict) -> str:
+    from benchmarks.common import markdown_table
+
+    shared = [e for e in envs_ if e in before["envs"]]
+    rows = [[m] + [v for e in shared for v in (before["auc"][m][e], auc[(e, m, best[m])])]
+            for m in models if m in before["auc"]]
+    return (f"\n## Beside a reference result: AUC of the best configuration (nats)\n\nReference: "
+            f"`{before['path']}` ({before['device']}), read with --before.\n\n"
+            + markdown_table(["model"] + [f"{e} {w}" for e in shared for w in ("reference", "this run")], rows))
 
 
 def _bar_plot(path: str, models: list[str], envs_: list[str], norm: dict, dev_name: str) -> None:

@@ -1,7 +1,7 @@
 """A random-walk goal set for C3PO (the paper's baseline data): the final states of N uniform random walks
 of T steps, in ChronoGEM's goal format (``chronogem.dataset``), with the interaction count N * T.
 
-    python benchmarks/random_walk_goals.py --env hopper --num-states 16384 --out benchmarks/results/random_walk_hopper_goals.npz
+    python studies/random_walk_goals.py --env hopper --num-states 16384 --out benchmarks/results/random_walk_hopper_goals.npz
 """
 
 from __future__ import annotations
