@@ -189,21 +189,9 @@ RESUMABLE_FIELDS = frozenset({"total_env_steps", "eval_every", "log_every", "che
                               "tensorboard", "update_mode", "precision"})
 
 
-def _migrate(values: dict[str, Any]) -> dict[str, Any]:
-    """Config dicts saved with the older fields compile, compile_mode and tf32 (all resumable), in the
-    current ones."""
-    values = dict(values)
-    compile_on, mode, tf32 = values.pop("compile", None), values.pop("compile_mode", None), values.pop("tf32", None)
-    if mode is not None and "update_mode" not in values:
-        values["update_mode"] = "eager" if compile_on is False else {"default": "compile"}.get(mode, mode)
-    if tf32 is not None and "precision" not in values:
-        values["precision"] = "tf32" if tf32 else "fp32"
-    return values
-
-
 def config_from_dict(values: dict[str, Any]) -> C3POConfig:
-    """A C3POConfig from ``dataclasses.asdict`` output (lists back to tuples); unknown keys are an error."""
-    values = _migrate(values)
+    """A C3POConfig from ``dataclasses.asdict`` output (lists back to tuples); unknown keys are an error
+    (configs of older layouts are not migrated: their checkpoints are refused by format first)."""
     names = {f.name for f in dataclasses.fields(C3POConfig)}
     unknown = sorted(set(values) - names)
     if unknown:
