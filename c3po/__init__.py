@@ -24,7 +24,7 @@ from c3po.goals import (  # noqa: E402
     goal_reward,
     success,
 )
-from c3po.expert import ExpertConfig, ExpertPolicy, ForwardReward, ForwardTask, forward_reward, load_expert  # noqa: E402
+from c3po.expert import ExpertConfig, ForwardReward, ForwardTask, forward_reward, load_expert  # noqa: E402
 from c3po.expert import train_expert  # noqa: E402
 from c3po.imitation import (  # noqa: E402
     Imitation,
@@ -49,7 +49,7 @@ __all__ = [
     "evaluate_success", "ewga", "goal_distance", "goal_layout", "goal_reward", "load_checkpoint", "load_policy",
     "make_evaluator", "success", "success_curve", "write_report",
     # zero-shot imitation and pictures
-    "ExpertConfig", "ExpertPolicy", "ForwardReward", "ForwardTask", "Imitation", "Pursuit", "StudyConfig",
+    "ExpertConfig", "ForwardReward", "ForwardTask", "Imitation", "Pursuit", "StudyConfig",
     "Trajectory", "expert_trajectory", "forward_reward", "goal_frames", "imitate", "imitate_chronogem", "imitation_study",
     "imitation_table",
     "load_expert", "policy_video", "pursue", "render_video", "train_expert",

@@ -18,7 +18,6 @@ task SAC trains on, and the trained expert policy on disk.
 
 from __future__ import annotations
 
-import copy
 import dataclasses
 import json
 import math
@@ -29,10 +28,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import torch
-from torch import Tensor, nn
+from torch import Tensor
 
 from chronogem import bridge, envs, validate
-from chronogem.agents import Actor, RunningNorm, SACConfig, train
+from chronogem.agents import PolicyNet, SACConfig, policy_parts, train
 from chronogem.envs import Env
 from chronogem.files import atomic_write, load_torch
 
@@ -277,53 +276,31 @@ class ExpertConfig:
         validate.instance(self, "sac", SACConfig)
 
 
-class ExpertPolicy(nn.Module):
-    """ForwardTask observations (..., obs_dim) -> deterministic actions (..., action_dim)."""
-
-    def __init__(self, actor: Actor, obs_norm: RunningNorm, normalize_obs: bool, meta: dict[str, Any] | None = None):
-        super().__init__()
-        self.actor = actor
-        self.obs_norm = obs_norm
-        self.normalize_obs = normalize_obs
-        self.meta = dict(meta or {})
-        """env, env_overrides, total_env_steps, history."""
-
-    @torch.no_grad()
-    def forward(self, obs: Tensor) -> Tensor:
-        x = obs.to(device=self.actor.low.device, dtype=torch.float32)
-        z = self.obs_norm(x) if self.normalize_obs else x
-        return self.actor.deterministic(z).to(obs.device)
-
-
-def save_expert(path: str, expert: ExpertPolicy) -> None:
+def save_expert(path: str, expert: PolicyNet) -> None:
     """Write ``expert`` to the folder ``path`` (``expert.pt``), atomically."""
-    a = expert.actor
-    state = {
-        "format": EXPERT_FORMAT, "obs_dim": a.net[0].in_features, "action_dim": a.action_dim,
-        "hidden": [m.out_features for m in a.net if isinstance(m, nn.Linear)][:-1],
-        "action_low": a.low.cpu(), "action_high": a.high.cpu(), "actor": a.state_dict(),
-        "obs_norm": expert.obs_norm.state_dict(), "obs_clip": expert.obs_norm.clip,
-        "normalize_obs": expert.normalize_obs, "meta": json.dumps(expert.meta, default=str),
-    }
+    state = {"format": EXPERT_FORMAT, "obs_dim": expert.in_dim, "action_dim": expert.action_dim,
+             **policy_parts(expert.actor, expert.obs_norm, expert.normalize_obs),
+             "meta": json.dumps(expert.meta, default=str)}
     atomic_write(os.path.join(path, EXPERT_FILE), lambda tmp: torch.save(state, tmp), ".pt")
 
 
-def load_expert(path: str, device: torch.device | str | None = None) -> ExpertPolicy:
-    """The expert saved by ``save_expert`` (``path``: its folder or its ``expert.pt``)."""
+def load_expert(path: str, device: torch.device | str | None = None) -> PolicyNet:
+    """The expert saved by ``save_expert`` (``path``: its folder or its ``expert.pt``): ForwardTask
+    observations (..., obs_dim) -> deterministic actions (..., action_dim)."""
     file = os.path.join(path, EXPERT_FILE) if os.path.isdir(path) else path
     saved = load_torch(file, EXPERT_FORMAT, "expert")
-    actor = Actor(int(saved["obs_dim"]), int(saved["action_dim"]), tuple(saved["hidden"]), saved["action_low"],
-                  saved["action_high"])
-    actor.load_state_dict(saved["actor"])
-    norm = RunningNorm(int(saved["obs_dim"]), saved["obs_clip"])
-    norm.load_state_dict(saved["obs_norm"])
-    expert = ExpertPolicy(actor, norm, bool(saved["normalize_obs"]), json.loads(saved["meta"])).eval()
+    try:
+        meta = json.loads(saved["meta"])
+        expert = PolicyNet.from_parts(int(saved["obs_dim"]), int(saved["action_dim"]), saved, meta,
+                                      what=f"{file}: corrupt expert")
+    except (KeyError, TypeError, json.JSONDecodeError) as err:
+        raise ValueError(f"{file}: corrupt expert ({type(err).__name__}: {err})") from err
     return expert.to(device) if device is not None else expert
 
 
 def train_expert(env: Env | str, config: ExpertConfig = ExpertConfig(), steps: int | None = None,
                  out: str | None = None, device: torch.device | str | None = None, progress: bool = True,
-                 env_overrides: dict[str, Any] | None = None) -> ExpertPolicy:
+                 env_overrides: dict[str, Any] | None = None) -> PolicyNet:
     """Train a forward-reward expert on ``env`` (an env, or a name built with ``env_overrides``) with
     ``chronogem.agents.train`` for ``steps`` transitions (default ``config.total_env_steps``); saved
     to ``out`` if given."""
@@ -335,13 +312,7 @@ def train_expert(env: Env | str, config: ExpertConfig = ExpertConfig(), steps: i
                          progress=progress, log_every=max(config.num_envs, total // 20))
     meta = {"env": env.name, "env_overrides": env_overrides or {}, "total_env_steps": total,
             "config": dataclasses.asdict(config), "history": history}
-    expert = ExpertPolicy(copy_module(sac.actor), copy_module(sac.obs_norm), config.sac.normalize_obs, meta).eval()
+    expert = PolicyNet.of(sac, meta=meta).cpu()  # the expert outlives its learner, whatever device that used
     if out is not None:
         save_expert(out, expert)
     return expert
-
-
-def copy_module(module: nn.Module) -> nn.Module:
-    """A CPU copy of a module (the expert outlives its learner, whatever device that used)."""
-
-    return copy.deepcopy(module).cpu()

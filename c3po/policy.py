@@ -14,7 +14,7 @@ from typing import Any, Callable
 import torch
 from torch import Tensor, nn
 
-from chronogem.agents import Actor, RunningNorm
+from chronogem.agents import PolicyNet
 from chronogem.files import load_torch
 
 POLICY_FILE = "policy.pt"
@@ -27,20 +27,29 @@ class GoalPolicy(nn.Module):
     Shapes are checked (a clear error), and so are values: an obs, goal or velocity holding NaN or inf is
     refused by name, which reads one flag back from the device. Rollouts that feed the policy from a
     collector (finite by construction: diverged envs are reset) pass ``check_finite=False`` and skip that
-    host synchronisation; then NaN in a row gives NaN for that row's action only."""
+    host synchronisation; then NaN in a row gives NaN for that row's action only. What acts is a
+    ``chronogem.agents.PolicyNet`` over [obs, velocity, goal]."""
 
-    def __init__(self, actor: Actor, obs_norm: RunningNorm, obs_dim: int, normalize_obs: bool,
-                 meta: dict[str, Any] | None = None, velocity_dim: int = 0):
+    def __init__(self, net: PolicyNet, obs_dim: int, velocity_dim: int = 0):
         super().__init__()
-        self.actor = actor
-        self.obs_norm = obs_norm
+        if net.in_dim != 2 * obs_dim + velocity_dim:
+            raise ValueError(f"GoalPolicy: a policy of {net.in_dim} inputs cannot take obs and goal of {obs_dim} "
+                             f"and {velocity_dim} velocities")
+        self.net = net
         self.obs_dim = obs_dim
         self.velocity_dim = velocity_dim
         """Velocity columns the policy observes between obs and goal (``C3POConfig.observe_velocity``)."""
-        self.action_dim = actor.action_dim
-        self.normalize_obs = normalize_obs
-        self.meta = dict(meta or {})
+        self.action_dim = net.action_dim
+        self.meta = net.meta
         """Where the policy comes from: env, env_overrides, eps reached, env_steps."""
+
+    @property
+    def actor(self) -> Any:
+        return self.net.actor
+
+    @property
+    def obs_norm(self) -> Any:
+        return self.net.obs_norm
 
     @torch.no_grad()
     def forward(self, obs: Tensor, goal: Tensor, velocity: Tensor | None = None, *,
@@ -63,29 +72,21 @@ class GoalPolicy(nn.Module):
             tensors = [obs, goal] + ([parts[1]] if self.velocity_dim else [])
             bad = [n for n, t in zip(names, tensors) if not bool(torch.isfinite(torch.as_tensor(t)).all())]
             raise ValueError(f"C3PO policy for {self.meta.get('env', '?')}: {' and '.join(bad)} hold NaN or inf")
-        lead = x.shape[:-1]
-        x = x.reshape(-1, 2 * self.obs_dim + self.velocity_dim)
-        z = self.obs_norm(x) if self.normalize_obs else x
-        return self.actor.deterministic(z).reshape(*lead, self.action_dim).to(obs.device)
+        return self.net(x).to(obs.device)
 
 
 def load_policy(path: str, device: torch.device | str | None = None) -> GoalPolicy:
     """The policy of a C3PO run: ``path`` is its output folder or a ``policy.pt`` file."""
     file = os.path.join(path, POLICY_FILE) if os.path.isdir(path) else path
     saved = load_torch(file, POLICY_FORMAT, "C3PO policy")
-    obs_dim, action_dim = int(saved["obs_dim"]), int(saved["action_dim"])
-    velocity_dim = int(saved.get("velocity_dim", 0))
-    tie = saved.get("obs_tie")
-    width = 2 * obs_dim + velocity_dim
     try:
-        actor = Actor(width, action_dim, tuple(saved["hidden"]), saved["action_low"], saved["action_high"])
-        actor.load_state_dict(saved["actor"])
-        norm = RunningNorm(width, saved["obs_clip"], tie=tuple(tie) if tie is not None else None)
-        norm.load_state_dict(saved["obs_norm"])
-    except (RuntimeError, ValueError, KeyError, TypeError) as err:
-        raise ValueError(f"{file}: corrupt C3PO policy ({type(err).__name__}: {str(err).splitlines()[0]})") from err
-    meta = {k: saved[k] for k in ("env", "env_overrides", "eps", "env_steps")}
-    policy = GoalPolicy(actor, norm, obs_dim, bool(saved["normalize_obs"]), meta, velocity_dim).eval()
+        obs_dim, action_dim = int(saved["obs_dim"]), int(saved["action_dim"])
+        velocity_dim = int(saved.get("velocity_dim", 0))
+        meta = {k: saved[k] for k in ("env", "env_overrides", "eps", "env_steps")}
+    except (KeyError, TypeError, ValueError) as err:
+        raise ValueError(f"{file}: corrupt C3PO policy ({type(err).__name__}: {err})") from err
+    net = PolicyNet.from_parts(2 * obs_dim + velocity_dim, action_dim, saved, meta, what=f"{file}: corrupt C3PO policy")
+    policy = GoalPolicy(net, obs_dim, velocity_dim).eval()
     return policy.to(device) if device is not None else policy
 
 

@@ -58,7 +58,7 @@ from c3po.run_log import LOSSES, METRICS, RunLog
 from chronogem import bridge, envs
 from chronogem.interrupt import deferred_interrupt
 from chronogem.precision import matmul_precision
-from chronogem.agents import SAC, Collector, Every, Hooks, Loop, ReplayBuffer, run_loop
+from chronogem.agents import SAC, Collector, Every, Hooks, Loop, ReplayBuffer, policy_parts, run_loop
 from chronogem.dataset import GoalSet, load_goals, split
 from chronogem.distributed import Dist, broadcast_module_
 from chronogem.files import (atomic_file, check_output_folder, holds_run, load_torch, remove_stale_temporaries,
@@ -452,17 +452,10 @@ class Trainer:
 
     def policy_state(self) -> dict[str, Any]:
         """What ``load_policy`` needs: the actor, the normaliser and the shapes (no critics, no buffer)."""
-        sac, cfg = self.sac, self.config
-        return {
-            "format": POLICY_FORMAT, "env": self.env_name, "env_overrides": self.env_overrides,
-            "obs_dim": self.env.obs_dim, "action_dim": self.env.action_dim, "velocity_dim": self.task.velocity_dim,
-            "obs_tie": sac.obs_norm.tie, "hidden": tuple(cfg.hidden), "normalize_obs": cfg.normalize_obs,
-            "obs_clip": sac.config.obs_clip, "action_low": torch.as_tensor(self.task.action_low),
-            "action_high": torch.as_tensor(self.task.action_high),
-            "actor": {k: v.cpu() for k, v in sac.actor.state_dict().items()},
-            "obs_norm": {k: v.cpu() for k, v in sac.obs_norm.state_dict().items()},
-            "eps": float(self.curriculum.eps), "env_steps": self.env_steps,
-        }
+        return {"format": POLICY_FORMAT, "env": self.env_name, "env_overrides": self.env_overrides,
+                "obs_dim": self.env.obs_dim, "action_dim": self.env.action_dim, "velocity_dim": self.task.velocity_dim,
+                **policy_parts(self.sac.actor, self.sac.obs_norm, self.config.normalize_obs),
+                "eps": float(self.curriculum.eps), "env_steps": self.env_steps}
 
     def _policy_matches(self) -> bool:
         """Whether the folder's ``policy.pt`` is the one of this state (the same env steps), so that a policy

@@ -25,7 +25,7 @@ from c3po import expert as ex
 from c3po import imitation as im
 from c3po import render
 from chronogem import envs
-from chronogem.agents import Actor, RunningNorm, SACConfig
+from chronogem.agents import Actor, PolicyNet, RunningNorm, SACConfig
 
 
 # --------------------------------------------------------------------------------------------------------
@@ -220,7 +220,7 @@ def test_expert_file_round_trip_without_training(tmp_path: os.PathLike) -> None:
     actor = Actor(12, 3, (8,), -torch.ones(3), torch.ones(3))
     norm = RunningNorm(12)
     norm.update(torch.randn(50, 12) * 3 + 1)
-    expert = ex.ExpertPolicy(actor, norm, True, {"env": "hopper"})
+    expert = PolicyNet(actor, norm, True, {"env": "hopper"})
     ex.save_expert(str(tmp_path), expert)
     obs = torch.randn(4, 12)
     torch.testing.assert_close(ex.load_expert(str(tmp_path))(obs), expert(obs))
@@ -423,7 +423,7 @@ def test_cli_imitate_end_to_end(hopper: envs.Env, backend: str | None, tmp_path:
 
     _write_policy(tmp_path / "policy", hopper)
     task = ex.ForwardTask(hopper)
-    ex.save_expert(str(tmp_path / "expert"), ex.ExpertPolicy(
+    ex.save_expert(str(tmp_path / "expert"), PolicyNet(
         Actor(task.obs_dim, 3, (16,), -torch.ones(3), torch.ones(3)), RunningNorm(task.obs_dim), True,
         {"env": "hopper", "env_overrides": {}, "total_env_steps": 0}))
     _write_chronogem_goals(tmp_path / "goals.npz", hopper)

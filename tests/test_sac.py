@@ -28,9 +28,11 @@ from chronogem.agents import (
     GraphedUpdates,
     Hooks,
     Loop,
+    PolicyNet,
     build_loop,
     evaluate,
     make_updates,
+    policy_parts,
     polyak_update,
     resolve_update_mode,
     run_loop,
@@ -277,6 +279,31 @@ def test_state_dict_round_trip_resumes_identically(tmp_path) -> None:
         outs.append(learner.update(_batch(seed=4)))
     for k in outs[0]:
         torch.testing.assert_close(outs[1][k], outs[0][k], msg=k)
+
+
+def test_the_policy_artefact_acts_as_its_learner_and_round_trips_through_its_parts() -> None:
+    """``PolicyNet`` (goal policies, experts, RND's and SMM's frozen snapshots): a frozen copy acts as the
+    learner does (deterministic: the squashed mean; stochastic: the same draw from the same seed), stays
+    as it was when the learner moves on, and comes back equal from ``policy_parts``; parts of another
+    shape are refused by name."""
+    sac = _sac()
+    obs = _batch(32, seed=5)["obs"]
+    frozen, sampled = PolicyNet.of(sac), PolicyNet.of(sac, deterministic=False)
+    torch.testing.assert_close(frozen(obs), sac.act(obs, deterministic=True), rtol=0, atol=0)
+    torch.manual_seed(3)
+    a = sampled(obs)
+    torch.manual_seed(3)
+    torch.testing.assert_close(a, sac.act(obs), rtol=0, atol=0)
+    before = frozen(obs)
+    sac.update(_batch())
+    assert not torch.equal(sac.act(obs, deterministic=True), before)
+    torch.testing.assert_close(frozen(obs), before, rtol=0, atol=0)
+    parts = policy_parts(frozen.actor, frozen.obs_norm, frozen.normalize_obs)
+    again = PolicyNet.from_parts(OBS_DIM, ACTION_DIM, parts, {"env": "test"})
+    torch.testing.assert_close(again(obs), before, rtol=0, atol=0)
+    assert again.meta == {"env": "test"} and again(obs[0]).shape == (ACTION_DIM,)
+    with pytest.raises(ValueError, match="corrupt policy .RuntimeError"):
+        PolicyNet.from_parts(OBS_DIM + 1, ACTION_DIM, parts)
 
 
 def test_compiled_update_matches_eager() -> None:

@@ -15,6 +15,7 @@ from chronogem.agents.collector import Collector, EnvTask, PendingStep, Policy, 
 from chronogem.agents.config import AUTO, GRAPH_MODES, PRECISIONS, UPDATE_MODES, SACConfig, resolve_update_mode
 from chronogem.agents.learner import SAC, polyak_update
 from chronogem.agents.losses import actor_loss, alpha_loss, critic_loss, critic_target
+from chronogem.agents.policy import PolicyNet, policy_parts
 from chronogem.agents.loop import EpisodeSums, Every, Hooks, Loop, build_loop, run_loop, timed_read, train
 from chronogem.agents.networks import Actor, Critic, RunningNorm, mlp
 from chronogem.agents.replay import ReplayBuffer
@@ -22,7 +23,7 @@ from chronogem.agents.updates import EagerUpdates, GraphedUpdates, make_updates
 
 __all__ = [
     "AUTO", "GRAPH_MODES", "PRECISIONS", "UPDATE_MODES", "Actor", "Collector", "Critic", "EagerUpdates", "EnvTask",
-    "EpisodeSums", "Every", "GraphedUpdates", "Hooks", "Loop", "PendingStep", "Policy", "ReplayBuffer", "RunningNorm", "SAC",
-    "SACConfig", "Task", "actor_loss", "alpha_loss", "build_loop", "critic_loss", "critic_target", "evaluate", "make_updates", "mlp", "polyak_update", "resolve_update_mode",
+    "EpisodeSums", "Every", "GraphedUpdates", "Hooks", "Loop", "PendingStep", "Policy", "PolicyNet", "ReplayBuffer", "RunningNorm", "SAC",
+    "SACConfig", "Task", "actor_loss", "alpha_loss", "build_loop", "critic_loss", "critic_target", "evaluate", "make_updates", "mlp", "policy_parts", "polyak_update", "resolve_update_mode",
     "run_loop", "timed_read", "train", "uniform_policy",
 ]

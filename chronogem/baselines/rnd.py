@@ -30,7 +30,6 @@ both are a reward model behind the ``Bonus`` protocol below.
 
 from __future__ import annotations
 
-import copy
 import dataclasses
 import math
 import time
@@ -42,7 +41,8 @@ import torch
 from torch import Tensor, nn
 
 from chronogem import bridge, validate
-from chronogem.agents import SAC, EnvTask, Hooks, Loop, Policy, RunningNorm, SACConfig, Task, build_loop, mlp, run_loop
+from chronogem.agents import (SAC, EnvTask, Hooks, Loop, Policy, PolicyNet, RunningNorm, SACConfig, Task, build_loop, mlp,
+                              run_loop)
 from chronogem.agents.collector import step_observed
 from chronogem.dataset import save_goals
 from chronogem.envs import Env, State
@@ -278,14 +278,7 @@ def train_intrinsic(task: Task, bonus: Bonus, config: SACConfig, *, num_envs: in
 
 def frozen_policy(sac: SAC) -> Policy:
     """The stochastic policy of ``sac`` as it is now (a copy of its actor and normaliser, on its device)."""
-    actor, norm = copy.deepcopy(sac.actor).eval(), copy.deepcopy(sac.obs_norm)
-    normalize = sac.config.normalize_obs
-
-    @torch.no_grad()
-    def act(obs: Tensor) -> Tensor:
-        return actor(norm(obs) if normalize else obs)[0]
-
-    return act
+    return PolicyNet.of(sac, deterministic=False)
 
 
 def mixture_policy(policies: list[Policy], num: int) -> Policy:
