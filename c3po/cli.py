@@ -36,9 +36,9 @@ from c3po.policy import load_policy
 from c3po.render import policy_goal_frames, policy_video, render_video
 from c3po.report import plot_training_curves, report_table, write_report
 from c3po.config import CPU_DEFAULTS, device_config
-from c3po.train import C3POConfig, Trainer, read_checkpoint_config
+from c3po.train import C3POConfig, Trainer, goal_split, read_checkpoint_config
 from chronogem import bridge, cpu_threads, distributed, envs, errors
-from chronogem.dataset import load_goals, split
+from chronogem.dataset import load_goals
 from chronogem.files import check_output_folder, holds_run, recover_run_folder, run_folder
 from chronogem.metrics import EntropyConfig
 from chronogem.options import add_config_options, given_fields, parse_pairs
@@ -331,11 +331,12 @@ def cmd_render(args: argparse.Namespace) -> int:
         policy = load_policy(args.policy)
         if policy.meta["env"] != args.env:
             raise ValueError(f"{args.policy} is a policy for {policy.meta['env']!r}, not {args.env!r}")
-        goal_set = load_goals(args.goals, env=args.env)
         found = training_settings({"policy": args.policy})
-        num_train = _from_training(None, "num_train_goals", "", found, C3POConfig.num_train_goals)
-        num_eval = _from_training(None, "num_eval_goals", "", found, C3POConfig.num_eval_goals)
-        _, held_out = split(goal_set, num_train, num_eval, seed=_from_training(None, "seed", "", found, 0))
+        # the held-out goals of the policy's own training split (the run's sizes and seed, as it saved them)
+        sizes = {k: _from_training(None, k, "", found, getattr(C3POConfig, k)) for k in ("num_train_goals",
+                                                                                      "num_eval_goals", "seed")}
+        trained = C3POConfig(**sizes)
+        _, held_out, _ = goal_split(args.env, args.goals, trained)
         if "qpos" not in held_out.physics:
             raise ValueError(f"{args.goals} holds no qpos for its goals: cannot draw their poses")
     except (FileNotFoundError, ValueError) as err:
