@@ -7,7 +7,8 @@ the whole iteration, for several settings side by side in one run, with the devi
 A variant is a comma-separated list of settings (the rest from ``BASE``): ``envs`` (num_envs), ``hidden``
 (widths, ``256x256``), ``batch``, ``ups`` (updates per vectorised step), ``jax`` (JAX CPU devices the envs
 are sharded over: ``XLA_FLAGS=--xla_force_host_platform_device_count``, so each variant runs in a fresh
-process) and ``torch`` (torch's CPU threads; ``default`` leaves torch's own). Each process, after its own
+process), ``emitters`` (XLA's CPU fusion emitters: ``off``, the package's default, or ``on``, XLA's own
+default) and ``torch`` (torch's CPU threads; ``default`` leaves torch's own). Each process, after its own
 warm-up (compilation never counts), synchronising with ``jax.block_until_ready``, times:
 
 1. env step: the collector's jitted task step alone (physics, observation, finiteness) on fixed actions;
@@ -37,7 +38,7 @@ sys.path.insert(0, ROOT)
 
 GOALS = os.path.join(ROOT, "benchmarks", "results", "random_walk_hopper_goals.npz")
 BASE = {"env": "hopper", "envs": "128", "hidden": "256x256", "batch": "256", "ups": "1", "jax": "1",
-        "torch": "default"}
+        "emitters": "off", "torch": "default"}
 DEFAULT_VARIANTS = [
     "envs=128,ups=1,jax=1,torch=default",  # `c3po train` at these sizes with torch's and JAX's own threads
     "envs=128,ups=1,jax=1,torch=1",
@@ -48,6 +49,8 @@ DEFAULT_VARIANTS = [
     "envs=512,ups=16,jax=2,torch=1",  # the paper's ratio, 32 updates per 1024 transitions
     "envs=1024,ups=8,jax=2,torch=1",
     "envs=512,ups=8,hidden=128x128,jax=2,torch=1",
+    "envs=512,ups=4,jax=2,torch=1,emitters=on",  # XLA's own code generator, against the recipe's row above
+    "envs=1024,ups=8,jax=2,torch=1,emitters=on",
 ]
 
 
@@ -83,13 +86,14 @@ def worker(v: dict[str, str], iters: int) -> dict[str, Any]:
 
     import c3po  # noqa: F401  (chronogem first: JAX's settings)
     from benchmarks.common import device_name
-    from c3po.train import C3POConfig, Trainer
+    from c3po.config import c3po_config
+    from c3po.train import Trainer
 
     if v["torch"] != "default":
         torch.set_num_threads(int(v["torch"]))
     envs_, ups = int(v["envs"]), float(v["ups"])
     hidden = tuple(int(w) for w in v["hidden"].split("x"))
-    config = C3POConfig(num_envs=envs_, batch_size=int(v["batch"]), hidden=hidden, lr=3e-4, updates_per_step=ups,
+    config = c3po_config(num_envs=envs_, batch_size=int(v["batch"]), hidden=hidden, lr=3e-4, updates_per_step=ups,
                         learning_starts=4 * envs_, buffer_size=2**17, num_train_goals=1024, num_eval_goals=128,
                         total_env_steps=2**62, eval_every=0, log_every=2**62, checkpoint_every=0,
                         checkpoint_replay=False, tensorboard=False)
@@ -98,7 +102,8 @@ def worker(v: dict[str, str], iters: int) -> dict[str, Any]:
     sync = lambda: _block(collector.state)  # noqa: E731
     out: dict[str, Any] = {**v, "device": device_name(), "jax_devices": len(jax.devices()),
                            "torch_threads": torch.get_num_threads(), "sharded": len(collector.placement.device_set),
-                           "torch_version": torch.__version__, "jax_version": jax.__version__}
+                           "torch_version": torch.__version__, "jax_version": jax.__version__,
+                           "xla_flags": os.environ.get("XLA_FLAGS", "")}
 
     action = jax.device_put(jax.numpy.zeros((envs_, collector.task.action_dim)), collector.placement)
     step = lambda: collector._step_fn(collector.state, action)  # noqa: E731  (the jitted step alone)
@@ -127,8 +132,13 @@ def worker(v: dict[str, str], iters: int) -> dict[str, Any]:
 def _run(text: str, args: argparse.Namespace) -> dict[str, Any]:
     v = parse_variant(text)
     path = os.path.join(args.out, "parts", text.replace(",", "_").replace("=", "") + ".json")
-    flags = " ".join(f for f in os.environ.get("XLA_FLAGS", "").split() if "host_platform_device_count" not in f)
-    env = {**os.environ, "XLA_FLAGS": f"{flags} --xla_force_host_platform_device_count={v['jax']}".strip()}
+    if v["emitters"] not in ("on", "off"):
+        raise SystemExit(f"emitters must be on or off, got {v['emitters']!r}")
+    ours = ("host_platform_device_count", "xla_cpu_use_fusion_emitters")
+    flags = " ".join(f for f in os.environ.get("XLA_FLAGS", "").split() if not any(o in f for o in ours))
+    flags += (f" --xla_force_host_platform_device_count={v['jax']}"
+              f" --xla_cpu_use_fusion_emitters={'true' if v['emitters'] == 'on' else 'false'}")
+    env = {**os.environ, "XLA_FLAGS": flags.strip()}
     cmd = [sys.executable, os.path.abspath(__file__), "--worker", text, "--json", path, "--iters", str(args.iters)]
     t0 = time.perf_counter()
     proc = subprocess.run(cmd, capture_output=True, text=True, env=env)
@@ -149,10 +159,10 @@ def _report(rows: list[dict[str, Any]], out: str, load: tuple[tuple[float, ...],
     devices = sorted({r["device"] for r in rows if r.get("device")})
     write_json(os.path.join(out, "c3po_cpu_speed.json"), {"devices": devices, "rows": rows,
                                                           "load_before": load[0], "load_after": load[1]})
-    keys = ["envs", "hidden", "batch", "ups", "sharded", "torch_threads", "env_steps_per_s", "updates_per_s",
+    keys = ["envs", "hidden", "batch", "ups", "emitters", "sharded", "torch_threads", "env_steps_per_s", "updates_per_s",
             "iteration_ms", "env_step_ms", "collect_ms", "updates_ms", "ms_per_update", "rest_ms",
             "env_only_steps_per_s", "error"]
-    header = ["envs", "hidden", "batch", "updates / step", "JAX devices", "torch threads", "iteration: env steps/s",
+    header = ["envs", "hidden", "batch", "updates / step", "fusion emitters", "JAX devices", "torch threads", "iteration: env steps/s",
               "iteration: updates/s", "ms / iteration", "env step ms", "collect ms", "updates ms", "ms / update",
               "rest ms", "env step alone: env steps/s", "error"]
     md = [f"# C3PO training iteration on the CPU: {', '.join(devices) or 'no device'}, {time.strftime('%Y-%m-%d')}\n",

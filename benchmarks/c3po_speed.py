@@ -27,7 +27,6 @@ Writes OUT/c3po_speed.json, .md and .png (env steps per second of every variant)
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import os
 import subprocess
@@ -65,13 +64,13 @@ def _goal_set(env_name: str, env: Any, path: str | None, num: int, seed: int) ->
 
 
 def _config(small: bool, mode: str, precision: str) -> Any:
-    from c3po.train import C3POConfig
+    from c3po.config import C3POConfig, with_settings
 
     config = C3POConfig()
     if small:
-        config = dataclasses.replace(config, num_envs=16, batch_size=64, hidden=(32, 32), learning_starts=64,
+        config = with_settings(config, num_envs=16, batch_size=64, hidden=(32, 32), learning_starts=64,
                                      buffer_size=4096, updates_per_step=2.0, num_train_goals=64, num_eval_goals=8)
-    return dataclasses.replace(config, total_env_steps=2**62, eval_every=0, log_every=2**62, checkpoint_every=0,
+    return with_settings(config, total_env_steps=2**62, eval_every=0, log_every=2**62, checkpoint_every=0,
                                checkpoint_replay=False, tensorboard=False, update_mode=mode, precision=precision)
 
 
@@ -111,7 +110,7 @@ def worker(env_name: str, mode: str, precision: str, goals: str | None, small: b
 
     config = _config(small, mode, precision)
     env = envs.make(env_name)
-    goal_set = _goal_set(env_name, env, goals, config.num_train_goals + config.num_eval_goals, config.seed)
+    goal_set = _goal_set(env_name, env, goals, config.num_train_goals + config.num_eval_goals, config.sac.seed)
     trainer = Trainer(env_name, goal_set, tempfile.mkdtemp(prefix="c3po_speed_"), config)
     loop, device = trainer.loop, trainer.device
     state = lambda: trainer.collector.state  # noqa: E731
@@ -139,7 +138,7 @@ def worker(env_name: str, mode: str, precision: str, goals: str | None, small: b
     out["loop_updates_per_s"] = (trainer.updates - updates0) / (dt * iters)
     out["ms_per_iteration"] = 1e3 * dt
 
-    block = max(1, int(config.updates_per_step))
+    block = max(1, int(config.sac.updates_per_step))
     dt = _timed(lambda: loop.run_updates(block), max(iters // 2, 2), device, state)
     out["updates_per_s"] = block / dt
     out["ms_per_update"] = 1e3 * dt / block

@@ -8,7 +8,7 @@ AUC, cross-validation across goal sets, EWGA) and the trained policy as a torch 
 
 import chronogem as _chronogem  # noqa: F401  (JAX's memory setting must precede any JAX import)
 
-from c3po.config import CPU_DEFAULTS, device_config  # noqa: E402
+from c3po.config import CPU_DEFAULTS, PAPER_SAC, c3po_config, device_config, flat_settings, with_settings  # noqa: E402
 from c3po.curriculum import Curriculum, curriculum_step  # noqa: E402
 from c3po.crossval import EvalConfig, cross_validate  # noqa: E402
 from c3po.evaluate import auc, eps_grid, evaluate_policy, evaluate_success, ewga, make_evaluator, success_curve  # noqa: E402
@@ -44,7 +44,7 @@ from c3po.render import goal_frames, policy_video, render_video  # noqa: E402  (
 from c3po.train import C3POConfig, Trainer, load_checkpoint  # noqa: E402
 
 __all__ = [
-    "C3POConfig", "CPU_DEFAULTS", "Curriculum", "EvalConfig", "FALL_HEIGHT", "GoalLayout", "GoalPolicy", "GoalState", "GoalTask",
+    "C3POConfig", "CPU_DEFAULTS", "PAPER_SAC", "c3po_config", "with_settings", "flat_settings", "Curriculum", "EvalConfig", "FALL_HEIGHT", "GoalLayout", "GoalPolicy", "GoalState", "GoalTask",
     "Trainer", "auc", "body_points", "cross_validate", "curriculum_step", "device_config", "eps_grid", "evaluate_policy",
     "evaluate_success", "ewga", "goal_distance", "goal_layout", "goal_reward", "load_checkpoint", "load_policy",
     "make_evaluator", "success", "success_curve", "write_report",

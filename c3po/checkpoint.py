@@ -16,8 +16,8 @@ from chronogem.agents import ReplayBuffer
 from chronogem.distributed import Dist
 
 CHECKPOINT = "checkpoint.pt"
-CHECKPOINT_FORMAT = "c3po.checkpoint/3"
-OLD_FORMATS = ("c3po.checkpoint/1", "c3po.checkpoint/2")  # other layouts of the same parts: refused, not migrated
+CHECKPOINT_FORMAT = "c3po.checkpoint/4"
+OLD_FORMATS = ("c3po.checkpoint/1", "c3po.checkpoint/2", "c3po.checkpoint/3")  # other layouts of the same parts: refused, not migrated
 PARTS = ("env", "env_overrides", "config", "train_goals", "world", "sac", "curriculum", "loop", "buffer", "collector",
          "rng", "schedule", "history")
 """A checkpoint's entries beside ``format``: the run's identity, then each object's ``state_dict``. ``buffer``

@@ -35,12 +35,13 @@ from c3po.imitation import StudyConfig, imitation_study, table_markdown
 from c3po.policy import load_policy
 from c3po.render import policy_goal_frames, policy_video, render_video
 from c3po.report import plot_training_curves, report_table, write_report
-from c3po.config import CPU_DEFAULTS, device_config
+from c3po.config import CPU_DEFAULTS, PAPER_SAC, c3po_config, device_config, flat_settings, with_settings
 from c3po.train import C3POConfig, Trainer, goal_split, read_checkpoint_config
 from chronogem import bridge, cpu_threads, distributed, envs, errors
 from chronogem.dataset import load_goals
 from chronogem.files import check_output_folder, holds_run, recover_run_folder, run_folder
 from chronogem.metrics import EntropyConfig
+from chronogem.agents import SACConfig
 from chronogem.options import add_config_options, given_fields, parse_pairs
 
 
@@ -84,11 +85,11 @@ def cmd_train(args: argparse.Namespace) -> int:
 def _train(args: argparse.Namespace, goals: Any, dist: Any) -> int:
     main = dist is None or dist.rank == 0
     say = print if main else (lambda *a, **k: None)
-    given = given_fields(args, C3POConfig)
+    given = {**given_fields(args, SACConfig), **given_fields(args, C3POConfig)}
     try:
         device = bridge.learner_device(args.device)
         base = read_checkpoint_config(args.out) if args.resume else device_config(device)
-        config = dataclasses.replace(base, **given)
+        config = with_settings(base, **given)
         trainer = Trainer(args.env, goals, args.out, config, resume=args.resume, overwrite=args.overwrite,
                           device=args.device,
                           env_overrides=_overrides(args.env_overrides), dist=dist)
@@ -163,7 +164,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
                                            default.num_train_goals),
             num_eval_goals=_from_training(args.num_eval_goals, "num_eval_goals", "--num-eval-goals", found,
                                           default.num_eval_goals),
-            split_seed=_from_training(args.split_seed, "seed", "--split-seed", found, default.seed),
+            split_seed=_from_training(args.split_seed, "seed", "--split-seed", found, default.sac.seed),
             whole_file=args.whole_file, entropy=entropy, entropy_of=args.entropy_of,
             entropy_on=args.entropy_on)
         entropies = None
@@ -214,7 +215,9 @@ def _train_parser(sub: Any) -> None:
     tr.add_argument("--env-overrides", default="", metavar="NAME=VALUE,...",
                     help="env overrides (default: those the goal set was generated with; must agree with them)")
     tr.add_argument("--no-progress", action="store_true", help="no progress bar")
-    add_config_options(tr, C3POConfig, aliases={"total_env_steps": ["--steps"]},
+    add_config_options(tr, C3POConfig, aliases={"total_env_steps": ["--steps"]}, skip=("sac",),
+                       alternative=("without a GPU", CPU_DEFAULTS))
+    add_config_options(tr, SACConfig, defaults=dataclasses.asdict(PAPER_SAC),
                        alternative=("without a GPU", CPU_DEFAULTS))
     tr.set_defaults(func=cmd_train)
 
@@ -333,9 +336,9 @@ def cmd_render(args: argparse.Namespace) -> int:
             raise ValueError(f"{args.policy} is a policy for {policy.meta['env']!r}, not {args.env!r}")
         found = training_settings({"policy": args.policy})
         # the held-out goals of the policy's own training split (the run's sizes and seed, as it saved them)
-        sizes = {k: _from_training(None, k, "", found, getattr(C3POConfig, k)) for k in ("num_train_goals",
-                                                                                      "num_eval_goals", "seed")}
-        trained = C3POConfig(**sizes)
+        defaults = flat_settings(C3POConfig())
+        trained = c3po_config(**{k: _from_training(None, k, "", found, defaults[k])
+                                 for k in ("num_train_goals", "num_eval_goals", "seed")})
         _, held_out, _ = goal_split(args.env, args.goals, trained)
         if "qpos" not in held_out.physics:
             raise ValueError(f"{args.goals} holds no qpos for its goals: cannot draw their poses")

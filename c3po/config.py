@@ -1,5 +1,5 @@
-"""C3PO's settings: the config dataclass, the fields a resumed run may change, and the SAC config it
-implies."""
+"""C3PO's settings: the config dataclass (which nests the SAC learner's), its CPU defaults, the fields a
+resumed run may change, and the flat names by which the command line and scripts give settings."""
 
 from __future__ import annotations
 
@@ -10,13 +10,31 @@ from typing import Any
 import torch
 
 from chronogem import validate
-from chronogem.agents import AUTO, PRECISIONS, UPDATE_MODES, SACConfig
+from chronogem.agents import SACConfig
+
+
+# The paper's SAC (its table "C3PO-SAC Hyperparameters"): 4 x 1024 networks, batch 1024, lr 3e-5, gamma 0.98,
+# a 2^20 replay that must hold 2^13 transitions before the first update. "Gradient updates per actor episode:
+# 32 x episode length" is read as: while the actors play one episode (episode_length vectorised steps, all
+# actors at once) the learner makes 32 x episode_length updates, i.e. 32 per vectorised step; with 1024 actors
+# and batch 1024 each transition is sampled 32 times on average. (Per single actor's episode it would be 32
+# updates per transition, 32 x 1024 per vectorised step.) tau, init_alpha and the tuned temperature are not in
+# the paper: SAC's usual values.
+PAPER_SAC = SACConfig(hidden=(1024, 1024, 1024, 1024), lr=3e-5, gamma=0.98, tau=0.005, batch_size=1024,
+                      buffer_size=2**20, init_alpha=1.0, normalize_obs=True, updates_per_step=32.0,
+                      learning_starts=2**13)
 
 
 @dataclasses.dataclass(frozen=True)
 class C3POConfig:
     """C3PO's settings. The defaults are the paper's (its table "C3PO-SAC Hyperparameters") where it gives
-    one; the rest are documented choices."""
+    one; the rest are documented choices. The SAC learner's settings are one nested ``SACConfig``; scripts
+    and the command line give all settings by flat name (``c3po_config``, ``with_settings``)."""
+
+    sac: SACConfig = PAPER_SAC
+    """The SAC learner's settings (``chronogem.agents.SACConfig``): the paper's ``PAPER_SAC`` by default.
+    ``sac.seed`` is the run's seed: torch's, the JAX keys' and the train/eval goal split's. Its
+    ``buffer_size`` is at least ``num_envs`` (one vectorised step)."""
 
     total_env_steps: int = 50_000_000
     """Transitions to collect in all (all envs together; >= 1); a resumed run continues up to this number."""
@@ -27,44 +45,8 @@ class C3POConfig:
     episode_length: int = 128
     """T: an episode ends on success or after this many steps (the paper: 128; >= 1)."""
 
-    batch_size: int = 1024
-    """Transitions per gradient update (the paper: 1024; >= 1)."""
-
-    gamma: float = 0.98
-    """Discount (the paper: 0.98), in [0, 1)."""
-
-    lr: float = 3e-5
-    """Adam learning rate of the actor, the critics and the temperature (the paper: 3e-5; > 0)."""
-
-    tau: float = 0.005
-    """Polyak step of the target critics per update, in (0, 1] (not in the paper; SAC's usual value)."""
-
-    hidden: tuple[int, ...] = (1024, 1024, 1024, 1024)
-    """Hidden widths of the actor and of each critic (the paper: 4 x 1024; each >= 1)."""
-
-    normalize_obs: bool = True
-    """Standardise observations (and goals) with running statistics (the paper: true)."""
-
     reward_scale: float = 1.0
     """Multiplier of the stored rewards (the paper: 1; > 0)."""
-
-    init_alpha: float = 1.0
-    """Initial SAC temperature (> 0; learned towards an entropy of -action_dim)."""
-
-    learning_starts: int = 2**13
-    """Transitions collected with uniform random actions before the first update (the paper's minimum
-    replay size, 2^13; >= 0)."""
-
-    buffer_size: int = 2**20
-    """Replay capacity in transitions, on the learner's device (the paper: 2^20); at least batch_size and
-    num_envs (one vectorised step)."""
-
-    updates_per_step: float = 32.0
-    """Gradient updates per vectorised step (>= 0; one transition from each of ``num_envs`` envs). The paper's
-    "gradient updates per actor episode: 32 x episode length" read as: while the actors play one episode
-    (episode_length vectorised steps, all actors at once) the learner makes 32 x episode_length updates, i.e.
-    32 per vectorised step; with 1024 actors and batch 1024 each transition is sampled 32 times on average.
-    (Per single actor's episode it would be 32 updates per transition, 32 x 1024 per vectorised step.)"""
 
     initial_eps: float = 1.0
     """Starting success threshold (> 0) on the squared distance max_i ||b_i - g_i||^2 (tolerant: every body
@@ -126,50 +108,36 @@ class C3POConfig:
     tensorboard: bool = True
     """Also write metrics as TensorBoard events (if TensorBoard is installed)."""
 
-    update_mode: str = AUTO
-    """How the SAC updates run (``chronogem.agents.UPDATE_MODES``): auto is cuda-graph on a GPU (an
-    iteration's 32 updates, replay sampling included, replayed as one CUDA graph), eager on a CPU and with
-    several processes."""
-
-    precision: str = "tf32"
-    """Matrix-product arithmetic of the networks on a GPU: fp32, tf32 (TF32 tensor cores) or bf16 (autocast,
-    float32 weights). A process-wide torch setting (``chronogem.agents.PRECISIONS``)."""
-
-    seed: int = 0
-    """Seed of torch, of the JAX keys and of the train/eval goal split (>= 0)."""
-
     def __post_init__(self) -> None:
-        validate.integer_at_least(self, 1, "total_env_steps", "num_envs", "episode_length", "batch_size",
-                                  "num_train_goals", "num_eval_goals", "log_every")
-        validate.integer_at_least(self, 0, "learning_starts", "eval_every", "checkpoint_every", "seed")
-        validate.in_interval(self, "gamma", 0.0, 1.0, closed_high=False)
-        validate.in_interval(self, "tau", 0.0, 1.0, closed_low=False)
-        validate.positive(self, "lr", "reward_scale", "init_alpha", "initial_eps")
-        validate.at_least(self, 0.0, "updates_per_step", "fall_penalty")
+        validate.require(self, "sac", lambda v: isinstance(v, SACConfig), "a chronogem.agents.SACConfig")
+        validate.integer_at_least(self, 1, "total_env_steps", "num_envs", "episode_length", "num_train_goals",
+                                  "num_eval_goals", "log_every")
+        validate.integer_at_least(self, 0, "eval_every", "checkpoint_every")
+        validate.positive(self, "reward_scale", "initial_eps")
+        validate.at_least(self, 0.0, "fall_penalty")
         validate.at_least(self, 1.0, "success_window")
         validate.in_interval(self, "eps_threshold", 0.0, 1.0, closed_low=False)
         validate.in_interval(self, "eps_multiplier", 0.0, 1.0, closed_low=False)
-        validate.widths(self, "hidden")
-        validate.require(self, "buffer_size", lambda v: isinstance(v, int) and v >= max(self.batch_size, self.num_envs),
-                         f"an integer >= batch_size ({self.batch_size}) and >= num_envs ({self.num_envs})")
+        if self.sac.buffer_size < self.num_envs:
+            raise validate.ConfigError(f"C3POConfig: sac.buffer_size must be >= num_envs ({self.num_envs}), got "
+                             f"{self.sac.buffer_size}")
         validate.require(self, "eval_eps", lambda v: isinstance(v, tuple) and len(v) > 0
                          and all(isinstance(e, (int, float)) and math.isfinite(e) and e > 0 for e in v),
                          "a non-empty tuple of finite numbers > 0")
         validate.require(self, "fall_height", lambda v: v is None or (isinstance(v, (int, float))
                                                                       and not isinstance(v, bool)),
                          "a number (inf or nan: no penalty) or None")
-        validate.boolean(self, "normalize_obs", "checkpoint_replay", "tensorboard", "observe_velocity",
-                         "relabel_success", "tie_goal_norm")
-        validate.one_of(self, "update_mode", (AUTO,) + UPDATE_MODES)
-        validate.one_of(self, "precision", PRECISIONS)
+        validate.boolean(self, "checkpoint_replay", "tensorboard", "observe_velocity", "relabel_success",
+                         "tie_goal_norm")
 
 
 # C3PO without a GPU: settings for a small CPU, on top of C3POConfig's defaults (the paper's, for a GPU), chosen
 # by measurement on 2 cores (benchmarks/c3po_cpu_speed.py, docs/c3po.md "On a CPU"). The env step of 512 hoppers
-# sharded over both cores (chronogem.envs.batch_placement) costs about 130 ms and a SAC update of 2 x 256
-# networks on a batch of 256 about 24 ms of one core, near its peak arithmetic rate: at the paper's 32 updates
-# per 1024 transitions the updates would take three quarters of the time, so the recipe makes 4 updates per
-# step of 512 envs (1 per 128 transitions) with a 10x larger learning rate, about 2.6e3 env steps/s. Evaluation
+# sharded over both cores (chronogem.envs.batch_placement) costs 60 to 80 ms (with XLA's CPU fusion emitters
+# off, as `import chronogem` sets them) and a SAC update of 2 x 256 networks on a batch of 256 15 to 24 ms of
+# one core, near its peak arithmetic rate: at the paper's 32 updates per 1024 transitions the updates would
+# take most of the time, so the recipe makes 4 updates per step of 512 envs (1 per 128 transitions) with a
+# 10x larger learning rate, about 4e3 env steps/s. Evaluation
 # and logging come more often, since a CPU run is 10 to 100 times shorter. The policy sees its velocities: on
 # hopper at this recipe (1M env steps, 2 seeds) success at eps 0.25 on held-out goals rose from 0.12 to 0.40
 # (benchmarks/results/c3po_cpu_ab_velocity/); a GPU run keeps the paper's positions-only observation.
@@ -177,32 +145,58 @@ CPU_DEFAULTS: dict[str, Any] = dict(num_envs=512, hidden=(256, 256), batch_size=
                                     eval_every=250_000, log_every=50_000, observe_velocity=True)
 
 
+SAC_FIELDS = frozenset(f.name for f in dataclasses.fields(SACConfig))
+"""Settings given by flat name that belong to the nested ``C3POConfig.sac``."""
+
+C3PO_FIELDS = frozenset(f.name for f in dataclasses.fields(C3POConfig)) - {"sac"}
+"""C3POConfig's own settings."""
+
+
+def with_settings(config: C3POConfig, **settings: Any) -> C3POConfig:
+    """``config`` with ``settings`` replaced, each given by its flat name (a C3POConfig field, or a SACConfig
+    field of ``config.sac``); an unknown name is an error that lists the known ones."""
+    unknown = sorted(set(settings) - SAC_FIELDS - C3PO_FIELDS)
+    if unknown:
+        raise ValueError(f"unknown C3PO setting(s) {unknown}; known: {sorted(SAC_FIELDS | C3PO_FIELDS)}")
+    sac = {k: v for k, v in settings.items() if k in SAC_FIELDS}
+    own = {k: v for k, v in settings.items() if k in C3PO_FIELDS}
+    return dataclasses.replace(config, sac=dataclasses.replace(config.sac, **sac), **own)
+
+
+def c3po_config(**settings: Any) -> C3POConfig:
+    """A C3POConfig from flat names: the paper's defaults, then ``settings`` (``with_settings``)."""
+    return with_settings(C3POConfig(), **settings)
+
+
+def flat_settings(config: C3POConfig) -> dict[str, Any]:
+    """Every setting of ``config`` by flat name, the nested SAC config's included: {name: value}."""
+    own = {f.name: getattr(config, f.name) for f in dataclasses.fields(config) if f.name != "sac"}
+    return {**dataclasses.asdict(config.sac), **own}
+
+
 def device_config(device: Any, **given: Any) -> C3POConfig:
     """The C3POConfig for learning on ``device`` (a torch device): C3POConfig's defaults (the paper's), then
-    ``CPU_DEFAULTS`` where ``device`` is a CPU, then ``given``."""
+    ``CPU_DEFAULTS`` where ``device`` is a CPU, then ``given`` (flat names)."""
     cpu = torch.device(device).type == "cpu"
-    return C3POConfig(**{**(CPU_DEFAULTS if cpu else {}), **given})
+    return c3po_config(**{**(CPU_DEFAULTS if cpu else {}), **given})
 
 
-# Fields that may change when a run is resumed; every other field must match the checkpoint's.
+# Fields (flat names) that may change when a run is resumed; every other setting must match the checkpoint's.
 RESUMABLE_FIELDS = frozenset({"total_env_steps", "eval_every", "log_every", "checkpoint_every", "checkpoint_replay",
                               "tensorboard", "update_mode", "precision"})
 
 
 def config_from_dict(values: dict[str, Any]) -> C3POConfig:
-    """A C3POConfig from ``dataclasses.asdict`` output (lists back to tuples); unknown keys are an error
-    (configs of older layouts are not migrated: their checkpoints are refused by format first)."""
-    names = {f.name for f in dataclasses.fields(C3POConfig)}
-    unknown = sorted(set(values) - names)
-    if unknown:
-        raise ValueError(f"unknown C3POConfig field(s) {unknown}")
-    return C3POConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in values.items()})
-
-
-def sac_config(config: C3POConfig) -> SACConfig:
-    """The shared SAC learner's config for a C3PO config."""
-    return SACConfig(hidden=config.hidden, lr=config.lr, gamma=config.gamma, tau=config.tau,
-                     batch_size=config.batch_size, buffer_size=config.buffer_size, init_alpha=config.init_alpha,
-                     normalize_obs=config.normalize_obs, updates_per_step=config.updates_per_step,
-                     learning_starts=config.learning_starts, update_mode=config.update_mode,
-                     precision=config.precision, seed=config.seed)
+    """A C3POConfig from ``dataclasses.asdict`` output (the SAC config nested under "sac"; lists back to
+    tuples); unknown keys are an error (configs of older layouts are not migrated: their checkpoints are
+    refused by format first)."""
+    tuples = lambda d: {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}  # noqa: E731
+    unknown = sorted(set(values) - C3PO_FIELDS - {"sac"})
+    if unknown or not isinstance(values.get("sac"), dict):
+        raise ValueError(f"not a C3POConfig of this layout: unknown field(s) {unknown}" if unknown
+                         else "not a C3POConfig of this layout: no nested 'sac' settings")
+    unknown_sac = sorted(set(values["sac"]) - SAC_FIELDS)
+    if unknown_sac:
+        raise ValueError(f"unknown SACConfig field(s) {unknown_sac}")
+    own = {k: v for k, v in values.items() if k != "sac"}
+    return C3POConfig(sac=SACConfig(**tuples(values["sac"])), **tuples(own))

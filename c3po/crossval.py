@@ -316,7 +316,8 @@ def training_settings(policy_paths: Mapping[str, str]) -> dict[str, dict[str, An
         try:
             with open(file) as f:
                 saved = json.load(f).get("config", {})
-        except (OSError, json.JSONDecodeError, AttributeError) as err:
+            saved = {**saved.pop("sac", {}), **saved}  # the SAC learner's settings (the seed) nest under "sac"
+        except (OSError, json.JSONDecodeError, AttributeError, TypeError) as err:
             raise ValueError(f"{file}: unreadable C3PO run config ({type(err).__name__}: {err})") from err
         for k in keys:
             if k in saved:

@@ -48,7 +48,7 @@ from torch import Tensor
 
 from c3po import checkpoint
 from c3po.checkpoint import CHECKPOINT, load_checkpoint, read_checkpoint_config
-from c3po.config import RESUMABLE_FIELDS, C3POConfig, config_from_dict, sac_config
+from c3po.config import RESUMABLE_FIELDS, C3POConfig, config_from_dict, flat_settings
 from c3po.curriculum import Curriculum
 from c3po.evaluate import evaluate_success, make_evaluator
 from c3po.goals import GoalTask, default_fall_height
@@ -79,7 +79,7 @@ def goal_split(env: str, goals: str | GoalSet, config: C3POConfig,
     if env_overrides is not None and tuplify(dict(env_overrides)) != saved:  # a set made without any too
         raise ValueError(f"env overrides {env_overrides} differ from the goal set's {saved or '(none)'}")
     overrides = tuplify(dict(env_overrides)) if env_overrides is not None else saved
-    train_goals, eval_goals = split(goal_set, config.num_train_goals, config.num_eval_goals, seed=config.seed)
+    train_goals, eval_goals = split(goal_set, config.num_train_goals, config.num_eval_goals, seed=config.sac.seed)
     return train_goals, eval_goals, overrides
 
 
@@ -173,8 +173,8 @@ class Trainer:
     def _build(self, config: C3POConfig, overrides: dict[str, Any]) -> None:
         """The env, curriculum, goal task, learner, replay, collector and their loop (this process's share)."""
         dist = self.dist
-        torch.manual_seed(config.seed)  # the same on every process: identical networks from the start
-        generator = torch.Generator(device=self.device).manual_seed(self.stream_seed(config.seed))
+        torch.manual_seed(config.sac.seed)  # the same on every process: identical networks from the start
+        generator = torch.Generator(device=self.device).manual_seed(self.stream_seed(config.sac.seed))
         self.env = envs.make(self.env_name, **overrides)
         self.fall_height = default_fall_height(self.env_name, config.fall_height)
         self.curriculum = Curriculum(config.initial_eps, config.eps_threshold, config.eps_multiplier,
@@ -182,14 +182,14 @@ class Trainer:
         self.task = GoalTask(self.env, self.train_goals.numpy(), self.curriculum.eps, self.fall_height,
                              config.fall_penalty, observe_velocity=config.observe_velocity)
         self.sac = SAC(self.task.obs_dim, self.task.action_dim, self.task.action_low, self.task.action_high,
-                       sac_config(config), self.device, grad_mean=dist.mean if dist is not None else None,
+                       config.sac, self.device, grad_mean=dist.mean if dist is not None else None,
                        obs_tie=self.task.goal_tie() if config.tie_goal_norm else None)
         if dist is not None:  # identical already (same seed); made certain, since every step assumes it
             broadcast_module_(self.sac.modules(), dist)
             # From here on each process draws its own actions and policy noise.
-            torch.manual_seed(self.stream_seed(config.seed, salt=-1))
+            torch.manual_seed(self.stream_seed(config.sac.seed, salt=-1))
         buffer = ReplayBuffer(self.local_buffer, self.task.obs_dim, self.task.action_dim, self.device)
-        key_collect, self._key_eval = jax.random.split(jax.random.key(config.seed))
+        key_collect, self._key_eval = jax.random.split(jax.random.key(config.sac.seed))
         if dist is not None:  # each process's actors start from their own states
             key_collect = jax.random.fold_in(key_collect, self.rank)
         collector = Collector(self.task, self.local_envs, config.episode_length, key_collect, self.device)
@@ -202,9 +202,9 @@ class Trainer:
 
     def _share(self, config: C3POConfig, name: str) -> int:
         """This process's share of a global size; an error unless the number of processes divides it."""
-        value = getattr(config, name)
+        value = flat_settings(config)[name]
         if value % self.world:
-            raise ValueError(f"C3POConfig.{name}={value} must be divisible by the number of processes ({self.world})")
+            raise ValueError(f"C3PO's {name}={value} must be divisible by the number of processes ({self.world})")
         return value // self.world
 
     def stream_seed(self, seed: int, salt: int = 0) -> int:
@@ -228,11 +228,10 @@ class Trainer:
             raise ValueError(f"{path} is a run on env {saved['env']!r}, not {self.env_name!r}")
         if tuplify(saved["env_overrides"]) != overrides:
             raise ValueError(f"{path} was trained with env overrides {saved['env_overrides']}, not {overrides}")
-        old = config_from_dict(saved["config"])
-        changed = [f.name for f in dataclasses.fields(C3POConfig)
-                   if f.name not in RESUMABLE_FIELDS and getattr(old, f.name) != getattr(config, f.name)]
+        old, new = flat_settings(config_from_dict(saved["config"])), flat_settings(config)
+        changed = [n for n in new if n not in RESUMABLE_FIELDS and old[n] != new[n]]
         if changed:
-            detail = ", ".join(f"{n}: {getattr(old, n)!r} -> {getattr(config, n)!r}" for n in changed)
+            detail = ", ".join(f"{n}: {old[n]!r} -> {new[n]!r}" for n in changed)
             raise ValueError(f"cannot resume {path} with a different config ({detail}); only "
                              f"{sorted(RESUMABLE_FIELDS)} may change")
         if not torch.equal(saved["train_goals"], train_goals.to(torch.float32).cpu()):
@@ -412,8 +411,8 @@ class Trainer:
                 if "cuda" in rng and self.device.type == "cuda":
                     torch.cuda.set_rng_state(rng["cuda"], self.device)
             else:  # new streams, distinct per process and from the old ones
-                torch.manual_seed(self.stream_seed(self.config.seed, salt=1 + self.env_steps))
-                self.generator.manual_seed(self.stream_seed(self.config.seed, salt=2 + self.env_steps))
+                torch.manual_seed(self.stream_seed(self.config.sac.seed, salt=1 + self.env_steps))
+                self.generator.manual_seed(self.stream_seed(self.config.sac.seed, salt=2 + self.env_steps))
         except (KeyError, RuntimeError, ValueError, TypeError) as err:
             raise ValueError(f"{self.checkpoint_path}: corrupt C3PO checkpoint ({type(err).__name__}: {err})") from err
         if state["buffer"] is None:  # without the stored transitions, learning waits for learning_starts again
@@ -454,7 +453,7 @@ class Trainer:
         """What ``load_policy`` needs: the actor, the normaliser and the shapes (no critics, no buffer)."""
         return {"format": POLICY_FORMAT, "env": self.env_name, "env_overrides": self.env_overrides,
                 "obs_dim": self.env.obs_dim, "action_dim": self.env.action_dim, "velocity_dim": self.task.velocity_dim,
-                **policy_parts(self.sac.actor, self.sac.obs_norm, self.config.normalize_obs),
+                **policy_parts(self.sac.actor, self.sac.obs_norm, self.config.sac.normalize_obs),
                 "eps": float(self.curriculum.eps), "env_steps": self.env_steps}
 
     def _policy_matches(self) -> bool:
@@ -480,6 +479,6 @@ def train(env: str, goals: str | GoalSet, out: str, config: C3POConfig = C3POCon
     return trainer
 
 
-__all__ = ["C3POConfig", "RESUMABLE_FIELDS", "Trainer", "config_from_dict", "goal_split", "load_checkpoint", "read_checkpoint_config", "sac_config", "train"]
+__all__ = ["C3POConfig", "RESUMABLE_FIELDS", "Trainer", "config_from_dict", "goal_split", "load_checkpoint", "read_checkpoint_config", "train"]
 
 

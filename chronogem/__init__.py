@@ -12,9 +12,16 @@ therefore also asks JAX for one host device per CPU this process may use
 already), so that a batch of envs sharded over them (``chronogem.envs.batch_placement``, which the SAC
 collectors use on a CPU) steps on every core. Unsharded computations still run on the first device, as
 before; on a GPU machine the flag changes only the host platform, which JAX does not compute on.
+
+With jaxlib 0.10 it also turns off XLA's CPU fusion emitters (``--xla_cpu_use_fusion_emitters=false``,
+unless the user's ``XLA_FLAGS`` names that flag): on MJX's bodies the older code generator compiles a step
+in about 0.6 of the time and runs it faster (``benchmarks/c3po_cpu_speed.py``, rows ``emitters=on`` against
+the default). The results agree to float rounding. jaxlib 0.11 has no such flag, and XLA stops the process
+on a flag it does not know, so there it is not set.
 """
 
 import os as _os
+from importlib import metadata as _metadata
 
 _JAX_MEMORY_VARIABLES = (
     "XLA_PYTHON_CLIENT_PREALLOCATE",
@@ -25,12 +32,32 @@ if not any(v in _os.environ for v in _JAX_MEMORY_VARIABLES):
     _os.environ["XLA_PYTHON_CLIENT_PREALLOCATE"] = "false"
 
 _HOST_DEVICES_FLAG = "--xla_force_host_platform_device_count"
-if _HOST_DEVICES_FLAG not in _os.environ.get("XLA_FLAGS", ""):
+_FUSION_EMITTERS_FLAG = "--xla_cpu_use_fusion_emitters"
+
+
+def _jaxlib_minor() -> tuple[int, ...]:
     try:
-        _cpus = len(_os.sched_getaffinity(0))
-    except AttributeError:  # not Linux
-        _cpus = _os.cpu_count() or 1
-    _os.environ["XLA_FLAGS"] = f"{_os.environ.get('XLA_FLAGS', '')} {_HOST_DEVICES_FLAG}={_cpus}".strip()
+        return tuple(int(p) for p in _metadata.version("jaxlib").split(".")[:2])
+    except (_metadata.PackageNotFoundError, ValueError):
+        return ()
+
+
+def xla_flags(flags: str, cpus: int, jaxlib: tuple[int, ...]) -> str:
+    """``flags`` (the user's XLA_FLAGS) with this package's CPU settings added where they name none: one
+    host device per CPU, and with jaxlib 0.10 (``jaxlib``: its major and minor version) the fusion
+    emitters off."""
+    if _HOST_DEVICES_FLAG not in flags:
+        flags = f"{flags} {_HOST_DEVICES_FLAG}={cpus}".strip()
+    if jaxlib == (0, 10) and _FUSION_EMITTERS_FLAG not in flags:
+        flags = f"{flags} {_FUSION_EMITTERS_FLAG}=false".strip()
+    return flags
+
+
+try:
+    _cpus = len(_os.sched_getaffinity(0))
+except AttributeError:  # not Linux
+    _cpus = _os.cpu_count() or 1
+_os.environ["XLA_FLAGS"] = xla_flags(_os.environ.get("XLA_FLAGS", ""), _cpus, _jaxlib_minor())
 
 import jax  # noqa: E402  (after the memory setting above, which JAX reads when it starts)
 

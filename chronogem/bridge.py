@@ -81,10 +81,12 @@ def to_torch(tree: PyTree) -> PyTree:
 
 def to_jax(tree: PyTree, placement: jax.sharding.Sharding | None = None) -> PyTree:
     """Every torch tensor leaf of ``tree`` as a JAX array on the same device, sharing its memory
-    (after a copy only for non-contiguous tensors); with ``placement`` (a batch's sharding over several
-    devices), put there, which copies."""
+    (after a copy only for non-contiguous tensors); with ``placement`` (a batch's sharding), put there
+    where it is not already (several devices, or a tensor on another device than the placement's one, as
+    a CPU learner's actions for envs on a GPU), which copies."""
     out = jax.tree_util.tree_map(_tensor_to_jax, tree, is_leaf=lambda x: isinstance(x, torch.Tensor))
-    if placement is not None and len(placement.device_set) > 1:
+    if placement is not None and any(len(placement.device_set) > 1 or leaf.devices() != placement.device_set
+                                     for leaf in jax.tree_util.tree_leaves(out) if isinstance(leaf, jax.Array)):
         out = jax.device_put(out, placement)
     return out
 

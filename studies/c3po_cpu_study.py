@@ -1,4 +1,4 @@
-"""C3PO learning A/Bs on a CPU: arms (C3POConfig changes over the CPU recipe) x seeds, each trained with
+"""C3PO learning A/Bs on a CPU: arms (C3PO settings changed over the CPU recipe) x seeds, each trained with
 ``c3po train``, then measured the same way: success-vs-eps on the run's own held-out goals.
 
     python studies/c3po_cpu_study.py --goals benchmarks/results/explore_scale_hopper_gpu_tempered_goals.npz \\
@@ -32,7 +32,7 @@ from typing import Any
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
-# Arms: C3POConfig fields over the recipe (and --base). Values as the command line takes them.
+# Arms: C3PO settings (flat names, as `c3po train` takes them) over the recipe (and --base). Values as the command line takes them.
 ARMS: dict[str, dict[str, str]] = {
     "recipe": {},
     "velocity": {"observe_velocity": "true"},
@@ -162,7 +162,7 @@ def main() -> None:
     p.add_argument("--env", default="hopper")
     p.add_argument("--goals", required=True, help="goal set every run trains on")
     p.add_argument("--arms", nargs="+", default=["recipe", "velocity", "relabel", "tie"], choices=sorted(ARMS))
-    p.add_argument("--base", default="", help="NAME=VALUE,... C3POConfig fields under every arm (a later round)")
+    p.add_argument("--base", default="", help="NAME=VALUE,... C3PO settings under every arm (a later round)")
     p.add_argument("--seeds", nargs="+", type=int, default=[0, 1])
     p.add_argument("--steps", type=int, default=1_000_000, help="env steps per run")
     p.add_argument("--out", required=True)

@@ -479,9 +479,9 @@ def _compare_config(**kw: Any) -> Any:
 
 
 def _c3po_config(**kw: Any) -> Any:
-    from c3po.train import C3POConfig
+    from c3po.config import c3po_config
 
-    return C3POConfig(**kw)
+    return c3po_config(**kw)
 
 
 def _expert_config(**kw: Any) -> Any:

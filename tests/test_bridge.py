@@ -29,6 +29,24 @@ def test_torch_to_jax_shares_memory(dtype) -> None:
     np.testing.assert_array_equal(np.asarray(x), t.numpy())
 
 
+def test_a_placement_on_another_device_moves_the_tensor_there() -> None:
+    """The actions of a learner on one device for envs placed on another (a CPU learner, JAX on a GPU)
+    arrive on the envs' device, where the jitted step can take them; a placement already met shares
+    memory."""
+    from chronogem.envs import batch_placement
+
+    if len(jax.devices()) < 2:
+        pytest.skip("needs two JAX devices (chronogem asks for one per CPU core)")
+    t = torch.arange(8, dtype=torch.float32).reshape(4, 2)
+    here, there = batch_placement(4, [jax.devices()[0]]), batch_placement(4, [jax.devices()[1]])
+    moved = bridge.to_jax(t, there)
+    assert moved.devices() == {jax.devices()[1]}
+    np.testing.assert_array_equal(np.asarray(moved), t.numpy())
+    assert bridge.to_jax(t, here).unsafe_buffer_pointer() == t.data_ptr()
+    both = bridge.to_jax(t, batch_placement(4, jax.devices()[:2]))
+    assert both.devices() == set(jax.devices()[:2])
+
+
 def test_64_bit_tensors_keep_their_values() -> None:
     """Without jax_enable_x64, JAX stores int64 as int32: a copy, but the values survive."""
     t = torch.arange(-5, 5, dtype=torch.int64)

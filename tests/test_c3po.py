@@ -18,6 +18,7 @@ import torch
 import c3po
 from c3po.cli import main
 from c3po.goals import GoalLayout, goal_layout
+from c3po.config import c3po_config, with_settings
 from c3po.train import C3POConfig, Trainer, read_checkpoint_config
 from chronogem import dataset, envs
 from chronogem.agents import Collector, uniform_policy
@@ -232,7 +233,7 @@ def test_diverged_envs_restart_are_counted_and_never_learned_from(tmp_path, monk
     history = trainer.run(progress=False)
     assert history[-1]["diverged"] > 10 and trainer.env_steps == TINY.total_env_steps
     stored = trainer.buffer.state_dict()
-    assert stored["obs"].shape[0] == TINY.buffer_size  # full, with only finite transitions
+    assert stored["obs"].shape[0] == TINY.sac.buffer_size  # full, with only finite transitions
     assert all(torch.isfinite(stored[k]).all() for k in ("obs", "reward", "next_obs"))
     assert torch.isfinite(trainer.collector.obs).all()
     assert all(math.isfinite(h["critic_loss"]) for h in history[1:])
@@ -267,16 +268,17 @@ def test_wrong_env_or_missing_goal_file_fails_before_anything_is_built(tmp_path,
 def test_every_config_field_is_documented() -> None:
     assert {f.name for f in dataclasses.fields(C3POConfig)} <= set(field_docs(C3POConfig))
     paper = C3POConfig()
-    assert (paper.num_envs, paper.batch_size, paper.gamma, paper.lr) == (1024, 1024, 0.98, 3e-5)
-    assert (paper.learning_starts, paper.buffer_size, paper.hidden) == (2**13, 2**20, (1024,) * 4)
+    sac = paper.sac
+    assert (paper.num_envs, sac.batch_size, sac.gamma, sac.lr) == (1024, 1024, 0.98, 3e-5)
+    assert (sac.learning_starts, sac.buffer_size, sac.hidden) == (2**13, 2**20, (1024,) * 4)
     assert (paper.eps_threshold, paper.eps_multiplier, paper.episode_length) == (0.9, 0.99, 128)
-    assert paper.normalize_obs and paper.reward_scale == 1.0
-    assert paper.updates_per_step * paper.episode_length == 32 * paper.episode_length  # per actor episode
+    assert sac.normalize_obs and paper.reward_scale == 1.0
+    assert sac.updates_per_step * paper.episode_length == 32 * paper.episode_length  # per actor episode
 
 
 # -- checkpoints --------------------------------------------------------------------------------------
 
-TINY = C3POConfig(total_env_steps=480, num_envs=8, episode_length=10, batch_size=32, gamma=0.9, lr=1e-3,
+TINY = c3po_config(total_env_steps=480, num_envs=8, episode_length=10, batch_size=32, gamma=0.9, lr=1e-3,
                   hidden=(32, 32), init_alpha=0.1, learning_starts=64, buffer_size=400, updates_per_step=2.0,
                   initial_eps=150.0, success_window=16, num_train_goals=64, num_eval_goals=16, eval_every=160,
                   eval_eps=(4.0, 1.0), log_every=80, checkpoint_every=160, reward_scale=0.01, tensorboard=False)
@@ -319,7 +321,7 @@ def test_interrupt_then_resume_equals_one_straight_run(tmp_path) -> None:
     with pytest.raises(FileExistsError, match="already holds a C3PO run"):
         Trainer("maze", goals, out, TINY)
     with pytest.raises(ValueError, match=r"different config \(lr: 0.001 -> 0.01\)"):
-        Trainer("maze", goals, out, dataclasses.replace(TINY, lr=1e-2), resume=True)
+        Trainer("maze", goals, out, with_settings(TINY, lr=1e-2), resume=True)
 
     second = Trainer("maze", goals, out, TINY, resume=True)
     assert second.env_steps == 240 and second.updates == first.updates
@@ -417,7 +419,7 @@ def test_cli_trains_resumes_and_writes_a_loadable_policy(tmp_path, capsys) -> No
     assert main(common + small + ["--steps", "80"]) == 0
     assert sorted(os.listdir(out)) == ["checkpoint.pt", "config.json", "metrics.csv", "policy.pt", "training.png"]
     assert main(common + ["--resume", "--steps", "160"]) == 0  # the saved config, a longer run
-    assert read_checkpoint_config(out).hidden == (16, 16)
+    assert read_checkpoint_config(out).sac.hidden == (16, 16)
     assert main(common + ["--resume", "--hidden", "8"]) == 2
     assert "cannot resume" in capsys.readouterr().err
 
@@ -431,7 +433,7 @@ def test_cli_trains_resumes_and_writes_a_loadable_policy(tmp_path, capsys) -> No
     checkpoint = c3po.load_checkpoint(os.path.join(out, "checkpoint.pt"))
     from chronogem.agents import SAC
 
-    sac = SAC(4, 2, -np.ones(2), np.ones(2), c3po.train.sac_config(read_checkpoint_config(out)))
+    sac = SAC(4, 2, -np.ones(2), np.ones(2), read_checkpoint_config(out).sac)
     sac.load_state_dict(checkpoint["sac"])  # the policy file holds the checkpoint's actor
     torch.testing.assert_close(action, sac.act(torch.cat([obs, goal], 1), deterministic=True))
     with pytest.raises(ValueError, match=r"must both have shape \(\.\.\., 2\)"):
@@ -452,7 +454,7 @@ def test_cli_trains_resumes_and_writes_a_loadable_policy(tmp_path, capsys) -> No
 
 # -- learning -----------------------------------------------------------------------------------------
 
-LEARN = C3POConfig(total_env_steps=8000, num_envs=16, episode_length=30, batch_size=256, gamma=0.9, lr=1e-3,
+LEARN = c3po_config(total_env_steps=8000, num_envs=16, episode_length=30, batch_size=256, gamma=0.9, lr=1e-3,
                    hidden=(64, 64), init_alpha=0.1, learning_starts=500, buffer_size=50_000, updates_per_step=4.0,
                    initial_eps=4.0, success_window=64, num_train_goals=128, num_eval_goals=32, eval_every=0,
                    log_every=2000, checkpoint_every=0, reward_scale=0.01, tensorboard=False)

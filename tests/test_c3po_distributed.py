@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 import torch
 
-from c3po.train import C3POConfig
+from c3po.config import c3po_config
 from chronogem import dataset
 
 from gloo_ranks import free_port, run_ranks  # tests/gloo_ranks.py
@@ -28,7 +28,7 @@ SEED = 3
 # Global sizes divisible by 2 and 3; a tolerant eps (every goal within sqrt(150) of the start) and a short
 # success window, so eps anneals within the run; a replay smaller than the run, so its rings wrap; and
 # evaluations and checkpoints during the run.
-CFG = C3POConfig(total_env_steps=480, num_envs=12, episode_length=10, batch_size=24, gamma=0.9, lr=1e-3,
+CFG = c3po_config(total_env_steps=480, num_envs=12, episode_length=10, batch_size=24, gamma=0.9, lr=1e-3,
                  hidden=(16, 16), init_alpha=0.1, learning_starts=48, buffer_size=240, updates_per_step=1.0,
                  initial_eps=150.0, success_window=16, num_train_goals=64, num_eval_goals=16, eval_every=240,
                  eval_eps=(4.0,), log_every=120, checkpoint_every=120, reward_scale=0.01, tensorboard=False, seed=SEED)

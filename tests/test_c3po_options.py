@@ -6,6 +6,7 @@ evaluation."""
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
 
 import jax
@@ -15,6 +16,7 @@ import torch
 
 import c3po
 from c3po.evaluate import evaluate_policy
+from c3po.config import c3po_config
 from c3po.train import C3POConfig, Trainer
 from chronogem import dataset, envs
 from chronogem.agents import RunningNorm
@@ -97,7 +99,7 @@ def test_the_goal_task_can_observe_the_velocities_between_positions_and_goal() -
         assert torch.equal(a, b)
 
 
-TINY_HOPPER = C3POConfig(total_env_steps=96, num_envs=8, episode_length=6, batch_size=16, lr=1e-3, hidden=(16, 16),
+TINY_HOPPER = c3po_config(total_env_steps=96, num_envs=8, episode_length=6, batch_size=16, lr=1e-3, hidden=(16, 16),
                          learning_starts=32, buffer_size=200, updates_per_step=1.0, num_train_goals=24,
                          num_eval_goals=8, eval_every=0, log_every=48, checkpoint_every=0, tensorboard=False,
                          observe_velocity=True, relabel_success=True, tie_goal_norm=True)
@@ -152,7 +154,7 @@ def test_without_a_gpu_the_cpu_defaults_apply_and_the_help_says_which() -> None:
 
     paper, cpu = c3po.device_config("cuda"), c3po.device_config("cpu")
     assert paper == C3POConfig() and not paper.observe_velocity
-    assert {k: getattr(cpu, k) for k in c3po.CPU_DEFAULTS} == c3po.CPU_DEFAULTS and cpu.observe_velocity
+    assert {k: c3po.flat_settings(cpu)[k] for k in c3po.CPU_DEFAULTS} == c3po.CPU_DEFAULTS and cpu.observe_velocity
     assert c3po.device_config("cpu", num_envs=7, observe_velocity=False).num_envs == 7
     assert not c3po.device_config("cpu", observe_velocity=False).observe_velocity
     text = io.StringIO()
@@ -160,3 +162,25 @@ def test_without_a_gpu_the_cpu_defaults_apply_and_the_help_says_which() -> None:
         cli.main(["train", "--help"])
     flat = " ".join(text.getvalue().split())
     assert "(default: 1024; without a GPU: 512)" in flat and "(default: False; without a GPU: True)" in flat
+    assert "(default: 1024,1024,1024,1024; without a GPU: 256,256)" in flat  # a setting of the nested SACConfig
+
+
+def test_settings_by_flat_name_reach_the_nested_sac_config() -> None:
+    """One set of SAC fields: a SACConfig name goes to ``config.sac``, a C3PO name stays on the config, an
+    unknown name is refused; the saved layout reads back equal and an older flat layout is refused."""
+    from c3po.config import config_from_dict
+
+    config = c3po.c3po_config(lr=1e-3, hidden=(8,), num_envs=4, seed=3, buffer_size=64, batch_size=16)
+    assert (config.sac.lr, config.sac.hidden, config.sac.seed, config.num_envs) == (1e-3, (8,), 3, 4)
+    assert config.sac.gamma == c3po.PAPER_SAC.gamma and not hasattr(config, "lr")
+    assert c3po.with_settings(config, lr=2e-3).sac == dataclasses.replace(config.sac, lr=2e-3)
+    assert c3po.flat_settings(config)["lr"] == 1e-3 and c3po.flat_settings(config)["num_envs"] == 4
+    with pytest.raises(ValueError, match="unknown C3PO setting.*'lrr'"):
+        c3po.c3po_config(lrr=1.0)
+    with pytest.raises(ValueError, match="num_envs"):  # the replay must hold one vectorised step
+        c3po.c3po_config(num_envs=128, buffer_size=64, batch_size=16)
+    saved = json.loads(json.dumps(dataclasses.asdict(config)))  # as config.json and checkpoints hold it
+    assert config_from_dict(saved) == config
+    flat = {**saved.pop("sac"), **saved}
+    with pytest.raises(ValueError, match="not a C3POConfig of this layout"):
+        config_from_dict(flat)

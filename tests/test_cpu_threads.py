@@ -43,3 +43,18 @@ def test_set_torch_cpu_threads_applies_only_to_a_cpu_without_a_user_choice(monke
     torch.set_num_threads(2)
     monkeypatch.setenv("OMP_NUM_THREADS", "2")
     assert cpu_threads.set_torch_cpu_threads(torch.device("cpu")) is None and torch.get_num_threads() == 2
+
+
+def test_xla_flags_add_the_package_cpu_settings_only_where_the_user_named_none() -> None:
+    """One host device per CPU; the fusion emitters off with jaxlib 0.10 only (jaxlib 0.11 stops on the
+    flag); whatever the user's XLA_FLAGS name already is kept as given."""
+    import chronogem
+
+    assert chronogem.xla_flags("", 4, (0, 10)) == ("--xla_force_host_platform_device_count=4 "
+                                                   "--xla_cpu_use_fusion_emitters=false")
+    assert chronogem.xla_flags("", 4, (0, 11)) == "--xla_force_host_platform_device_count=4"
+    assert chronogem.xla_flags("", 4, ()) == "--xla_force_host_platform_device_count=4"
+    mine = "--xla_force_host_platform_device_count=1 --xla_cpu_use_fusion_emitters=true"
+    assert chronogem.xla_flags(mine, 4, (0, 10)) == mine
+    assert chronogem.xla_flags("--xla_dump_to=/tmp/x", 2, (0, 11)) == ("--xla_dump_to=/tmp/x "
+                                                                         "--xla_force_host_platform_device_count=2")

@@ -19,7 +19,8 @@ import torch
 import c3po
 from c3po import crossval, evaluate, report
 from c3po.cli import main
-from c3po.train import C3POConfig, Trainer
+from c3po.config import c3po_config
+from c3po.train import Trainer
 from chronogem import dataset, envs
 from chronogem.options import field_docs
 from chronogem.envs import rollout
@@ -201,7 +202,7 @@ def test_still_and_random_policies_do_not_reach_far_goals() -> None:
 
 # -- cross-validation of trained policies --------------------------------------------------------------
 
-TINY = C3POConfig(total_env_steps=320, num_envs=8, episode_length=20, batch_size=32, gamma=0.9, lr=1e-3,
+TINY = c3po_config(total_env_steps=320, num_envs=8, episode_length=20, batch_size=32, gamma=0.9, lr=1e-3,
                   hidden=(32, 32), init_alpha=0.1, learning_starts=64, buffer_size=400, updates_per_step=1.0,
                   initial_eps=50.0, success_window=16, num_train_goals=48, num_eval_goals=16, eval_every=0,
                   log_every=160, checkpoint_every=0, reward_scale=0.01, tensorboard=False)
@@ -226,7 +227,7 @@ def trained(tmp_path_factory: pytest.TempPathFactory) -> dict[str, str]:
 def test_cross_validation_of_two_trained_policies_writes_the_report(trained, tmp_path) -> None:
     config = c3po.EvalConfig(episode_length=TINY.episode_length, seeds=(0, 1), num_eps=17,
                              num_train_goals=TINY.num_train_goals, num_eval_goals=TINY.num_eval_goals,
-                             split_seed=TINY.seed, entropy=FAST_ENTROPY)
+                             split_seed=TINY.sac.seed, entropy=FAST_ENTROPY)
     policies = {"near": trained["near"], "wide": trained["wide"],
                 "still": lambda obs, goal: torch.zeros_like(obs)}
     eval_sets = {"near": trained["near_goals"], "wide": dataset.load_goals(trained["wide_goals"])}

@@ -129,7 +129,7 @@ def test_killed_evaluation_and_comparison_leave_whole_files(tmp_path) -> None:
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     goals = _maze_goals(str(tmp_path / "goals.npz"))
     policy = str(tmp_path / "policy")
-    tiny = c3po.C3POConfig(total_env_steps=64, num_envs=8, episode_length=10, batch_size=16, hidden=(8,),
+    tiny = c3po.c3po_config(total_env_steps=64, num_envs=8, episode_length=10, batch_size=16, hidden=(8,),
                            learning_starts=16, buffer_size=64, num_train_goals=64, num_eval_goals=16, eval_every=0,
                            log_every=64, checkpoint_every=0, tensorboard=False)
     c3po.Trainer("maze", goals, policy, tiny).run(progress=False)

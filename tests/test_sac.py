@@ -347,9 +347,9 @@ def test_update_modes_are_checked_and_resolved_per_device() -> None:
         make_updates(sac, buffer, 8, None, "cuda-graph")
     assert isinstance(make_updates(sac, buffer, 8, None, "eager"), EagerUpdates)
     with pytest.raises(ValueError, match="update_mode"):
-        from c3po.train import C3POConfig
+        from c3po.config import c3po_config
 
-        C3POConfig(update_mode="cudagraph")
+        c3po_config(update_mode="cudagraph")
 
 
 def _filled(device: str, seed: int = 0) -> tuple[SAC, ReplayBuffer, torch.Generator]:
