@@ -37,6 +37,7 @@ from c3po.expert import GYM_REWARDS, ForwardReward, ForwardTask, forward_reward
 from c3po.goals import body_points, goal_distance, goal_layout
 from c3po.policy import call_policy
 from chronogem import bridge, envs
+from chronogem.agents.rollout import policy_rollout
 from chronogem.envs import Env, State
 from chronogem.explorer import Ancestry
 from chronogem.files import atomic_write, write_text
@@ -112,29 +113,29 @@ def expert_trajectory(expert: Callable[[Tensor], Tensor], env: Env, steps: int =
     """The expert's deterministic demonstration of ``steps`` steps from the start of env seed ``seed``
     (the same start as ``starts(env, [seed])``). ``expert`` maps ForwardTask observations to actions."""
     task = ForwardTask(env, terminate_when_unhealthy=False)
-    state = starts(env, [seed])
-    qpos, qvel = _positions(state)
-    velocity = torch.zeros(1, device=qpos.device)
-    states, actions = [state], []
-    for _ in range(steps):
+    start = starts(env, [seed])
+    velocity = torch.zeros(1, device=_positions(start)[0].device)  # forward velocity over the last step
+
+    def act(state: State) -> Tensor:
         # ForwardTask.observe, in torch: its jitted step would compile the body once more per task object.
-        obs = torch.cat([qpos[:, task.skip:], qvel, velocity[:, None]], -1)
-        action = expert(obs).to(torch.float32)
-        state = _step(env, state, bridge.to_jax(action.contiguous()))
-        next_qpos, qvel = _positions(state)
-        velocity = (next_qpos[:, 0] - qpos[:, 0]) / task.reward_fn.dt
-        qpos = next_qpos
-        states.append(state), actions.append(action)
+        qpos, qvel = _positions(state)
+        return expert(torch.cat([qpos[:, task.skip:], qvel, velocity[:, None]], -1))
+
+    states, actions = [start], []
+    for state, action, nxt in policy_rollout(lambda s, a: _step(env, s, a), start, act, steps):
+        velocity = (_positions(nxt)[0][:, 0] - _positions(state)[0][:, 0]) / task.reward_fn.dt  # act reads it
+        states.append(nxt), actions.append(action)
     return _trajectory(env, states, actions)
 
 
 def replay_actions(env: Env, start: State, actions: np.ndarray) -> Trajectory:
     """The trajectory of ``actions`` (T, action_dim) from the single state ``start`` (num = 1), with the
     env's forward reward if it has one."""
+    given = iter(bridge.to_host(actions, torch.float32))
     states, acts = [start], []
-    for a in bridge.to_host(actions, torch.float32):
-        acts.append(a[None].contiguous())
-        states.append(_step(env, states[-1], bridge.to_jax(acts[-1])))
+    for _, action, nxt in policy_rollout(lambda s, a: _step(env, s, a), start, lambda _: next(given)[None],
+                                         len(actions)):
+        states.append(nxt), acts.append(action)
     return _trajectory(env, states, acts)
 
 
@@ -190,10 +191,12 @@ def pursue(policy: GoalConditioned, env: Env, targets: Any, steps: int, budget: 
     q, v = _positions(state)
     rec: dict[str, list[Tensor]] = {n: [] for n in ("obs", "qpos", "action", "reward", "target", "distance", "reached")}
     rec["obs"].append(obs), rec["qpos"].append(q)
-    for _ in range(steps):
+
+    def act(_: State) -> Tensor:  # reads obs, v and k as the loop body leaves them
+        return call_policy(policy, obs, goals[k], v, check_finite=False).to(obs.device)
+
+    for _, action, nxt in policy_rollout(lambda s, a: _step(env, s, a), state, act, steps):
         goal = goals[k]
-        action = call_policy(policy, obs, goal, v, check_finite=False).to(device=obs.device, dtype=torch.float32)
-        nxt = _step(env, state, bridge.to_jax(action.contiguous()))
         next_obs = bridge.to_torch(nxt.obs)
         nq, nv = _positions(nxt)
         distance = goal_distance(body_points(layout, next_obs), body_points(layout, goal))
@@ -207,7 +210,7 @@ def pursue(policy: GoalConditioned, env: Env, targets: Any, steps: int, budget: 
         advance = reached | (on_target >= budget)
         k = torch.clamp(k + advance.to(k.dtype), max=last)
         on_target = torch.where(advance, torch.zeros_like(on_target), on_target)
-        state, obs, q, v = nxt, next_obs, nq, nv
+        obs, q, v = next_obs, nq, nv
     out = {n: torch.stack(v).cpu().numpy() for n, v in rec.items() if v}
     return Pursuit(out["obs"], out["qpos"], out["action"], out.get("reward"), out["target"], out["distance"],
                    out["reached"], len(goals))

@@ -58,7 +58,7 @@ from c3po.run_log import LOSSES, METRICS, RunLog
 from chronogem import bridge, envs
 from chronogem.interrupt import deferred_interrupt
 from chronogem.precision import matmul_precision
-from chronogem.agents import SAC, Collector, Every, Hooks, Loop, ReplayBuffer, policy_parts, run_loop
+from chronogem.agents import SAC, Collector, Every, Hooks, Loop, ReplayBuffer, policy_parts, read_back, run_loop
 from chronogem.dataset import GoalSet, load_goals, split
 from chronogem.distributed import Dist, broadcast_module_
 from chronogem.files import (atomic_file, check_output_folder, holds_run, load_torch, remove_stale_temporaries,
@@ -337,11 +337,7 @@ class Trainer:
             ev = self._eval_result
             parts["eval"] = torch.cat([ev["success"].double(), torch.stack([ev["min_distance"], ev["final_distance"]])
                                        .double()])
-        values = torch.cat([p.to(self.device) for p in parts.values()]).tolist()
-        out, start = {}, 0
-        for name, p in parts.items():
-            out[name], start = values[start:start + p.numel()], start + p.numel()
-        return out
+        return read_back(parts)
 
     def log(self) -> dict[str, float]:
         """Read the statistics back (the one host synchronisation of a log interval), append a record to

@@ -549,3 +549,27 @@ def _learns_to_reach_a_point(device: str, precision: str = "tf32") -> Loop:
     assert trained_return > -120
     assert history[-1]["episode_return"] > -150  # the stochastic policy, during training
     return loop
+
+
+def test_read_back_returns_every_part_by_name_in_one_read() -> None:
+    """The one host read of a log interval: parts of any shape and dtype come back flattened, as floats,
+    under their names, in order; the host copy is made once (one ``tolist`` of the packed tensor)."""
+    from chronogem.agents import read_back
+
+    parts = {"counts": torch.tensor([3.0, 4.0]), "loss": torch.tensor(0.5, dtype=torch.float32),
+             "flags": torch.tensor([[True, False]]), "steps": torch.tensor([7], dtype=torch.int64)}
+    calls = []
+    original = torch.Tensor.tolist
+
+    def counted(self):
+        calls.append(self.shape)
+        return original(self)
+
+    torch.Tensor.tolist = counted
+    try:
+        got = read_back(parts)
+    finally:
+        torch.Tensor.tolist = original
+    assert got == {"counts": [3.0, 4.0], "loss": [0.5], "flags": [1.0, 0.0], "steps": [7.0]}
+    assert list(got) == list(parts) and calls == [torch.Size([6])]
+    assert read_back({}) == {}

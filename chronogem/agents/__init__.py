@@ -16,14 +16,15 @@ from chronogem.agents.config import AUTO, GRAPH_MODES, PRECISIONS, UPDATE_MODES,
 from chronogem.agents.learner import SAC, polyak_update
 from chronogem.agents.losses import actor_loss, alpha_loss, critic_loss, critic_target
 from chronogem.agents.policy import PolicyNet, policy_parts
-from chronogem.agents.loop import EpisodeSums, Every, Hooks, Loop, build_loop, run_loop, timed_read, train
+from chronogem.agents.loop import EpisodeSums, Every, Hooks, Loop, build_loop, read_back, run_loop, timed_read, train
 from chronogem.agents.networks import Actor, Critic, RunningNorm, mlp
 from chronogem.agents.replay import ReplayBuffer
+from chronogem.agents.rollout import as_action, policy_rollout, step_with
 from chronogem.agents.updates import EagerUpdates, GraphedUpdates, make_updates
 
 __all__ = [
     "AUTO", "GRAPH_MODES", "PRECISIONS", "UPDATE_MODES", "Actor", "Collector", "Critic", "EagerUpdates", "EnvTask",
     "EpisodeSums", "Every", "GraphedUpdates", "Hooks", "Loop", "PendingStep", "Policy", "PolicyNet", "ReplayBuffer", "RunningNorm", "SAC",
     "SACConfig", "Task", "actor_loss", "alpha_loss", "build_loop", "critic_loss", "critic_target", "evaluate", "make_updates", "mlp", "policy_parts", "polyak_update", "resolve_update_mode",
-    "run_loop", "timed_read", "train", "uniform_policy",
+    "as_action", "policy_rollout", "read_back", "run_loop", "step_with", "timed_read", "train", "uniform_policy",
 ]

@@ -19,6 +19,7 @@ import torch
 from torch import Tensor
 
 from chronogem import bridge
+from chronogem.agents.rollout import as_action, step_with
 from chronogem.envs.core import Env, batch_placement
 
 PyTree = Any
@@ -207,8 +208,8 @@ class Collector:
         device work (gradient updates) before ``finish``; the next ``begin`` must follow that ``finish``."""
         self.key, key_reset = jax.random.split(self.key)
         obs = self.obs
-        action = policy(obs).detach().to(torch.float32)
-        next_state, next_obs, finite = self._step_fn(self.state, bridge.to_jax(action, self.placement))
+        action = as_action(policy(obs))
+        next_state, next_obs, finite = step_with(self._step_fn, self.state, action, self.placement)
         return PendingStep(obs, action, next_state, next_obs, finite, key_reset)
 
     def finish(self, pending: "PendingStep") -> dict[str, Tensor]:

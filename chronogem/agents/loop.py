@@ -32,6 +32,20 @@ from chronogem.precision import matmul_precision
 Reduce = Callable[[Tensor], Tensor]  # a sum over processes (chronogem.distributed.Dist.sum)
 
 
+def read_back(parts: dict[str, Tensor]) -> dict[str, list[float]]:
+    """Device tensors read to the host in one synchronisation: each flattened to float64 on the first
+    part's device, concatenated, read with one ``tolist``, and split back by name (a list per part)."""
+    if not parts:
+        return {}
+    device = next(iter(parts.values())).device
+    flat = [p.detach().reshape(-1).to(device=device, dtype=torch.float64) for p in parts.values()]
+    values = torch.cat(flat).tolist()
+    out, start = {}, 0
+    for name, p in zip(parts, flat):
+        out[name], start = values[start:start + p.numel()], start + p.numel()
+    return out
+
+
 class EpisodeSums:
     """Sums over the episodes finished since the last ``take``, on the device: return, length, count,
     and how many ended by termination (C3PO's successes)."""
@@ -140,18 +154,16 @@ class Loop:
         """The one host read of a log interval (one process): env_steps, updates, episode_return and
         episode_length (means over episodes finished since the last read, NaN if none), episodes,
         terminated, diverged, the last update's losses, and ``extra``'s () tensors."""
-        names = list(self.losses) + list(extra or {})
-        values = {**self.losses, **(extra or {})}
-        tail = [values[n].reshape(1).to(torch.float64) for n in names]
-        got = torch.cat([self.episodes.take(), self.collector.diverged.reshape(1).to(torch.float64), *tail]).tolist()
-        total_return, total_length, count, terminated, diverged = got[:5]
+        got = read_back({"counts": torch.cat([self.episodes.take(), self.collector.diverged.reshape(1).double()]),
+                         **self.losses, **(extra or {})})
+        total_return, total_length, count, terminated, diverged = got.pop("counts")
         record: dict[str, float] = {
             "env_steps": self.env_steps, "updates": self.updates,
             "episode_return": total_return / count if count else math.nan,
             "episode_length": total_length / count if count else math.nan,
             "episodes": int(count), "terminated": int(terminated), "diverged": int(diverged),
         }
-        record.update(zip(names, got[5:]))
+        record.update({name: value[0] for name, value in got.items()})
         return record
 
 

@@ -44,6 +44,7 @@ from chronogem import bridge, validate
 from chronogem.agents import (SAC, EnvTask, Hooks, Loop, Policy, PolicyNet, RunningNorm, SACConfig, Task, build_loop, mlp,
                               run_loop)
 from chronogem.agents.collector import step_observed
+from chronogem.agents.rollout import policy_rollout
 from chronogem.dataset import save_goals
 from chronogem.envs import Env, State
 
@@ -314,14 +315,13 @@ def final_states(task: Task, policy: Policy, num: int, episode_length: int, key:
     # Committed to the device like every later state (those follow actions handed over by DLPack), so the
     # step sees one signature and compiles once.
     state = jax.device_put(reset(key), jax.devices()[0])
-    obs = bridge.to_torch(task.observe(state)).to(device)
+    # The carry is the step's output: (task state, observation, finite rows).
+    carry = (state, task.observe(state), None)
     diverged = torch.zeros(num, dtype=torch.bool, device=device)
-    for _ in range(episode_length):
-        action = policy(obs).detach().to(torch.float32)
-        state, obs_j, finite_j = step(state, bridge.to_jax(action))
-        obs = bridge.to_torch(obs_j).to(device)
-        diverged |= ~bridge.to_torch(finite_j).to(device)
-    return state, obs, diverged
+    for _, _, carry in policy_rollout(lambda c, a: step(c[0], a), carry,
+                                      lambda c: policy(bridge.to_torch(c[1]).to(device)), episode_length):
+        diverged |= ~bridge.to_torch(carry[2]).to(device)
+    return carry[0], bridge.to_torch(carry[1]).to(device), diverged
 
 
 def run_intrinsic(task: Task, bonus: Bonus, sac_config: SACConfig, *, num_states: int, episode_length: int,
