@@ -1,0 +1,129 @@
+"""ChronoGEM's weight rule on one body: variants of `chronogem explore` x seeds, the same budget each, every
+final set measured on the joint coordinates (``Env.coordinates``) by both entropy estimators (the held-out
+bound, and the k-NN estimate at k = 3 and k = 20) and grid coverage of the root, beside the step-by-step
+record (ESS, the weights' exponent beta, distinct survivors).
+
+    python studies/weight_rule.py --env hopper --seeds 0 1 --variants default coords_exact coords_exact_slow \
+        --out benchmarks/results/weight_rule_cpu/hopper
+
+Every variant starts from ``BASE`` (the CPU comparison's sizes: N = 1024, K = 4, T = 128, a 4 x 64 zuko NSF
+at lr 1e-3, minibatch 256, one epoch a step). Each run's own folder (goals, log, summary) goes to
+OUT/runs/VARIANT_seedS, and is reused when it holds a finished run. Writes OUT/weight_rule.json, .md and
+.png (the ESS of every step, one line per run).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+from typing import Any
+
+import numpy as np
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, ROOT)
+
+BASE = ["--num-states", "1024", "--branching", "4", "--horizon", "128", "--density-hparams",
+        "hidden_features=64,num_layers=4,backend=zuko", "--lr", "1e-3", "--batch-size", "256"]
+VARIANTS: dict[str, list[str]] = {
+    "default": [],  # the bodies' default: density on observations, weights tempered to an ESS of N/2
+    "coords_tempered": ["--density-on", "coordinates"],
+    "coords_exact": ["--density-on", "coordinates", "--min-ess-fraction", "none"],  # the paper's 1/density
+    "coords_exact_slow": ["--density-on", "coordinates", "--min-ess-fraction", "none", "--lr", "3e-5"],  # its flow
+    "coords_capped": ["--density-on", "coordinates", "--min-ess-fraction", "none", "--max-log-weight-ratio", "3",
+                      "--resampling", "systematic"],  # the maze's rule
+    "coords_exact_systematic": ["--density-on", "coordinates", "--min-ess-fraction", "none", "--resampling",
+                                "systematic"],
+}
+
+
+def explore(env: str, variant: str, seed: int, out: str) -> tuple[str, float | None]:
+    """Run one variant (or reuse its finished folder); returns the folder and this call's wall seconds."""
+    folder = os.path.join(out, "runs", f"{variant}_seed{seed}")
+    if os.path.exists(os.path.join(folder, "summary.json")):
+        return folder, None
+    cmd = [sys.executable, "-m", "chronogem.cli", "explore", "--env", env, "--seed", str(seed), "--no-progress",
+           "--log-every", "0", "--overwrite", "--out", folder, *BASE, *VARIANTS[variant]]
+    t0 = time.perf_counter()
+    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
+    if proc.returncode:
+        raise SystemExit(f"{variant} seed {seed} failed: {(proc.stderr or proc.stdout).strip().splitlines()[-1:]}")
+    return folder, time.perf_counter() - t0
+
+
+def steps_record(folder: str) -> dict[str, Any]:
+    """The step-by-step record of a run's log.jsonl, summarised: ESS median and the share of steps below 2,
+    the exponent's median, distinct survivors (median over steps, and at the last step)."""
+    with open(os.path.join(folder, "log.jsonl")) as f:
+        rows = [json.loads(line) for line in f if line.strip()]
+    ess = np.array([r["ess"] for r in rows])
+    return {"ess": ess.tolist(), "ess_median": float(np.median(ess)), "ess_below_2": float(np.mean(ess < 2)),
+            "beta_median": float(np.median([r["exponent"] for r in rows])),
+            "distinct_median": float(np.median([r["distinct"] for r in rows])), "distinct_last": rows[-1]["distinct"]}
+
+
+def measured(folder: str, env_name: str) -> dict[str, Any]:
+    """Both estimators and grid coverage on the joint coordinates of the run's final states."""
+    import torch
+
+    from chronogem import envs, metrics
+    from chronogem.compare import CompareConfig, measure
+    from chronogem.dataset import load_goals
+
+    goals = load_goals(os.path.join(folder, "goals.npz"), env=env_name)
+    env = envs.make(env_name, **dict(goals.meta.get("env_overrides") or {}))
+    got = measure(goals, env, env_name, CompareConfig(env=env_name))
+    knn20 = metrics.knn_entropy(torch.as_tensor(got["coords"]), k=20).entropy
+    keep = ("num_distinct", "entropy", "entropy_knn", "grid_occupied", "grid_occupied_fraction")
+    return {**{k: got[k] for k in keep if k in got}, "entropy_knn20": knn20}
+
+
+def report(rows: list[dict[str, Any]], out: str, env_name: str) -> None:
+    from benchmarks.common import device_name, markdown_table, write_atomic, write_json
+    from chronogem import plots
+
+    write_json(os.path.join(out, "weight_rule.json"), {"env": env_name, "device": device_name(), "base": BASE,
+                                                       "variants": VARIANTS, "rows": rows})
+    keys = ["variant", "seed", "ess_median", "ess_below_2", "beta_median", "distinct_median", "distinct_last",
+            "num_distinct", "entropy", "entropy_knn", "entropy_knn20", "grid_occupied", "wall_s"]
+    header = ["variant", "seed", "ESS median", "steps with ESS < 2", "beta median", "distinct survivors (median)",
+              "distinct survivors (last)", "distinct final states", "entropy bound", "k-NN (k=3)", "k-NN (k=20)",
+              "grid cells occupied", "wall s"]
+    md = (f"# ChronoGEM's weight rule on {env_name}: {device_name()}, {time.strftime('%Y-%m-%d')}\n\n"
+          f"`chronogem explore --env {env_name} {' '.join(BASE)}` with each variant's options (weight_rule.json: "
+          "`variants`); entropies in nats on the joint coordinates.\n\n"
+          + markdown_table(header, [[r.get(k, "") for k in keys] for r in rows]) + "\n")
+    write_atomic(os.path.join(out, "weight_rule.md"), md)
+    plt = plots.pyplot()
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    for r in rows:
+        ax.semilogy(np.arange(1, len(r["ess"]) + 1), r["ess"], label=f"{r['variant']} seed {r['seed']}", lw=1)
+    ax.set_xlabel("step"), ax.set_ylabel("ESS of the weights"), ax.legend(fontsize=7)
+    ax.set_title(f"ChronoGEM's weight rule on {env_name}: ESS per step ({device_name()})")
+    plots.save_png(fig, os.path.join(out, "weight_rule.png"))
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--env", default="hopper")
+    p.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
+    p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
+    p.add_argument("--out", required=True)
+    args = p.parse_args()
+    os.makedirs(args.out, exist_ok=True)
+    rows = []
+    for variant in args.variants:
+        for seed in args.seeds:
+            folder, wall = explore(args.env, variant, seed, args.out)
+            rows.append({"variant": variant, "seed": seed, "wall_s": wall, **steps_record(folder),
+                         **measured(folder, args.env)})
+            print(json.dumps({k: v for k, v in rows[-1].items() if k != "ess"}), flush=True)
+            report(rows, args.out, args.env)  # after every run: a cut study keeps its rows
+
+
+if __name__ == "__main__":
+    main()
