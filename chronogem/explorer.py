@@ -186,8 +186,8 @@ class StepStats:
     score_s: float
     resample_s: float
     exponent: float = 1.0  # beta of the weights density^-beta (below temperature under adaptive tempering)
-    distinct: int = 0  # distinct states among this process's survivors (resampling keeps copies; a blocked
-    # move leaves a maze point where it was, so two candidates can coincide)
+    log_prob_std: float = 0.0  # spread (standard deviation) of the valid candidates' log-densities
+    distinct: int = 0  # distinct survivors on this process (resampling copies; a blocked maze move repeats a point)
 
 
 class _WeightSummary(NamedTuple):
@@ -200,15 +200,16 @@ class _WeightSummary(NamedTuple):
     rejected: float
     allowed: float
     exponent: float
+    log_prob_std: float
 
     @staticmethod
     def pack(log_prob: torch.Tensor, valid: torch.Tensor, allowed: torch.Tensor, logw: torch.Tensor,
              beta: torch.Tensor) -> torch.Tensor:
-        w = torch.softmax(logw, 0)
-        vf = valid.float()
-        return torch.stack([(log_prob * vf).sum() / vf.sum().clamp(min=1), 1.0 / (w**2).sum(), w.max(),
-                            (~valid).sum().float(), (valid & ~allowed).sum().float(), allowed.sum().float(),
-                            beta.float()])
+        w, vf = torch.softmax(logw, 0), valid.float()
+        mean = (log_prob * vf).sum() / vf.sum().clamp(min=1)
+        spread = (((log_prob - mean) * vf) ** 2).sum() / vf.sum().clamp(min=1)
+        return torch.stack([mean, 1.0 / (w**2).sum(), w.max(), (~valid).sum().float(),
+                            (valid & ~allowed).sum().float(), allowed.sum().float(), beta.float(), spread.sqrt()])
 
 
 @dataclasses.dataclass
@@ -417,10 +418,9 @@ class Explorer:
         logw = log_weights(log_prob, allowed_t, cfg, beta)
         summary = _WeightSummary(*_WeightSummary.pack(log_prob, valid_t, allowed_t, logw, beta).tolist())
         if summary.allowed == 0:
-            raise RuntimeError(
-                f"ChronoGEM step {step}: every one of the {log_prob.shape[0]} candidates was excluded "
-                f"({int(summary.invalid)} diverged, {int(summary.rejected)} rejected by the prior); nothing to "
-                f"resample")
+            raise RuntimeError(f"ChronoGEM step {step}: every one of the {log_prob.shape[0]} candidates was "
+                               f"excluded ({int(summary.invalid)} diverged, {int(summary.rejected)} rejected by "
+                               f"the prior); nothing to resample")
         idx_t = resample(logw, cfg.num_states, cfg.resampling, self.generator)
         if self.dist is None:
             state, kept_actions, parents = self._take(candidates, actions, bridge.to_jax(idx_t.to(torch.int32)))
@@ -430,7 +430,7 @@ class Explorer:
         t4 = time.perf_counter()
         stats = StepStats(step, summary.mean_log_prob, summary.ess, summary.max_weight, int(summary.invalid),
                           int(summary.rejected), t1 - t0, t2 - t1, t3 - t2, t4 - t3, exponent=summary.exponent,
-                          distinct=len(distinct_rows(bridge.to_torch(state.obs))))
+                          distinct=len(distinct_rows(bridge.to_torch(state.obs))), log_prob_std=summary.log_prob_std)
         return state, parents, kept_actions, stats
 
     def _take_global(self, candidates: State, actions: jax.Array, idx: torch.Tensor):

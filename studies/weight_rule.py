@@ -57,11 +57,13 @@ def explore(env: str, variant: str, seed: int, out: str) -> tuple[str, float | N
 
 def steps_record(folder: str) -> dict[str, Any]:
     """The step-by-step record of a run's log.jsonl, summarised: ESS median and the share of steps below 2,
-    the exponent's median, distinct survivors (median over steps, and at the last step)."""
+    the median spread of the candidates' log-densities, the exponent's median, distinct survivors (median over steps, and at the last step)."""
     with open(os.path.join(folder, "log.jsonl")) as f:
         rows = [json.loads(line) for line in f if line.strip()]
     ess = np.array([r["ess"] for r in rows])
+    spread = [r["log_prob_std"] for r in rows if "log_prob_std" in r]  # logged since 2026-12-17
     return {"ess": ess.tolist(), "ess_median": float(np.median(ess)), "ess_below_2": float(np.mean(ess < 2)),
+            "log_prob_std_median": float(np.median(spread)) if spread else None,
             "beta_median": float(np.median([r["exponent"] for r in rows])),
             "distinct_median": float(np.median([r["distinct"] for r in rows])), "distinct_last": rows[-1]["distinct"]}
 
@@ -88,9 +90,9 @@ def report(rows: list[dict[str, Any]], out: str, env_name: str) -> None:
 
     write_json(os.path.join(out, "weight_rule.json"), {"env": env_name, "device": device_name(), "base": BASE,
                                                        "variants": VARIANTS, "rows": rows})
-    keys = ["variant", "seed", "ess_median", "ess_below_2", "beta_median", "distinct_median", "distinct_last",
+    keys = ["variant", "seed", "ess_median", "ess_below_2", "log_prob_std_median", "beta_median", "distinct_median", "distinct_last",
             "num_distinct", "entropy", "entropy_knn", "entropy_knn20", "grid_occupied", "wall_s"]
-    header = ["variant", "seed", "ESS median", "steps with ESS < 2", "beta median", "distinct survivors (median)",
+    header = ["variant", "seed", "ESS median", "steps with ESS < 2", "log-density std (median)", "beta median", "distinct survivors (median)",
               "distinct survivors (last)", "distinct final states", "entropy bound", "k-NN (k=3)", "k-NN (k=20)",
               "grid cells occupied", "wall s"]
     md = (f"# ChronoGEM's weight rule on {env_name}: {device_name()}, {time.strftime('%Y-%m-%d')}\n\n"

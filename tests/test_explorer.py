@@ -285,3 +285,20 @@ def test_density_on_coordinates_fits_and_scores_the_joint_coordinates(monkeypatc
     assert survivors.obs.shape == (8, env.obs_dim) and np.isfinite(stats.mean_log_prob)
     with pytest.raises(ValueError, match="density_on"):
         ExplorerConfig(density_on="qpos")
+
+
+def test_step_summary_closed_form() -> None:
+    """One step's packed summary: mean and standard deviation of the valid candidates' log-densities (the
+    spread the step record logs), the ESS and largest weight of the normalised weights, and the counts."""
+    from chronogem.explorer import _WeightSummary
+
+    log_prob = torch.tensor([-1.0, -3.0, 0.0, 100.0])
+    valid = torch.tensor([True, True, True, False])
+    allowed = torch.tensor([True, False, True, False])
+    logw = torch.log(torch.tensor([1.0, 1.0, 2.0, 1e-30]))
+    got = _WeightSummary(*_WeightSummary.pack(log_prob, valid, allowed, logw, torch.tensor(0.5)).tolist())
+    w = np.array([1.0, 1.0, 2.0, 1e-30]) / 4.0
+    assert got.mean_log_prob == pytest.approx(-4.0 / 3)
+    assert got.log_prob_std == pytest.approx(np.std([-1.0, -3.0, 0.0]), rel=1e-6)
+    assert got.ess == pytest.approx(1.0 / (w**2).sum(), rel=1e-5) and got.max_weight == pytest.approx(0.5)
+    assert (got.invalid, got.rejected, got.allowed, got.exponent) == (1, 1, 2, 0.5)
