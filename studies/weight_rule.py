@@ -74,11 +74,15 @@ def measured(folder: str, env_name: str) -> dict[str, Any]:
 
     from chronogem import envs, metrics
     from chronogem.compare import CompareConfig, measure
-    from chronogem.dataset import load_goals
+    from chronogem.dataset import distinct_rows, load_goals
 
     goals = load_goals(os.path.join(folder, "goals.npz"), env=env_name)
     env = envs.make(env_name, **dict(goals.meta.get("env_overrides") or {}))
-    got = measure(goals, env, env_name, CompareConfig(env=env_name))
+    try:
+        got = measure(goals, env, env_name, CompareConfig(env=env_name))
+    except ValueError as err:  # a population collapsed to one state (or a few on a line) has no entropy
+        return {"num_distinct": len(distinct_rows(goals.obs)), "entropy": None, "entropy_knn": None,
+                "entropy_knn20": None, "collapsed": str(err)[:120]}
     knn20 = metrics.knn_entropy(torch.as_tensor(got["coords"]), k=20).entropy
     keep = ("num_distinct", "entropy", "entropy_knn", "grid_occupied", "grid_occupied_fraction")
     return {**{k: got[k] for k in keep if k in got}, "entropy_knn20": knn20}
