@@ -80,10 +80,10 @@ def measured(folder: str, env_name: str) -> dict[str, Any]:
     env = envs.make(env_name, **dict(goals.meta.get("env_overrides") or {}))
     try:
         got = measure(goals, env, env_name, CompareConfig(env=env_name))
-    except ValueError as err:  # a population collapsed to one state (or a few on a line) has no entropy
+        knn20 = metrics.knn_entropy(torch.as_tensor(got["coords"]), k=20).entropy
+    except ValueError as err:  # a population collapsed to a few states has no entropy to estimate
         return {"num_distinct": len(distinct_rows(goals.obs)), "entropy": None, "entropy_knn": None,
                 "entropy_knn20": None, "collapsed": str(err)[:120]}
-    knn20 = metrics.knn_entropy(torch.as_tensor(got["coords"]), k=20).entropy
     keep = ("num_distinct", "entropy", "entropy_knn", "grid_occupied", "grid_occupied_fraction")
     return {**{k: got[k] for k in keep if k in got}, "entropy_knn20": knn20}
 
@@ -124,7 +124,9 @@ def main() -> None:
     rows = []
     for variant in args.variants:
         for seed in args.seeds:
-            folder, wall = explore(args.env, variant, seed, args.out)
+            folder, _ = explore(args.env, variant, seed, args.out)
+            with open(os.path.join(folder, "summary.json")) as f:
+                wall = json.load(f)["wall_s"]  # the run's own, also for a folder reused
             rows.append({"variant": variant, "seed": seed, "wall_s": wall, **steps_record(folder),
                          **measured(folder, args.env)})
             print(json.dumps({k: v for k, v in rows[-1].items() if k != "ess"}), flush=True)
