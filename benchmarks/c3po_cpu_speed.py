@@ -94,9 +94,9 @@ def worker(v: dict[str, str], iters: int) -> dict[str, Any]:
     envs_, ups = int(v["envs"]), float(v["ups"])
     hidden = tuple(int(w) for w in v["hidden"].split("x"))
     config = c3po_config(num_envs=envs_, batch_size=int(v["batch"]), hidden=hidden, lr=3e-4, updates_per_step=ups,
-                        learning_starts=4 * envs_, buffer_size=2**17, num_train_goals=1024, num_eval_goals=128,
-                        total_env_steps=2**62, eval_every=0, log_every=2**62, checkpoint_every=0,
-                        checkpoint_replay=False, tensorboard=False)
+                         learning_starts=4 * envs_, buffer_size=2**17, num_train_goals=1024, num_eval_goals=128,
+                         total_env_steps=2**62, eval_every=0, log_every=2**62, checkpoint_every=0,
+                         checkpoint_replay=False, tensorboard=False)
     trainer = Trainer(v["env"], GOALS, tempfile.mkdtemp(prefix="c3po_cpu_speed_"), config)
     collector, loop = trainer.collector, trainer.loop
     sync = lambda: _block(collector.state)  # noqa: E731

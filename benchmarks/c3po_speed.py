@@ -69,9 +69,9 @@ def _config(small: bool, mode: str, precision: str) -> Any:
     config = C3POConfig()
     if small:
         config = with_settings(config, num_envs=16, batch_size=64, hidden=(32, 32), learning_starts=64,
-                                     buffer_size=4096, updates_per_step=2.0, num_train_goals=64, num_eval_goals=8)
+                               buffer_size=4096, updates_per_step=2.0, num_train_goals=64, num_eval_goals=8)
     return with_settings(config, total_env_steps=2**62, eval_every=0, log_every=2**62, checkpoint_every=0,
-                               checkpoint_replay=False, tensorboard=False, update_mode=mode, precision=precision)
+                         checkpoint_replay=False, tensorboard=False, update_mode=mode, precision=precision)
 
 
 def _timed(fn: Any, iters: int, device: Any, state: Any) -> float:

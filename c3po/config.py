@@ -137,8 +137,8 @@ class C3POConfig:
 # off, as `import chronogem` sets them) and a SAC update of 2 x 256 networks on a batch of 256 15 to 24 ms of
 # one core, near its peak arithmetic rate: at the paper's 32 updates per 1024 transitions the updates would
 # take most of the time, so the recipe makes 4 updates per step of 512 envs (1 per 128 transitions) with a
-# 10x larger learning rate, about 4e3 env steps/s. Evaluation
-# and logging come more often, since a CPU run is 10 to 100 times shorter. The policy sees its velocities: on
+# 10x larger learning rate, about 4e3 env steps/s. Evaluation and logging come more often, since a CPU run is
+# 10 to 100 times shorter. The policy sees its velocities: on
 # hopper at this recipe (1M env steps, 2 seeds) success at eps 0.25 on held-out goals rose from 0.12 to 0.40
 # (benchmarks/results/c3po_cpu_ab_velocity/); a GPU run keeps the paper's positions-only observation.
 CPU_DEFAULTS: dict[str, Any] = dict(num_envs=512, hidden=(256, 256), batch_size=256, lr=3e-4, updates_per_step=4.0,

@@ -14,9 +14,9 @@ collectors use on a CPU) steps on every core. Unsharded computations still run o
 before; on a GPU machine the flag changes only the host platform, which JAX does not compute on.
 
 With jaxlib 0.10 it also turns off XLA's CPU fusion emitters (``--xla_cpu_use_fusion_emitters=false``,
-unless the user's ``XLA_FLAGS`` names that flag): on MJX's bodies the older code generator compiles a step
-in about 0.6 of the time and runs it faster (``benchmarks/c3po_cpu_speed.py``, rows ``emitters=on`` against
-the default). The results agree to float rounding. jaxlib 0.11 has no such flag, and XLA stops the process
+unless the user's ``XLA_FLAGS`` names that flag): the older code generator steps 512 hoppers sharded over
+two cores faster (``benchmarks/c3po_cpu_speed.py``, rows ``emitters=on`` against the default), and the
+results agree to float rounding (``benchmarks/xla_emitters.py``). jaxlib 0.11 has no such flag, and XLA stops the process
 on a flag it does not know, so there it is not set.
 """
 
