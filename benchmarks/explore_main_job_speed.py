@@ -1,12 +1,17 @@
 """The main job (`chronogem explore`: ChronoGEM on the maze, N = 2048, K = 4, T = 1000) timed with its
-settings before and after a candidate CPU speed-up, one after the other in one call, on the same machine:
+settings before and after a candidate CPU speed-up, one after the other in one call, on the same machine,
+for each seed asked (variants take turns within a seed, so that the machine's drift falls on all alike):
 
-    python benchmarks/explore_main_job_speed.py --out benchmarks/results/explore_main_job_speed_cpu
+    python benchmarks/explore_main_job_speed.py --seeds 0 1 2 --variants before two_epochs \
+        --out benchmarks/results/explore_main_job_speed_cpu_seeds
 
-- before: the maze's defaults, nflows' NSF (32 x 3) run eagerly;
-- after: the candidate, zuko's NSF of the same size with the fit step and the scoring compiled by
-  ``torch.compile`` on the CPU too (``ExplorerConfig.compile_density``). The maze's defaults take it only
-  once this measures it faster with room shares no worse.
+- before: the maze's settings of 2026-12-13 to 2026-12-17, nflows' NSF (32 x 3) run eagerly, 4 epochs of
+  the fit a step at lr 1e-3;
+- zuko_compiled: zuko's NSF of the same size with the fit step and the scoring compiled by
+  ``torch.compile`` on the CPU too (``ExplorerConfig.compile_density``);
+- two_epochs: nflows' NSF as before, 2 epochs a step at lr 2e-3 (the fit's cost is its passes over the
+  candidates: the minibatch size barely changes it).
+The maze's defaults take a candidate only once this measures it faster with room shares no worse.
 
 Each run's wall time, its fit, scoring and simulation seconds, and its final room shares (the share of the
 N states in each room) are written to OUT/explore_main_job_speed.json and .md; the runs' own folders
@@ -24,58 +29,84 @@ import subprocess
 import sys
 import time
 
+import numpy as np
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
-VARIANTS = {
-    "before": ["--density-hparams", "hidden_features=32,num_layers=3,backend=nflows", "--no-compile-density"],
-    "after": ["--density-hparams", "hidden_features=32,num_layers=3,backend=zuko", "--compile-density"],
+NFLOWS = ["--density-hparams", "hidden_features=32,num_layers=3,backend=nflows", "--no-compile-density"]
+VARIANTS = {  # every option spelled out, so that a change of the maze's defaults does not move a variant
+    "before": [*NFLOWS, "--fit-epochs", "4", "--lr", "1e-3"],
+    "zuko_compiled": ["--density-hparams", "hidden_features=32,num_layers=3,backend=zuko", "--compile-density",
+                      "--fit-epochs", "4", "--lr", "1e-3"],
+    "two_epochs": [*NFLOWS, "--fit-epochs", "2", "--lr", "2e-3"],
 }
 
 
-def run(name: str, extra: list[str], out: str) -> dict:
-    folder = os.path.join(out, "runs", name)
+def run(name: str, seed: int, out: str) -> dict:
+    """One run of variant ``name`` (its folder OUT/runs/NAME_seedS made afresh); its summary and wall time."""
+    folder = os.path.join(out, "runs", f"{name}_seed{seed}")
     shutil.rmtree(folder, ignore_errors=True)
     cmd = [sys.executable, "-m", "chronogem.cli", "explore", "--no-progress", "--no-ancestry", "--log-every", "0",
-           "--out", folder, *extra]
+           "--seed", str(seed), "--out", folder, *VARIANTS[name]]
     t0 = time.perf_counter()
     proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
     wall = time.perf_counter() - t0
     if proc.returncode:
-        return {"variant": name, "command": " ".join(cmd[2:]), "error": proc.stderr.strip().splitlines()[-1:]}
+        return {"variant": name, "seed": seed, "command": " ".join(cmd[2:]),
+                "error": proc.stderr.strip().splitlines()[-1:]}
     summary = json.load(open(os.path.join(folder, "summary.json")))
-    return {"variant": name, "command": " ".join(cmd[2:]), "process_wall_s": wall, **summary}
+    return {"variant": name, "seed": seed, "command": " ".join(cmd[2:]), "process_wall_s": wall, **summary}
+
+
+def report(rows: list[dict], load: list, out: str) -> str:
+    """OUT/explore_main_job_speed.json and .md: every run, then each variant's mean over its seeds."""
+    from benchmarks.common import device_name, markdown_table, write_atomic, write_json
+
+    write_json(os.path.join(out, "explore_main_job_speed.json"),
+               {"device": device_name(), "date": time.strftime("%Y-%m-%d"), "load_average": load, "rows": rows})
+    rooms = sorted({r for row in rows for r in (row.get("room_shares") or {})})
+    before = {r["seed"]: r["wall_s"] for r in rows if r["variant"] == "before" and "wall_s" in r}
+    header = ["settings", "seed", "wall s", "fit s", "score s", "simulation s", *[f"share {r}" for r in rooms],
+              "x faster than before (same seed)"]
+    table = [[r["variant"], r["seed"], r.get("wall_s"), r.get("fit_s"), r.get("score_s"), r.get("sim_s"),
+              *[(r.get("room_shares") or {}).get(x) for x in rooms],
+              before[r["seed"]] / r["wall_s"] if r["seed"] in before and r.get("wall_s") else ""] for r in rows]
+    means = []
+    for name in dict.fromkeys(r["variant"] for r in rows):
+        done = [r for r in rows if r["variant"] == name and "wall_s" in r]
+        if done:
+            shares = [[r["room_shares"][x] for r in done] for x in rooms]
+            means.append([name, len(done), float(np.mean([r["wall_s"] for r in done])),
+                          float(np.mean([r["fit_s"] for r in done])),
+                          *[f"{np.mean(v):.3f} ({min(v):.3f} to {max(v):.3f})" for v in shares]])
+    md = (f"# The main job before and after: {device_name()}, {time.strftime('%Y-%m-%d')}\n\n"
+          f"`chronogem explore` (the maze, N = 2048, K = 4, T = 1000), run after run in one call, the variants "
+          f"taking turns within each seed. Load average (1, 5, 15 min) before each run and after the last: {load}.\n\n"
+          + markdown_table(header, table) + "\n\nMean over the seeds (room shares: mean, then lowest to highest):\n\n"
+          + markdown_table(["settings", "runs", "wall s", "fit s", *[f"share {r}" for r in rooms]], means) + "\n\n"
+          + "\n".join(f"- {n}: `{' '.join(VARIANTS[n])}`" for n in dict.fromkeys(r["variant"] for r in rows)) + "\n")
+    write_atomic(os.path.join(out, "explore_main_job_speed.md"), md)
+    return md
 
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", default="benchmarks/results/explore_main_job_speed_cpu")
-    p.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
+    p.add_argument("--variants", nargs="+", default=["before", "two_epochs"], choices=list(VARIANTS))
+    p.add_argument("--seeds", nargs="+", type=int, default=[0])
     args = p.parse_args()
-    from benchmarks.common import device_name, markdown_table, write_atomic, write_json
-
     os.makedirs(args.out, exist_ok=True)
     load = [os.getloadavg()]
     rows = []
-    for name in args.variants:
-        rows.append(run(name, VARIANTS[name], args.out))
-        load.append(os.getloadavg())
-        print(json.dumps({k: rows[-1].get(k) for k in ("variant", "wall_s", "fit_s", "score_s", "room_shares",
-                                                        "error")}), flush=True)
-    write_json(os.path.join(args.out, "explore_main_job_speed.json"),
-               {"device": device_name(), "date": time.strftime("%Y-%m-%d"), "load_average": load, "rows": rows})
-    rooms = sorted({r for row in rows for r in (row.get("room_shares") or {})})
-    header = ["settings", "wall s", "fit s", "score s", "simulation s", *[f"share {r}" for r in rooms], "x faster"]
-    base = next((r["wall_s"] for r in rows if r["variant"] == "before" and "wall_s" in r), None)
-    table = [[r["variant"], r.get("wall_s"), r.get("fit_s"), r.get("score_s"), r.get("sim_s"),
-              *[(r.get("room_shares") or {}).get(x) for x in rooms],
-              base / r["wall_s"] if base and r.get("wall_s") else ""] for r in rows]
-    write_atomic(os.path.join(args.out, "explore_main_job_speed.md"),
-                 f"# The main job before and after: {device_name()}, {time.strftime('%Y-%m-%d')}\n\n"
-                 f"`chronogem explore` (the maze, N = 2048, K = 4, T = 1000), run after run in one call. Load average "
-                 f"(1, 5, 15 min) before each run and after the last: {load}.\n\n" + markdown_table(header, table)
-                 + "\n" + "\n".join(f"- {r['variant']}: `{r['command']}`" for r in rows) + "\n")
-    print(open(os.path.join(args.out, "explore_main_job_speed.md")).read())
+    for seed in args.seeds:
+        for name in args.variants:
+            rows.append(run(name, seed, args.out))
+            load.append(os.getloadavg())
+            print(json.dumps({k: rows[-1].get(k) for k in ("variant", "seed", "wall_s", "fit_s", "score_s",
+                                                            "room_shares", "error")}), flush=True)
+            md = report(rows, load, args.out)  # after every run: a cut call keeps its rows
+    print(md)
 
 
 if __name__ == "__main__":

@@ -1,7 +1,8 @@
 """ChronoGEM's weight rule on one body: variants of `chronogem explore` x seeds, the same budget each, every
 final set measured on the joint coordinates (``Env.coordinates``) by both entropy estimators (the held-out
 bound, and the k-NN estimate at k = 3 and k = 20) and grid coverage of the root, beside the step-by-step
-record (ESS, the weights' exponent beta, distinct survivors).
+record (ESS, the weights' exponent beta, distinct survivors), and the k-NN estimate of the set thinned to
+one state per final parent.
 
     python studies/weight_rule.py --env hopper --seeds 0 1 --variants default coords_exact coords_exact_slow \
         --out benchmarks/results/weight_rule_cpu/hopper
@@ -38,6 +39,10 @@ VARIANTS: dict[str, list[str]] = {
                       "--resampling", "systematic"],  # the maze's rule
     "coords_exact_systematic": ["--density-on", "coordinates", "--min-ess-fraction", "none", "--resampling",
                                 "systematic"],
+    "coords_capped_multinomial": ["--density-on", "coordinates", "--min-ess-fraction", "none",
+                                  "--max-log-weight-ratio", "3"],  # the cap without systematic resampling
+    "ess_quarter": ["--min-ess-fraction", "0.25"],  # the default's tempering to other ESS targets
+    "ess_three_quarters": ["--min-ess-fraction", "0.75"],
 }
 
 
@@ -69,14 +74,17 @@ def steps_record(folder: str) -> dict[str, Any]:
 
 
 def measured(folder: str, env_name: str) -> dict[str, Any]:
-    """Both estimators and grid coverage on the joint coordinates of the run's final states."""
+    """Both estimators and grid coverage on the joint coordinates of the run's final states, and the k-NN
+    estimate (k = 3) of the set thinned to one state per final parent (siblings share a parent: a family
+    of near-copies is one nearest-neighbour pair of almost no distance), beside the same estimate of a
+    random subset of its distinct states of the same size (what the thinning's smaller size alone does)."""
     import torch
 
     from chronogem import envs, metrics
-    from chronogem.compare import CompareConfig, measure
+    from chronogem.compare import CompareConfig, goal_coordinates, measure
     from chronogem.dataset import distinct_rows, load_goals
 
-    goals = load_goals(os.path.join(folder, "goals.npz"), env=env_name)
+    goals = load_goals(os.path.join(folder, "goals.npz"), env=env_name, with_ancestry=True)
     env = envs.make(env_name, **dict(goals.meta.get("env_overrides") or {}))
     try:
         got = measure(goals, env, env_name, CompareConfig(env=env_name))
@@ -85,7 +93,16 @@ def measured(folder: str, env_name: str) -> dict[str, Any]:
         return {"num_distinct": len(distinct_rows(goals.obs)), "entropy": None, "entropy_knn": None,
                 "entropy_knn20": None, "collapsed": str(err)[:120]}
     keep = ("num_distinct", "entropy", "entropy_knn", "grid_occupied", "grid_occupied_fraction")
-    return {**{k: got[k] for k in keep if k in got}, "entropy_knn20": knn20}
+    record = {**{k: got[k] for k in keep if k in got}, "entropy_knn20": knn20}
+    if goals.ancestry is not None:
+        coords = torch.as_tensor(goal_coordinates(goals, env))
+        parents = distinct_rows(goals.ancestry["parents"][-1])  # the first child of each final parent
+        distinct = distinct_rows(coords)
+        same = distinct[torch.randperm(len(distinct), generator=torch.Generator().manual_seed(0))[:len(parents)]]
+        record.update(num_parents=len(parents),
+                      entropy_knn_thinned=metrics.knn_entropy(coords[parents], k=3).entropy,
+                      entropy_knn_same_size=metrics.knn_entropy(coords[same], k=3).entropy)
+    return record
 
 
 def report(rows: list[dict[str, Any]], out: str, env_name: str) -> None:
@@ -95,9 +112,11 @@ def report(rows: list[dict[str, Any]], out: str, env_name: str) -> None:
     write_json(os.path.join(out, "weight_rule.json"), {"env": env_name, "device": device_name(), "base": BASE,
                                                        "variants": VARIANTS, "rows": rows})
     keys = ["variant", "seed", "ess_median", "ess_below_2", "log_prob_std_median", "beta_median", "distinct_median", "distinct_last",
-            "num_distinct", "entropy", "entropy_knn", "entropy_knn20", "grid_occupied", "wall_s"]
+            "num_distinct", "entropy", "entropy_knn", "entropy_knn20", "num_parents", "entropy_knn_thinned",
+            "entropy_knn_same_size", "grid_occupied", "wall_s"]
     header = ["variant", "seed", "ESS median", "steps with ESS < 2", "log-density std (median)", "beta median", "distinct survivors (median)",
               "distinct survivors (last)", "distinct final states", "entropy bound", "k-NN (k=3)", "k-NN (k=20)",
+              "final parents", "k-NN (k=3), one per parent", "k-NN (k=3), as many at random",
               "grid cells occupied", "wall s"]
     md = (f"# ChronoGEM's weight rule on {env_name}: {device_name()}, {time.strftime('%Y-%m-%d')}\n\n"
           f"`chronogem explore --env {env_name} {' '.join(BASE)}` with each variant's options (weight_rule.json: "

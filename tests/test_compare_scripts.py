@@ -1,5 +1,6 @@
 """The scripts that summarise `chronogem compare` folders (studies/compare_bodies.py and
-studies/compare_neighbours.py), on a synthetic folder whose answers are known in closed form."""
+studies/compare_neighbours.py) and the weight-rule study across bodies (studies/weight_rule_bodies.py), on
+synthetic folders whose answers are known in closed form."""
 
 from __future__ import annotations
 
@@ -13,7 +14,7 @@ import pytest
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from studies import compare_bodies, compare_neighbours  # noqa: E402
+from studies import compare_bodies, compare_neighbours, weight_rule_bodies  # noqa: E402
 
 D = 3
 STD = np.array([1.0, 2.0, 0.5])
@@ -83,3 +84,28 @@ def test_compare_neighbours_writes_one_row_per_method(folder: str, tmp_path, mon
     assert sorted(result) == ["chronogem", "random"] and all(len(v) == 2 for v in result.values())
     assert all(abs(r["gaussian"] - TRUE_GAUSSIAN) < 0.3 for v in result.values() for r in v)
     assert open(out + ".md").read().count("| toy |") == 2 and os.path.getsize(out + ".png") > 0
+
+
+def test_weight_rule_bodies_compares_seed_by_seed_and_keeps_collapsed_sets_apart(tmp_path, monkeypatch) -> None:
+    rows = [{"variant": "default", "seed": 0, "entropy": 1.0, "entropy_knn": -3.0},
+            {"variant": "default", "seed": 1, "entropy": 2.0, "entropy_knn": -1.0},
+            {"variant": "capped", "seed": 0, "entropy": 1.5, "entropy_knn": -4.0},
+            {"variant": "capped", "seed": 1, "entropy": 1.0, "entropy_knn": 0.0},
+            {"variant": "exact", "seed": 0, "entropy": None, "collapsed": "too few states"},
+            {"variant": "exact", "seed": 1, "entropy": -9.0}]
+    assert weight_rule_bodies.wins(rows, "capped", "default", "entropy") == (1, 2)
+    assert weight_rule_bodies.wins(rows, "capped", "default", "entropy_knn") == (1, 2)
+    assert weight_rule_bodies.wins(rows, "exact", "default", "entropy") == (0, 1)  # the collapsed seed has none
+    assert weight_rule_bodies.values(rows, "exact", "entropy_knn") == {0: None}  # seed 1 was not measured so
+    assert weight_rule_bodies.cell(weight_rule_bodies.values(rows, "capped", "entropy")) == "1.25 (1.5 / 1)"
+    assert weight_rule_bodies.cell(weight_rule_bodies.values(rows, "exact", "entropy")) == "-9 (collapsed / -9)"
+    for body in ("toy_a", "toy_b"):
+        os.makedirs(tmp_path / body)
+        with open(tmp_path / body / "weight_rule.json", "w") as f:
+            json.dump({"env": body, "device": "CPU", "rows": rows}, f)
+    monkeypatch.setattr(sys, "argv", ["weight_rule_bodies.py", "toy_a", "toy_b", "--root", str(tmp_path),
+                                      "--variants", "default", "capped", "exact"])
+    weight_rule_bodies.main()
+    md = open(tmp_path / "bodies.md").read()
+    assert md.count("| toy_a |") == 3 and "| toy_b | capped | 2 | 1.25 (1.5 / 1) |" in md and "1 of 2" in md
+    assert os.path.getsize(tmp_path / "bodies.png") > 0
