@@ -2,7 +2,7 @@
 settings before and after a candidate CPU speed-up, one after the other in one call, on the same machine,
 for each seed asked (variants take turns within a seed, so that the machine's drift falls on all alike):
 
-    python benchmarks/explore_main_job_speed.py --seeds 0 1 2 --variants before two_epochs \
+    python benchmarks/explore_main_job_speed.py --seeds 0 1 2 --variants before two_epochs two_epochs_two_layers \
         --out benchmarks/results/explore_main_job_speed_cpu_seeds
 
 - before: the maze's settings of 2026-12-13 to 2026-12-17, nflows' NSF (32 x 3) run eagerly, 4 epochs of
@@ -10,7 +10,8 @@ for each seed asked (variants take turns within a seed, so that the machine's dr
 - zuko_compiled: zuko's NSF of the same size with the fit step and the scoring compiled by
   ``torch.compile`` on the CPU too (``ExplorerConfig.compile_density``);
 - two_epochs: nflows' NSF as before, 2 epochs a step at lr 2e-3 (the fit's cost is its passes over the
-  candidates: the minibatch size barely changes it).
+  candidates and the flow's layers: the minibatch size and the layers' width barely change it);
+- two_epochs_two_layers: the same with 2 layers of the flow instead of 3.
 The maze's defaults take a candidate only once this measures it faster with room shares no worse.
 
 Each run's wall time, its fit, scoring and simulation seconds, and its final room shares (the share of the
@@ -40,6 +41,8 @@ VARIANTS = {  # every option spelled out, so that a change of the maze's default
     "zuko_compiled": ["--density-hparams", "hidden_features=32,num_layers=3,backend=zuko", "--compile-density",
                       "--fit-epochs", "4", "--lr", "1e-3"],
     "two_epochs": [*NFLOWS, "--fit-epochs", "2", "--lr", "2e-3"],
+    "two_epochs_two_layers": ["--density-hparams", "hidden_features=32,num_layers=2,backend=nflows",
+                              "--no-compile-density", "--fit-epochs", "2", "--lr", "2e-3"],
 }
 
 
