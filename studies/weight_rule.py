@@ -44,6 +44,10 @@ VARIANTS: dict[str, list[str]] = {
     "ess_quarter": ["--min-ess-fraction", "0.25"],  # the default's tempering to other ESS targets
     "ess_three_quarters": ["--min-ess-fraction", "0.75"],
 }
+# The baseline every variant should beat: N * K walks of T uniform random steps (the same N * K * T
+# interactions), as `chronogem compare`'s random walk; measured on as many states as the default's fewest
+# distinct final states, since the k-NN estimate of ChronoGEM's sets is read at that size.
+RANDOM_WALK = "random_walk"
 
 
 def explore(env: str, variant: str, seed: int, out: str) -> tuple[str, float | None]:
@@ -60,6 +64,28 @@ def explore(env: str, variant: str, seed: int, out: str) -> tuple[str, float | N
     return folder, time.perf_counter() - t0
 
 
+def random_walk(env_name: str, seed: int, out: str) -> str:
+    """Run the random-walk baseline at the study's budget (or reuse its finished folder); returns the folder."""
+    folder = os.path.join(out, "runs", f"{RANDOM_WALK}_seed{seed}")
+    if os.path.exists(os.path.join(folder, "summary.json")):
+        return folder
+    from benchmarks.common import write_json
+    from chronogem import envs
+    from chronogem.baselines import RandomWalkConfig, random_walk_goals, save_random_walk
+
+    size = {name: int(value) for name, value in zip(BASE[0::2], BASE[1::2]) if name in ("--num-states", "--branching",
+                                                                                  "--horizon")}
+    config = RandomWalkConfig(horizon=size["--horizon"], seed=seed)
+    env = envs.make(env_name)
+    t0 = time.perf_counter()
+    state, info = random_walk_goals(env, config, interactions=size["--num-states"] * size["--branching"] * size["--horizon"])
+    os.makedirs(folder, exist_ok=True)
+    save_random_walk(os.path.join(folder, "goals.npz"), env_name, state, config)
+    write_json(os.path.join(folder, "summary.json"), {"wall_s": time.perf_counter() - t0,
+                                                      "interactions": info["interactions"]})
+    return folder
+
+
 def steps_record(folder: str) -> dict[str, Any]:
     """The step-by-step record of a run's log.jsonl, summarised: ESS median and the share of steps below 2,
     the median spread of the candidates' log-densities, the exponent's median, distinct survivors (median over steps, and at the last step)."""
@@ -73,11 +99,12 @@ def steps_record(folder: str) -> dict[str, Any]:
             "distinct_median": float(np.median([r["distinct"] for r in rows])), "distinct_last": rows[-1]["distinct"]}
 
 
-def measured(folder: str, env_name: str) -> dict[str, Any]:
+def measured(folder: str, env_name: str, num_states: int | None = None) -> dict[str, Any]:
     """Both estimators and grid coverage on the joint coordinates of the run's final states, and the k-NN
     estimate (k = 3) of the set thinned to one state per final parent (siblings share a parent: a family
     of near-copies is one nearest-neighbour pair of almost no distance), beside the same estimate of a
-    random subset of its distinct states of the same size (what the thinning's smaller size alone does)."""
+    random subset of its distinct states of the same size (what the thinning's smaller size alone does).
+    ``num_states``: at most that many distinct states are measured (None: all of them)."""
     import torch
 
     from chronogem import envs, metrics
@@ -87,12 +114,12 @@ def measured(folder: str, env_name: str) -> dict[str, Any]:
     goals = load_goals(os.path.join(folder, "goals.npz"), env=env_name, with_ancestry=True)
     env = envs.make(env_name, **dict(goals.meta.get("env_overrides") or {}))
     try:
-        got = measure(goals, env, env_name, CompareConfig(env=env_name))
+        got = measure(goals, env, env_name, CompareConfig(env=env_name), num_states)
         knn20 = metrics.knn_entropy(torch.as_tensor(got["coords"]), k=20).entropy
     except ValueError as err:  # a population collapsed to a few states has no entropy to estimate
         return {"num_distinct": len(distinct_rows(goals.obs)), "entropy": None, "entropy_knn": None,
                 "entropy_knn20": None, "collapsed": str(err)[:120]}
-    keep = ("num_distinct", "entropy", "entropy_knn", "grid_occupied", "grid_occupied_fraction")
+    keep = ("num_distinct", "measured_states", "entropy", "entropy_knn", "grid_occupied", "grid_occupied_fraction")
     record = {**{k: got[k] for k in keep if k in got}, "entropy_knn20": knn20}
     if goals.ancestry is not None:
         coords = torch.as_tensor(goal_coordinates(goals, env))
@@ -112,10 +139,10 @@ def report(rows: list[dict[str, Any]], out: str, env_name: str) -> None:
     write_json(os.path.join(out, "weight_rule.json"), {"env": env_name, "device": device_name(), "base": BASE,
                                                        "variants": VARIANTS, "rows": rows})
     keys = ["variant", "seed", "ess_median", "ess_below_2", "log_prob_std_median", "beta_median", "distinct_median", "distinct_last",
-            "num_distinct", "entropy", "entropy_knn", "entropy_knn20", "num_parents", "entropy_knn_thinned",
+            "num_distinct", "measured_states", "entropy", "entropy_knn", "entropy_knn20", "num_parents", "entropy_knn_thinned",
             "entropy_knn_same_size", "grid_occupied", "wall_s"]
     header = ["variant", "seed", "ESS median", "steps with ESS < 2", "log-density std (median)", "beta median", "distinct survivors (median)",
-              "distinct survivors (last)", "distinct final states", "entropy bound", "k-NN (k=3)", "k-NN (k=20)",
+              "distinct survivors (last)", "distinct final states", "states measured", "entropy bound", "k-NN (k=3)", "k-NN (k=20)",
               "final parents", "k-NN (k=3), one per parent", "k-NN (k=3), as many at random",
               "grid cells occupied", "wall s"]
     md = (f"# ChronoGEM's weight rule on {env_name}: {device_name()}, {time.strftime('%Y-%m-%d')}\n\n"
@@ -126,6 +153,8 @@ def report(rows: list[dict[str, Any]], out: str, env_name: str) -> None:
     plt = plots.pyplot()
     fig, ax = plt.subplots(figsize=(8, 4.5))
     for r in rows:
+        if "ess" not in r:  # the random walk has no weights
+            continue
         ax.semilogy(np.arange(1, len(r["ess"]) + 1), r["ess"], label=f"{r['variant']} seed {r['seed']}", lw=1)
     ax.set_xlabel("step"), ax.set_ylabel("ESS of the weights"), ax.legend(fontsize=7)
     ax.set_title(f"ChronoGEM's weight rule on {env_name}: ESS per step ({device_name()})")
@@ -135,7 +164,8 @@ def report(rows: list[dict[str, Any]], out: str, env_name: str) -> None:
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--env", default="hopper")
-    p.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
+    p.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=[*VARIANTS, RANDOM_WALK],
+                   help=f"variants of `chronogem explore`, and {RANDOM_WALK} (the baseline; after the default)")
     p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
     p.add_argument("--out", required=True)
     args = p.parse_args()
@@ -143,11 +173,16 @@ def main() -> None:
     rows = []
     for variant in args.variants:
         for seed in args.seeds:
-            folder, _ = explore(args.env, variant, seed, args.out)
+            if variant == RANDOM_WALK:
+                folder, steps = random_walk(args.env, seed, args.out), {}
+                fewest = [r["num_distinct"] for r in rows if r["variant"] == "default"]
+                size = min(fewest) if fewest else None
+            else:
+                folder, _ = explore(args.env, variant, seed, args.out)
+                steps, size = steps_record(folder), None
             with open(os.path.join(folder, "summary.json")) as f:
                 wall = json.load(f)["wall_s"]  # the run's own, also for a folder reused
-            rows.append({"variant": variant, "seed": seed, "wall_s": wall, **steps_record(folder),
-                         **measured(folder, args.env)})
+            rows.append({"variant": variant, "seed": seed, "wall_s": wall, **steps, **measured(folder, args.env, size)})
             print(json.dumps({k: v for k, v in rows[-1].items() if k != "ess"}), flush=True)
             report(rows, args.out, args.env)  # after every run: a cut study keeps its rows
 
