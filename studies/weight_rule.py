@@ -99,12 +99,15 @@ def steps_record(folder: str) -> dict[str, Any]:
             "distinct_median": float(np.median([r["distinct"] for r in rows])), "distinct_last": rows[-1]["distinct"]}
 
 
-def measured(folder: str, env_name: str, num_states: int | None = None) -> dict[str, Any]:
+def measured(folder: str, env_name: str, num_states: int | None = None,
+             families: int | None = None) -> dict[str, Any]:
     """Both estimators and grid coverage on the joint coordinates of the run's final states, and the k-NN
     estimate (k = 3) of the set thinned to one state per final parent (siblings share a parent: a family
     of near-copies is one nearest-neighbour pair of almost no distance), beside the same estimate of a
     random subset of its distinct states of the same size (what the thinning's smaller size alone does).
-    ``num_states``: at most that many distinct states are measured (None: all of them)."""
+    ``num_states``: at most that many distinct states are measured (None: all of them). A set without
+    ancestry (the random walk: each walk its own family) is thinned alike to a random ``families`` of its
+    distinct states, if given."""
     import torch
 
     from chronogem import envs, metrics
@@ -121,11 +124,14 @@ def measured(folder: str, env_name: str, num_states: int | None = None) -> dict[
                 "entropy_knn20": None, "collapsed": str(err)[:120]}
     keep = ("num_distinct", "measured_states", "entropy", "entropy_knn", "grid_occupied", "grid_occupied_fraction")
     record = {**{k: got[k] for k in keep if k in got}, "entropy_knn20": knn20}
-    if goals.ancestry is not None:
-        coords = torch.as_tensor(goal_coordinates(goals, env))
+    coords = torch.as_tensor(goal_coordinates(goals, env))
+    distinct = distinct_rows(coords)
+    shuffled = distinct[torch.randperm(len(distinct), generator=torch.Generator().manual_seed(0))]
+    if goals.ancestry is None and families:
+        record.update(num_parents=families, entropy_knn_thinned=metrics.knn_entropy(coords[shuffled[:families]], k=3).entropy)
+    elif goals.ancestry is not None:
         parents = distinct_rows(goals.ancestry["parents"][-1])  # the first child of each final parent
-        distinct = distinct_rows(coords)
-        same = distinct[torch.randperm(len(distinct), generator=torch.Generator().manual_seed(0))[:len(parents)]]
+        same = shuffled[:len(parents)]
         record.update(num_parents=len(parents),
                       entropy_knn_thinned=metrics.knn_entropy(coords[parents], k=3).entropy,
                       entropy_knn_same_size=metrics.knn_entropy(coords[same], k=3).entropy)
@@ -175,14 +181,16 @@ def main() -> None:
         for seed in args.seeds:
             if variant == RANDOM_WALK:
                 folder, steps = random_walk(args.env, seed, args.out), {}
-                fewest = [r["num_distinct"] for r in rows if r["variant"] == "default"]
-                size = min(fewest) if fewest else None
+                default = [r for r in rows if r["variant"] == "default" and r.get("num_parents")]
+                size = min(r["num_distinct"] for r in default) if default else None
+                families = min(r["num_parents"] for r in default) if default else None
             else:
                 folder, _ = explore(args.env, variant, seed, args.out)
-                steps, size = steps_record(folder), None
+                steps, size, families = steps_record(folder), None, None
             with open(os.path.join(folder, "summary.json")) as f:
                 wall = json.load(f)["wall_s"]  # the run's own, also for a folder reused
-            rows.append({"variant": variant, "seed": seed, "wall_s": wall, **steps, **measured(folder, args.env, size)})
+            rows.append({"variant": variant, "seed": seed, "wall_s": wall, **steps,
+                         **measured(folder, args.env, size, families)})
             print(json.dumps({k: v for k, v in rows[-1].items() if k != "ess"}), flush=True)
             report(rows, args.out, args.env)  # after every run: a cut study keeps its rows
 
