@@ -5,7 +5,7 @@ for each seed asked (variants take turns within a seed, so that the machine's dr
     python benchmarks/explore_main_job_speed.py --seeds 0 1 2 --variants before two_epochs two_epochs_two_layers \
         --out benchmarks/results/explore_main_job_speed_cpu_seeds
 
-- before: the maze's settings of 2026-12-13 to 2026-12-17, nflows' NSF (32 x 3) run eagerly, 4 epochs of
+- before: the maze's defaults (``ENV_DEFAULTS["maze"]``), nflows' NSF (32 x 3) run eagerly, 4 epochs of
   the fit a step at lr 1e-3;
 - zuko_compiled: zuko's NSF of the same size with the fit step and the scoring compiled by
   ``torch.compile`` on the CPU too (``ExplorerConfig.compile_density``);

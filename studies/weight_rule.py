@@ -28,7 +28,8 @@ import numpy as np
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
-BASE = ["--num-states", "1024", "--branching", "4", "--horizon", "128", "--density-hparams",
+N, K, T = 1024, 4, 128  # the study's sizes: every variant's and the random walk's budget is N * K * T
+BASE = ["--num-states", str(N), "--branching", str(K), "--horizon", str(T), "--density-hparams",
         "hidden_features=64,num_layers=4,backend=zuko", "--lr", "1e-3", "--batch-size", "256"]
 VARIANTS: dict[str, list[str]] = {
     "default": [],  # the bodies' default: density on observations, weights tempered to an ESS of N/2
@@ -73,12 +74,10 @@ def random_walk(env_name: str, seed: int, out: str) -> str:
     from chronogem import envs
     from chronogem.baselines import RandomWalkConfig, random_walk_goals, save_random_walk
 
-    size = {name: int(value) for name, value in zip(BASE[0::2], BASE[1::2]) if name in ("--num-states", "--branching",
-                                                                                  "--horizon")}
-    config = RandomWalkConfig(horizon=size["--horizon"], seed=seed)
+    config = RandomWalkConfig(horizon=T, seed=seed)
     env = envs.make(env_name)
     t0 = time.perf_counter()
-    state, info = random_walk_goals(env, config, interactions=size["--num-states"] * size["--branching"] * size["--horizon"])
+    state, info = random_walk_goals(env, config, interactions=N * K * T)
     os.makedirs(folder, exist_ok=True)
     save_random_walk(os.path.join(folder, "goals.npz"), env_name, state, config)
     write_json(os.path.join(folder, "summary.json"), {"wall_s": time.perf_counter() - t0,
