@@ -161,7 +161,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
     overrides = dict(parse_pairs(args.env_overrides, "--env-overrides")) if args.env_overrides else {}
     summary = run_compare(config, args.out, explore_config(args.env, args), env_overrides=overrides,
                           progress=not args.no_progress, checked=lambda: errors.inputs_checked(args),
-                          overwrite=args.overwrite)
+                          overwrite=args.overwrite, baselines_from=args.baselines_from)
     with open(os.path.join(args.out, "table.md")) as f:
         print(f.read())
     print(f"ordering by entropy: {' > '.join(summary['ordering_by_entropy'])}; wrote {args.out}")
@@ -226,6 +226,10 @@ def _compare_parser(sub: Any) -> None:
     cp.add_argument("--no-progress", action="store_true", help="no progress bars")
     cp.add_argument("--overwrite", action="store_true",
                     help="start the comparison in --out again (its runs were made with other settings)")
+    cp.add_argument("--baselines-from", default=None, metavar="DIR",
+                    help="take the random walk's, RND's and SMM's runs that --out lacks from the comparison in DIR "
+                    "(its settings must agree on everything they depend on: all but ChronoGEM's own options; "
+                    "default: run them)")
     add_config_options(cp, ExplorerConfig, defaults=ENV_DEFAULTS["maze"])
     cp.set_defaults(func=cmd_compare)
 

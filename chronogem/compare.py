@@ -8,7 +8,10 @@ states for every method (ChronoGEM's N unless set; a fixed random subset of a la
 ``OUT/metrics/METHOD_seedS.json``, with the measured states' root positions beside it
 (``METHOD_seedS.roots.npy``, (n, 2)). Both steps are resumable: a goal set or a metrics file that is
 already there is not recomputed, and a run whose metrics are there is not rerun even when its goal set is
-gone (goal sets are large: a GPU run may keep only the metrics). The report is ``OUT/table.md`` and
+gone (goal sets are large: a GPU run may keep only the metrics); such a run is measured again at a smaller
+size from the measured coordinates and roots stored beside its metrics. The baselines' runs of another
+comparison that differs in ChronoGEM's settings alone can be taken over (``baselines_from``,
+chronogem.compare_runs). The report is ``OUT/table.md`` and
 ``OUT/summary.json`` (mean and spread over seeds), ``OUT/entropy_box.png`` and ``OUT/heatmaps.png`` (the
 lowest seed of each method whose roots are at hand, on one colour scale; the maze with its walls, the
 bodies from above, zoomed to where their roots are), plus ``OUT/x_hist.png`` for the planar bodies.
@@ -19,7 +22,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
-import shutil
 import time
 from typing import Any, Callable
 
@@ -36,7 +38,10 @@ from chronogem.dataset import distinct_rows, load_goals
 from chronogem.envs import NAMES as ENV_NAMES
 from chronogem.envs import State
 from chronogem.explorer import Explorer, env_prior, save_result
-from chronogem.files import atomic_write, check_output_folder, remove_stale_temporaries, write_json
+from chronogem.compare_runs import (SETTINGS, check_baseline_source, claim_folder, coords_path, dataset_path,  # noqa: F401
+                                    import_baselines, metrics_path, roots_path, run_settings, settings_changes,
+                                    timing_path)
+from chronogem.files import atomic_write, check_output_folder, write_json
 from chronogem.metrics import EntropyConfig
 
 METHODS = ("chronogem", "random", "rnd", "smm")
@@ -105,29 +110,6 @@ class CompareConfig:
             validate.one_of(self, "learner_update_mode", (AUTO,) + UPDATE_MODES)
         validate.one_of(self, "coordinates", ("intrinsic", "observations"))
         validate.integer_at_least(self, 1, "knn_k")
-
-
-def dataset_path(out: str, method: str, seed: int) -> str:
-    return os.path.join(out, "goals", f"{method}_seed{seed}.npz")
-
-
-def metrics_path(out: str, method: str, seed: int) -> str:
-    return os.path.join(out, "metrics", f"{method}_seed{seed}.json")
-
-
-def coords_path(out: str, method: str, seed: int) -> str:
-    """(n, d) float32 coordinates of the states that run's entropy estimates measured (re-measurable
-    without the goal set)."""
-    return os.path.join(out, "metrics", f"{method}_seed{seed}.coords.npy")
-
-
-def roots_path(out: str, method: str, seed: int) -> str:
-    """(n, 2) float64 root positions of the states the metrics of that run measured (the heatmaps' data)."""
-    return os.path.join(out, "metrics", f"{method}_seed{seed}.roots.npy")
-
-
-def timing_path(out: str, method: str, seed: int) -> str:
-    return os.path.join(out, "goals", f"{method}_seed{seed}.timing.json")
 
 
 # -- running the methods -------------------------------------------------------------------------------------
@@ -239,11 +221,16 @@ def measure(goals: Any, env: Any, env_name: str, config: CompareConfig,
     distinct = distinct_rows(torch.as_tensor(coords)).numpy()
     pick = distinct[measure_subset(len(distinct), limit)]
     record: dict[str, Any] = {"num_states": int(goals.obs.shape[0]), "num_distinct": int(len(distinct)),
-                              "measured_states": len(pick), "interactions": goals.meta.get("interactions"),
+                              "interactions": goals.meta.get("interactions"),
                               "coordinates": config.coordinates, "coordinate_names": list(names)}
-    record.update(entropies(coords[pick], config))
-    record["coords"] = coords[pick]
-    xy = _root_xy(goals, env)[pick]
+    return {**record, **point_metrics(coords[pick], _root_xy(goals, env)[pick], env, env_name, config)}
+
+
+def point_metrics(coords: np.ndarray, xy: np.ndarray, env: Any, env_name: str, config: CompareConfig) -> dict[str, Any]:
+    """The metrics of the measured states alone, from their (n, d) distinct coordinates and (n, 2) root
+    positions: both entropy estimates, grid coverage of the root, the maze's room shares and free cells,
+    the planar bodies' x histogram, the roots' spread; ``coords`` and ``root_xy`` come back with them."""
+    record: dict[str, Any] = {"measured_states": len(coords), **entropies(coords, config), "coords": coords}
     traits = envs.traits(env_name)
     extent, cell = traits.grid
     cov = metrics.coverage(xy, extent, cell)
@@ -318,59 +305,6 @@ def _root_xy(goals: Any, env: Any) -> np.ndarray:
     return np.asarray(env.root_xy(State(physics=physics, obs=bridge.from_host(goals.obs))), np.float64)
 
 
-# -- the settings a folder's runs were made with ---------------------------------------------------------------
-SETTINGS = "settings.json"
-
-
-def run_settings(config: CompareConfig, explorer_config: Any, env_overrides: dict, budget: int,
-                 measured: int) -> dict[str, Any]:
-    """Everything a comparison folder's goal sets and metrics depend on, as plain JSON values: the env and its
-    overrides, the explorer's config, every method's budget, the baselines' update mode, and how the sets
-    are measured. (The methods and seeds may grow from one call to the next: they are not in it.)"""
-    return json.loads(json.dumps({
-        "env": config.env, "env_overrides": env_overrides, "interactions": budget,
-        "explorer": dataclasses.asdict(explorer_config), "learner_update_mode": config.learner_update_mode,
-        "entropy": dataclasses.asdict(config.entropy), "measure_states": measured,
-        "coordinates": config.coordinates, "knn_k": config.knn_k}, default=str))
-
-
-def _flat(tree: Any, prefix: str = "") -> dict[str, Any]:
-    if isinstance(tree, dict):
-        return {k: v for key, sub in tree.items() for k, v in _flat(sub, f"{prefix}{key}.").items()}
-    return {prefix[:-1]: tree}
-
-
-def settings_changes(saved: dict[str, Any], settings: dict[str, Any]) -> list[str]:
-    """Each setting that differs between two ``run_settings``, as "name: saved -> new"."""
-    old, new = _flat(saved), _flat(settings)
-    return [f"{k}: {old.get(k, '(none)')!r} -> {new.get(k, '(none)')!r}" for k in sorted(set(old) | set(new))
-            if old.get(k) != new.get(k)]
-
-
-def claim_folder(out: str, settings: dict[str, Any], overwrite: bool = False) -> None:
-    """Make ``out`` the folder of a comparison with ``settings``: a new folder records them; one that
-    holds runs is reused only if they were made with the same settings (field by field), else it is an
-    error naming each field that differs, unless ``overwrite``, which removes the folder's runs first. The
-    temporary files of writes that a kill cut short are removed."""
-    path = os.path.join(out, SETTINGS)
-    for folder in (out, os.path.join(out, "goals"), os.path.join(out, "metrics")):
-        remove_stale_temporaries(folder)  # what a killed write left (one comparison per folder)
-    held = [d for d in ("goals", "metrics") if os.path.isdir(os.path.join(out, d)) and os.listdir(os.path.join(out, d))]
-    if overwrite and os.path.isdir(out):
-        shutil.rmtree(out)
-    elif os.path.exists(path):
-        with open(path) as f:
-            changes = settings_changes(json.load(f), settings)
-        if changes:
-            raise ValueError(f"{out} holds a comparison made with other settings ({'; '.join(changes)}); pass "
-                             "--overwrite to start it again, or choose another --out")
-        return
-    elif held:
-        raise ValueError(f"{out} holds runs ({', '.join(held)}) without a record of the settings that made them "
-                         f"({SETTINGS}); pass --overwrite to start again, or choose another --out")
-    write_json(path, settings)
-
-
 # -- the whole comparison --------------------------------------------------------------------------------------
 def _measure_run(out: str, method: str, seed: int, env: Any, config: CompareConfig, measured: int) -> dict[str, Any]:
     """Measure one run's goal set on ``measured`` distinct states; write its metrics (with the run's timing),
@@ -378,28 +312,76 @@ def _measure_run(out: str, method: str, seed: int, env: Any, config: CompareConf
     t0 = time.perf_counter()
     goals = load_goals(dataset_path(out, method, seed), env=config.env)
     record = {"method": method, "seed": seed, **measure(goals, env, config.env, config, measured)}
+    timing = {}  # wall seconds of the run (None when it was not timed) and of the metrics
+    if os.path.exists(timing_path(out, method, seed)):
+        with open(timing_path(out, method, seed)) as f:
+            timing = json.load(f)
+    record.update(run_wall_s=timing.get("run_wall_s"), run_device=timing.get("device"))
+    return _write_measurement(out, record, t0)
+
+
+def _measure_stored(out: str, record: dict[str, Any], env: Any, config: CompareConfig, measured: int) -> dict[str, Any]:
+    """Measure a run whose goal set is gone on ``measured`` of the states its stored coordinates and roots
+    hold (a fixed random subset, ``measure_subset``: a random subset of a random subset of its distinct
+    states); write and return the record, which keeps what the run's own record says of the run."""
+    t0 = time.perf_counter()
+    method, seed = record["method"], record["seed"]
+    coords, xy = np.load(coords_path(out, method, seed)), np.load(roots_path(out, method, seed))
+    pick = measure_subset(len(coords), measured)
+    kept = {k: record[k] for k in ("method", "seed", "num_states", "num_distinct", "interactions", "coordinates",
+                                   "coordinate_names", "run_wall_s", "run_device", "copied_from") if k in record}
+    return _write_measurement(out, {**kept, **point_metrics(coords[pick], xy[pick], env, config.env, config),
+                                    "measured_from": "stored coordinates"}, t0)
+
+
+def _write_measurement(out: str, record: dict[str, Any], t0: float) -> dict[str, Any]:
+    """Write a measured run's metrics (timed from ``t0``), with its roots and coordinates beside them."""
+    method, seed = record["method"], record["seed"]
     xy, coords = record.pop("root_xy", None), record.pop("coords", None)
     if xy is not None:  # a measure that gives no roots leaves the pictures to the goal set
         save_roots(roots_path(out, method, seed), xy)
     if coords is not None:
         save_coords(coords_path(out, method, seed), coords)
-    timing = {}  # wall seconds of the run (None when it was not timed) and of the metrics
-    if os.path.exists(timing_path(out, method, seed)):
-        with open(timing_path(out, method, seed)) as f:
-            timing = json.load(f)
-    record.update(run_wall_s=timing.get("run_wall_s"), run_device=timing.get("device"),
-                  measure_wall_s=time.perf_counter() - t0)
+    record["measure_wall_s"] = time.perf_counter() - t0
     write_json(metrics_path(out, method, seed), record, default=float)
     return record
 
 
+def _remeasurable(out: str, method: str, seed: int) -> str | None:
+    """How a run can be measured again: from its goal set, from its stored coordinates and roots, or not."""
+    if os.path.exists(dataset_path(out, method, seed)):
+        return "goals"
+    if os.path.exists(coords_path(out, method, seed)) and os.path.exists(roots_path(out, method, seed)):
+        return "stored"
+    return None
+
+
+def _at_one_size(out: str, records: dict[str, list[dict]], env: Any, config: CompareConfig,
+                 log: Callable[[str], None]) -> int:
+    """Sets with fewer distinct states than the size asked for (ChronoGEM's copies) set the size for all: the
+    others are measured again on that many (``records`` updated in place), from their goal sets or else from
+    their stored measured states. Returns that size."""
+    fewest = min(r["measured_states"] for recs in records.values() for r in recs)
+    for method, recs in records.items():
+        for i, r in enumerate(recs):
+            how = _remeasurable(out, method, r["seed"]) if r["measured_states"] > fewest else None
+            if how is not None:
+                log(f"{method} seed {r['seed']}: measured again on {fewest} distinct states ({how})")
+                recs[i] = (_measure_run(out, method, r["seed"], env, config, fewest) if how == "goals"
+                           else _measure_stored(out, r, env, config, fewest))
+    return fewest
+
+
 def run_compare(config: CompareConfig, out: str, explorer_config: Any, env_overrides: dict | None = None,
                 progress: bool = True, log: Callable[[str], None] = print,
-                checked: Callable[[], None] | None = None, overwrite: bool = False) -> dict[str, Any]:
+                checked: Callable[[], None] | None = None, overwrite: bool = False,
+                baselines_from: str | None = None) -> dict[str, Any]:
     """Run (or load) every method and seed, measure each goal set, write the report; returns the summary.
     A folder that holds runs is continued only if they were made with the same settings (``claim_folder``);
-    ``overwrite`` starts it again. ``checked`` is called once the inputs have passed their checks, before
-    the first run (the command line's ``chronogem.errors.inputs_checked``)."""
+    ``overwrite`` starts it again. ``baselines_from``: another comparison folder whose baseline runs are
+    taken over where this one lacks them (``compare_runs.import_baselines``; its settings must agree on
+    everything a baseline depends on). ``checked`` is called once the inputs have passed their checks,
+    before the first run (the command line's ``chronogem.errors.inputs_checked``)."""
     check_methods(config.methods)
     if config.learner_update_mode is not None:
         learned_config("rnd", explorer_config, 0, config.learner_update_mode)  # a bad mode fails before any run
@@ -410,7 +392,12 @@ def run_compare(config: CompareConfig, out: str, explorer_config: Any, env_overr
     budget = config.interactions or explorer_config.num_states * explorer_config.branching * explorer_config.horizon
     # every method at one size
     measured = min(config.measure_states or explorer_config.num_states, config.entropy_max_states)
-    claim_folder(out, run_settings(config, explorer_config, env_overrides, budget, measured), overwrite)
+    settings = run_settings(config, explorer_config, env_overrides, budget, measured)
+    if baselines_from is not None:
+        check_baseline_source(baselines_from, settings)
+    claim_folder(out, settings, overwrite)
+    if baselines_from is not None:
+        import_baselines(out, baselines_from, config.methods, config.seeds, log)
     if checked is not None:
         checked()
     # Seed-major: every method's seed 0 before any seed 1, so that a run cut short still compares them all.
@@ -435,15 +422,7 @@ def run_compare(config: CompareConfig, out: str, explorer_config: Any, env_overr
         else:
             record = _measure_run(out, method, seed, env, config, measured)
         records[method].append(record)
-    # Sets with fewer distinct states than the size asked for (ChronoGEM's copies) set the size for all: the
-    # others are measured again on that many, where their goal sets are at hand.
-    fewest = min(r["measured_states"] for recs in records.values() for r in recs)
-    for method, recs in records.items():
-        for i, r in enumerate(recs):
-            if r["measured_states"] > fewest and os.path.exists(dataset_path(out, method, r["seed"])):
-                log(f"{method} seed {r['seed']}: measured again on {fewest} distinct states")
-                recs[i] = _measure_run(out, method, r["seed"], env, config, fewest)
-    measured = fewest
+    measured = _at_one_size(out, records, env, config, log)
     summary = summarize(config, records, budget, measured)
     write_report(out, config, env, records, summary, heatmap_roots(out, config, env, summary["measured_states"]))
     return summary

@@ -61,7 +61,12 @@ def summarize(config: Any, records: dict[str, list[dict]], budget: int,
             "paper_ordering": verdicts.get("entropy"), "paper_ordering_knn": verdicts.get("entropy_knn"),
             "coordinates": sorted({r.get("coordinates", "observations") for recs in records.values() for r in recs}),
             "degenerate_sets": sum(bool(r.get("entropy_degenerate")) for recs in records.values() for r in recs),
-            "entropy_dims": dims, "measured_states": measured_states}
+            "entropy_dims": dims, "measured_states": measured_states, "runs_taken_from": taken_from(records)}
+
+
+def taken_from(records: dict[str, list[dict]]) -> dict[str, str]:
+    """"METHOD_seedS" -> the comparison folder each run taken over from another comparison came from."""
+    return {f"{m}_seed{r['seed']}": r["copied_from"] for m, recs in records.items() for r in recs if r.get("copied_from")}
 
 
 def paper_ordering(entropies: dict[str, list[float]], best: str = "chronogem", worst: str = "random") -> dict[str, Any]:
@@ -150,7 +155,19 @@ def _report_text(config: Any, summary: dict[str, Any]) -> str:
             + (f"\nThe paper's ordering, by the bound: {ordering_text(summary['paper_ordering'])}\n"
                if summary.get("paper_ordering") else "")
             + (f"The paper's ordering, by the k-NN entropy: {ordering_text(summary['paper_ordering_knn'])}\n"
-               if summary.get("paper_ordering_knn") else ""))
+               if summary.get("paper_ordering_knn") else "")
+            + _taken_text(summary.get("runs_taken_from") or {}))
+
+
+def _taken_text(taken: dict[str, str]) -> str:
+    """The runs taken over from other comparisons, in words (none: nothing)."""
+    if not taken:
+        return ""
+    by_source: dict[str, list[str]] = {}
+    for run, source in sorted(taken.items()):
+        by_source.setdefault(source, []).append(run)
+    return "".join(f"\nRuns taken over from the comparison in {source} (made with the same settings for them): "
+                   f"{', '.join(runs)}.\n" for source, runs in by_source.items())
 
 
 def write_report(out: str, config: Any, env: Any, records: dict[str, list[dict]], summary: dict[str, Any],

@@ -334,3 +334,93 @@ def test_cli_compare_refuses_a_folder_made_with_another_horizon(compared, tmp_pa
                  "--horizon", "21", "--out", copy, "--no-progress"]) == 2
     err = capsys.readouterr().err
     assert err.startswith("error: ") and "explorer.horizon: 20 -> 21" in err and err.count("\n") == 1
+
+
+def _copied_chronogem(source: str, keep_every: int):
+    """A ChronoGEM runner that writes the source comparison's goal set for that seed with each
+    ``keep_every``-th state repeated in place of its neighbours: as many states, fewer distinct."""
+    import torch
+
+    from chronogem.dataset import save_goals
+
+    def run(path, env_name, env, seed, *args, **kwargs):
+        goals = load_goals(compare.dataset_path(source, "chronogem", seed), env="maze")
+        sub = goals.subset((torch.arange(len(goals)) // keep_every) * keep_every)
+        save_goals(path, env="maze", obs=sub.obs, physics=sub.physics, method="chronogem", config={}, seed=seed,
+                   interactions=goals.meta["interactions"], env_overrides=COMPACT_LAYOUT)
+
+    return run
+
+
+def test_baselines_are_taken_from_another_comparison_and_measured_again_from_their_stored_states(
+        compared, tmp_path, monkeypatch) -> None:
+    """A comparison that changes ChronoGEM alone (here its weight cap) takes over the baselines' runs of
+    another instead of running them: the copies name their source, in the records and the table. Their goal
+    sets gone, they are measured again on the new ChronoGEM's fewer distinct states from the coordinates and
+    roots stored beside their metrics: a fixed random subset of those, whose k-NN entropy is the one the
+    stored coordinates give directly."""
+    import dataclasses
+    import shutil
+
+    import torch
+
+    from chronogem import metrics
+
+    out, cfg, summary = compared
+    source = str(tmp_path / "source")
+    shutil.copytree(out, source)
+    for seed in range(cfg.seeds):
+        os.remove(compare.dataset_path(source, "random", seed))
+    runners = {"chronogem": _copied_chronogem(out, keep_every=4), "random": _stop_at_first_run}
+    monkeypatch.setattr(compare, "RUNNERS", runners)
+    new = str(tmp_path / "capped_harder")
+    rule = dataclasses.replace(TINY_EXPLORER, max_log_weight_ratio=2.0)
+    logged = []
+    again = run_compare(cfg, new, rule, env_overrides=COMPACT_LAYOUT, progress=False, log=logged.append,
+                        baselines_from=source)
+    fewest = again["measured_states"]
+    assert fewest <= 128 // 4 < summary["measured_states"]
+    assert again["runs_taken_from"] == {"random_seed0": source, "random_seed1": source}
+    assert f"Runs taken over from the comparison in {source}" in open(os.path.join(new, "table.md")).read()
+    assert any("measured again" in line and "(stored)" in line for line in logged)
+    for seed in range(cfg.seeds):
+        walk = json.load(open(compare.metrics_path(new, "random", seed)))
+        old = json.load(open(compare.metrics_path(out, "random", seed)))
+        assert walk["measured_states"] == fewest and walk["copied_from"] == source
+        assert walk["measured_from"] == "stored coordinates" and walk["num_distinct"] == old["num_distinct"]
+        stored = np.load(compare.coords_path(out, "random", seed))
+        coords = np.load(compare.coords_path(new, "random", seed))
+        assert coords.shape == (fewest, 2)
+        np.testing.assert_array_equal(coords, stored[compare.measure_subset(len(stored), fewest)])
+        knn = metrics.knn_entropy(torch.as_tensor(coords), k=cfg.knn_k, device="cpu").entropy
+        assert walk["entropy_knn"] == pytest.approx(knn)
+    # the source's ChronoGEM runs, made with the other rule, are not taken
+    assert json.load(open(compare.metrics_path(new, "chronogem", 0))).get("copied_from") is None
+
+
+def test_baselines_from_a_comparison_with_other_baseline_settings_are_refused(compared, tmp_path, monkeypatch) -> None:
+    """Another horizon changes what the baselines ran (their episode length and budget): refused, naming
+    each field, before anything runs or is copied; a folder without a settings record is refused too."""
+    import dataclasses
+
+    out, cfg, _ = compared
+    monkeypatch.setattr(compare, "RUNNERS", {m: _stop_at_first_run for m in compare.METHODS})
+    new = str(tmp_path / "new")
+    longer = dataclasses.replace(TINY_EXPLORER, horizon=21)
+    with pytest.raises(ValueError, match=r"--baselines-from .*other settings \(explorer\.horizon: 20 -> 21; "
+                                         r"interactions: 10240 -> 10752\)"):
+        run_compare(cfg, new, longer, env_overrides=COMPACT_LAYOUT, progress=False, log=lambda s: None,
+                    baselines_from=out)
+    assert not os.path.exists(new)
+    with pytest.raises(ValueError, match="not a comparison folder"):
+        run_compare(cfg, new, TINY_EXPLORER, env_overrides=COMPACT_LAYOUT, progress=False, log=lambda s: None,
+                    baselines_from=str(tmp_path))
+
+
+def test_cli_compare_baselines_from_a_folder_without_settings_is_one_error_line(tmp_path, capsys) -> None:
+    from chronogem.cli import main
+
+    assert main(["compare", "--env", "maze", "--methods", "chronogem,random", "--seeds", "1", "--num-states", "128",
+                 "--out", str(tmp_path / "new"), "--baselines-from", str(tmp_path), "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: --baselines-from ") and "not a comparison folder" in err and err.count("\n") == 1
