@@ -4,7 +4,7 @@ bound, and the k-NN estimate at k = 3 and k = 20) and grid coverage of the root,
 record (ESS, the weights' exponent beta, distinct survivors), and the k-NN estimate of the set thinned to
 one state per final parent.
 
-    python studies/weight_rule.py --env hopper --seeds 0 1 --variants default coords_exact coords_exact_slow \
+    python studies/weight_rule.py --env hopper --seeds 0 1 --variants ess_half coords_exact coords_exact_slow \
         --out benchmarks/results/weight_rule_cpu/hopper
 
 Every variant starts from ``BASE`` (the CPU comparison's sizes: N = 1024, K = 4, T = 128, a 4 x 64 zuko NSF
@@ -32,7 +32,9 @@ N, K, T = 1024, 4, 128  # the study's sizes: every variant's and the random walk
 BASE = ["--num-states", str(N), "--branching", str(K), "--horizon", str(T), "--density-hparams",
         "hidden_features=64,num_layers=4,backend=zuko", "--lr", "1e-3", "--batch-size", "256"]
 VARIANTS: dict[str, list[str]] = {
-    "default": [],  # the bodies' default: density on observations, weights tempered to an ESS of N/2
+    # density on the observations, weights tempered to an ESS of half the candidates (every variant spells its
+    # options out, so that a change of ExplorerConfig's defaults does not move it)
+    "ess_half": ["--min-ess-fraction", "0.5"],
     "coords_tempered": ["--density-on", "coordinates"],
     "coords_exact": ["--density-on", "coordinates", "--min-ess-fraction", "none"],  # the paper's 1/density
     "coords_exact_slow": ["--density-on", "coordinates", "--min-ess-fraction", "none", "--lr", "3e-5"],  # its flow
@@ -42,13 +44,14 @@ VARIANTS: dict[str, list[str]] = {
                                 "systematic"],
     "coords_capped_multinomial": ["--density-on", "coordinates", "--min-ess-fraction", "none",
                                   "--max-log-weight-ratio", "3"],  # the cap without systematic resampling
-    "ess_quarter": ["--min-ess-fraction", "0.25"],  # the default's tempering to other ESS targets
-    "ess_three_quarters": ["--min-ess-fraction", "0.75"],
+    "ess_quarter": ["--min-ess-fraction", "0.25"],  # the same tempering to other ESS targets
+    "ess_three_quarters": ["--min-ess-fraction", "0.75"],  # the bodies' default (ExplorerConfig.min_ess_fraction)
 }
 # The baseline every variant should beat: N * K walks of T uniform random steps (the same N * K * T
-# interactions), as `chronogem compare`'s random walk; measured on as many states as the default's fewest
+# interactions), as `chronogem compare`'s random walk; measured on as many states as ess_half's fewest
 # distinct final states, since the k-NN estimate of ChronoGEM's sets is read at that size.
 RANDOM_WALK = "random_walk"
+REFERENCE = "ess_half"  # whose fewest distinct states and final parents the random walk is measured at
 
 
 def explore(env: str, variant: str, seed: int, out: str) -> tuple[str, float | None]:
@@ -170,7 +173,7 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--env", default="hopper")
     p.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=[*VARIANTS, RANDOM_WALK],
-                   help=f"variants of `chronogem explore`, and {RANDOM_WALK} (the baseline; after the default)")
+                   help=f"variants of `chronogem explore`, and {RANDOM_WALK} (the baseline; after ess_half)")
     p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
     p.add_argument("--out", required=True)
     args = p.parse_args()
@@ -180,9 +183,9 @@ def main() -> None:
         for seed in args.seeds:
             if variant == RANDOM_WALK:
                 folder, steps = random_walk(args.env, seed, args.out), {}
-                default = [r for r in rows if r["variant"] == "default" and r.get("num_parents")]
-                size = min(r["num_distinct"] for r in default) if default else None
-                families = min(r["num_parents"] for r in default) if default else None
+                reference = [r for r in rows if r["variant"] == REFERENCE and r.get("num_parents")]
+                size = min(r["num_distinct"] for r in reference) if reference else None
+                families = min(r["num_parents"] for r in reference) if reference else None
             else:
                 folder, _ = explore(args.env, variant, seed, args.out)
                 steps, size, families = steps_record(folder), None, None

@@ -2,7 +2,7 @@
 and sets the variants side by side, per body and estimator, each seed a point and their mean a line:
 
     python studies/weight_rule_bodies.py hopper walker2d halfcheetah ant \
-        --root benchmarks/results/weight_rule_cpu --variants default coords_capped
+        --root benchmarks/results/weight_rule_cpu --variants ess_half coords_capped
 
 Writes ROOT/bodies.md (per body and variant: the mean of each estimate over the seeds, with the seeds'
 values, and the variant's seeds' wins against the first variant, seed by seed) and ROOT/bodies.png.

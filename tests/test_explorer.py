@@ -101,6 +101,27 @@ def test_tempered_exponent_is_the_largest_keeping_the_ess(spread: float) -> None
     assert float(weight_exponent(log_prob, allowed, dataclasses.replace(cfg, min_ess_fraction=None))) == 1.0
 
 
+def test_the_bodies_default_tempers_to_an_ess_of_three_quarters_of_the_candidates() -> None:
+    """The bodies' default (ExplorerConfig's own): weights density^-beta with the largest beta that keeps
+    their ESS at 3/4 of the allowed candidates. Log-densities spread by 3 nats (the flows' spread measured
+    in docs/bodies.md) give a beta well below the paper's 1, whose own ESS would be far below the target."""
+    from chronogem.explorer import env_config
+
+    cfg = ExplorerConfig()
+    assert cfg.min_ess_fraction == 0.75 and env_config("hopper").min_ess_fraction == 0.75
+    assert env_config("maze").min_ess_fraction is None  # the maze keeps its capped exact weights
+    g = torch.Generator().manual_seed(5)
+    log_prob = 3.0 * torch.randn(4096, generator=g)
+    allowed = torch.rand(4096, generator=g) > 0.05
+    beta = float(weight_exponent(log_prob, allowed, cfg))
+    score = torch.where(allowed, -log_prob, torch.full_like(log_prob, -torch.inf))
+    assert 0.0 < beta < 0.5
+    assert float(ess(beta * score)) >= 0.75 * float(allowed.sum()) * (1 - 1e-5)
+    assert float(ess(score)) < 0.05 * float(allowed.sum())
+    half = float(weight_exponent(log_prob, allowed, dataclasses.replace(cfg, min_ess_fraction=0.5)))
+    assert half > beta  # a lower target lets rarer states weigh more
+
+
 def test_weight_bounds_and_exclusions() -> None:
     lp = torch.tensor([0.0, -1.0, -20.0, -3.0])
     allowed = torch.tensor([True, True, True, False])
