@@ -92,14 +92,11 @@ class ExplorerConfig:
     min_ess_fraction: float | None = 0.75
     """If set (in (0, 1]), adaptive tempering: each step the weights' exponent is lowered from ``temperature`` just
     enough that their effective sample size stays at least this fraction of the allowed candidates (as in
-    adaptive SMC samplers). With a fitted density whose tails are far off (high-dimensional bodies early
-    in a run), exact 1/density weights put almost all the mass on one candidate and the population
-    collapses onto it (measured: ant at the paper's scale ends with every state in one cell,
-    benchmarks/results/explore_scale_ant_gpu_paper_weights.*); tempering keeps 1/density wherever the
-    weights are well behaved. 0.75: of the targets measured (1/4, 1/2, 3/4, and the capped exact weights),
-    the one with which the four bodies' sets are above the random walk's by both entropy estimates on
-    every body (benchmarks/results/weight_rule_cpu/bodies.md, docs/bodies.md). None: the paper's fixed
-    exponent."""
+    adaptive SMC samplers). Exact 1/density weights of a fitted flow whose tails are off put almost all the
+    mass on one candidate and the population collapses onto it (ant at the paper's scale ends with every
+    state in one cell: benchmarks/results/explore_scale_ant_gpu_paper_weights.*). 0.75: of the rules
+    measured (ESS 1/4, 1/2, 3/4, capped exact weights), the one whose sets beat the random walk's by both
+    entropy estimates on every body (docs/bodies.md). None: the paper's fixed exponent."""
 
     max_abs_obs: float = 1e3
     """A candidate with any |observation| above this (> 0) is treated as diverged physics."""
