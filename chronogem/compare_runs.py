@@ -127,8 +127,8 @@ def _copy(src: str, dst: str) -> None:
 def import_baselines(out: str, source: str, methods: tuple[str, ...], seeds: int,
                      log: Callable[[str], None] = print) -> list[tuple[str, int]]:
     """Copy into ``out`` each run of ``methods`` but ChronoGEM, seeds 0 .. ``seeds`` - 1, that ``source``
-    has measured and ``out`` lacks: its goal set and timing if there, its measured coordinates and roots,
-    then its metrics (last: a run counts as done once its metrics are there), each record naming the
+    has measured and ``out`` lacks (neither its goal set nor its metrics): its timing and goal set if there,
+    its measured coordinates and roots, then its metrics (last: a run counts as done once its metrics are there), each record naming the
     folder it came from (``copied_from``). Check the source first (``check_baseline_source``). Returns the
     (method, seed) copied."""
     copied = []
@@ -136,9 +136,10 @@ def import_baselines(out: str, source: str, methods: tuple[str, ...], seeds: int
         if method == "chronogem":
             continue
         for seed in range(seeds):
-            if not os.path.exists(metrics_path(source, method, seed)) or os.path.exists(metrics_path(out, method, seed)):
-                continue
-            for where in (dataset_path, timing_path, coords_path, roots_path):
+            held = os.path.exists(metrics_path(out, method, seed)) or os.path.exists(dataset_path(out, method, seed))
+            if held or not os.path.exists(metrics_path(source, method, seed)):
+                continue  # out's own run (measured or not) is kept
+            for where in (timing_path, coords_path, roots_path, dataset_path):
                 if os.path.exists(where(source, method, seed)):
                     _copy(where(source, method, seed), where(out, method, seed))
             with open(metrics_path(source, method, seed)) as f:

@@ -396,6 +396,11 @@ def test_baselines_are_taken_from_another_comparison_and_measured_again_from_the
         assert walk["entropy_knn"] == pytest.approx(knn)
     # the source's ChronoGEM runs, made with the other rule, are not taken
     assert json.load(open(compare.metrics_path(new, "chronogem", 0))).get("copied_from") is None
+    # a run the folder holds already, measured or not, is its own
+    os.remove(compare.metrics_path(new, "random", 1))
+    np.savez(compare.dataset_path(new, "random", 1), mine=np.zeros(1))
+    assert compare.import_baselines(new, source, cfg.methods, cfg.seeds, log=lambda s: None) == []
+    assert "mine" in np.load(compare.dataset_path(new, "random", 1)).files
 
 
 def test_baselines_from_a_comparison_with_other_baseline_settings_are_refused(compared, tmp_path, monkeypatch) -> None:
