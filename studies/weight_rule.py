@@ -10,7 +10,7 @@ one state per final parent.
 Every variant starts from ``BASE`` (the CPU comparison's sizes: N = 1024, K = 4, T = 128, a 4 x 64 zuko NSF
 at lr 1e-3, minibatch 256, one epoch a step). Each run's own folder (goals, log, summary) goes to
 OUT/runs/VARIANT_seedS, and is reused when it holds a finished run. Writes OUT/weight_rule.json, .md and
-.png (the ESS of every step, one line per run).
+.png (the ESS of every step, one line per run), with the rows of an earlier call's other variants kept.
 """
 
 from __future__ import annotations
@@ -169,6 +169,18 @@ def report(rows: list[dict[str, Any]], out: str, env_name: str) -> None:
     plots.save_png(fig, os.path.join(out, "weight_rule.png"))
 
 
+def kept_rows(path: str, variants: list[str]) -> list[dict[str, Any]]:
+    """The rows of an earlier report at ``path`` (none if there is none) of the variants this call does not
+    measure: a call for some variants adds to the study instead of replacing it. (The random walk's rows
+    are measured at its reference's size, so a call that measures either measures both.)"""
+    if not os.path.exists(path):
+        return []
+    with open(path) as f:
+        rows = json.load(f)["rows"]
+    dropped = set(variants) | ({REFERENCE, RANDOM_WALK} if {REFERENCE, RANDOM_WALK} & set(variants) else set())
+    return [r for r in rows if r["variant"] not in dropped]
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--env", default="hopper")
@@ -178,7 +190,8 @@ def main() -> None:
     p.add_argument("--out", required=True)
     args = p.parse_args()
     os.makedirs(args.out, exist_ok=True)
-    rows = []
+    kept = kept_rows(os.path.join(args.out, "weight_rule.json"), args.variants)
+    rows: list[dict[str, Any]] = []
     for variant in args.variants:
         for seed in args.seeds:
             if variant == RANDOM_WALK:
@@ -194,7 +207,7 @@ def main() -> None:
             rows.append({"variant": variant, "seed": seed, "wall_s": wall, **steps,
                          **measured(folder, args.env, size, families)})
             print(json.dumps({k: v for k, v in rows[-1].items() if k != "ess"}), flush=True)
-            report(rows, args.out, args.env)  # after every run: a cut study keeps its rows
+            report(kept + rows, args.out, args.env)  # after every run: a cut study keeps its rows
 
 
 if __name__ == "__main__":

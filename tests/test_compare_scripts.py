@@ -14,7 +14,7 @@ import pytest
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from studies import compare_bodies, compare_neighbours, weight_rule_bodies  # noqa: E402
+from studies import compare_bodies, compare_neighbours, weight_rule, weight_rule_bodies  # noqa: E402
 
 D = 3
 STD = np.array([1.0, 2.0, 0.5])
@@ -109,3 +109,17 @@ def test_weight_rule_bodies_compares_seed_by_seed_and_keeps_collapsed_sets_apart
     md = open(tmp_path / "bodies.md").read()
     assert md.count("| toy_a |") == 3 and "| toy_b | capped | 2 | 1.25 (1.5 / 1) |" in md and "1 of 2" in md
     assert os.path.getsize(tmp_path / "bodies.png") > 0
+
+
+def test_weight_rule_keeps_the_rows_of_variants_a_call_does_not_measure(tmp_path) -> None:
+    """A call for some variants adds to the study: the other variants' rows stay; the random walk, measured
+    at its reference's size, goes with that reference."""
+    path = tmp_path / "weight_rule.json"
+    assert weight_rule.kept_rows(str(path), ["ess_half"]) == []
+    rows = [{"variant": v, "seed": s} for v in ("ess_half", "coords_capped", "random_walk") for s in (0, 1)]
+    path.write_text(json.dumps({"rows": rows}))
+    kept = weight_rule.kept_rows(str(path), ["ess_three_quarters"])
+    assert kept == rows
+    kept = weight_rule.kept_rows(str(path), ["ess_half", "ess_three_quarters"])
+    assert kept == [r for r in rows if r["variant"] == "coords_capped"]
+    assert weight_rule.kept_rows(str(path), ["random_walk"]) == kept
