@@ -46,6 +46,9 @@ VARIANTS: dict[str, list[str]] = {
                                   "--max-log-weight-ratio", "3"],  # the cap without systematic resampling
     "ess_quarter": ["--min-ess-fraction", "0.25"],  # the same tempering to other ESS targets
     "ess_three_quarters": ["--min-ess-fraction", "0.75"],  # the bodies' default (ExplorerConfig.min_ess_fraction)
+    # the same with systematic resampling: near-flat weights over a parent's K adjacent children, N evenly
+    # spaced picks take about one child each, where N independent draws leave families of siblings
+    "ess_three_quarters_systematic": ["--min-ess-fraction", "0.75", "--resampling", "systematic"],
 }
 # The baseline every variant should beat: N * K walks of T uniform random steps (the same N * K * T
 # interactions), as `chronogem compare`'s random walk; measured on as many states as ess_half's fewest
