@@ -65,8 +65,7 @@ class ExplorerConfig:
     """Hyperparameters of the density model, as (name, value) pairs, checked against its config (lr and
     batch_size are this config's own fields, not hyperparameters here). The default is NSF at the paper's size
     (8 layers of [512, 512]) from zuko: compiled on an H100 it trains 7x faster than nflows' NSF eager and
-    scores 2^19 states in 0.09 s against 2.2 s, at a held-out log-likelihood no worse
-    (benchmarks/results/density_speed_gpu*.md); nflows' splines do not compile."""
+    scores 2^19 states in 0.09 s against 2.2 s, at a held-out log-likelihood no worse (density_speed_gpu*)."""
 
     lr: float = 3e-5
     """Learning rate of the density model (Adam, the same optimiser throughout the run; > 0)."""
@@ -77,9 +76,10 @@ class ExplorerConfig:
     fit_epochs: int = 1
     """Passes over the N*K candidates per step (the paper: 1; >= 1), warm-started from the previous step."""
 
-    resampling: Literal["multinomial", "systematic"] = "multinomial"
-    """"multinomial" (the paper: N independent draws) or "systematic" (one uniform offset, N evenly
-    spaced points on the weights' CDF: the same expected counts with much less variance)."""
+    resampling: Literal["multinomial", "systematic"] = "systematic"
+    """"systematic" (N evenly spaced points on the weights' CDF: about one child per parent under near-flat
+    weights, a parent's K children being adjacent; higher by both entropy estimates on every body,
+    docs/bodies.md) or "multinomial" (the paper: N independent draws, which keep families of siblings)."""
 
     temperature: float = 1.0
     """Resample with probability proportional to density^-temperature (1: the paper's 1/density); finite
@@ -95,8 +95,8 @@ class ExplorerConfig:
     adaptive SMC samplers). Exact 1/density weights of a fitted flow whose tails are off put almost all the
     mass on one candidate and the population collapses onto it (ant at the paper's scale ends with every
     state in one cell: benchmarks/results/explore_scale_ant_gpu_paper_weights.*). 0.75: of the rules
-    measured (ESS 1/4, 1/2, 3/4, capped exact weights), the one whose sets beat the random walk's by both
-    entropy estimates on every body (docs/bodies.md). None: the paper's fixed exponent."""
+    measured (ESS 1/4, 1/2, 3/4, capped exact weights), the one above the random walk by both entropy
+    estimates on every body (docs/bodies.md). None: the paper's fixed exponent."""
 
     max_abs_obs: float = 1e3
     """A candidate with any |observation| above this (> 0) is treated as diverged physics."""

@@ -101,6 +101,21 @@ def test_tempered_exponent_is_the_largest_keeping_the_ess(spread: float) -> None
     assert float(weight_exponent(log_prob, allowed, dataclasses.replace(cfg, min_ess_fraction=None))) == 1.0
 
 
+def test_the_bodies_default_resampling_takes_about_one_child_per_parent_under_flat_weights() -> None:
+    """The bodies' default resampling is systematic: with flat weights over N parents' K adjacent children,
+    the N picks take exactly one child of every parent, where the paper's N independent draws leave about
+    N / e parents without a child and others with several."""
+    cfg = ExplorerConfig()
+    assert cfg.resampling == "systematic"
+    n, k = 1024, 4
+    flat = torch.zeros(n * k)
+    g = torch.Generator().manual_seed(0)
+    parents = resample(flat, n, cfg.resampling, g) // k
+    assert torch.equal(torch.bincount(parents, minlength=n), torch.ones(n, dtype=torch.long))
+    drawn = torch.bincount(resample(flat, n, "multinomial", g) // k, minlength=n)
+    assert 0.3 < float((drawn == 0).float().mean()) < 0.45 and int(drawn.max()) >= 3
+
+
 def test_the_bodies_default_tempers_to_an_ess_of_three_quarters_of_the_candidates() -> None:
     """The bodies' default (ExplorerConfig's own): weights density^-beta with the largest beta that keeps
     their ESS at 3/4 of the allowed candidates. Log-densities spread by 3 nats (the flows' spread measured
