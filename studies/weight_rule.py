@@ -31,23 +31,26 @@ sys.path.insert(0, ROOT)
 N, K, T = 1024, 4, 128  # the study's sizes: every variant's and the random walk's budget is N * K * T
 BASE = ["--num-states", str(N), "--branching", str(K), "--horizon", str(T), "--density-hparams",
         "hidden_features=64,num_layers=4,backend=zuko", "--lr", "1e-3", "--batch-size", "256"]
+MULTINOMIAL = ["--resampling", "multinomial"]  # the paper's N independent draws
 VARIANTS: dict[str, list[str]] = {
-    # density on the observations, weights tempered to an ESS of half the candidates (every variant spells its
-    # options out, so that a change of ExplorerConfig's defaults does not move it)
-    "ess_half": ["--min-ess-fraction", "0.5"],
-    "coords_tempered": ["--density-on", "coordinates"],
-    "coords_exact": ["--density-on", "coordinates", "--min-ess-fraction", "none"],  # the paper's 1/density
-    "coords_exact_slow": ["--density-on", "coordinates", "--min-ess-fraction", "none", "--lr", "3e-5"],  # its flow
+    # density on the observations, weights tempered to an ESS of half the candidates, N independent draws
+    # (every variant spells its weight rule and resampling out, so that a change of ExplorerConfig's
+    # defaults does not move it)
+    "ess_half": ["--min-ess-fraction", "0.5", *MULTINOMIAL],
+    "coords_tempered": ["--density-on", "coordinates", "--min-ess-fraction", "0.5", *MULTINOMIAL],
+    "coords_exact": ["--density-on", "coordinates", "--min-ess-fraction", "none", *MULTINOMIAL],  # the paper's
+    "coords_exact_slow": ["--density-on", "coordinates", "--min-ess-fraction", "none", "--lr", "3e-5",
+                          *MULTINOMIAL],  # the paper's 1/density and its flow's learning rate
     "coords_capped": ["--density-on", "coordinates", "--min-ess-fraction", "none", "--max-log-weight-ratio", "3",
                       "--resampling", "systematic"],  # the maze's rule
     "coords_exact_systematic": ["--density-on", "coordinates", "--min-ess-fraction", "none", "--resampling",
                                 "systematic"],
     "coords_capped_multinomial": ["--density-on", "coordinates", "--min-ess-fraction", "none",
-                                  "--max-log-weight-ratio", "3"],  # the cap without systematic resampling
-    "ess_quarter": ["--min-ess-fraction", "0.25"],  # the same tempering to other ESS targets
-    "ess_three_quarters": ["--min-ess-fraction", "0.75"],  # the bodies' default (ExplorerConfig.min_ess_fraction)
-    # the same with systematic resampling: near-flat weights over a parent's K adjacent children, N evenly
-    # spaced picks take about one child each, where N independent draws leave families of siblings
+                                  "--max-log-weight-ratio", "3", *MULTINOMIAL],  # the cap without systematic
+    "ess_quarter": ["--min-ess-fraction", "0.25", *MULTINOMIAL],  # the same tempering to other ESS targets
+    "ess_three_quarters": ["--min-ess-fraction", "0.75", *MULTINOMIAL],
+    # the same with systematic resampling, the bodies' default: near-flat weights over a parent's K adjacent
+    # children, N evenly spaced picks take about one child each, where N independent draws leave families
     "ess_three_quarters_systematic": ["--min-ess-fraction", "0.75", "--resampling", "systematic"],
 }
 # The baseline every variant should beat: N * K walks of T uniform random steps (the same N * K * T
