@@ -38,9 +38,10 @@ from chronogem.dataset import distinct_rows, load_goals
 from chronogem.envs import NAMES as ENV_NAMES
 from chronogem.envs import State
 from chronogem.explorer import Explorer, env_prior, save_result
-from chronogem.compare_runs import (SETTINGS, check_baseline_source, claim_folder, coords_path, dataset_path,  # noqa: F401
-                                    import_baselines, metrics_path, roots_path, run_settings, settings_changes,
-                                    timing_path)
+# The folder's files and settings, re-exported here for the callers of chronogem.compare.
+from chronogem.compare_runs import (SETTINGS, check_baseline_source, claim_folder,  # noqa: F401
+                                    coords_path, dataset_path, import_baselines, metrics_path, roots_path,
+                                    run_settings, settings_changes, timing_path)
 from chronogem.files import atomic_write, check_output_folder, write_json
 from chronogem.metrics import EntropyConfig
 

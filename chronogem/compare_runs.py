@@ -128,9 +128,9 @@ def import_baselines(out: str, source: str, methods: tuple[str, ...], seeds: int
                      log: Callable[[str], None] = print) -> list[tuple[str, int]]:
     """Copy into ``out`` each run of ``methods`` but ChronoGEM, seeds 0 .. ``seeds`` - 1, that ``source``
     has measured and ``out`` lacks (neither its goal set nor its metrics): its timing and goal set if there,
-    its measured coordinates and roots, then its metrics (last: a run counts as done once its metrics are there), each record naming the
-    folder it came from (``copied_from``). Check the source first (``check_baseline_source``). Returns the
-    (method, seed) copied."""
+    its measured coordinates and roots, then its metrics (last: a run counts as done once its metrics are
+    there), each record naming the folder it came from (``copied_from``). Check the source first
+    (``check_baseline_source``). Returns the (method, seed) copied."""
     copied = []
     for method in methods:
         if method == "chronogem":
