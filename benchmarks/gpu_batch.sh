@@ -19,6 +19,8 @@
 #                 density options (default: a small NSF, see the stage); the goal sets are not packed
 #                 (PACK_EXCLUDE, default "*.npz" in this stage: tar patterns to leave out); KEEP=DIR keeps
 #                 all results on the machine in DIR for a resumed call (COMPARE_FROM=DIR) on it while warm
+#   scale         benchmarks/explore_scale.py with the bodies' default on SCALE_BODIES (default ant) at N = SCALE_N
+#                 (default 2^17), SCALE_S seconds each (default 560); goal sets not packed
 #   maze          ChronoGEM on the default maze at N = 2^14, T = 1000 (systematic, capped, 4 epochs per step)
 #   c3po          the GPU tests of the graphed updates and loops, then benchmarks/c3po_speed.py: every update mode of
 #                 the training iteration at the paper's sizes (hopper, walker2d, ant), beside the loop of the
@@ -125,6 +127,14 @@ case "$stage" in
         job "${COMPARE_S:-280}" "compare_$b" "${cmd[@]}"; fi
     done
     wait ;;
+  scale)
+    # The bodies' default (ESS 3/4, systematic) at the paper's scale: SCALE_BODIES (default ant) at N = SCALE_N
+    # (default 2^17), each under SCALE_S seconds (default 560); the goal sets stay on the machine (2^17 ant
+    # states are about 44 MB compressed)
+    PACK_EXCLUDE=${PACK_EXCLUDE-*.npz}
+    for b in ${SCALE_BODIES:-ant}; do
+      job "${SCALE_S:-560}" "scale_$b" $E --env "$b" --num-states "${SCALE_N:-131072}" --tag "gpu_default_N${SCALE_N:-131072}"
+    done ;;
   maze)
     job 560 maze python -m chronogem.cli explore --env maze --num-states 16384 --horizon 1000 --fit-epochs 4 \
         --density-hparams hidden_features=32,num_layers=3,backend=zuko \
