@@ -11,7 +11,11 @@ for each seed asked (variants take turns within a seed, so that the machine's dr
   ``torch.compile`` on the CPU too (``ExplorerConfig.compile_density``);
 - two_epochs: nflows' NSF as before, 2 epochs a step at lr 2e-3 (the fit's cost is its passes over the
   candidates and the flow's layers: the minibatch size and the layers' width barely change it);
-- two_epochs_two_layers: the same with 2 layers of the flow instead of 3.
+- two_epochs_two_layers: the same with 2 layers of the flow instead of 3;
+- batch_512: nflows' NSF as before, one epoch a step of 512-row minibatches: the default's 16 Adam steps a
+  step, each on a quarter of the rows (an eager step of this small flow costs mostly its kernel launches:
+  a 512-row step takes about half the time of a 2048-row one);
+- zuko_compiled_batch_512: the same schedule with zuko's NSF compiled.
 The maze's defaults take a candidate only once this measures it faster with room shares no worse.
 
 Each run's wall time, its fit, scoring and simulation seconds, and its final room shares (the share of the
@@ -43,6 +47,9 @@ VARIANTS = {  # every option spelled out, so that a change of the maze's default
     "two_epochs": [*NFLOWS, "--fit-epochs", "2", "--lr", "2e-3"],
     "two_epochs_two_layers": ["--density-hparams", "hidden_features=32,num_layers=2,backend=nflows",
                               "--no-compile-density", "--fit-epochs", "2", "--lr", "2e-3"],
+    "batch_512": [*NFLOWS, "--fit-epochs", "1", "--batch-size", "512", "--lr", "1e-3"],
+    "zuko_compiled_batch_512": ["--density-hparams", "hidden_features=32,num_layers=3,backend=zuko",
+                                "--compile-density", "--fit-epochs", "1", "--batch-size", "512", "--lr", "1e-3"],
 }
 
 
