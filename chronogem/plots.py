@@ -167,10 +167,12 @@ def x_histograms(path: str, xs: dict[str, np.ndarray], bins: int = 60, title: st
     plt.close(fig)
 
 
-def entropy_panels(path: str, panels: dict[str, dict[str, list[float]]]) -> None:
+def entropy_panels(path: str, panels: dict[str, dict[str, list[float]]],
+                   ylabel: str = "entropy upper bound (nats)") -> None:
     """One panel per env of ``panels`` = {env: {method: [entropy per seed]}}: every seed as a dot and the
-    mean as a short thick line (ChronoGEM's in orange). Lines, not bars from 0: these entropies are often
-    negative, and each panel's axis spans only its own values so that the gaps show."""
+    mean as a short thick line (ChronoGEM's in orange), ``ylabel`` naming the estimate. Lines, not bars
+    from 0: these entropies are often negative, and each panel's axis spans only its own values so that
+    the gaps show."""
     if not panels:
         raise ValueError("entropy_panels: no panels to draw")
     plt = pyplot()
@@ -181,7 +183,7 @@ def entropy_panels(path: str, panels: dict[str, dict[str, list[float]]]) -> None
             ax.plot([i] * len(v), v, "k.", ms=6)
         ax.set_xticks(range(len(entropies)), list(entropies), rotation=30)
         ax.set_title(env)
-        ax.set_ylabel("entropy upper bound (nats)")
+        ax.set_ylabel(ylabel)
         lo = min(min(v) for v in entropies.values())
         hi = max(max(v) for v in entropies.values())
         pad = 0.15 * (hi - lo) + 1e-6

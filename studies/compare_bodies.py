@@ -96,7 +96,8 @@ def main(argv: list[str] | None = None) -> int:
     write_json(args.out + ".json", runs, default=float)
     plots.entropy_panels(args.out + ".png", {r["env"]: r["entropies"] for r in runs})
     if any(r["entropies_knn"] for r in runs):
-        plots.entropy_panels(args.out + "_knn.png", {r["env"]: r["entropies_knn"] for r in runs if r["entropies_knn"]})
+        plots.entropy_panels(args.out + "_knn.png", {r["env"]: r["entropies_knn"] for r in runs if r["entropies_knn"]},
+                             ylabel="k-NN entropy (nats)")
     print(text)
     return 0
 

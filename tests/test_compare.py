@@ -173,6 +173,17 @@ def test_entropy_panels_draw_one_png_and_refuse_nothing_to_draw(tmp_path) -> Non
         plots.entropy_panels(path, {})
 
 
+def test_entropy_panels_name_their_estimate(tmp_path, monkeypatch) -> None:
+    from chronogem import plots
+
+    labels = []
+    monkeypatch.setattr(plots, "save_png", lambda fig, path: labels.append([ax.get_ylabel() for ax in fig.axes]))
+    panels = {"hopper": {"chronogem": [-9.0], "random": [-13.0]}, "ant": {"random": [11.5]}}
+    plots.entropy_panels(str(tmp_path / "b.png"), panels)
+    plots.entropy_panels(str(tmp_path / "k.png"), panels, ylabel="k-NN entropy (nats)")
+    assert labels == [["entropy upper bound (nats)"] * 2, ["k-NN entropy (nats)"] * 2]
+
+
 def test_finished_runs_are_not_recomputed(compared, monkeypatch) -> None:
     out, cfg, _ = compared
 
