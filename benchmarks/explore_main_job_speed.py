@@ -10,11 +10,12 @@ for each seed asked (variants take turns within a seed, so that the machine's dr
 - zuko_compiled: zuko's NSF of the same size with the fit step and the scoring compiled by
   ``torch.compile`` on the CPU too (``ExplorerConfig.compile_density``);
 - two_epochs: nflows' NSF as before, 2 epochs a step at lr 2e-3 (the fit's cost is its passes over the
-  candidates and the flow's layers: the minibatch size and the layers' width barely change it);
+  candidates and the flow's layers: from 2048 rows up, the minibatch size and the layers' width barely
+  change it);
 - two_epochs_two_layers: the same with 2 layers of the flow instead of 3;
 - batch_512: nflows' NSF as before, one epoch a step of 512-row minibatches: the default's 16 Adam steps a
-  step, each on a quarter of the rows (an eager step of this small flow costs mostly its kernel launches:
-  a 512-row step takes about half the time of a 2048-row one);
+  step, each on a quarter of the rows (below 2048 rows an eager step of this small flow costs mostly its
+  kernel launches, so a quarter of the rows costs much more than a quarter of the time);
 - zuko_compiled_batch_512: the same schedule with zuko's NSF compiled.
 The maze's defaults take a candidate only once this measures it faster with room shares no worse.
 
