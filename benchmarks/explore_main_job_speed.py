@@ -16,7 +16,14 @@ for each seed asked (variants take turns within a seed, so that the machine's dr
 - batch_512: nflows' NSF as before, one epoch a step of 512-row minibatches: the default's 16 Adam steps a
   step, each on a quarter of the rows (below 2048 rows an eager step of this small flow costs mostly its
   kernel launches, so a quarter of the rows costs much more than a quarter of the time);
-- zuko_compiled_batch_512: the same schedule with zuko's NSF compiled.
+- zuko_compiled_batch_512: the same schedule with zuko's NSF compiled;
+- nflows_compiled: the default's flow and schedule (nflows' NSF, 32 x 3, 4 epochs at lr 1e-3), its fit
+  step and scoring compiled (the layers' static-shape spline, ``density.flows.rq_spline_forward``, makes
+  them traceable);
+- nflows_eager: the same, eager.
+``--before-root DIR`` runs ``before`` from another checkout (e.g. one made by ``git archive REV chronogem |
+tar -x -C DIR``), so that "before" is the code before a change to the flow itself; the others always run
+from this one.
 The maze's defaults take a candidate only once this measures it faster with room shares no worse.
 
 Each run's wall time, its fit, scoring and simulation seconds, and its final room shares (the share of the
@@ -51,17 +58,21 @@ VARIANTS = {  # every option spelled out, so that a change of the maze's default
     "batch_512": [*NFLOWS, "--fit-epochs", "1", "--batch-size", "512", "--lr", "1e-3"],
     "zuko_compiled_batch_512": ["--density-hparams", "hidden_features=32,num_layers=3,backend=zuko",
                                 "--compile-density", "--fit-epochs", "1", "--batch-size", "512", "--lr", "1e-3"],
+    "nflows_compiled": ["--density-hparams", "hidden_features=32,num_layers=3,backend=nflows", "--compile-density",
+                        "--fit-epochs", "4", "--lr", "1e-3"],
+    "nflows_eager": [*NFLOWS, "--fit-epochs", "4", "--lr", "1e-3"],
 }
 
 
-def run(name: str, seed: int, out: str) -> dict:
-    """One run of variant ``name`` (its folder OUT/runs/NAME_seedS made afresh); its summary and wall time."""
-    folder = os.path.join(out, "runs", f"{name}_seed{seed}")
+def run(name: str, seed: int, out: str, root: str = ROOT) -> dict:
+    """One run of variant ``name`` from the checkout ``root`` (``python -m`` imports the chronogem found
+    there), its folder OUT/runs/NAME_seedS made afresh; its summary and wall time."""
+    folder = os.path.abspath(os.path.join(out, "runs", f"{name}_seed{seed}"))
     shutil.rmtree(folder, ignore_errors=True)
     cmd = [sys.executable, "-m", "chronogem.cli", "explore", "--no-progress", "--no-ancestry", "--log-every", "0",
            "--seed", str(seed), "--out", folder, *VARIANTS[name]]
     t0 = time.perf_counter()
-    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
+    proc = subprocess.run(cmd, cwd=root, capture_output=True, text=True)
     wall = time.perf_counter() - t0
     if proc.returncode:
         return {"variant": name, "seed": seed, "command": " ".join(cmd[2:]),
@@ -70,12 +81,13 @@ def run(name: str, seed: int, out: str) -> dict:
     return {"variant": name, "seed": seed, "command": " ".join(cmd[2:]), "process_wall_s": wall, **summary}
 
 
-def report(rows: list[dict], load: list, out: str) -> str:
+def report(rows: list[dict], load: list, out: str, before_label: str = "this checkout") -> str:
     """OUT/explore_main_job_speed.json and .md: every run, then each variant's mean over its seeds."""
     from benchmarks.common import device_name, markdown_table, write_atomic, write_json
 
     write_json(os.path.join(out, "explore_main_job_speed.json"),
-               {"device": device_name(), "date": time.strftime("%Y-%m-%d"), "load_average": load, "rows": rows})
+               {"device": device_name(), "date": time.strftime("%Y-%m-%d"), "load_average": load,
+                "before_from": before_label, "rows": rows})
     rooms = sorted({r for row in rows for r in (row.get("room_shares") or {})})
     before = {r["seed"]: r["wall_s"] for r in rows if r["variant"] == "before" and "wall_s" in r}
     header = ["settings", "seed", "wall s", "fit s", "score s", "simulation s", *[f"share {r}" for r in rooms],
@@ -93,7 +105,8 @@ def report(rows: list[dict], load: list, out: str) -> str:
                           *[f"{np.mean(v):.3f} ({min(v):.3f} to {max(v):.3f})" for v in shares]])
     md = (f"# The main job before and after: {device_name()}, {time.strftime('%Y-%m-%d')}\n\n"
           f"`chronogem explore` (the maze, N = 2048, K = 4, T = 1000), run after run in one call, the variants "
-          f"taking turns within each seed. Load average (1, 5, 15 min) before each run and after the last: {load}.\n\n"
+          f"taking turns within each seed; `before` run from {before_label}. Load average (1, 5, 15 min) before "
+          f"each run and after the last: {load}.\n\n"
           + markdown_table(header, table) + "\n\nMean over the seeds (room shares: mean, then lowest to highest):\n\n"
           + markdown_table(["settings", "runs", "wall s", "fit s", *[f"share {r}" for r in rooms]], means) + "\n\n"
           + "\n".join(f"- {n}: `{' '.join(VARIANTS[n])}`" for n in dict.fromkeys(r["variant"] for r in rows)) + "\n")
@@ -106,17 +119,23 @@ def main() -> None:
     p.add_argument("--out", default="benchmarks/results/explore_main_job_speed_cpu")
     p.add_argument("--variants", nargs="+", default=["before", "two_epochs"], choices=list(VARIANTS))
     p.add_argument("--seeds", nargs="+", type=int, default=[0])
+    p.add_argument("--before-root", default=ROOT, help="the checkout that runs the before variant (default: this one)")
+    p.add_argument("--before-label", default="this checkout",
+                   help="what --before-root holds, for the report (e.g. the revision it was archived from)")
     args = p.parse_args()
+    args.before_root = os.path.abspath(args.before_root)
+    if not os.path.isfile(os.path.join(args.before_root, "chronogem", "cli.py")):
+        p.error(f"--before-root {args.before_root}: no chronogem/cli.py there")
     os.makedirs(args.out, exist_ok=True)
     load = [os.getloadavg()]
     rows = []
     for seed in args.seeds:
         for name in args.variants:
-            rows.append(run(name, seed, args.out))
+            rows.append(run(name, seed, args.out, args.before_root if name == "before" else ROOT))
             load.append(os.getloadavg())
             print(json.dumps({k: rows[-1].get(k) for k in ("variant", "seed", "wall_s", "fit_s", "score_s",
                                                             "room_shares", "error")}), flush=True)
-            md = report(rows, load, args.out)  # after every run: a cut call keeps its rows
+            md = report(rows, load, args.out, args.before_label)  # after every run: a cut call keeps its rows
     print(md)
 
 

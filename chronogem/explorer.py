@@ -106,8 +106,8 @@ class ExplorerConfig:
 
     compile_density: bool | None = None
     """torch.compile the density fit step and scoring: None on a GPU only, True on a CPU too (where a C++
-    compiler is found: inductor needs one; else a warning, and eager), False never. Never for nflows models,
-    whose splines fail to compile."""
+    compiler is found: inductor needs one; else a warning, and eager), False never. nflows' NSF compiles
+    through its static-shape spline (``density.flows.rq_spline_forward``)."""
 
     precision: str = "tf32"
     """The density model's float32 matrix products on a GPU, held by ``run`` (``chronogem.precision``): tf32
@@ -149,7 +149,7 @@ ENV_PRIORS: dict[str, float] = {"humanoid": 0.8}  # minimum torso height (the pa
 
 def compiles_density(config: ExplorerConfig, device: torch.device, model: Any) -> bool:
     """Whether the explorer compiles its density's fit step and scoring (``ExplorerConfig.compile_density``)."""
-    if config.compile_density is False or getattr(model.config, "backend", "") == "nflows":
+    if config.compile_density is False:
         return False
     if device.type == "cuda" or config.compile_density is None:
         return device.type == "cuda"

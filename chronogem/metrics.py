@@ -247,7 +247,7 @@ class EntropyConfig:
     epoch costs 2.3x less CPU time than nflows' NSF of the same width (39 coordinates, batch 512), and for
     less time it scores as well: on 10^4 curved, clustered synthetic states of 39 coordinates, zuko at 40
     epochs and lr 1e-2 reached 14.24 nats in 20 s, nflows at 20 epochs and lr 3e-3 14.43 in 35 s, a Gaussian
-    22.3 (one run each, on 2 shared cores). It also compiles on a GPU, where nflows' splines do not."""
+    22.3 (one run each, on 2 shared cores)."""
 
     epochs: int = 40
     """Passes over the train part (>= 1)."""

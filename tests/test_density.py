@@ -335,3 +335,73 @@ def test_log_prob_is_finite_however_far(name: str) -> None:
     unchecked = model.log_prob(nan_row, check_finite=False)  # the hot paths' form: NaN in, NaN out, row by row
     assert torch.isnan(unchecked[2])
     torch.testing.assert_close(unchecked[:2], model.log_prob(x[:2]))
+
+
+def _spline_params(shape: tuple[int, ...], k: int, g: torch.Generator) -> tuple[torch.Tensor, ...]:
+    return tuple((2 * torch.randn(*shape, n, generator=g)).requires_grad_() for n in (k, k, k - 1))
+
+
+def test_static_spline_is_nflows_spline_bit_for_bit() -> None:
+    """rq_spline_forward against nflows' own spline on inputs inside and outside the bound: the same
+    outputs and log-slopes exactly, the same gradients to float rounding (the NSF's layers use it in place
+    of nflows')."""
+    from nflows.transforms.splines.rational_quadratic import unconstrained_rational_quadratic_spline
+
+    from chronogem.density.flows import rq_spline_forward
+
+    g = torch.Generator().manual_seed(0)
+    x = torch.cat([4 * torch.randn(500, 3, generator=g), torch.tensor([[-5.0, 5.0, 0.0], [-7.0, 9.0, -5.0]])])
+    results = []
+    for fn in (rq_spline_forward, unconstrained_rational_quadratic_spline):
+        w, h, d = _spline_params(tuple(x.shape), 6, torch.Generator().manual_seed(1))
+        kwargs = dict(bound=3.0) if fn is rq_spline_forward else dict(tail_bound=3.0)
+        y, log_slope = fn(x, w, h, d, **kwargs)
+        (y.sum() + log_slope.sum()).backward()
+        results.append((y, log_slope, w.grad, h.grad, d.grad))
+    assert (x.abs() > 3).any() and (x.abs() <= 3).any()
+    (y, log_slope, *grads), (y_nf, log_slope_nf, *grads_nf) = results
+    assert torch.equal(y, y_nf) and torch.equal(log_slope, log_slope_nf)
+    for ours, theirs in zip(grads, grads_nf):  # the backward graphs differ (cat and where, against indexing)
+        assert torch.allclose(ours, theirs, rtol=1e-5, atol=1e-4)
+
+
+def test_static_spline_is_a_monotone_bijection_of_the_bound_with_its_log_slope() -> None:
+    """Closed-form properties: the ends of [-bound, bound] map onto themselves, the map increases, its
+    log-slope is the log of its derivative (autograd's, in float64), and outside it is the identity
+    (log-slope 0)."""
+    from chronogem.density.flows import rq_spline_forward
+
+    g = torch.Generator().manual_seed(2)
+    x = torch.linspace(-2.0, 2.0, 4001, dtype=torch.float64, requires_grad=True)
+    w, h, d = (p.detach().double()[:1].expand(len(x), -1) for p in _spline_params((1,), 5, g))
+    y, log_slope = rq_spline_forward(x, w, h, d, bound=2.0)
+    y.sum().backward()
+    assert y[0].item() == pytest.approx(-2.0, abs=1e-12) and y[-1].item() == pytest.approx(2.0, abs=1e-12)
+    assert (torch.diff(y) > 0).all()
+    assert torch.allclose(torch.log(x.grad), log_slope.detach(), atol=1e-9)
+    far = torch.tensor([-9.0, -2.5, 2.5, 30.0], dtype=torch.float64)
+    y_far, log_far = rq_spline_forward(far, w[:4], h[:4], d[:4], bound=2.0)
+    assert torch.equal(y_far, far) and torch.equal(log_far, torch.zeros(4, dtype=torch.float64))
+
+
+def test_nflows_nsf_log_prob_traces_as_one_graph_and_compiles_to_the_eager_fit() -> None:
+    """nflows' NSF (the maze's density) traces whole for torch.compile (fullgraph: a graph break fails, as
+    nflows' own boolean-indexed spline does), and the fit step traced by dynamo gives the eager step's
+    losses and parameters."""
+    x = _data(256)
+    torch.manual_seed(0)
+    m = density.make("nsf", x.shape[1], hidden_features=8, num_layers=2, backend="nflows", lr=1e-2)
+    m.set_standardization(x)
+    traced = torch.compile(lambda v: m.log_prob(v, check_finite=False), fullgraph=True, backend="eager")
+    assert torch.allclose(traced(x), m.log_prob(x), atol=1e-5)
+    losses, params = [], []
+    for compiled in (False, True):
+        torch.manual_seed(0)
+        m = density.make("nsf", x.shape[1], hidden_features=8, num_layers=2, backend="nflows", lr=1e-2)
+        m.set_standardization(x)
+        opt = density.make_optimizer(m)
+        step = torch.compile(density.fit_step, backend="eager") if compiled else density.fit_step
+        losses.append([float(step(m, opt, x)) for _ in range(3)])
+        params.append(torch.cat([p.detach().flatten() for p in m.parameters()]))
+    assert losses[0] == pytest.approx(losses[1], rel=1e-5)
+    assert torch.allclose(params[0], params[1], atol=1e-5)

@@ -273,9 +273,9 @@ def test_default_density_is_zukos_nsf_at_paper_size_and_runs() -> None:
     assert res.interactions == 32 * 2 * 3 and np.isfinite(res.stats[-1].mean_log_prob)
 
 
-def test_compile_density_is_gpu_only_unless_asked_and_never_for_nflows(monkeypatch) -> None:
+def test_compile_density_is_gpu_only_unless_asked(monkeypatch) -> None:
     """None compiles on a GPU only; True on a CPU too where a C++ compiler exists (inductor needs one; else a
-    warning and eager); False never; nflows' splines never compile. On the command line: --compile-density,
+    warning and eager); False never, for either NSF backend. On the command line: --compile-density,
     --no-compile-density, or neither (None)."""
     import argparse
 
@@ -288,7 +288,7 @@ def test_compile_density_is_gpu_only_unless_asked_and_never_for_nflows(monkeypat
     monkeypatch.setattr(explorer.shutil, "which", lambda name: "/usr/bin/" + name)
     decide = {flag: [explorer.compiles_density(ExplorerConfig(compile_density=flag), d, m)
                      for d in (cpu, gpu) for m in (zuko_model, nflows_model)] for flag in (None, True, False)}
-    assert decide == {None: [False, False, True, False], True: [True, False, True, False],
+    assert decide == {None: [False, False, True, True], True: [True, True, True, True],
                       False: [False, False, False, False]}
     monkeypatch.setattr(explorer.shutil, "which", lambda name: None)
     with pytest.warns(UserWarning, match="no C\\+\\+ compiler"):

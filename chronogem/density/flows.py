@@ -13,8 +13,10 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import math
 
 import torch
+import torch.nn.functional as F
 
 from chronogem import validate
 from chronogem.density.base import DensityModel, gaussian_log_prob
@@ -228,13 +230,12 @@ class NSF(DensityModel):
 
 
 def _nflows_nsf(dim: int, config: NSFConfig):
-    from nflows.transforms.autoregressive import MaskedPiecewiseRationalQuadraticAutoregressiveTransform
     from nflows.transforms.permutations import ReversePermutation
 
     transforms = []
     for _ in range(config.num_layers):
         transforms.append(
-            MaskedPiecewiseRationalQuadraticAutoregressiveTransform(
+            _static_spline_class()(
                 features=dim, hidden_features=config.hidden_features, num_bins=config.num_bins,
                 tails="linear", tail_bound=config.tail_bound, num_blocks=config.num_blocks,
             )
@@ -243,4 +244,70 @@ def _nflows_nsf(dim: int, config: NSFConfig):
     return _nflows_flow(transforms, dim)
 
 
-__all__ = ["MAF", "NSF", "RealNVP", "gaussian_log_prob"]
+def rq_spline_forward(
+    x: torch.Tensor, widths: torch.Tensor, heights: torch.Tensor, derivatives: torch.Tensor, bound: float,
+    min_width: float = 1e-3, min_height: float = 1e-3, min_derivative: float = 1e-3,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The monotone rational-quadratic spline (Durkan et al., 2019) with linear tails, forward: x (...,)
+    through bins of [-bound, bound] parameterised per element by unnormalised ``widths`` and ``heights``
+    (..., K) and interior knot ``derivatives`` (..., K - 1), the knots at the ends having slope 1; the
+    identity outside. Returns y (...,) and log dy/dx (...,).
+
+    The same arithmetic as nflows' ``unconstrained_rational_quadratic_spline``, in the same order (its
+    results bit for bit), but computed on every element, the clamped input inside, and the tails chosen
+    by ``torch.where``: nflows gathers the elements inside the interval by boolean indexing, a
+    data-dependent shape that ``torch.compile`` cannot trace, and checks the interval on the host."""
+    k = widths.shape[-1]
+    edge = torch.full_like(derivatives[..., :1], math.log(math.exp(1 - min_derivative) - 1))
+    slopes = min_derivative + F.softplus(torch.cat([edge, derivatives, edge], dim=-1))  # (..., K + 1)
+
+    def knots(unnormalised: torch.Tensor, floor: float) -> torch.Tensor:  # (..., K + 1), from -bound to bound
+        share = floor + (1 - floor * k) * F.softmax(unnormalised, dim=-1)
+        inner = (2 * bound) * torch.cumsum(share, dim=-1)[..., :-1] - bound
+        ends = torch.full_like(inner[..., :1], bound)
+        return torch.cat([-ends, inner, ends], dim=-1)
+
+    xs, ys = knots(widths, min_width), knots(heights, min_height)
+    bin_w, bin_h = xs[..., 1:] - xs[..., :-1], ys[..., 1:] - ys[..., :-1]
+    inside = (x >= -bound) & (x <= bound)
+    xc = x.clamp(-bound, bound)
+    index = (xc[..., None] >= xs[..., 1:-1]).sum(-1, keepdim=True)  # the bin holding xc, 0 .. K - 1
+
+    def at(t: torch.Tensor) -> torch.Tensor:
+        return t.gather(-1, index)[..., 0]
+
+    x0, w, y0, h = at(xs), at(bin_w), at(ys), at(bin_h)
+    delta, d0, d1 = at(bin_h / bin_w), at(slopes[..., :-1]), at(slopes[..., 1:])
+    theta = (xc - x0) / w
+    mixed = theta * (1 - theta)
+    denominator = delta + (d0 + d1 - 2 * delta) * mixed
+    y = y0 + h * (delta * theta.pow(2) + d0 * mixed) / denominator
+    slope_numerator = delta.pow(2) * (d1 * theta.pow(2) + 2 * delta * mixed + d0 * (1 - theta).pow(2))
+    log_slope = torch.log(slope_numerator) - 2 * torch.log(denominator)
+    return torch.where(inside, y, x), torch.where(inside, log_slope, torch.zeros_like(log_slope))
+
+
+@functools.cache
+def _static_spline_class() -> type:
+    """nflows' autoregressive spline layer with its forward pass (log_prob, the fit) through
+    ``rq_spline_forward``, so that the NSF's fit step and scoring compile (``torch.compile``); sampling (the
+    inverse) stays nflows'. Made on first use (nflows is imported only by the models that use it)."""
+    from nflows.transforms.autoregressive import MaskedPiecewiseRationalQuadraticAutoregressiveTransform
+
+    class StaticSplineLayer(MaskedPiecewiseRationalQuadraticAutoregressiveTransform):
+        def _elementwise_forward(self, inputs: torch.Tensor, params: torch.Tensor):
+            p = params.view(inputs.shape[0], inputs.shape[1], self._output_dim_multiplier())
+            k = self.num_bins
+            widths, heights = p[..., :k], p[..., k:2 * k]
+            # As nflows does (its MADE has no such attribute, so neither divides today).
+            scale = getattr(self.autoregressive_net, "hidden_features", None)
+            if scale is not None:
+                widths, heights = widths / math.sqrt(scale), heights / math.sqrt(scale)
+            y, log_slope = rq_spline_forward(inputs, widths, heights, p[..., 2 * k:], self.tail_bound,
+                                             self.min_bin_width, self.min_bin_height, self.min_derivative)
+            return y, log_slope.sum(-1)
+
+    return StaticSplineLayer
+
+
+__all__ = ["MAF", "NSF", "RealNVP", "gaussian_log_prob", "rq_spline_forward"]
