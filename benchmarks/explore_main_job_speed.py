@@ -5,8 +5,8 @@ for each seed asked (variants take turns within a seed, so that the machine's dr
     python benchmarks/explore_main_job_speed.py --seeds 0 1 2 --variants before two_epochs two_epochs_two_layers \
         --out benchmarks/results/explore_main_job_speed_cpu_seeds
 
-- before: the maze's defaults (``ENV_DEFAULTS["maze"]``), nflows' NSF (32 x 3) run eagerly, 4 epochs of
-  the fit a step at lr 1e-3;
+- before: nflows' NSF (32 x 3) run eagerly, 4 epochs of the fit a step at lr 1e-3 (the maze's defaults
+  before its fit was compiled: nflows_compiled below is ``ENV_DEFAULTS["maze"]`` now);
 - zuko_compiled: zuko's NSF of the same size with the fit step and the scoring compiled by
   ``torch.compile`` on the CPU too (``ExplorerConfig.compile_density``);
 - two_epochs: nflows' NSF as before, 2 epochs a step at lr 2e-3 (the fit's cost is its passes over the
@@ -21,10 +21,11 @@ for each seed asked (variants take turns within a seed, so that the machine's dr
   step and scoring compiled (the layers' static-shape spline, ``density.flows.rq_spline_forward``, makes
   them traceable);
 - nflows_eager: the same, eager.
+``--merge DIR...`` writes one report over earlier calls (more seeds in a later call).
 ``--before-root DIR`` runs ``before`` from another checkout (e.g. one made by ``git archive REV chronogem |
 tar -x -C DIR``), so that "before" is the code before a change to the flow itself; the others always run
 from this one.
-The maze's defaults take a candidate only once this measures it faster with room shares no worse.
+The maze's defaults take a candidate only once this measures it faster with room shares not measurably worse over the seeds.
 
 Each run's wall time, its fit, scoring and simulation seconds, and its final room shares (the share of the
 N states in each room) are written to OUT/explore_main_job_speed.json and .md; the runs' own folders
@@ -67,13 +68,14 @@ VARIANTS = {  # every option spelled out, so that a change of the maze's default
 def run(name: str, seed: int, out: str, root: str = ROOT) -> dict:
     """One run of variant ``name`` from the checkout ``root`` (``python -m`` imports the chronogem found
     there), its folder OUT/runs/NAME_seedS made afresh; its summary and wall time."""
-    folder = os.path.abspath(os.path.join(out, "runs", f"{name}_seed{seed}"))
+    folder = os.path.join(out, "runs", f"{name}_seed{seed}")  # as given: the report names it so
     shutil.rmtree(folder, ignore_errors=True)
     cmd = [sys.executable, "-m", "chronogem.cli", "explore", "--no-progress", "--no-ancestry", "--log-every", "0",
-           "--seed", str(seed), "--out", folder, *VARIANTS[name]]
+           "--seed", str(seed), "--out", os.path.abspath(folder), *VARIANTS[name]]
     t0 = time.perf_counter()
     proc = subprocess.run(cmd, cwd=root, capture_output=True, text=True)
     wall = time.perf_counter() - t0
+    cmd[cmd.index("--out") + 1] = folder
     if proc.returncode:
         return {"variant": name, "seed": seed, "command": " ".join(cmd[2:]),
                 "error": proc.stderr.strip().splitlines()[-1:]}
@@ -81,37 +83,87 @@ def run(name: str, seed: int, out: str, root: str = ROOT) -> dict:
     return {"variant": name, "seed": seed, "command": " ".join(cmd[2:]), "process_wall_s": wall, **summary}
 
 
-def report(rows: list[dict], load: list, out: str, before_label: str = "this checkout") -> str:
+def uniform_room_shares(cell: float = 0.5) -> dict[str, float]:
+    """The room shares of a uniform spread over the default maze's free space (cell centres on a fine grid;
+    corridors, in no room, left out and the rest renormalised, as a run's shares nearly sum to one)."""
+    from chronogem import envs
+
+    env = envs.make("maze")
+    free = env.free_cell_mask(cell)
+    centres = -100 + cell * (np.arange(free.shape[0]) + 0.5)
+    xx, yy = np.meshgrid(centres, centres, indexing="ij")
+    rooms = np.asarray(env.room_index(np.stack([xx[free], yy[free]], -1).astype(np.float32)))
+    counts = {name: int(np.sum(rooms == i)) for i, (name, _) in enumerate(env.config.rooms)}
+    return {name: c / sum(counts.values()) for name, c in counts.items()}
+
+
+def distance_to_uniform(shares: dict[str, float], uniform: dict[str, float]) -> float:
+    """Total-variation distance between a run's room shares and the uniform ones (0: uniform)."""
+    return 0.5 * sum(abs(shares.get(r, 0.0) - u) for r, u in uniform.items())
+
+
+def report(rows: list[dict], load: list, out: str, before_label: str = "this checkout", calls: int = 1) -> str:
     """OUT/explore_main_job_speed.json and .md: every run, then each variant's mean over its seeds."""
     from benchmarks.common import device_name, markdown_table, write_atomic, write_json
 
+    rooms = sorted({r for row in rows for r in (row.get("room_shares") or {})})
+    uniform = uniform_room_shares()
+    tv = {id(r): distance_to_uniform(r["room_shares"], uniform) for r in rows if r.get("room_shares")}
     write_json(os.path.join(out, "explore_main_job_speed.json"),
                {"device": device_name(), "date": time.strftime("%Y-%m-%d"), "load_average": load,
-                "before_from": before_label, "rows": rows})
-    rooms = sorted({r for row in rows for r in (row.get("room_shares") or {})})
+                "before_from": before_label, "uniform_room_shares": uniform,
+                "distance_to_uniform": [tv.get(id(r)) for r in rows], "rows": rows})
     before = {r["seed"]: r["wall_s"] for r in rows if r["variant"] == "before" and "wall_s" in r}
     header = ["settings", "seed", "wall s", "fit s", "score s", "simulation s", *[f"share {r}" for r in rooms],
-              "x faster than before (same seed)"]
+              "distance to uniform", "x faster than before (same seed)"]
     table = [[r["variant"], r["seed"], r.get("wall_s"), r.get("fit_s"), r.get("score_s"), r.get("sim_s"),
-              *[(r.get("room_shares") or {}).get(x) for x in rooms],
+              *[(r.get("room_shares") or {}).get(x) for x in rooms], tv.get(id(r), ""),
               before[r["seed"]] / r["wall_s"] if r["seed"] in before and r.get("wall_s") else ""] for r in rows]
     means = []
     for name in dict.fromkeys(r["variant"] for r in rows):
         done = [r for r in rows if r["variant"] == name and "wall_s" in r]
         if done:
-            shares = [[r["room_shares"][x] for r in done] for x in rooms]
+            shares = [[r["room_shares"][x] for r in done] for x in rooms] + [[tv[id(r)] for r in done]]
             means.append([name, len(done), float(np.mean([r["wall_s"] for r in done])),
                           float(np.mean([r["fit_s"] for r in done])),
                           *[f"{np.mean(v):.3f} ({min(v):.3f} to {max(v):.3f})" for v in shares]])
+    # The distance's mean against before's, in standard errors of the difference (Welch): whether six seeds
+    # tell two settings' spread apart.
+    base = [tv[id(r)] for r in rows if r["variant"] == "before" and id(r) in tv]
+    for m in means:
+        other = [tv[id(r)] for r in rows if r["variant"] == m[0] and id(r) in tv]
+        se = (np.var(base, ddof=1) / len(base) + np.var(other, ddof=1) / len(other)) ** 0.5 \
+            if len(base) > 1 and len(other) > 1 else 0.0
+        m.append(f"{(np.mean(other) - np.mean(base)) / se:+.1f}" if se > 0 and m[0] != "before" else "")
     md = (f"# The main job before and after: {device_name()}, {time.strftime('%Y-%m-%d')}\n\n"
-          f"`chronogem explore` (the maze, N = 2048, K = 4, T = 1000), run after run in one call, the variants "
+          f"`chronogem explore` (the maze, N = 2048, K = 4, T = 1000), run after run in "
+          f"{'one call' if calls == 1 else f'{calls} calls (merged by --merge)'}, the variants "
           f"taking turns within each seed; `before` run from {before_label}. Load average (1, 5, 15 min) before "
           f"each run and after the last: {load}.\n\n"
           + markdown_table(header, table) + "\n\nMean over the seeds (room shares: mean, then lowest to highest):\n\n"
-          + markdown_table(["settings", "runs", "wall s", "fit s", *[f"share {r}" for r in rooms]], means) + "\n\n"
+          + markdown_table(["settings", "runs", "wall s", "fit s", *[f"share {r}" for r in rooms], "distance to uniform",
+                            "distance, against before (standard errors)"], means)
+          + f"\n\nDistance to uniform: the total-variation distance between a run's room shares and those of a "
+          f"uniform spread over the free space ({', '.join(f'{k} {v:.3f}' for k, v in uniform.items())}).\n\n"
           + "\n".join(f"- {n}: `{' '.join(VARIANTS[n])}`" for n in dict.fromkeys(r["variant"] for r in rows)) + "\n")
     write_atomic(os.path.join(out, "explore_main_job_speed.md"), md)
     return md
+
+
+def merge(folders: list[str], out: str) -> str:
+    """OUT's report over the rows of earlier calls (each folder's explore_main_job_speed.json), which must
+    share the device and the ``before`` checkout and not repeat a variant at a seed."""
+    calls = [json.load(open(os.path.join(f, "explore_main_job_speed.json"))) for f in folders]
+    for key in ("device", "before_from"):
+        if len({c.get(key) for c in calls}) > 1:
+            raise SystemExit(f"--merge: the calls differ in {key}: {sorted({str(c.get(key)) for c in calls})}")
+    rows = [r for c in calls for r in c["rows"]]
+    runs = [(r["variant"], r["seed"]) for r in rows]
+    if len(set(runs)) < len(runs):
+        raise SystemExit("--merge: a variant appears twice at one seed")
+    os.makedirs(out, exist_ok=True)
+    return report(rows, [x for c in calls for x in c["load_average"]], out, calls[0].get("before_from", "this checkout"),
+                  len(calls))
 
 
 def main() -> None:
@@ -122,7 +174,12 @@ def main() -> None:
     p.add_argument("--before-root", default=ROOT, help="the checkout that runs the before variant (default: this one)")
     p.add_argument("--before-label", default="this checkout",
                    help="what --before-root holds, for the report (e.g. the revision it was archived from)")
+    p.add_argument("--merge", nargs="+", metavar="DIR",
+                   help="run nothing: one report in OUT of the rows of earlier calls' OUT folders (their seeds apart)")
     args = p.parse_args()
+    if args.merge:
+        print(merge(args.merge, args.out))
+        return
     args.before_root = os.path.abspath(args.before_root)
     if not os.path.isfile(os.path.join(args.before_root, "chronogem", "cli.py")):
         p.error(f"--before-root {args.before_root}: no chronogem/cli.py there")

@@ -135,12 +135,13 @@ class ExplorerConfig:
 
 # Per-env settings on top of ExplorerConfig's defaults (which are the paper's for the bodies).
 ENV_DEFAULTS: dict[str, dict[str, object]] = {
-    # CPU-sized (8.5 minutes on 2 cores at T = 1000), chosen by measurement on the default layout
+    # CPU-sized (about 5 minutes on 2 cores at T = 1000), chosen by measurement on the default layout
     # (benchmarks/results/explore_maze_cpu/, docs/maze.md): fitting the flow 4 epochs per step instead of 1
     # stops the population swinging between rooms, systematic resampling and bounded log-weights stop it
-    # collapsing; T = 1000 is the paper's horizon.
+    # collapsing; T = 1000 is the paper's horizon. The fit is nine tenths of the time: compiled on the CPU
+    # too, the same flow and schedule run 1.5 to 1.9x faster (benchmarks/results/explore_main_job_speed_cpu_nflows_compiled/).
     "maze": dict(num_states=2048, branching=4, horizon=1000, resampling="systematic", max_log_weight_ratio=3.0,
-                 min_ess_fraction=None, fit_epochs=4, lr=1e-3, batch_size=2048,
+                 min_ess_fraction=None, fit_epochs=4, lr=1e-3, batch_size=2048, compile_density=True,
                  density_hparams=(("hidden_features", 32), ("num_layers", 3), ("backend", "nflows"))),
     "humanoid": dict(num_states=2**15, branching=64),
 }

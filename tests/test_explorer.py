@@ -338,3 +338,26 @@ def test_step_summary_closed_form() -> None:
     assert got.log_prob_std == pytest.approx(np.std([-1.0, -3.0, 0.0]), rel=1e-6)
     assert got.ess == pytest.approx(1.0 / (w**2).sum(), rel=1e-5) and got.max_weight == pytest.approx(0.5)
     assert (got.invalid, got.rejected, got.allowed, got.exponent) == (1, 1, 2, 0.5)
+
+
+def test_maze_default_compiles_its_nflows_density_and_fits_as_eagerly() -> None:
+    """The maze's defaults compile nflows' NSF on the CPU (inductor; skipped without a C++ compiler): the
+    compiled explorer's first step, fit and scored before any resampling, matches the eager one's."""
+    import shutil as sh
+
+    from chronogem import explorer
+    from chronogem.explorer import ENV_DEFAULTS
+
+    if not (sh.which("c++") or sh.which("g++") or sh.which("clang++")):
+        pytest.skip("no C++ compiler for torch.compile on the CPU")
+    assert ENV_DEFAULTS["maze"]["compile_density"] is True
+    env = envs.make("maze")
+    tiny = dict(num_states=64, branching=2, horizon=1, batch_size=64, fit_epochs=2,
+                density_hparams=(("hidden_features", 8), ("num_layers", 1), ("backend", "nflows")))
+    firsts = []
+    for compile_density in (True, False):
+        ex = Explorer(env, ExplorerConfig(**{**ENV_DEFAULTS["maze"], **tiny, "compile_density": compile_density}))
+        assert explorer.compiles_density(ex.config, ex.device, ex.model) is compile_density
+        firsts.append(ex.run(progress=False).stats[0])
+    assert firsts[0].mean_log_prob == pytest.approx(firsts[1].mean_log_prob, abs=1e-4)
+    assert firsts[0].ess == pytest.approx(firsts[1].ess, rel=1e-3)
