@@ -4,7 +4,8 @@
 
 One fit step is what ``chronogem explore --env maze`` runs each step: ``density.fit`` of the maze's NSF
 (``chronogem.cli.ENV_DEFAULTS["maze"]``: nflows, 3 layers of 32, lr 1e-3) on the N*K = 8192 candidates,
-fit_epochs = 4 passes of 2048-row minibatches (16 Adam steps), warm-started from the previous step. It is
+fit_epochs = 4 passes of 2048-row minibatches (16 Adam steps), warm-started from the previous step, run
+eagerly here (the maze's default compiles it: docs/maze.md). It is
 timed at 1 thread, 2 threads and torch's default, in two settings:
 
 - ``alternating``: as in the explorer, each fit follows the JAX step that branches the N states into the

@@ -5,8 +5,8 @@ for each seed asked (variants take turns within a seed, so that the machine's dr
     python benchmarks/explore_main_job_speed.py --seeds 0 1 2 --variants before two_epochs two_epochs_two_layers \
         --out benchmarks/results/explore_main_job_speed_cpu_seeds
 
-- before: nflows' NSF (32 x 3) run eagerly, 4 epochs of the fit a step at lr 1e-3 (the maze's defaults
-  before its fit was compiled: nflows_compiled below is ``ENV_DEFAULTS["maze"]`` now);
+- before: nflows' NSF (32 x 3) run eagerly, 4 epochs of the fit a step at lr 1e-3 (the reference of the
+  studies in docs/maze.md; nflows_compiled below is ``ENV_DEFAULTS["maze"]``);
 - zuko_compiled: zuko's NSF of the same size with the fit step and the scoring compiled by
   ``torch.compile`` on the CPU too (``ExplorerConfig.compile_density``);
 - two_epochs: nflows' NSF as before, 2 epochs a step at lr 2e-3 (the fit's cost is its passes over the
@@ -36,6 +36,7 @@ wall time (the first call on a machine; torch's and JAX's caches make later call
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import shutil
@@ -83,6 +84,12 @@ def run(name: str, seed: int, out: str, root: str = ROOT) -> dict:
     return {"variant": name, "seed": seed, "command": " ".join(cmd[2:]), "process_wall_s": wall, **summary}
 
 
+def _checkout_name(root: str) -> str:
+    """How the report names the checkout that ran ``before``: this one, or the other's folder name."""
+    return "this checkout" if os.path.abspath(root) == ROOT else os.path.basename(os.path.abspath(root))
+
+
+@functools.cache
 def uniform_room_shares(cell: float = 0.5) -> dict[str, float]:
     """The room shares of a uniform spread over the default maze's free space (cell centres on a fine grid;
     corridors, in no room, left out and the rest renormalised, as a run's shares nearly sum to one)."""
@@ -102,16 +109,20 @@ def distance_to_uniform(shares: dict[str, float], uniform: dict[str, float]) -> 
     return 0.5 * sum(abs(shares.get(r, 0.0) - u) for r, u in uniform.items())
 
 
-def report(rows: list[dict], load: list, out: str, before_label: str = "this checkout", calls: int = 1) -> str:
-    """OUT/explore_main_job_speed.json and .md: every run, then each variant's mean over its seeds."""
+def report(rows: list[dict], load: list, out: str, before_label: str = "this checkout", calls: int = 1,
+           before_root: str = ROOT, dates: list[str] | None = None) -> str:
+    """OUT/explore_main_job_speed.json and .md: every run, then each variant's mean over its seeds.
+    ``before_root``: the checkout that ran ``before`` (a path, or the name a merged call recorded)."""
     from benchmarks.common import device_name, markdown_table, write_atomic, write_json
 
     rooms = sorted({r for row in rows for r in (row.get("room_shares") or {})})
     uniform = uniform_room_shares()
     tv = {id(r): distance_to_uniform(r["room_shares"], uniform) for r in rows if r.get("room_shares")}
+    date = " to ".join(sorted(set(dates))) if dates else time.strftime("%Y-%m-%d")
     write_json(os.path.join(out, "explore_main_job_speed.json"),
-               {"device": device_name(), "date": time.strftime("%Y-%m-%d"), "load_average": load,
-                "before_from": before_label, "uniform_room_shares": uniform,
+               {"device": device_name(), "date": date, "load_average": load, "before_from": before_label,
+                "before_root": before_root if os.sep not in before_root else _checkout_name(before_root),
+                "uniform_room_shares": uniform,
                 "distance_to_uniform": [tv.get(id(r)) for r in rows], "rows": rows})
     before = {r["seed"]: r["wall_s"] for r in rows if r["variant"] == "before" and "wall_s" in r}
     header = ["settings", "seed", "wall s", "fit s", "score s", "simulation s", *[f"share {r}" for r in rooms],
@@ -135,7 +146,7 @@ def report(rows: list[dict], load: list, out: str, before_label: str = "this che
         se = (np.var(base, ddof=1) / len(base) + np.var(other, ddof=1) / len(other)) ** 0.5 \
             if len(base) > 1 and len(other) > 1 else 0.0
         m.append(f"{(np.mean(other) - np.mean(base)) / se:+.1f}" if se > 0 and m[0] != "before" else "")
-    md = (f"# The main job before and after: {device_name()}, {time.strftime('%Y-%m-%d')}\n\n"
+    md = (f"# The main job before and after: {device_name()}, {date}\n\n"
           f"`chronogem explore` (the maze, N = 2048, K = 4, T = 1000), run after run in "
           f"{'one call' if calls == 1 else f'{calls} calls (merged by --merge)'}, the variants "
           f"taking turns within each seed; `before` run from {before_label}. Load average (1, 5, 15 min) before "
@@ -154,7 +165,7 @@ def merge(folders: list[str], out: str) -> str:
     """OUT's report over the rows of earlier calls (each folder's explore_main_job_speed.json), which must
     share the device and the ``before`` checkout and not repeat a variant at a seed."""
     calls = [json.load(open(os.path.join(f, "explore_main_job_speed.json"))) for f in folders]
-    for key in ("device", "before_from"):
+    for key in ("device", "before_from", "before_root"):
         if len({c.get(key) for c in calls}) > 1:
             raise SystemExit(f"--merge: the calls differ in {key}: {sorted({str(c.get(key)) for c in calls})}")
     rows = [r for c in calls for r in c["rows"]]
@@ -163,7 +174,7 @@ def merge(folders: list[str], out: str) -> str:
         raise SystemExit("--merge: a variant appears twice at one seed")
     os.makedirs(out, exist_ok=True)
     return report(rows, [x for c in calls for x in c["load_average"]], out, calls[0].get("before_from", "this checkout"),
-                  len(calls))
+                  len(calls), calls[0].get("before_root", "(not recorded)"), [c["date"] for c in calls])
 
 
 def main() -> None:
@@ -192,7 +203,8 @@ def main() -> None:
             load.append(os.getloadavg())
             print(json.dumps({k: rows[-1].get(k) for k in ("variant", "seed", "wall_s", "fit_s", "score_s",
                                                             "room_shares", "error")}), flush=True)
-            md = report(rows, load, args.out, args.before_label)  # after every run: a cut call keeps its rows
+            # after every run: a cut call keeps its rows
+            md = report(rows, load, args.out, args.before_label, before_root=args.before_root)
     print(md)
 
 

@@ -106,8 +106,8 @@ class ExplorerConfig:
 
     compile_density: bool | None = None
     """torch.compile the density fit step and scoring: None on a GPU only, True on a CPU too (where a C++
-    compiler is found: inductor needs one; else a warning, and eager), False never. nflows' NSF compiles
-    through its static-shape spline (``density.flows.rq_spline_forward``)."""
+    compiler is found: inductor needs one; else a warning, and eager), False never. nflows' NSF: on a CPU
+    only (not yet measured compiled on a GPU, where nflows' own spline failed: docs/performance.md)."""
 
     precision: str = "tf32"
     """The density model's float32 matrix products on a GPU, held by ``run`` (``chronogem.precision``): tf32
@@ -136,10 +136,9 @@ class ExplorerConfig:
 # Per-env settings on top of ExplorerConfig's defaults (which are the paper's for the bodies).
 ENV_DEFAULTS: dict[str, dict[str, object]] = {
     # CPU-sized (about 5 minutes on 2 cores at T = 1000), chosen by measurement on the default layout
-    # (benchmarks/results/explore_maze_cpu/, docs/maze.md): fitting the flow 4 epochs per step instead of 1
-    # stops the population swinging between rooms, systematic resampling and bounded log-weights stop it
-    # collapsing; T = 1000 is the paper's horizon. The fit is nine tenths of the time: compiled on the CPU
-    # too, the same flow and schedule run 1.5 to 1.9x faster (benchmarks/results/explore_main_job_speed_cpu_nflows_compiled/).
+    # (docs/maze.md): fitting the flow 4 epochs per step instead of 1 stops the population swinging between
+    # rooms, systematic resampling and bounded log-weights stop it collapsing; T = 1000 is the paper's
+    # horizon. Compiled, the fit (nine tenths of the time) runs 1.5 to 2.0x faster on the CPU.
     "maze": dict(num_states=2048, branching=4, horizon=1000, resampling="systematic", max_log_weight_ratio=3.0,
                  min_ess_fraction=None, fit_epochs=4, lr=1e-3, batch_size=2048, compile_density=True,
                  density_hparams=(("hidden_features", 32), ("num_layers", 3), ("backend", "nflows"))),
@@ -150,7 +149,7 @@ ENV_PRIORS: dict[str, float] = {"humanoid": 0.8}  # minimum torso height (the pa
 
 def compiles_density(config: ExplorerConfig, device: torch.device, model: Any) -> bool:
     """Whether the explorer compiles its density's fit step and scoring (``ExplorerConfig.compile_density``)."""
-    if config.compile_density is False:
+    if config.compile_density is False or (device.type == "cuda" and getattr(model.config, "backend", "") == "nflows"):
         return False
     if device.type == "cuda" or config.compile_density is None:
         return device.type == "cuda"

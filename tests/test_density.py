@@ -350,7 +350,8 @@ def test_static_spline_is_nflows_spline_bit_for_bit() -> None:
     from chronogem.density.flows import rq_spline_forward
 
     g = torch.Generator().manual_seed(0)
-    x = torch.cat([4 * torch.randn(500, 3, generator=g), torch.tensor([[-5.0, 5.0, 0.0], [-7.0, 9.0, -5.0]])])
+    x = torch.cat([4 * torch.randn(500, 3, generator=g), torch.tensor([[-5.0, 5.0, 0.0], [-7.0, 9.0, -5.0],
+                                                                      [-3.0, 3.0, 3.0]])])  # at the bound too
     results = []
     for fn in (rq_spline_forward, unconstrained_rational_quadratic_spline):
         w, h, d = _spline_params(tuple(x.shape), 6, torch.Generator().manual_seed(1))
@@ -363,6 +364,30 @@ def test_static_spline_is_nflows_spline_bit_for_bit() -> None:
     assert torch.equal(y, y_nf) and torch.equal(log_slope, log_slope_nf)
     for ours, theirs in zip(grads, grads_nf):  # the backward graphs differ (cat and where, against indexing)
         assert torch.allclose(ours, theirs, rtol=1e-5, atol=1e-4)
+
+
+def test_nsf_layers_are_nflows_layers_and_sample_by_their_inverse() -> None:
+    """The NSF's layer against nflows' own layer with the same weights (sliced parameter views, one bin
+    too): the same log-density, exactly; and sampling (nflows' inverse) inverts the layer's forward."""
+    from nflows.transforms.autoregressive import MaskedPiecewiseRationalQuadraticAutoregressiveTransform as Theirs
+
+    from chronogem.density.flows import _static_spline_class
+
+    g = torch.Generator().manual_seed(3)
+    x = torch.cat([2 * torch.randn(300, 3, generator=g), torch.tensor([[-6.0, 2.0, 9.0]])])
+    for bins in (1, 8):
+        kwargs = dict(features=3, hidden_features=16, num_bins=bins, tails="linear", tail_bound=3.0, num_blocks=2)
+        torch.manual_seed(0)
+        theirs = Theirs(**kwargs)
+        with torch.no_grad():
+            for p in theirs.parameters():
+                p.add_(0.05 * torch.randn(p.shape, generator=g))  # moderate slopes: float32 inverts them to 1e-4
+        ours = _static_spline_class()(**kwargs)
+        ours.load_state_dict(theirs.state_dict())
+        (y, lad), (y_nf, lad_nf) = ours(x), theirs(x)
+        assert torch.equal(y, y_nf) and torch.equal(lad, lad_nf)
+        back, _ = ours.inverse(y.detach())
+        assert torch.allclose(back, x, atol=1e-4)
 
 
 def test_static_spline_is_a_monotone_bijection_of_the_bound_with_its_log_slope() -> None:

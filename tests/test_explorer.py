@@ -256,7 +256,8 @@ def test_few_density_updates_a_step_are_warned_about() -> None:
 
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        Explorer(env, ExplorerConfig(**{**ENV_DEFAULTS["maze"], **small}))  # 16 updates a step
+        # (compile_density=False: on a machine without a C++ compiler the maze's compiled fit warns)
+        Explorer(env, ExplorerConfig(**{**ENV_DEFAULTS["maze"], **small, "compile_density": False}))  # 16 updates a step
         Explorer(env, ExplorerConfig(num_states=2**11, batch_size=256, lr=1e-3, **small))  # the GPU comparison's
     with pytest.raises(ValueError, match="ExplorerConfig.batch_size = 0: must be an integer >= 1"):
         Explorer(env, ExplorerConfig(batch_size=0, **small))
@@ -275,7 +276,7 @@ def test_default_density_is_zukos_nsf_at_paper_size_and_runs() -> None:
 
 def test_compile_density_is_gpu_only_unless_asked(monkeypatch) -> None:
     """None compiles on a GPU only; True on a CPU too where a C++ compiler exists (inductor needs one; else a
-    warning and eager); False never, for either NSF backend. On the command line: --compile-density,
+    warning and eager); False never; nflows' NSF on the CPU only. On the command line: --compile-density,
     --no-compile-density, or neither (None)."""
     import argparse
 
@@ -288,7 +289,7 @@ def test_compile_density_is_gpu_only_unless_asked(monkeypatch) -> None:
     monkeypatch.setattr(explorer.shutil, "which", lambda name: "/usr/bin/" + name)
     decide = {flag: [explorer.compiles_density(ExplorerConfig(compile_density=flag), d, m)
                      for d in (cpu, gpu) for m in (zuko_model, nflows_model)] for flag in (None, True, False)}
-    assert decide == {None: [False, False, True, True], True: [True, True, True, True],
+    assert decide == {None: [False, False, True, False], True: [True, True, True, False],
                       False: [False, False, False, False]}
     monkeypatch.setattr(explorer.shutil, "which", lambda name: None)
     with pytest.warns(UserWarning, match="no C\\+\\+ compiler"):

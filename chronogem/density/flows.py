@@ -258,13 +258,14 @@ def rq_spline_forward(
     by ``torch.where``: nflows gathers the elements inside the interval by boolean indexing, a
     data-dependent shape that ``torch.compile`` cannot trace, and checks the interval on the host."""
     k = widths.shape[-1]
-    edge = torch.full_like(derivatives[..., :1], math.log(math.exp(1 - min_derivative) - 1))
+    column = widths[..., :1]  # (..., 1): a template for constant columns (derivatives is empty when K = 1)
+    edge = torch.full_like(column, math.log(math.exp(1 - min_derivative) - 1))
     slopes = min_derivative + F.softplus(torch.cat([edge, derivatives, edge], dim=-1))  # (..., K + 1)
 
     def knots(unnormalised: torch.Tensor, floor: float) -> torch.Tensor:  # (..., K + 1), from -bound to bound
         share = floor + (1 - floor * k) * F.softmax(unnormalised, dim=-1)
         inner = (2 * bound) * torch.cumsum(share, dim=-1)[..., :-1] - bound
-        ends = torch.full_like(inner[..., :1], bound)
+        ends = torch.full_like(column, bound)
         return torch.cat([-ends, inner, ends], dim=-1)
 
     xs, ys = knots(widths, min_width), knots(heights, min_height)
@@ -296,6 +297,8 @@ def _static_spline_class() -> type:
 
     class StaticSplineLayer(MaskedPiecewiseRationalQuadraticAutoregressiveTransform):
         def _elementwise_forward(self, inputs: torch.Tensor, params: torch.Tensor):
+            if self.tails != "linear":  # the only tails rq_spline_forward has (and the only ones NSF builds)
+                raise NotImplementedError(f"StaticSplineLayer: tails={self.tails!r}")
             p = params.view(inputs.shape[0], inputs.shape[1], self._output_dim_multiplier())
             k = self.num_bins
             widths, heights = p[..., :k], p[..., k:2 * k]
