@@ -90,18 +90,11 @@ def _checkout_name(root: str) -> str:
 
 
 @functools.cache
-def uniform_room_shares(cell: float = 0.5) -> dict[str, float]:
-    """The room shares of a uniform spread over the default maze's free space (cell centres on a fine grid;
-    corridors, in no room, left out and the rest renormalised, as a run's shares nearly sum to one)."""
+def uniform_room_shares() -> dict[str, float]:
+    """The default maze's room shares under a uniform spread over its free space (``Maze.uniform_room_shares``)."""
     from chronogem import envs
 
-    env = envs.make("maze")
-    free = env.free_cell_mask(cell)
-    centres = -100 + cell * (np.arange(free.shape[0]) + 0.5)
-    xx, yy = np.meshgrid(centres, centres, indexing="ij")
-    rooms = np.asarray(env.room_index(np.stack([xx[free], yy[free]], -1).astype(np.float32)))
-    counts = {name: int(np.sum(rooms == i)) for i, (name, _) in enumerate(env.config.rooms)}
-    return {name: c / sum(counts.values()) for name, c in counts.items()}
+    return envs.make("maze").uniform_room_shares()
 
 
 def distance_to_uniform(shares: dict[str, float], uniform: dict[str, float]) -> float:
@@ -110,9 +103,9 @@ def distance_to_uniform(shares: dict[str, float], uniform: dict[str, float]) -> 
 
 
 def report(rows: list[dict], load: list, out: str, before_label: str = "this checkout", calls: int = 1,
-           before_root: str = ROOT, dates: list[str] | None = None) -> str:
+           before_root: str = "this checkout", dates: list[str] | None = None) -> str:
     """OUT/explore_main_job_speed.json and .md: every run, then each variant's mean over its seeds.
-    ``before_root``: the checkout that ran ``before`` (a path, or the name a merged call recorded)."""
+    ``before_root``: the name of the checkout that ran ``before`` (``_checkout_name``)."""
     from benchmarks.common import device_name, markdown_table, write_atomic, write_json
 
     rooms = sorted({r for row in rows for r in (row.get("room_shares") or {})})
@@ -121,8 +114,7 @@ def report(rows: list[dict], load: list, out: str, before_label: str = "this che
     date = " to ".join(sorted(set(dates))) if dates else time.strftime("%Y-%m-%d")
     write_json(os.path.join(out, "explore_main_job_speed.json"),
                {"device": device_name(), "date": date, "load_average": load, "before_from": before_label,
-                "before_root": before_root if os.sep not in before_root else _checkout_name(before_root),
-                "uniform_room_shares": uniform,
+                "before_root": before_root, "uniform_room_shares": uniform,
                 "distance_to_uniform": [tv.get(id(r)) for r in rows], "rows": rows})
     before = {r["seed"]: r["wall_s"] for r in rows if r["variant"] == "before" and "wall_s" in r}
     header = ["settings", "seed", "wall s", "fit s", "score s", "simulation s", *[f"share {r}" for r in rooms],
@@ -204,7 +196,7 @@ def main() -> None:
             print(json.dumps({k: rows[-1].get(k) for k in ("variant", "seed", "wall_s", "fit_s", "score_s",
                                                             "room_shares", "error")}), flush=True)
             # after every run: a cut call keeps its rows
-            md = report(rows, load, args.out, args.before_label, before_root=args.before_root)
+            md = report(rows, load, args.out, args.before_label, before_root=_checkout_name(args.before_root))
     print(md)
 
 

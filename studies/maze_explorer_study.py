@@ -82,8 +82,7 @@ def main() -> None:
         for t in checkpoints:
             rows.append([name, t] + r["shares"][t] + [r.get("visited_fraction", ""), r.get("kl_to_uniform", ""), r["ess_median"],
                                                       r["seconds"]])
-    free = env.free_cell_mask(1.0)
-    uniform = [float(_room_area(env, i)) / float(free.sum()) for i in range(len(rooms))]
+    uniform = list(env.uniform_room_shares(1.0).values())
     md = (f"# ChronoGEM on the maze: share of the population in each room\n\nDevice: {device_name()}. "
           f"Layout: {args.layout}. Base: {base}; seed {args.seed}. Coverage: the final states on a 5-unit grid "
           "of the free space (fraction of free cells visited, KL to uniform). A uniform spread over the free space gives "
@@ -119,10 +118,6 @@ def _run_variant(env, name: str, base: dict, args: argparse.Namespace) -> dict:
     return {"overrides": {k: v for k, v in VARIANTS[name].items()}, "shares": shares, **cover,
             "ess_last": ess[-1], "ess_median": float(np.median(ess)), "seconds": time.perf_counter() - t0}
 
-
-def _room_area(env, i: int) -> float:
-    x0, y0, x1, y1 = env.config.rooms[i][1]
-    return (x1 - x0) * (y1 - y0)
 
 
 def _plot(path: str, results: dict, rooms: list[str], uniform: list[float]) -> None:

@@ -217,3 +217,21 @@ def test_rooms_belong_to_their_layout() -> None:
     named = envs.make("maze", walls=((-1.0, -100.0, 1.0, 100.0),), start=(-50.0, 0.0),
                       rooms=(("left", (-100.0, -100.0, -1.0, 100.0)),))
     assert int(named.room_index(np.asarray([[-50.0, 0.0]], np.float32))[0]) == 0
+
+
+
+def test_uniform_room_shares_are_the_free_rooms_areas() -> None:
+    """Closed forms: the compact layout's three free 30 x 30 rooms share a third each; on the default layout
+    each room's share is its free cells over the rooms' free cells (counted here with numpy rectangles, not
+    the env's room_index), summing to 1 with the corridors left out."""
+    from chronogem.envs.maze import COMPACT_LAYOUT
+
+    compact = envs.make("maze", **COMPACT_LAYOUT).uniform_room_shares()
+    assert compact == pytest.approx({"start": 1 / 3, "second": 1 / 3, "top_left": 1 / 3}, abs=1e-3)
+    env = envs.make("maze")
+    free = env.free_cell_mask(1.0)
+    c = -100 + np.arange(free.shape[0]) + 0.5
+    cells = {name: int((free & (c[:, None] >= x0) & (c[:, None] <= x1) & (c[None, :] >= y0) & (c[None, :] <= y1)).sum())
+             for name, (x0, y0, x1, y1) in env.config.rooms}
+    expected = {name: n / sum(cells.values()) for name, n in cells.items()}
+    assert env.uniform_room_shares(1.0) == pytest.approx(expected, rel=1e-9)

@@ -302,7 +302,7 @@ def _static_spline_class() -> type:
             p = params.view(inputs.shape[0], inputs.shape[1], self._output_dim_multiplier())
             k = self.num_bins
             widths, heights = p[..., :k], p[..., k:2 * k]
-            # As nflows does (its MADE has no such attribute, so neither divides today).
+            # As nflows does (its MADE has no such attribute, so neither divides).
             scale = getattr(self.autoregressive_net, "hidden_features", None)
             if scale is not None:
                 widths, heights = widths / math.sqrt(scale), heights / math.sqrt(scale)

@@ -243,6 +243,19 @@ class Maze:
         pts = np.stack([xx.ravel(), yy.ravel()], -1).astype(np.float32)
         return ~np.asarray(self.in_wall(pts)).reshape(n, n)
 
+    def uniform_room_shares(self, cell: float = 0.5) -> dict[str, float]:
+        """The share of each room in a uniform spread over the free space ({name: share}, summing to 1):
+        the free cells of ``free_cell_mask(cell)`` counted by the room holding their centre, corridors (in
+        no room) left out, so that they compare with a population's room shares."""
+        free = self.free_cell_mask(cell)
+        centres = -HALF_SIZE + cell * (np.arange(free.shape[0]) + 0.5)
+        xx, yy = np.meshgrid(centres, centres, indexing="ij")
+        rooms = np.asarray(self.room_index(np.stack([xx[free], yy[free]], -1).astype(np.float32)))
+        counts = np.array([np.sum(rooms == i) for i in range(len(self.config.rooms))], dtype=float)
+        if counts.sum() == 0:
+            raise ValueError("uniform_room_shares: the layout has no free cell inside a room")
+        return {name: float(c / counts.sum()) for (name, _), c in zip(self.config.rooms, counts)}
+
 
 def random_walk_room_fractions(env: Maze, key: jax.Array, num: int, steps: int) -> dict[str, float]:
     """Fraction of ``num`` uniform random walkers of ``steps`` steps that end in each named room (and in
