@@ -100,22 +100,39 @@ def _update_flops(trainer: Any) -> int:
 
 def worker(env_name: str, mode: str, precision: str, goals: str | None, small: bool, iters: int) -> dict[str, Any]:
     """One variant, measured in this process (see the module docstring)."""
-    import jax
     import torch
 
     import c3po  # noqa: F401  (imports chronogem first: JAX's memory setting)
+    from chronogem.precision import matmul_precision
+
+    from chronogem import bridge
+
+    config = _config(small, mode, precision)
+    device = bridge.learner_device(None)
+    # The precision in force as the training loop holds it (``Trainer.run``): calling ``Trainer.step``
+    # directly leaves torch's process default (full float32), which measured TF32 rows at half the
+    # loop's own speed (H100, 2026-12-22).
+    with matmul_precision(precision, device):
+        return _measure(env_name, mode, precision, goals, small, iters, config)
+
+
+def _measure(env_name: str, mode: str, precision: str, goals: str | None, small: bool, iters: int,
+             config: Any) -> dict[str, Any]:
+    import jax
+    import torch
+
     from benchmarks.common import device_name
     from c3po.train import Trainer
     from chronogem import envs
 
-    config = _config(small, mode, precision)
     env = envs.make(env_name)
     goal_set = _goal_set(env_name, env, goals, config.num_train_goals + config.num_eval_goals, config.sac.seed)
     trainer = Trainer(env_name, goal_set, tempfile.mkdtemp(prefix="c3po_speed_"), config)
     loop, device = trainer.loop, trainer.device
     state = lambda: trainer.collector.state  # noqa: E731
     out: dict[str, Any] = {"env": env_name, "mode": loop.mode, "precision": precision, "device": device_name(),
-                           "torch": torch.__version__, "jax": jax.__version__}
+                           "torch": torch.__version__, "jax": jax.__version__,
+                           "float32_matmul": torch.get_float32_matmul_precision()}
 
     t0 = time.perf_counter()
     policy = trainer.policy
@@ -171,7 +188,8 @@ def baseline(root: str, goals: str | None, out: str, iters: int, small: bool) ->
     log = proc.stdout + proc.stderr
     path = os.path.join(parts, "c3po_speed_baseline.json")
     if proc.returncode or not os.path.exists(path):
-        return {"error": f"exit {proc.returncode}: {log.strip().splitlines()[-1] if log.strip() else ''}"[:500]}
+        return {"env": "hopper", "mode": "reference loop",  # its script's env "precision": "tf32",
+                "error": f"exit {proc.returncode}: {_tail(log)}"}
     saved = json.load(open(path))
     name, loop = next(iter(saved["loop"].items()))
     return {"env": saved["env"], "mode": f"reference loop ({name})", "precision": "tf32", "device": saved["device"],
@@ -181,6 +199,12 @@ def baseline(root: str, goals: str | None, out: str, iters: int, small: bool) ->
             "collector_env_steps_per_s": saved["collector"]["policy_acting"]["env_steps_per_s"]}
 
 
+def _tail(log: str, lines: int = 3) -> str:
+    """The last lines of a failed process's output, joined, for its error row (why it failed)."""
+    kept = [line.strip() for line in log.strip().splitlines() if line.strip()][-lines:]
+    return " | ".join(kept)[-600:]
+
+
 def _run_worker(variant: str, args: argparse.Namespace, first_env: str) -> dict[str, Any]:
     env, mode, precision = variant.split(":")
     path = os.path.join(args.out, "parts", variant.replace(":", "_") + ".json")
@@ -188,11 +212,16 @@ def _run_worker(variant: str, args: argparse.Namespace, first_env: str) -> dict[
     cmd += ["--small"] if args.small else []
     cmd += ["--goals", args.goals] if args.goals and env == first_env else []
     t0 = time.perf_counter()
-    proc = subprocess.run(cmd, capture_output=True, text=True)
+    try:
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=args.variant_timeout)
+    except subprocess.TimeoutExpired as err:  # a hung variant is a row that says so, never a hung benchmark
+        log = (err.stdout or b"").decode(errors="replace") if isinstance(err.stdout, bytes) else (err.stdout or "")
+        return {"env": env, "mode": mode, "precision": precision,
+                "error": f"no result within {args.variant_timeout} s: {_tail(log)}"}
     sys.stdout.write(proc.stdout)
     if proc.returncode or not os.path.exists(path):
-        tail = (proc.stdout + proc.stderr).strip().splitlines()
-        return {"env": env, "mode": mode, "precision": precision, "error": (tail[-1] if tail else "")[:500]}
+        return {"env": env, "mode": mode, "precision": precision,
+                "error": f"exit {proc.returncode}: {_tail(proc.stdout + proc.stderr)}"}
     result = json.load(open(path))
     result["process_s"] = time.perf_counter() - t0
     return result
@@ -203,17 +232,18 @@ def _report(rows: list[dict[str, Any]], out: str, small: bool) -> None:
     from chronogem.plots import bar_chart
 
     devices = sorted({r["device"] for r in rows if r.get("device")})
-    reference = {r["env"]: r["loop_env_steps_per_s"] for r in rows
+    # Error rows carry env, mode, precision and error only: every other key is read with .get.
+    reference = {r.get("env"): r["loop_env_steps_per_s"] for r in rows
                  if str(r.get("mode", "")).startswith("reference") and r.get("loop_env_steps_per_s")}
     for r in rows:
-        ref = reference.get(r["env"])
+        ref = reference.get(r.get("env"))
         if ref and r.get("loop_env_steps_per_s"):
             r["x_reference"] = r["loop_env_steps_per_s"] / ref
     write_json(os.path.join(out, "c3po_speed.json"), {"devices": devices, "small": small, "rows": rows})
-    keys = ["env", "mode", "precision", "loop_env_steps_per_s", "loop_updates_per_s", "ms_per_iteration",
+    keys = ["env", "mode", "precision", "float32_matmul", "loop_env_steps_per_s", "loop_updates_per_s", "ms_per_iteration",
             "x_reference", "updates_per_s", "ms_per_update", "tflop_per_s", "collector_env_steps_per_s",
             "host_sync", "error"]
-    header = ["env", "update mode", "precision", "iteration: env steps/s", "iteration: updates/s", "ms/iteration",
+    header = ["env", "update mode", "precision", "float32 matmul", "iteration: env steps/s", "iteration: updates/s", "ms/iteration",
               "x reference loop", "updates alone: /s", "ms/update", "TFLOP/s", "collector alone: env steps/s",
               "host syncs", "error"]
     sizes = "16 envs, batch 64, 2 x 32 networks, 2 updates per step" if small else \
@@ -240,6 +270,8 @@ def main() -> None:
     p.add_argument("--out", default="benchmarks/results/c3po_speed", help="results folder")
     p.add_argument("--small", action="store_true", help="tiny sizes for a CPU smoke test")
     p.add_argument("--iters", type=int, default=20, help="timed iterations per measurement")
+    p.add_argument("--variant-timeout", type=float, default=600.0,
+                   help="seconds a variant's process may take before its row records the timeout")
     p.add_argument("--worker", default=None, help=argparse.SUPPRESS)
     p.add_argument("--json", default=None, help=argparse.SUPPRESS)
     args = p.parse_args()
@@ -258,7 +290,10 @@ def main() -> None:
               f"updates/s in the iteration; updates alone {result['updates_per_s']:.0f}/s "
               f"({result['tflop_per_s']:.1f} TFLOP/s); collector alone {result['collector_env_steps_per_s']:.0f}",
               flush=True)
-        return
+        # The result is written: skip the interpreter's exit handlers, where inductor's compile-worker pool
+        # hung a process for minutes on an H100 (2026-12-22, pytorch/pytorch#162199).
+        sys.stderr.flush()
+        os._exit(0)
 
     variants = args.variants or (["hopper:eager:fp32"] if args.small else DEFAULT_VARIANTS)
     os.makedirs(os.path.join(args.out, "parts"), exist_ok=True)

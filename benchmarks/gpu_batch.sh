@@ -45,7 +45,9 @@
 set -u
 OUT=${OUT:-gpu_out}
 mkdir -p "$OUT/r"
-export PYTHONUNBUFFERED=1 XLA_PYTHON_CLIENT_PREALLOCATE=false
+# Inductor compiles in-process: its compile-worker pool hung a stage's process at exit on an H100 (2026-12-22,
+# the walker2d stage; pytorch/pytorch#162199), and TORCHINDUCTOR_COMPILE_THREADS=1 starts no pool.
+export PYTHONUNBUFFERED=1 XLA_PYTHON_CLIENT_PREALLOCATE=false TORCHINDUCTOR_COMPILE_THREADS=${TORCHINDUCTOR_COMPILE_THREADS:-1}
 job() {  # job SECONDS NAME COMMAND...: run with a limit, log to $OUT/r/NAME.log, report the exit status
     local limit=$1 name=$2; shift 2
     echo "[$(date +%T)] $name (limit ${limit}s)"

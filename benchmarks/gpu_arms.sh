@@ -1,0 +1,91 @@
+#!/usr/bin/env bash
+# C3PO runs ("arms") that outlive one device call: started detached (setsid) on the GPU machine, they train on
+# while the machine stays warm, across calls, with no resume and no recompilation between calls; each call
+# brings back what they have written so far.
+#
+#   bash benchmarks/gpu_arms.sh start SECONDS ARM...   start the arms, then watch them for SECONDS
+#   bash benchmarks/gpu_arms.sh watch SECONDS          watch the running arms for SECONDS, then pack
+#   bash benchmarks/gpu_arms.sh stop                   SIGINT every arm (each writes its checkpoint and
+#                                                      policy.pt), wait for them, then pack with the policies
+#
+# ARM is one word NAME:ENV:GOALS:OPTIONS, OPTIONS being `c3po train` options (quote the word), e.g.
+#   "walker_b:walker2d:benchmarks/results/walker2d_goals.npz:--lr 3e-4 --hidden 256,256 --observe-velocity"
+# Every arm also gets --no-progress --no-tensorboard --checkpoint-every 0 --no-checkpoint-replay and
+# ARMS_ARGS (default: --eval-every 500000 --log-every 250000). The arms run in ARMS_DIR (default
+# /tmp/c3po_arms, kept on the machine). A pack writes $OUT/arms.tgz.partNN (15 MB parts: the device tool
+# brings back at most 8 files of 16 MiB): metrics.csv, config.json, training.png and the log of every arm,
+# and with `stop` their policy.pt too. Reassemble with `cat arms.tgz.part* | tar xz -C DEST`.
+#
+# The arms share the GPU: their speeds are not the loop's speed (benchmarks/c3po_speed.py measures that);
+# what they compare is learning per env step. Inductor compiles in-process (TORCHINDUCTOR_COMPILE_THREADS=1):
+# its compile-worker pool hung a process at exit on an H100 (2026-12-22, pytorch/pytorch#162199).
+set -u
+OUT=${OUT:-gpu_out}
+D=${ARMS_DIR:-/tmp/c3po_arms}
+mkdir -p "$OUT" "$D"
+export PYTHONUNBUFFERED=1 XLA_PYTHON_CLIENT_PREALLOCATE=false TORCHINDUCTOR_COMPILE_THREADS=${TORCHINDUCTOR_COMPILE_THREADS:-1}
+
+pack() {  # pack [policies]: the arms' files so far into $OUT/arms.tgz.partNN
+    local files=() d f
+    for d in "$D"/*/; do
+        [ -d "$d" ] || continue
+        for f in metrics.csv config.json training.png; do [ -f "$d$f" ] && files+=("${d#$D/}$f"); done
+        [ "${1:-}" = policies ] && [ -f "${d}policy.pt" ] && files+=("${d#$D/}policy.pt")
+    done
+    for f in "$D"/*.log; do [ -f "$f" ] && files+=("$(basename "$f")"); done
+    nvidia-smi --query-gpu=name --format=csv,noheader > "$D/device.txt" 2>&1 && files+=(device.txt)
+    rm -f "$OUT"/arms.tgz.part*
+    tar czf - -C "$D" "${files[@]}" | split -b 15M -d - "$OUT/arms.tgz.part"
+    ls -la "$OUT"
+}
+
+status() {  # the last metrics row of every arm (env steps, eps, running success, eval at 0.25)
+    local d
+    for d in "$D"/*/; do
+        [ -d "$d" ] || continue
+        [ -f "${d}metrics.csv" ] || { echo "$(basename "$d"): no metrics yet"; continue; }
+        python3 - "$d" <<'EOF'
+import csv, os, sys
+rows = list(csv.DictReader(open(os.path.join(sys.argv[1], "metrics.csv"))))
+last = rows[-1]
+evals = [r for r in rows if r.get("eval_success@0.25")]
+ev = evals[-1]["eval_success@0.25"] if evals else "-"
+print(f"{os.path.basename(sys.argv[1].rstrip('/'))}: {int(float(last['env_steps']))} env steps, eps {float(last['eps']):.3f}, "
+      f"running success {float(last['success_rate_running']):.2f}, {float(last['env_steps_per_s']):.0f} env steps/s, "
+      f"last eval@0.25 {ev}")
+EOF
+    done
+}
+
+watch() {  # watch SECONDS: report every minute, stop watching early if no arm is left running
+    local end=$(( $(date +%s) + $1 ))
+    while [ "$(date +%s)" -lt "$end" ]; do
+        sleep $(( end - $(date +%s) < 60 ? (end - $(date +%s) > 0 ? end - $(date +%s) : 0) : 60 ))
+        echo "[$(date +%T)]"; status
+        pgrep -f "c3po.cli train" > /dev/null || { echo "no arm is running"; break; }
+    done
+}
+
+cmd=${1:?usage: $0 start SECONDS ARM... | watch SECONDS | stop}; shift
+case "$cmd" in
+  start)
+    seconds=${1:?start needs SECONDS}; shift
+    for arm in "$@"; do
+        IFS=: read -r name env goals options <<< "$arm"
+        [ -n "$name" ] && [ -n "$env" ] && [ -f "$goals" ] || { echo "bad arm $arm (NAME:ENV:GOALS:OPTIONS, GOALS a file)"; exit 2; }
+        # shellcheck disable=SC2086
+        setsid nohup python -m c3po.cli train --env "$env" --goals "$goals" --out "$D/$name" --no-progress \
+            --no-tensorboard --checkpoint-every 0 --no-checkpoint-replay ${ARMS_ARGS:---eval-every 500000 --log-every 250000} \
+            $options > "$D/$name.log" 2>&1 < /dev/null &
+        echo "started $name: $env on $goals, $options"
+    done
+    watch "$seconds"; pack ;;
+  watch) watch "${1:?watch needs SECONDS}"; pack ;;
+  stop)
+    pkill -INT -f "c3po.cli train"
+    for _ in $(seq 90); do pgrep -f "c3po.cli train" > /dev/null || break; sleep 2; done
+    pkill -KILL -f "c3po.cli train"
+    status; pack policies
+    for f in "$D"/*.log; do echo "== $f"; tail -n 3 "$f"; done ;;
+  *) echo "unknown command $cmd" >&2; exit 2 ;;
+esac
