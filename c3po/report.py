@@ -7,7 +7,7 @@ import csv
 import json
 import math
 import os
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 
@@ -120,18 +120,23 @@ def read_training_metrics(run: str) -> dict[str, np.ndarray]:
     return {k: np.asarray([float(r[k]) if r.get(k) not in (None, "") else np.nan for r in rows]) for k in rows[0]}
 
 
-def plot_training_curves(path: str, runs: Mapping[str, str], title: str = "C3PO training") -> None:
+def plot_training_curves(path: str, runs: Mapping[str, str], title: str = "C3PO training",
+                         eval_eps: Sequence[str] | None = None, running: bool = True) -> None:
     """Success rate (running, and the periodic evaluations at fixed eps where logged) and the curriculum's
-    eps against environment steps, one colour per run (``runs``: name -> run folder)."""
+    eps against environment steps, one colour per run (``runs``: name -> run folder). ``eval_eps`` (e.g.
+    ``["0.1"]``) keeps those evaluations only, ``running=False`` leaves the running rate out: an A/B of
+    several runs stays readable."""
     plt = pyplot()
     fig, (ax_s, ax_e) = plt.subplots(1, 2, figsize=(10, 3.6))
     for i, (name, run) in enumerate(runs.items()):
         m = read_training_metrics(run)
         steps = m["env_steps"]
         dots = "." if len(steps) < 30 else None  # a short run is a few points: show them
-        ax_s.plot(steps, m["success_rate_running"], color=f"C{i}", lw=1.4, marker=dots,
-                  label=f"{name}: running (at eps)")
-        for j, col in enumerate(k for k in m if k.startswith("eval_success@")):
+        if running:
+            ax_s.plot(steps, m["success_rate_running"], color=f"C{i}", lw=1.4, marker=dots,
+                      label=f"{name}: running (at eps)")
+        cols = [k for k in m if k.startswith("eval_success@") and (eval_eps is None or k.split("@")[1] in eval_eps)]
+        for j, col in enumerate(cols):
             ok = ~np.isnan(m[col])
             if ok.any():
                 ax_s.plot(steps[ok], m[col][ok], color=f"C{i}", lw=1.0, ls=("--", ":", "-.")[j % 3],
