@@ -224,12 +224,14 @@ def prepare_inputs(env: str, policies: Mapping[str, str | GoalPolicyFn], eval_se
     goals, entropy_states = _load_eval_sets(eval_sets, env, config, overrides, sources, obs_dims)
     if len(obs_dims) > 1:
         raise ValueError(f"policies and goal sets disagree on the observation size: {sorted(obs_dims)}")
-    distinct = {json.dumps(_plain(o), sort_keys=True) for _, o in overrides}
+    # Compared as the env's identity: an engine given for the evaluation is no difference (envs.ENGINE_FIELDS).
+    distinct = {json.dumps(_plain(envs.identity_overrides(o)), sort_keys=True) for _, o in overrides}
     if len(distinct) > 1:
-        listing = "; ".join(f"{who}: {_plain(o)}" for who, o in overrides)
+        listing = "; ".join(f"{who}: {_plain(envs.identity_overrides(o))}" for who, o in overrides)
         raise ValueError(f"env overrides differ (policies must be evaluated on the env they and the goals were "
                          f"made in): {listing}")
-    chosen_overrides = tuplify(_plain(overrides[0][1])) if overrides else {}
+    chosen_overrides = tuplify(_plain({**envs.identity_overrides(overrides[0][1]),
+                                       **envs.engine_overrides(env_overrides)})) if overrides else {}
     return EvalInputs(env, chosen_overrides, loaded, goals, entropy_states, sources)
 
 

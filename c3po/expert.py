@@ -310,7 +310,7 @@ def train_expert(env: Env | str, config: ExpertConfig = ExpertConfig(), steps: i
     total = int(steps if steps is not None else config.total_env_steps)
     sac, history = train(task, config.sac, total, config.num_envs, config.episode_length, device=device,
                          progress=progress, log_every=max(config.num_envs, total // 20))
-    meta = {"env": env.name, "env_overrides": env_overrides or {}, "total_env_steps": total,
+    meta = {"env": env.name, "env_overrides": envs.identity_overrides(env_overrides), "total_env_steps": total,
             "config": dataclasses.asdict(config), "history": history}
     expert = PolicyNet.of(sac, meta=meta).cpu()  # the expert outlives its learner, whatever device that used
     if out is not None:

@@ -69,16 +69,18 @@ def goal_split(env: str, goals: str | GoalSet, config: C3POConfig,
                env_overrides: dict[str, Any] | None = None) -> tuple[GoalSet, GoalSet, dict[str, Any]]:
     """Training goals, evaluation goals and the env overrides to build ``env`` with, from a goal file or
     set; a missing file, a file for another env, overrides that contradict the goal set's or too few goals
-    for the split are clear errors (nothing is built here)."""
+    for the split are clear errors (nothing is built here). The goal set's overrides are compared without
+    the engine's fields (``envs.ENGINE_FIELDS``): a set made on MJX trains on MuJoCo C and back."""
     if env not in envs.NAMES:
         raise ValueError(f"unknown env {env!r}; valid names: {', '.join(envs.NAMES)}")
     goal_set = load_goals(goals, env=env) if isinstance(goals, str) else goals
     if goal_set.env != env:
         raise ValueError(f"the goal set is for env {goal_set.env!r}, not {env!r}")
-    saved = tuplify(dict(goal_set.meta.get("env_overrides") or {}))
-    if env_overrides is not None and tuplify(dict(env_overrides)) != saved:  # a set made without any too
-        raise ValueError(f"env overrides {env_overrides} differ from the goal set's {saved or '(none)'}")
-    overrides = tuplify(dict(env_overrides)) if env_overrides is not None else saved
+    saved = tuplify(envs.identity_overrides(goal_set.meta.get("env_overrides")))
+    given = tuplify(envs.identity_overrides(env_overrides))
+    if env_overrides is not None and given != saved:  # a set made without any too
+        raise ValueError(f"env overrides {given} differ from the goal set's {saved or '(none)'}")
+    overrides = {**saved, **tuplify(envs.engine_overrides(env_overrides))}
     train_goals, eval_goals = split(goal_set, config.num_train_goals, config.num_eval_goals, seed=config.sac.seed)
     return train_goals, eval_goals, overrides
 
@@ -110,7 +112,8 @@ class Trainer:
                                                                 for name in ("num_envs", "batch_size", "buffer_size"))
         self.out = out
         self.env_name = env
-        self.env_overrides = overrides
+        self.env_overrides = envs.identity_overrides(overrides)
+        """The env's overrides as the run records them (no engine fields: ``goal_split``)."""
         self.checkpoint_path = os.path.join(out, CHECKPOINT)
         saved = self._saved_run(resume, overwrite, config, overrides, train_goals.obs)
         if self.is_main and overwrite and not resume and os.path.isdir(out):
@@ -143,6 +146,7 @@ class Trainer:
         if self.is_main:
             self.log_file = RunLog(out, config, self.env_steps if saved is not None else None, config.tensorboard)
             write_json(os.path.join(out, "config.json"), {"env": self.env_name, "env_overrides": self.env_overrides,
+                                                         "engine": self.env.engine,
                                                          "config": dataclasses.asdict(config)}, default=str)
 
     def _saved_run(self, resume: bool, overwrite: bool, config: C3POConfig, overrides: dict[str, Any],
@@ -226,8 +230,9 @@ class Trainer:
         path = self.checkpoint_path
         if saved["env"] != self.env_name:
             raise ValueError(f"{path} is a run on env {saved['env']!r}, not {self.env_name!r}")
-        if tuplify(saved["env_overrides"]) != overrides:
-            raise ValueError(f"{path} was trained with env overrides {saved['env_overrides']}, not {overrides}")
+        if tuplify(envs.identity_overrides(saved["env_overrides"])) != tuplify(envs.identity_overrides(overrides)):
+            raise ValueError(f"{path} was trained with env overrides {saved['env_overrides']}, not "
+                             f"{envs.identity_overrides(overrides)}")
         old, new = flat_settings(config_from_dict(saved["config"])), flat_settings(config)
         changed = [n for n in new if n not in RESUMABLE_FIELDS and old[n] != new[n]]
         if changed:

@@ -56,7 +56,7 @@ def _log_line(s: StepStats) -> str:
 
 def _summary(env_name: str, env: envs.Env, result: ExploreResult, wall: float) -> dict[str, Any]:
     totals = {k: sum(getattr(s, k) for s in result.stats) for k in ("sim_s", "fit_s", "score_s", "resample_s")}
-    summary = {"env": env_name, "interactions": result.interactions, "wall_s": wall,
+    summary = {"env": env_name, "engine": env.engine, "interactions": result.interactions, "wall_s": wall,
                "entropy_estimate_last": -result.stats[-1].mean_log_prob,
                "distinct_states": len(distinct_rows(bridge.to_torch(result.states.obs))),
                "diverged_total": sum(s.invalid for s in result.stats), **totals}
@@ -69,8 +69,8 @@ def _summary(env_name: str, env: envs.Env, result: ExploreResult, wall: float) -
 def _write_outputs(folder: str, args: argparse.Namespace, env: envs.Env, config: ExplorerConfig,
                    result: ExploreResult, overrides: dict[str, Any], wall: float, min_torso: float | None) -> None:
     data_path = os.path.join(folder, "goals.npz")
-    save_result(data_path, args.env, result, config, env_overrides=overrides,
-                with_ancestry=not args.no_ancestry, extra={"wall_s": wall, "min_torso_height": min_torso})
+    save_result(data_path, args.env, result, config, env_overrides=overrides, with_ancestry=not args.no_ancestry,
+                extra={"wall_s": wall, "min_torso_height": min_torso, "engine": env.engine})
     xy = np.asarray(env.root_xy(result.states))
     title = f"ChronoGEM {args.env}: N={config.num_states} K={config.branching} T={config.horizon}"
     picture = os.path.join(folder, "heatmap.png")

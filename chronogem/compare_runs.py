@@ -15,6 +15,7 @@ import os
 import shutil
 from typing import Any, Callable
 
+from chronogem import envs
 from chronogem.files import atomic_write, remove_stale_temporaries, write_json
 
 
@@ -54,7 +55,7 @@ def run_settings(config: Any, explorer_config: Any, env_overrides: dict, budget:
     overrides, the explorer's config, every method's budget, the baselines' update mode, and how the sets
     are measured. (The methods and seeds may grow from one call to the next: they are not in it.)"""
     return json.loads(json.dumps({
-        "env": config.env, "env_overrides": env_overrides, "interactions": budget,
+        "env": config.env, "env_overrides": envs.identity_overrides(env_overrides), "interactions": budget,
         "explorer": dataclasses.asdict(explorer_config), "learner_update_mode": config.learner_update_mode,
         "entropy": dataclasses.asdict(config.entropy), "measure_states": measured,
         "coordinates": config.coordinates, "knn_k": config.knn_k}, default=str))

@@ -98,7 +98,8 @@ def save_goals(
         arrays["ancestry/parents"] = np.asarray(ancestry["parents"], np.int32)
         arrays["ancestry/actions"] = np.asarray(ancestry["actions"], np.float32)
     meta = {
-        "format": FORMAT, "env": env, "env_overrides": env_overrides or {}, "method": method,
+        # the env's identity: an engine choice (MJX, MuJoCo C) is not part of what the goals are
+        "format": FORMAT, "env": env, "env_overrides": envs.identity_overrides(env_overrides), "method": method,
         "config": config, "seed": seed, "interactions": int(interactions), "num_goals": int(obs.shape[0]),
         "versions": library_versions(), "extra": extra or {},
     }

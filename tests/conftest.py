@@ -39,17 +39,19 @@ class CompiledEnv:
     step: Callable  # (State, action) -> State
 
 
-_COMPILED: dict[str, CompiledEnv] = {}
+_COMPILED: dict[tuple, CompiledEnv] = {}
 
 
-def compiled_env(name: str) -> CompiledEnv:
-    """The session's env ``name`` with its jitted reset (batch NUM) and step."""
-    if name not in _COMPILED:
-        env = envs.make(name)
-        _COMPILED[name] = CompiledEnv(
+def compiled_env(name: str, **overrides) -> CompiledEnv:
+    """The session's env ``name`` (built with ``overrides``, e.g. ``engine="mjx"``; the default engine on
+    this CPU is MuJoCo C) with its jitted reset (batch NUM) and step."""
+    key = (name, tuple(sorted(overrides.items())))
+    if key not in _COMPILED:
+        env = envs.make(name, **overrides)
+        _COMPILED[key] = CompiledEnv(
             env=env, reset=jax.jit(lambda key, e=env: e.reset(key, NUM)), step=jax.jit(env.step)
         )
-    return _COMPILED[name]
+    return _COMPILED[key]
 
 
 @pytest.fixture(params=envs.NAMES)

@@ -217,7 +217,8 @@ class CountingMaze:
 
     def __init__(self, maze: envs.Env):
         self.maze = maze
-        for name in ("name", "obs_dim", "action_dim", "action_low", "action_high", "body_names"):
+        for name in ("name", "obs_dim", "action_dim", "action_low", "action_high", "body_names", "engine",
+                     "splits_batch"):
             setattr(self, name, getattr(maze, name))
         self.traces = {"reset": 0, "step": 0}
         self.simulated = 0

@@ -1,4 +1,5 @@
-"""Contract tests over the env registry, plus MJX-vs-MuJoCo-C agreement for the bodies."""
+"""Contract tests over the env registry (the bodies on this CPU's default engine, MuJoCo C), plus MJX against
+the MuJoCo C reference in float64 (tests/test_engines.py holds the two engines' contract)."""
 
 from __future__ import annotations
 
@@ -135,23 +136,6 @@ def test_bodies_stand_on_the_floor(body: CompiledEnv) -> None:
     assert z.min() > -0.05, f"{env.name}: a body sank to z={z.min():.3f}"
 
 
-def test_mjx_matches_mujoco_c_over_two_steps(body: CompiledEnv) -> None:
-    """Same model, same state, same actions: MJX (float32) and MuJoCo C (float64) agree on every body
-    position within 1e-4 after two steps (each of them many physics steps, through first contacts).
-    A modelling difference between the engines (a pyramidal cone on ant: 1.5e-2) fails this."""
-    from chronogem.envs.locomotion import mujoco_rollout
-
-    env = body.env
-    s = body.reset(jax.random.key(12))
-    acts = _actions(env, jax.random.key(13), 2)
-    mjx_state = s
-    for a in acts:
-        mjx_state = body.step(mjx_state, a)
-    ref = mujoco_rollout(env, s.physics, acts)
-    err = np.abs(np.asarray(mjx_state.obs) - ref).max()
-    assert err < 1e-4, f"{env.name}: MJX and MuJoCo C differ by {err:.2e}"
-
-
 def test_mjx_matches_mujoco_c_over_twenty_steps_in_float64() -> None:
     """20 hopper steps (480 physics steps with contacts) in float64: MJX reproduces MuJoCo C to 1e-6
     (measured 1.5e-7),
@@ -160,7 +144,7 @@ def test_mjx_matches_mujoco_c_over_twenty_steps_in_float64() -> None:
     from chronogem.envs.locomotion import mujoco_rollout
 
     with jax.enable_x64(True):
-        env = envs.make("hopper")  # built inside x64 mode, so the model's arrays are float64 too
+        env = envs.make("hopper", engine="mjx")  # built inside x64 mode, so the model's arrays are float64 too
         s = env.reset(jax.random.key(14), NUM)
         s = jax.tree_util.tree_map(lambda x: x.astype(jnp.float64), s)
         acts = _actions(env, jax.random.key(15), 20).astype(np.float64)

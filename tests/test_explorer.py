@@ -189,7 +189,8 @@ class _Diverging:
 
     def __init__(self):
         self.inner = envs.make("maze")
-        for name in ("name", "obs_dim", "action_dim", "action_low", "action_high", "body_names"):
+        for name in ("name", "obs_dim", "action_dim", "action_low", "action_high", "body_names", "engine",
+                     "splits_batch"):
             setattr(self, name, getattr(self.inner, name))
 
     def reset(self, key, num):

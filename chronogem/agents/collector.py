@@ -34,6 +34,8 @@ class Task(Protocol):
     ``reset``, ``step`` and ``observe`` are pure and jittable; the state is any pytree whose leaves share a
     leading axis of length ``num`` (an env State, possibly with task data such as goals)."""
 
+    env: Env
+    """The env the task runs on."""
     obs_dim: int
     action_dim: int
     action_low: np.ndarray  # (action_dim,)
@@ -133,8 +135,9 @@ class Collector:
     (cheaper than a step for the bodies, which reset with one forward pass and step several substeps).
     ``device`` is where the returned tensors live; by default the device JAX simulates on, so nothing is
     copied. ``devices`` are the JAX devices the batch is split over (``chronogem.envs.batch_placement``;
-    default: every CPU core's device on a CPU, one device on a GPU), so that on a CPU the env step runs
-    on every core while torch learns; the hand-overs then copy (small next to a step).
+    default: every CPU core's device on a CPU, one device on a GPU), so that on a CPU an XLA-compiled env
+    step runs on every core while torch learns; the hand-overs then copy (small next to a step). An env
+    whose engine threads its own step (``Env.splits_batch`` false: MuJoCo C) keeps the batch on one.
     """
 
     def __init__(self, task: Task, num_envs: int, episode_length: int, key: jax.Array,
@@ -144,6 +147,8 @@ class Collector:
         self.task = task
         self.num_envs = num_envs
         self.episode_length = episode_length
+        if not task.env.splits_batch:  # the engine spreads a batch over its own threads (MuJoCo C)
+            devices = (devices or jax.devices())[:1]
         self.placement = batch_placement(num_envs, devices)
         self._reset_fn = jax.jit(lambda k: _reset_observed(task, k, num_envs))
         self._step_fn = jax.jit(lambda s, a: step_observed(task, s, a))

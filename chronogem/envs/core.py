@@ -86,6 +86,13 @@ class Env(Protocol):
     velocity_dim: int
     """Columns of ``velocities`` (the maze: 0, its point has no velocity)."""
 
+    engine: str
+    """What steps the env: "jax" (the maze's own arithmetic), "mjx" or "mujoco" (MuJoCo C), for the records."""
+
+    splits_batch: bool
+    """Whether a batch steps faster split over the host's devices (``batch_placement``): true where XLA
+    compiles the step (the maze, MJX), false where the engine threads it itself (MuJoCo C)."""
+
     def velocities(self, physics: PyTree) -> jax.Array:
         """(num, velocity_dim) the generalised velocities of physics states (the bodies: MuJoCo's qvel), what
         a policy needs beside the positions to know where the body is going."""

@@ -34,6 +34,7 @@ import numpy as np
 from chronogem import validate
 from chronogem._quiet import import_mjx
 from chronogem.envs.core import State, clip_actions, quat_to_rotvec
+from chronogem.envs.mujoco_c import CEngine, kinematics_callback, step_callback
 
 mjx = import_mjx()
 
@@ -130,6 +131,16 @@ class BodyConfig:
     physics: PhysicsOptions = PhysicsOptions()
     """Simulator options (see ``PhysicsOptions``)."""
 
+    engine: str = "auto"
+    """What steps the model (``ENGINES``): "mjx" (XLA-compiled, for a GPU), "mujoco" (MuJoCo C on a pool of
+    threads, ``chronogem.envs.mujoco_c``), or "auto": MJX where JAX computes on a GPU, MuJoCo C where it
+    computes on the CPU. Both step the same model to float rounding; a goal set made on one is a goal set
+    of the other (the engine is not recorded as one of its overrides)."""
+
+    engine_threads: int = 0
+    """MuJoCo C's threads (>= 0; 0: one per CPU this process may use). They run while XLA and torch wait
+    for the step, so one per core does not oversubscribe."""
+
     def __post_init__(self) -> None:
         for name in ("asset", "torso"):
             validate.require(self, name, lambda v: isinstance(v, str) and v != "", "a non-empty name")
@@ -139,6 +150,20 @@ class BodyConfig:
         validate.one_of(self, "qpos_noise_kind", ("uniform", "normal"))
         validate.one_of(self, "qvel_noise_kind", ("uniform", "normal"))
         validate.instance(self, "physics", PhysicsOptions)
+        validate.one_of(self, "engine", ("auto",) + ENGINES)
+        validate.integer_at_least(self, 0, "engine_threads")
+
+
+ENGINES = ("mjx", "mujoco")
+"""The engines a body can step on (``BodyConfig.engine``)."""
+
+def resolve_engine(engine: str) -> str:
+    """The engine that "auto" means here (MJX on a GPU, MuJoCo C on the CPU), or ``engine`` itself."""
+    if engine == "auto":
+        return "mjx" if jax.default_backend() != "cpu" else "mujoco"
+    if engine not in ENGINES:
+        raise ValueError(f"engine must be one of auto, {', '.join(ENGINES)}, got {engine!r}")
+    return engine
 
 
 BODIES: dict[str, BodyConfig] = {
@@ -267,6 +292,16 @@ class Locomotion:
         self.control_dt = float(m.opt.timestep) * self.n_substeps
         self._joints, self.coordinate_names = _joint_coordinates(m)
         self.velocity_dim = m.nv
+        self.engine = resolve_engine(config.engine)
+        """The engine that steps this body: "mjx" or "mujoco" (``BodyConfig.engine`` resolved)."""
+        self.splits_batch = self.engine == "mjx"
+        """Whether a batch should be split over the host's devices (XLA runs one computation on one core);
+        MuJoCo C spreads a batch over its own threads instead."""
+        if self.engine == "mjx":
+            self.mjx_model = mjx.put_model(m)
+            self._data0 = mjx.make_data(self.mjx_model)
+        else:
+            self._c = CEngine(m, self.n_substeps, config.engine_threads or _available_cpus())
 
     # -- physics of one (unbatched) state; the public methods vmap these --------------------------------
     def _finish(self, d: mjx.Data) -> tuple[dict, jax.Array]:
@@ -274,14 +309,18 @@ class Locomotion:
         physics = {"qpos": d.qpos, "qvel": d.qvel, "qacc_warmstart": d.qacc_warmstart}
         return physics, d.xpos[1:].reshape(-1)
 
-    def _reset_one(self, key: jax.Array) -> tuple[dict, jax.Array]:
+    def _reset_pose(self, key: jax.Array) -> tuple[jax.Array, jax.Array]:
+        """gymnasium's reset noise around the model's qpos0: one state's qpos and qvel (both engines)."""
         key_qpos, key_qvel = jax.random.split(key)
         c = self.config
         qpos0 = jnp.asarray(self.mj_model.qpos0, jnp.float32)
         qpos = qpos0 + _noise(key_qpos, qpos0.shape, c.qpos_noise, c.qpos_noise_kind)
         qvel = _noise(key_qvel, (self.mj_model.nv,), c.qvel_noise, c.qvel_noise_kind)
-        d = self._data0.replace(qpos=qpos, qvel=qvel)
-        return self._finish(d)
+        return qpos, qvel
+
+    def _reset_one(self, key: jax.Array) -> tuple[dict, jax.Array]:
+        qpos, qvel = self._reset_pose(key)
+        return self._finish(self._data0.replace(qpos=qpos, qvel=qvel))
 
     def _step_one(self, physics: dict, ctrl: jax.Array) -> tuple[dict, jax.Array]:
         d = self._data0.replace(
@@ -291,14 +330,35 @@ class Locomotion:
         return self._finish(d)
 
     # -- the batched Env interface --------------------------------------------------------------------
+    def _unit_quaternions(self, qpos: jax.Array) -> jax.Array:
+        """(num, nq) ``qpos`` with every free and ball joint's quaternion scaled to unit length (the reset
+        noise moves them off the sphere; MJX's kinematics and MuJoCo's integrator put them back)."""
+        for kind, adr in self._joints:
+            start = adr + 3 if kind == mujoco.mjtJoint.mjJNT_FREE else adr
+            if kind in (mujoco.mjtJoint.mjJNT_FREE, mujoco.mjtJoint.mjJNT_BALL):
+                quat = qpos[:, start:start + 4]
+                qpos = qpos.at[:, start:start + 4].set(quat / jnp.linalg.norm(quat, axis=1, keepdims=True))
+        return qpos
+
     def reset(self, key: jax.Array, num: int) -> State:
-        physics, obs = jax.vmap(self._reset_one)(jax.random.split(key, num))
+        keys = jax.random.split(key, num)
+        if self.engine == "mjx":
+            physics, obs = jax.vmap(self._reset_one)(keys)
+            return State(physics=physics, obs=obs)
+        qpos, qvel = jax.vmap(self._reset_pose)(keys)
+        qpos = self._unit_quaternions(qpos)  # as MJX's kinematics leaves a reset's qpos
+        obs, _ = kinematics_callback(self._c, qpos)
+        physics = {"qpos": qpos, "qvel": qvel, "qacc_warmstart": jnp.zeros_like(qvel)}  # MJX's make_data: zeros
         return State(physics=physics, obs=obs)
 
     def step(self, state: State, action: jax.Array) -> State:
         ctrl = clip_actions(self, action) * self.config.action_scale
-        physics, obs = jax.vmap(self._step_one)(state.physics, ctrl)
-        return State(physics=physics, obs=obs)
+        if self.engine == "mjx":
+            physics, obs = jax.vmap(self._step_one)(state.physics, ctrl)
+            return State(physics=physics, obs=obs)
+        p = state.physics
+        qpos, qvel, warmstart, obs = step_callback(self._c, p["qpos"], p["qvel"], p["qacc_warmstart"], ctrl)
+        return State(physics={"qpos": qpos, "qvel": qvel, "qacc_warmstart": warmstart}, obs=obs)
 
     def observe(self, state: State) -> jax.Array:
         return state.obs
@@ -331,6 +391,11 @@ class Locomotion:
         """(num, 3) the centre of mass of the whole body at poses ``qpos`` (num, nq): the mass-weighted mean
         of the bodies' own centres of mass (MuJoCo's ``xipos``) after forward kinematics. Gymnasium's
         humanoid rewards the x velocity of this point."""
+        if self.engine == "mujoco":
+            qpos = jnp.asarray(qpos)
+            _, xipos = kinematics_callback(self._c, qpos)  # (num, nbody, 3)
+            mass = jnp.asarray(self.mj_model.body_mass, qpos.dtype)
+            return (mass[:, None] * xipos).sum(1) / mass.sum()
         mass = self.mjx_model.body_mass  # (nbody,), the world body weighs 0
 
         def one(q: jax.Array) -> jax.Array:
@@ -338,6 +403,14 @@ class Locomotion:
             return (mass[:, None] * d.xipos).sum(0) / mass.sum()
 
         return jax.vmap(one)(qpos)
+
+
+def _available_cpus() -> int:
+    """The CPUs this process may run on (its affinity mask where the OS has one)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        return os.cpu_count() or 1
 
 
 def _noise(key: jax.Array, shape: tuple[int, ...], scale: float, kind: NoiseKind) -> jax.Array:

@@ -158,6 +158,8 @@ class Maze:
     obs_dim = 2
     action_dim = 2
     body_names = ("point",)
+    engine = "jax"
+    splits_batch = True  # pure JAX: XLA compiles its step
 
     def __init__(self, config: MazeConfig = MazeConfig()):
         walls = tuple(tuple(float(v) for v in w) for w in config.walls)  # MazeConfig checked them

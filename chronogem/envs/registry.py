@@ -10,6 +10,21 @@ from chronogem.envs.core import Env
 from chronogem.envs.maze import Maze, MazeConfig
 
 _BODY_NAMES = ("hopper", "walker2d", "halfcheetah", "ant", "humanoid")
+
+ENGINE_FIELDS = frozenset({"engine", "engine_threads"})
+"""Overrides that choose how a body's model is stepped (``BodyConfig.engine``, ``engine_threads``), not what
+it is: a goal set, run, policy or expert records its env's overrides without them (``identity_overrides``),
+so that what one engine made is used on the other."""
+
+
+def identity_overrides(overrides: dict[str, Any] | None) -> dict[str, Any]:
+    """``overrides`` without ``ENGINE_FIELDS``: the env's identity, as records keep and compare it."""
+    return {k: v for k, v in dict(overrides or {}).items() if k not in ENGINE_FIELDS}
+
+
+def engine_overrides(overrides: dict[str, Any] | None) -> dict[str, Any]:
+    """The ``ENGINE_FIELDS`` of ``overrides`` alone: how to step, to add to a record's identity."""
+    return {k: v for k, v in dict(overrides or {}).items() if k in ENGINE_FIELDS}
 NAMES: tuple[str, ...] = ("maze",) + _BODY_NAMES
 
 Extent = tuple[float, float, float, float]
