@@ -4,7 +4,8 @@ the whole iteration, for several settings side by side in one run, with the devi
     python benchmarks/c3po_cpu_speed.py --out benchmarks/results/c3po_cpu_speed       # the default variants
     python benchmarks/c3po_cpu_speed.py --variants "envs=512,jax=2,torch=1,ups=4" --iters 10 --out /tmp/s
 
-A variant is a comma-separated list of settings (the rest from ``BASE``): ``envs`` (num_envs), ``hidden``
+A variant is a comma-separated list of settings (the rest from ``BASE``): ``env`` (hopper, walker2d, ant),
+``engine`` (the bodies' engine: auto, mjx, mujoco), ``envs`` (num_envs), ``hidden``
 (widths, ``256x256``), ``batch``, ``ups`` (updates per vectorised step), ``jax`` (JAX CPU devices the envs
 are sharded over: ``XLA_FLAGS=--xla_force_host_platform_device_count``, so each variant runs in a fresh
 process), ``emitters`` (XLA's CPU fusion emitters: ``off``, the package's default, or ``on``, XLA's own
@@ -36,9 +37,12 @@ from typing import Any
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
-GOALS = os.path.join(ROOT, "benchmarks", "results", "random_walk_hopper_goals.npz")
+# A goal set per body (what the goals are does not change the speed): hopper's random walk, ChronoGEM's others.
+GOALS = {name: os.path.join(ROOT, "benchmarks", "results", file) for name, file in (
+    ("hopper", "random_walk_hopper_goals.npz"), ("walker2d", "explore_scale_walker2d_gpu_default_goals.npz"),
+    ("ant", "explore_scale_ant_gpu_tempered_goals.npz"))}
 BASE = {"env": "hopper", "envs": "128", "hidden": "256x256", "batch": "256", "ups": "1", "jax": "1",
-        "emitters": "off", "torch": "default"}
+        "emitters": "off", "torch": "default", "engine": "auto"}
 DEFAULT_VARIANTS = [
     "envs=128,ups=1,jax=1,torch=default",  # `c3po train` at these sizes with torch's and JAX's own threads
     "envs=128,ups=1,jax=1,torch=1",
@@ -60,6 +64,8 @@ def parse_variant(text: str) -> dict[str, str]:
     unknown = sorted(set(given) - set(BASE))
     if unknown:
         raise SystemExit(f"unknown variant setting(s) {unknown}; known: {sorted(BASE)}")
+    if given.get("env", BASE["env"]) not in GOALS:
+        raise SystemExit(f"env must be one of {sorted(GOALS)}, got {given['env']!r}")
     return {**BASE, **given}
 
 
@@ -97,10 +103,12 @@ def worker(v: dict[str, str], iters: int) -> dict[str, Any]:
                          learning_starts=4 * envs_, buffer_size=2**17, num_train_goals=1024, num_eval_goals=128,
                          total_env_steps=2**62, eval_every=0, log_every=2**62, checkpoint_every=0,
                          checkpoint_replay=False, tensorboard=False)
-    trainer = Trainer(v["env"], GOALS, tempfile.mkdtemp(prefix="c3po_cpu_speed_"), config)
+    overrides = {} if v["engine"] == "auto" else {"engine": v["engine"]}
+    trainer = Trainer(v["env"], GOALS[v["env"]], tempfile.mkdtemp(prefix="c3po_cpu_speed_"), config,
+                      env_overrides=overrides)
     collector, loop = trainer.collector, trainer.loop
     sync = lambda: _block(collector.state)  # noqa: E731
-    out: dict[str, Any] = {**v, "device": device_name(), "jax_devices": len(jax.devices()),
+    out: dict[str, Any] = {**v, "engine": trainer.env.engine, "device": device_name(), "jax_devices": len(jax.devices()),
                            "torch_threads": torch.get_num_threads(), "sharded": len(collector.placement.device_set),
                            "torch_version": torch.__version__, "jax_version": jax.__version__,
                            "xla_flags": os.environ.get("XLA_FLAGS", "")}
@@ -141,7 +149,10 @@ def _run(text: str, args: argparse.Namespace) -> dict[str, Any]:
     env = {**os.environ, "XLA_FLAGS": flags.strip()}
     cmd = [sys.executable, os.path.abspath(__file__), "--worker", text, "--json", path, "--iters", str(args.iters)]
     t0 = time.perf_counter()
-    proc = subprocess.run(cmd, capture_output=True, text=True, env=env)
+    try:
+        proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=args.variant_timeout)
+    except subprocess.TimeoutExpired:  # a row that says so (MJX's sharded ant compiled for over 300 s here)
+        return {**v, "variant": text, "error": f"no result within {args.variant_timeout:.0f} s"}
     if proc.returncode or not os.path.exists(path):
         tail = (proc.stdout + proc.stderr).strip().splitlines()
         return {**v, "variant": text, "error": (tail[-1] if tail else "")[:500]}
@@ -159,14 +170,14 @@ def _report(rows: list[dict[str, Any]], out: str, load: tuple[tuple[float, ...],
     devices = sorted({r["device"] for r in rows if r.get("device")})
     write_json(os.path.join(out, "c3po_cpu_speed.json"), {"devices": devices, "rows": rows,
                                                           "load_before": load[0], "load_after": load[1]})
-    keys = ["envs", "hidden", "batch", "ups", "emitters", "sharded", "torch_threads", "env_steps_per_s", "updates_per_s",
+    keys = ["env", "engine", "envs", "hidden", "batch", "ups", "emitters", "sharded", "torch_threads", "env_steps_per_s", "updates_per_s",
             "iteration_ms", "env_step_ms", "collect_ms", "updates_ms", "ms_per_update", "rest_ms",
             "env_only_steps_per_s", "error"]
-    header = ["envs", "hidden", "batch", "updates / step", "fusion emitters", "JAX devices", "torch threads", "iteration: env steps/s",
+    header = ["env", "engine", "envs", "hidden", "batch", "updates / step", "fusion emitters", "JAX devices", "torch threads", "iteration: env steps/s",
               "iteration: updates/s", "ms / iteration", "env step ms", "collect ms", "updates ms", "ms / update",
               "rest ms", "env step alone: env steps/s", "error"]
     md = [f"# C3PO training iteration on the CPU: {', '.join(devices) or 'no device'}, {time.strftime('%Y-%m-%d')}\n",
-          f"Hopper, one process per row; `rest` is the iteration minus collect and updates (negative where "
+          f"One process per row; `rest` is the iteration minus collect and updates (negative where "
           f"the env step and the updates overlap). Load average (1, 5, 15 min) before {load[0]}, after "
           f"{load[1]}.\n",
           markdown_table(header, [[r.get(k, "") if r.get(k) is not None else "" for k in keys] for r in rows])]
@@ -175,7 +186,7 @@ def _report(rows: list[dict[str, Any]], out: str, load: tuple[tuple[float, ...],
     if done:
         bar_chart(os.path.join(out, "c3po_cpu_speed.png"), [r["variant"].replace(",", "\n") for r in done],
                   [r["env_steps_per_s"] for r in done], ylabel="env steps / s (full iteration)",
-                  title=f"C3PO iteration on hopper, {', '.join(devices)}")
+                  title=f"C3PO iteration, {', '.join(devices)}")
 
 
 def main() -> None:
@@ -183,6 +194,7 @@ def main() -> None:
     p.add_argument("--variants", nargs="+", default=DEFAULT_VARIANTS, help="variants (module docstring)")
     p.add_argument("--out", default="benchmarks/results/c3po_cpu_speed", help="results folder")
     p.add_argument("--iters", type=int, default=20, help="timed iterations per measurement")
+    p.add_argument("--variant-timeout", type=float, default=1800.0, help="seconds a variant's process may take")
     p.add_argument("--worker", default=None, help=argparse.SUPPRESS)
     p.add_argument("--json", default=None, help=argparse.SUPPRESS)
     args = p.parse_args()

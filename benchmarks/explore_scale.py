@@ -49,6 +49,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--raw-steps", type=int, default=20, help="timed raw env steps at batch N*K (0: skip)")
     p.add_argument("--set", nargs="*", default=[], metavar="FIELD=VALUE",
                    help="more ExplorerConfig overrides, e.g. min_ess_fraction=none compile_density=false")
+    p.add_argument("--env-overrides", default="", metavar="NAME=VALUE,...",
+                   help="overrides passed to chronogem.envs.make (e.g. engine=mujoco; default: none)")
     p.add_argument("--save-goals", action="store_true", help="also write the final states as a goal set (no ancestry)")
     p.add_argument("--tag", default=None)
     p.add_argument("--out", default="benchmarks/results")
@@ -78,7 +80,8 @@ def _record(args: argparse.Namespace, env, cfg, result, wall: float, raw_step_s:
     stats = result.stats[1:] if len(result.stats) > 1 else result.stats  # step 1 includes compilation
     split = {k: float(np.mean([getattr(s, k) for s in stats])) for k in ("sim_s", "fit_s", "score_s", "resample_s")}
     return {
-        "env": args.env, "device": dev, "config": dataclasses.asdict(cfg), "interactions": result.interactions,
+        "env": args.env, "engine": env.engine, "device": dev, "config": dataclasses.asdict(cfg),
+        "interactions": result.interactions,
         "wall_s": wall, "per_step_mean_after_step_1": split, "raw_env_step_s_at_NK": raw_step_s,
         "sim_overhead_ratio": split["sim_s"] / raw_step_s,
         "entropy_estimate_last": -result.stats[-1].mean_log_prob,
@@ -103,8 +106,11 @@ def main() -> None:
     from chronogem.explorer import ENV_PRIORS, Explorer, save_result, torso_above
     from chronogem.plots import maze_heatmap, sky_view
 
+    from chronogem.options import parse_pairs
+
     cfg = _config(args)
-    env = envs.make(args.env)
+    overrides = dict(parse_pairs(args.env_overrides, "--env-overrides")) if args.env_overrides else {}
+    env = envs.make(args.env, **overrides)
     prior = torso_above(ENV_PRIORS[args.env]) if args.env in ENV_PRIORS else None
     tag = args.tag or ("gpu" if jax.devices()[0].platform == "gpu" else "cpu")
     dev = device_name()
@@ -117,10 +123,10 @@ def main() -> None:
     split = record["per_step_mean_after_step_1"]
     base = os.path.join(args.out, f"explore_scale_{args.env}_{tag}")
     if args.save_goals:
-        save_result(base + "_goals.npz", args.env, result, cfg, with_ancestry=False)
+        save_result(base + "_goals.npz", args.env, result, cfg, env_overrides=overrides, with_ancestry=False)
     write_json(base + ".json", record)
     rows = [[k.replace("_s", ""), v] for k, v in split.items()] + [["raw env step at N*K", raw_step_s]]
-    md = (f"# ChronoGEM on {args.env} ({tag})\n\nDevice: **{dev}**. N={cfg.num_states}, K={cfg.branching}, "
+    md = (f"# ChronoGEM on {args.env} ({tag})\n\nDevice: **{dev}**, engine {env.engine}. N={cfg.num_states}, K={cfg.branching}, "
           f"T={cfg.horizon}, density {cfg.density} {dict(cfg.density_hparams)}; {result.interactions} interactions "
           f"(K*N*T); wall {wall:.1f} s including compilation; simulation overhead over the raw step "
           f"{record['sim_overhead_ratio']:.2f}x; {record['unique_final_states']} distinct final states, root (x, y) "
