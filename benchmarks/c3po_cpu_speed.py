@@ -5,7 +5,8 @@ the whole iteration, for several settings side by side in one run, with the devi
     python benchmarks/c3po_cpu_speed.py --variants "envs=512,jax=2,torch=1,ups=4" --iters 10 --out /tmp/s
 
 A variant is a comma-separated list of settings (the rest from ``BASE``): ``env`` (hopper, walker2d, ant),
-``engine`` (the bodies' engine: auto, mjx, mujoco), ``envs`` (num_envs), ``hidden``
+``engine`` (the bodies' engine: auto, mjx, mujoco), ``engine_threads`` (MuJoCo C's threads; 0: one per
+CPU), ``envs`` (num_envs), ``hidden``
 (widths, ``256x256``), ``batch``, ``ups`` (updates per vectorised step), ``jax`` (JAX CPU devices the envs
 are sharded over: ``XLA_FLAGS=--xla_force_host_platform_device_count``, so each variant runs in a fresh
 process), ``emitters`` (XLA's CPU fusion emitters: ``off``, the package's default, or ``on``, XLA's own
@@ -42,7 +43,7 @@ GOALS = {name: os.path.join(ROOT, "benchmarks", "results", file) for name, file 
     ("hopper", "random_walk_hopper_goals.npz"), ("walker2d", "explore_scale_walker2d_gpu_default_goals.npz"),
     ("ant", "explore_scale_ant_gpu_tempered_goals.npz"))}
 BASE = {"env": "hopper", "envs": "128", "hidden": "256x256", "batch": "256", "ups": "1", "jax": "1",
-        "emitters": "off", "torch": "default", "engine": "auto"}
+        "emitters": "off", "torch": "default", "engine": "auto", "engine_threads": "0"}
 DEFAULT_VARIANTS = [
     "envs=128,ups=1,jax=1,torch=default",  # `c3po train` at these sizes with torch's and JAX's own threads
     "envs=128,ups=1,jax=1,torch=1",
@@ -103,7 +104,8 @@ def worker(v: dict[str, str], iters: int) -> dict[str, Any]:
                          learning_starts=4 * envs_, buffer_size=2**17, num_train_goals=1024, num_eval_goals=128,
                          total_env_steps=2**62, eval_every=0, log_every=2**62, checkpoint_every=0,
                          checkpoint_replay=False, tensorboard=False)
-    overrides = {} if v["engine"] == "auto" else {"engine": v["engine"]}
+    overrides = ({} if v["engine"] == "auto" else {"engine": v["engine"]}) | (
+        {"engine_threads": int(v["engine_threads"])} if int(v["engine_threads"]) else {})
     trainer = Trainer(v["env"], GOALS[v["env"]], tempfile.mkdtemp(prefix="c3po_cpu_speed_"), config,
                       env_overrides=overrides)
     collector, loop = trainer.collector, trainer.loop

@@ -11,7 +11,8 @@ Parts (``--parts``), every measurement in a fresh process, compilation never cou
   ``n_substeps`` physics steps with the control held. The compile time (first call) is recorded; a process
   that gives no result within ``--timeout`` seconds is a row that says so.
 - ``c3po``: the C3PO CPU recipe's training iteration (512 envs, 2 x 256, batch 256, 4 updates per step;
-  ``benchmarks/c3po_cpu_speed.py``'s worker) on hopper, walker2d and ant, on each engine.
+  ``benchmarks/c3po_cpu_speed.py``'s worker) on hopper, walker2d and ant, on each engine (MuJoCo C on every
+  CPU and on one thread), every variant ``--alternations`` times in turn; the medians compare.
 - ``explore``: ChronoGEM at N = 1024, K = 4, T = 128 (``benchmarks/explore_scale.py``, the CPU comparison's
   density: NSF 4 x 64 from zuko, lr 1e-3, minibatch 256) on hopper and ant: wall time and the per-step
   split into simulation, density fit, scoring and resampling.
@@ -117,7 +118,11 @@ def run_steps(args: argparse.Namespace) -> list[dict[str, Any]]:
 
 
 def run_c3po(args: argparse.Namespace) -> list[dict[str, Any]]:
-    variants = [f"{RECIPE},env={body},engine={engine}" for body in args.c3po_bodies for engine in ENGINES]
+    # Alternated (--alternations rounds of every variant): this shared CPU's speed drifts by 20% and more
+    # between minutes. MuJoCo C also with one thread: torch's updates take the other core meanwhile.
+    one = [f"{RECIPE},env={body},engine={engine}" for body in args.c3po_bodies for engine in ENGINES]
+    one += [f"{RECIPE},env={body},engine=mujoco,engine_threads=1" for body in args.c3po_bodies]
+    variants = one * args.alternations
     out = os.path.join(args.out, "c3po")
     cmd = [sys.executable, os.path.join(ROOT, "benchmarks", "c3po_cpu_speed.py"), "--variants", *variants,
            "--iters", str(args.iters), "--variant-timeout", str(args.c3po_timeout), "--out", out]
@@ -174,6 +179,23 @@ def _ratio(rows: list[dict[str, Any]], key: str, match: tuple[str, ...], lower_i
     return out
 
 
+def _medians(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Per env and MuJoCo C thread count, the median iteration speed of each engine over the alternations."""
+    import statistics
+
+    ok = [r for r in rows if r.get("env_steps_per_s") and "error" not in r]
+    out = []
+    for env in sorted({r["env"] for r in ok}):
+        mjx = [r["env_steps_per_s"] for r in ok if r["env"] == env and r["engine"] == "mjx"]
+        for threads in sorted({r.get("engine_threads", "0") for r in ok if r["env"] == env and r["engine"] == "mujoco"}):
+            c = [r["env_steps_per_s"] for r in ok if r["env"] == env and r["engine"] == "mujoco"
+                 and r.get("engine_threads", "0") == threads]
+            if mjx and c:
+                out.append({"env": env, "engine_threads": threads if threads != "0" else "all",
+                            "mjx": statistics.median(mjx), "mujoco": statistics.median(c), "runs": f"{len(mjx)} / {len(c)}"})
+    return out
+
+
 def report(rows: list[dict[str, Any]], out: str, load: tuple) -> None:
     from benchmarks.common import device_name, markdown_table, write_atomic, write_json
     from chronogem.plots import bar_chart
@@ -197,15 +219,16 @@ def report(rows: list[dict[str, Any]], out: str, load: tuple) -> None:
     c3po = [r for r in rows if r.get("part") == "c3po"]
     if c3po:
         md += ["## The C3PO CPU recipe's iteration (512 envs, 2 x 256, batch 256, 4 updates a step)\n", markdown_table(
-            ["env", "engine", "iteration env steps/s", "updates/s", "ms / iteration", "env step ms", "collect ms",
-             "updates ms", "error"],
-            [[r.get("env", ""), r.get("engine", ""), r.get("env_steps_per_s", ""), r.get("updates_per_s", ""),
+            ["env", "engine", "C threads", "iteration env steps/s", "updates/s", "ms / iteration", "env step ms",
+             "collect ms", "updates ms", "error"],
+            [[r.get("env", ""), r.get("engine", ""), r.get("engine_threads", ""), r.get("env_steps_per_s", ""),
+              r.get("updates_per_s", ""),
               r.get("iteration_ms", ""), r.get("env_step_ms", ""), r.get("collect_ms", ""), r.get("updates_ms", ""),
               r.get("error", "")] for r in c3po])]
-        md += ["MuJoCo C's iteration speed over MJX's:\n", markdown_table(
-            ["env", "MJX env steps/s", "MuJoCo C env steps/s", "x faster on MuJoCo C"],
-            [[r["env"], r["mjx"], r["mujoco"], r["x_faster_on_mujoco_c"]]
-             for r in _ratio(c3po, "env_steps_per_s", ("env",), False)])]
+        md += ["Medians over the alternations; MuJoCo C's iteration speed over MJX's:\n", markdown_table(
+            ["env", "C threads", "MJX env steps/s", "MuJoCo C env steps/s", "x faster on MuJoCo C", "runs"],
+            [[r["env"], r["engine_threads"], r["mjx"], r["mujoco"], r["mujoco"] / r["mjx"], r["runs"]]
+             for r in _medians(c3po)])]
     explore = [r for r in rows if r.get("part") == "explore"]
     if explore:
         md += ["## ChronoGEM, N = 1024, K = 4, T = 128 (seconds; per step: the mean over steps 2..T)\n", markdown_table(
@@ -236,6 +259,7 @@ def main() -> None:
     p.add_argument("--c3po-bodies", nargs="+", default=["hopper", "walker2d", "ant"])
     p.add_argument("--iters", type=int, default=10, help="timed iterations per C3PO measurement")
     p.add_argument("--c3po-timeout", type=float, default=900.0, help="seconds a C3PO row's process may take")
+    p.add_argument("--alternations", type=int, default=2, help="rounds of every C3PO variant, alternated")
     p.add_argument("--explore-bodies", nargs="+", default=["hopper", "ant"])
     p.add_argument("--explore-n", type=int, default=1024)
     p.add_argument("--explore-timeout", type=float, default=1800.0)

@@ -190,3 +190,27 @@ def test_a_c3po_run_on_the_mujoco_engine_resumes_exactly(tmp_path) -> None:
     assert config["engine"] == "mujoco" and config["env_overrides"] == {}
     rows = list(csv.DictReader(open(os.path.join(out, "metrics.csv"))))
     assert int(float(rows[-1]["env_steps"])) == 160 and np.isfinite(float(rows[-1]["critic_loss"]))
+
+
+def test_the_collector_steps_the_mujoco_engine_on_a_worker_thread_with_the_same_results() -> None:
+    """JAX runs a step that calls back into Python before the call returns, so the collector hands MuJoCo
+    C's step (and the fresh draw for envs that end) to a worker thread, for torch to update meanwhile: the
+    batches are those of stepping on the calling thread, bit for bit, and the batch stays on one device."""
+    from chronogem.agents import Collector, EnvTask, uniform_policy
+
+    env = compiled_env("hopper").env
+    task = EnvTask(env, lambda obs, action, next_obs: next_obs[:, 0] - obs[:, 0])
+    threaded, inline = (Collector(task, 6, 3, jax.random.key(7)) for _ in range(2))
+    assert threaded._worker is not None and len(threaded.placement.device_set) == 1
+    inline._worker = None  # the MJX path: the step dispatched from the calling thread
+    ended = 0
+    for _ in range(7):  # through two episode ends (episode_length 3): fresh states drawn and kept
+        torch.manual_seed(0)
+        a = threaded.collect(uniform_policy(env.action_low, env.action_high))
+        torch.manual_seed(0)
+        b = inline.collect(uniform_policy(env.action_low, env.action_high))
+        for k in a:
+            assert torch.equal(a[k], b[k]), k
+        ended += int(a["done"].sum())
+    assert ended == 2 * 6  # every env ended twice
+    np.testing.assert_array_equal(np.asarray(threaded.state.obs), np.asarray(inline.state.obs))

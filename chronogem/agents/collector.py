@@ -10,6 +10,7 @@ them, and the GPU runs the env step and the updates at the same time.
 
 from __future__ import annotations
 
+import concurrent.futures
 from typing import Any, Callable, NamedTuple, Protocol, runtime_checkable
 
 import jax
@@ -113,6 +114,19 @@ def step_observed(task: Task, state: PyTree, action: jax.Array) -> tuple[PyTree,
     return state, obs, finite_rows(state) & jnp.all(jnp.isfinite(obs), axis=1)
 
 
+def _step_and_draw(step_fn: Callable, reset_fn: Callable, state: PyTree, action: jax.Array,
+                   key: jax.Array) -> tuple[PyTree, jax.Array, jax.Array, tuple[PyTree, jax.Array]]:
+    """A worker thread's half of a step: the step and a fresh batch (state, observations) for the envs that
+    the step will leave done (``_keep_fresh``)."""
+    return (*step_fn(state, action), reset_fn(key))
+
+
+def _keep_fresh(state: PyTree, obs: jax.Array, fresh: PyTree, fresh_obs: jax.Array,
+                done: jax.Array) -> tuple[PyTree, jax.Array]:
+    """``_reset_done`` with the fresh batch drawn already: row by row, the same states and observations."""
+    return where_rows(done, fresh, state), jnp.where(done[:, None], fresh_obs, obs)
+
+
 def _reset_done(task: Task, num: int, state: PyTree, done: jax.Array, key: jax.Array) -> tuple[PyTree, jax.Array]:
     # Fixed shapes: a fresh batch is drawn for every env and kept only where done, so this compiles once.
     fresh = task.reset(key, num)
@@ -150,9 +164,13 @@ class Collector:
         if not task.env.splits_batch:  # the engine spreads a batch over its own threads (MuJoCo C)
             devices = (devices or jax.devices())[:1]
         self.placement = batch_placement(num_envs, devices)
+        # A step that calls back into Python runs before JAX returns: ``begin`` hands it to this thread.
+        self._worker = (None if task.env.splits_batch else
+                        concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="collector"))
         self._reset_fn = jax.jit(lambda k: _reset_observed(task, k, num_envs))
         self._step_fn = jax.jit(lambda s, a: step_observed(task, s, a))
         self._reset_done_fn = jax.jit(lambda s, d, k: _reset_done(task, num_envs, s, d, k))
+        self._keep_fn = jax.jit(_keep_fresh)
         self._device = torch.device(device) if device is not None else None
         self.reset(key)
         self.diverged = torch.zeros((), dtype=torch.int64, device=self.device)
@@ -210,12 +228,20 @@ class Collector:
     def begin(self, policy: Policy) -> "PendingStep":
         """The first half of a step: ``policy`` (raw observations -> actions, torch) acts on the current
         observations and the env step is dispatched to JAX, which runs it asynchronously. Queue other
-        device work (gradient updates) before ``finish``; the next ``begin`` must follow that ``finish``."""
+        device work (gradient updates) before ``finish``; the next ``begin`` must follow that ``finish``.
+
+        JAX runs a computation that calls back into Python (MuJoCo C's step: ``Env.splits_batch`` false)
+        before the call returns, so such a step is handed to a worker thread instead: torch's updates then
+        run while it steps (``mj_step`` and torch's kernels both release the GIL)."""
         self.key, key_reset = jax.random.split(self.key)
         obs = self.obs
         action = as_action(policy(obs))
-        next_state, next_obs, finite = step_with(self._step_fn, self.state, action, self.placement)
-        return PendingStep(obs, action, next_state, next_obs, finite, key_reset)
+        if self._worker is None:
+            stepped = step_with(self._step_fn, self.state, action, self.placement)
+        else:  # the fresh states that finish keeps for done envs are drawn there too (they need no done)
+            stepped = self._worker.submit(_step_and_draw, self._step_fn, self._reset_fn, self.state,
+                                          bridge.to_jax(action, self.placement), key_reset)
+        return PendingStep(obs, action, stepped, key_reset)
 
     def finish(self, pending: "PendingStep") -> dict[str, Tensor]:
         """The second half of a step: rewards, time limits, divergence, the reset of finished envs. Returns
@@ -224,8 +250,9 @@ class Collector:
         reset), and for envs whose episode just finished normally (``episode_done``) its
         ``episode_return`` and ``episode_length`` (zero elsewhere)."""
         obs, action = pending.obs, pending.action
-        next_obs = self._to_torch(pending.next_obs)
-        keep = self._to_torch(pending.finite)
+        next_state, stepped_obs, finite, *fresh = pending.result()
+        next_obs = self._to_torch(stepped_obs)
+        keep = self._to_torch(finite)
         # Diverged rows are zeroed before the reward sees them, so NaN cannot leak into reward statistics.
         safe_next_obs = torch.where(keep[:, None], next_obs, torch.zeros_like(next_obs))
         reward, terminated = self.task.reward(obs, action, safe_next_obs)
@@ -237,8 +264,11 @@ class Collector:
         episode_done = terminated | truncated
         done = episode_done | ~keep
         episode_return = self.episode_return + reward
-        self.state, new_obs = self._reset_done_fn(pending.next_state, bridge.to_jax(done, self.placement),
-                                                  pending.key_reset)
+        if fresh:
+            self.state, new_obs = self._keep_fn(next_state, stepped_obs, *fresh[0], bridge.to_jax(done, self.placement))
+        else:
+            self.state, new_obs = self._reset_done_fn(next_state, bridge.to_jax(done, self.placement),
+                                                      pending.key_reset)
         self.obs = self._to_torch(new_obs)
         self.steps = torch.where(done, torch.zeros_like(steps), steps)
         self.episode_return = torch.where(done, torch.zeros_like(episode_return), episode_return)
@@ -261,10 +291,12 @@ class PendingStep(NamedTuple):
 
     obs: Tensor  # (num_envs, obs_dim) the observations acted on
     action: Tensor  # (num_envs, action_dim)
-    next_state: PyTree  # the batched task state after the step (JAX, maybe still being computed)
-    next_obs: jax.Array  # (num_envs, obs_dim)
-    finite: jax.Array  # (num_envs,) bool: the step's state and observation are finite
+    stepped: Any  # (next task state, (num_envs, obs_dim) observations, (num_envs,) finite), or a Future of it
     key_reset: jax.Array  # the key of the resets in ``finish``
+
+    def result(self) -> tuple[PyTree, jax.Array, jax.Array]:
+        """The step's (next state, observations, finite), waiting for a worker thread's step."""
+        return self.stepped.result() if isinstance(self.stepped, concurrent.futures.Future) else self.stepped
 
 
 def uniform_policy(low: np.ndarray, high: np.ndarray, device: torch.device | str | None = None) -> Policy:

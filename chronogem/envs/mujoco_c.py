@@ -9,9 +9,15 @@ scan, ``replicate`` and ``take`` work on its ``State`` as on MJX's.
 Each state is set into a thread's ``MjData`` with ``mj_setState`` (qpos, qvel, the solver's warm start and
 the control), stepped ``n_substeps`` times by one ``mj_step`` call and read back with ``mj_getState``; the
 bodies' positions come from ``mj_kinematics`` of the new pose, as MJX's step gives them. The warm start
-travels with the State, so a single Newton iteration continues from where the last step left it, exactly
-as on MJX. MuJoCo's Python bindings release the GIL inside ``mj_step``, so the threads step in parallel.
-The State keeps JAX's default float (float32); the C library computes in float64 between the hand-overs.
+travels with the State, so a single Newton iteration continues from where the last step left it, as on
+MJX. MuJoCo's Python bindings release the GIL inside ``mj_step``, so the threads step in parallel (and
+torch's updates on another thread run meanwhile: ``agents.Collector``). The State keeps JAX's default
+float (float32); MuJoCo computes in float64 between the hand-overs.
+
+``mujoco.rollout`` (MuJoCo's own C++ thread pool) was measured in this place: it returns no final warm
+start, and where one can be rebuilt from its states (semi-implicit Euler: the last substep's acceleration
+is the change of qvel over the timestep) it stepped walker2d 15% slower than this loop and the C3PO
+iteration no faster within this CPU's noise (docs/environments.md).
 """
 
 from __future__ import annotations
