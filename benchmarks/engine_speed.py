@@ -120,7 +120,9 @@ def run_steps(args: argparse.Namespace) -> list[dict[str, Any]]:
 def run_c3po(args: argparse.Namespace) -> list[dict[str, Any]]:
     # Alternated (--alternations rounds of every variant): this shared CPU's speed drifts by 20% and more
     # between minutes. MuJoCo C also with one thread: torch's updates take the other core meanwhile.
-    one = [f"{RECIPE},env={body},engine={engine}" for body in args.c3po_bodies for engine in ENGINES]
+    # Ant's MJX on one JAX device: sharded over two, its step did not compile within 300 s (the step part).
+    one = [f"{RECIPE},env={body},engine={engine}" + (",jax=1" if (body, engine) == ("ant", "mjx") else "")
+           for body in args.c3po_bodies for engine in ENGINES]
     one += [f"{RECIPE},env={body},engine=mujoco,engine_threads=1" for body in args.c3po_bodies]
     variants = one * args.alternations
     out = os.path.join(args.out, "c3po")
@@ -258,7 +260,7 @@ def main() -> None:
     p.add_argument("--timeout", type=float, default=300.0, help="seconds a step row's process may take")
     p.add_argument("--c3po-bodies", nargs="+", default=["hopper", "walker2d", "ant"])
     p.add_argument("--iters", type=int, default=10, help="timed iterations per C3PO measurement")
-    p.add_argument("--c3po-timeout", type=float, default=900.0, help="seconds a C3PO row's process may take")
+    p.add_argument("--c3po-timeout", type=float, default=600.0, help="seconds a C3PO row's process may take")
     p.add_argument("--alternations", type=int, default=2, help="rounds of every C3PO variant, alternated")
     p.add_argument("--explore-bodies", nargs="+", default=["hopper", "ant"])
     p.add_argument("--explore-n", type=int, default=1024)
