@@ -3,7 +3,7 @@
     python benchmarks/cpu_threads.py --out benchmarks/results
 
 One fit step is what ``chronogem explore --env maze`` runs each step: ``density.fit`` of the maze's NSF
-(``chronogem.cli.ENV_DEFAULTS["maze"]``: nflows, 3 layers of 32, lr 1e-3) on the N*K = 8192 candidates,
+(``chronogem.explorer.env_defaults("maze")``: nflows, 3 layers of 32, lr 1e-3) on the N*K = 8192 candidates,
 fit_epochs = 4 passes of 2048-row minibatches (16 Adam steps), warm-started from the previous step, run
 eagerly here (the maze's default compiles it: docs/maze.md). It is
 timed at 1 thread, 2 threads and torch's default, in two settings:
@@ -171,7 +171,7 @@ def main() -> None:
     import chronogem  # noqa: F401  (JAX memory setting before JAX starts)
     from benchmarks.common import device_name
     from chronogem import envs
-    from chronogem.cli import ENV_DEFAULTS
+    from chronogem.explorer import env_defaults
     from chronogem.cpu_threads import available_cpus, torch_cpu_threads
     from chronogem.explorer import ExplorerConfig
 
@@ -179,7 +179,7 @@ def main() -> None:
         raise SystemExit("JAX must run on the CPU for this benchmark (JAX_PLATFORMS=cpu)")
     default_threads = torch.get_num_threads()
     counts = {f"{t}": t for t in args.threads} | {f"default ({default_threads})": default_threads}
-    config = ExplorerConfig(**ENV_DEFAULTS["maze"])
+    config = ExplorerConfig(**env_defaults("maze"))
     env = envs.make("maze")
     fit_step, pos = _fit_stepper(config, env)
     start_busy = _busy_jax(env, pos)

@@ -6,7 +6,7 @@ for each seed asked (variants take turns within a seed, so that the machine's dr
         --out benchmarks/results/explore_main_job_speed_cpu_seeds
 
 - before: nflows' NSF (32 x 3) run eagerly, 4 epochs of the fit a step at lr 1e-3 (the reference of the
-  studies in docs/maze.md; nflows_compiled below is ``ENV_DEFAULTS["maze"]``);
+  studies in docs/maze.md; nflows_compiled below is ``env_defaults("maze")``);
 - zuko_compiled: zuko's NSF of the same size with the fit step and the scoring compiled by
   ``torch.compile`` on the CPU too (``ExplorerConfig.compile_density``);
 - two_epochs: nflows' NSF as before, 2 epochs a step at lr 2e-3 (the fit's cost is its passes over the

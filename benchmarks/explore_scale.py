@@ -61,9 +61,9 @@ def _config(args: argparse.Namespace):
     """The env's defaults, then N, K, T and ``--set``'s FIELD=VALUE pairs (Python literals, none, true/false)."""
     import ast
 
-    from chronogem.explorer import ENV_DEFAULTS, ExplorerConfig
+    from chronogem.explorer import ExplorerConfig, env_defaults
 
-    values = dict(ENV_DEFAULTS.get(args.env, {}))
+    values = env_defaults(args.env)
     for field, v in (("num_states", args.num_states), ("branching", args.branching), ("horizon", args.horizon)):
         if v is not None:
             values[field] = v
@@ -103,7 +103,7 @@ def main() -> None:
     import chronogem  # noqa: F401
     from benchmarks.common import device_name, markdown_table, write_atomic, write_json
     from chronogem import envs
-    from chronogem.explorer import ENV_PRIORS, Explorer, save_result, torso_above
+    from chronogem.explorer import Explorer, env_prior, save_result
     from chronogem.plots import maze_heatmap, sky_view
 
     from chronogem.options import parse_pairs
@@ -111,7 +111,7 @@ def main() -> None:
     cfg = _config(args)
     overrides = dict(parse_pairs(args.env_overrides, "--env-overrides")) if args.env_overrides else {}
     env = envs.make(args.env, **overrides)
-    prior = torso_above(ENV_PRIORS[args.env]) if args.env in ENV_PRIORS else None
+    prior = env_prior(args.env)
     tag = args.tag or ("gpu" if jax.devices()[0].platform == "gpu" else "cpu")
     dev = device_name()
     # Raw env step at batch N*K, same process, after compilation.
@@ -136,7 +136,7 @@ def main() -> None:
     write_atomic(base + ".md", md)
     xy = np.asarray(env.root_xy(result.states))
     title = f"ChronoGEM {args.env}: N={cfg.num_states} K={cfg.branching} T={cfg.horizon} ({dev})"
-    (maze_heatmap(base + ".png", xy, env.walls, title) if envs.traits(args.env).rooms else sky_view(base + ".png", xy, title))
+    (maze_heatmap(base + ".png", xy, env.walls, title) if envs.spec(args.env).rooms else sky_view(base + ".png", xy, title))
     print(md)
 
 

@@ -14,7 +14,6 @@ from c3po.crossval import EvalConfig, cross_validate  # noqa: E402
 from c3po.evaluate import auc, eps_grid, evaluate_policy, evaluate_success, ewga, make_evaluator, success_curve  # noqa: E402
 from c3po.report import write_report  # noqa: E402
 from c3po.goals import (  # noqa: E402
-    FALL_HEIGHT,
     GoalLayout,
     GoalState,
     GoalTask,
@@ -44,7 +43,7 @@ from c3po.render import goal_frames, policy_video, render_video  # noqa: E402  (
 from c3po.train import C3POConfig, Trainer, load_checkpoint  # noqa: E402
 
 __all__ = [
-    "C3POConfig", "CPU_DEFAULTS", "PAPER_SAC", "c3po_config", "with_settings", "flat_settings", "Curriculum", "EvalConfig", "FALL_HEIGHT", "GoalLayout", "GoalPolicy", "GoalState", "GoalTask",
+    "C3POConfig", "CPU_DEFAULTS", "PAPER_SAC", "c3po_config", "with_settings", "flat_settings", "Curriculum", "EvalConfig", "GoalLayout", "GoalPolicy", "GoalState", "GoalTask",
     "Trainer", "auc", "body_points", "cross_validate", "curriculum_step", "device_config", "eps_grid", "evaluate_policy",
     "evaluate_success", "ewga", "goal_distance", "goal_layout", "goal_reward", "load_checkpoint", "load_policy",
     "make_evaluator", "success", "success_curve", "write_report",

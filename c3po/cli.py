@@ -30,7 +30,7 @@ import jax
 import chronogem
 from c3po.crossval import EvalConfig, compare_eval_sets, prepare_inputs, run_cross_validation, training_settings
 from c3po.evaluate import eps_grid
-from c3po.expert import GYM_REWARDS, ExpertConfig, load_expert, train_expert
+from c3po.expert import REWARDED, ExpertConfig, load_expert, train_expert
 from c3po.imitation import StudyConfig, imitation_study, table_markdown
 from c3po.policy import load_policy
 from c3po.render import policy_goal_frames, policy_video, render_video
@@ -283,7 +283,7 @@ def _imitate_parser(sub: Any) -> None:
         "imitate", help="zero-shot imitation of a forward-reward expert (and of ChronoGEM trajectories)",
         description="The C3PO policy pursues every N-th state of an expert's demonstration in turn; writes the "
                     "paper's table (imitation.md, imitation.json), the demonstration, and videos.")
-    p.add_argument("--env", required=True, help=f"body, one of: {', '.join(GYM_REWARDS)}")
+    p.add_argument("--env", required=True, help=f"body, one of: {', '.join(REWARDED)}")
     p.add_argument("--policy", required=True, action="append", metavar="DIR",
                    help="C3PO run folder or policy.pt; repeat for several policies (the paper: 3 ChronoGEM seeds)")
     expert = p.add_mutually_exclusive_group(required=True)
@@ -397,8 +397,8 @@ def _expert(args: argparse.Namespace, env: envs.Env, overrides: dict[str, Any], 
 
 def cmd_imitate(args: argparse.Namespace) -> int:
     """`c3po imitate`: see its parser. Returns the exit status."""
-    if args.env not in GYM_REWARDS:
-        return _error(f"no forward reward for env {args.env!r}; supported: {', '.join(GYM_REWARDS)}")
+    if args.env not in REWARDED:
+        return _error(f"no forward reward for env {args.env!r}; supported: {', '.join(REWARDED)}")
     if args.steps < 1 or args.every < 1 or args.every > args.steps or args.seeds < 1:
         return _error(f"--steps must be >= 1, --every in [1, --steps={args.steps}] and --seeds >= 1")
     for name in ("budget", "trajectories", "goal_every"):  # (the expert's sizes: ExpertConfig checks them)

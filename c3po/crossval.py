@@ -48,7 +48,7 @@ class EvalConfig:
 
     eps_min: float | None = None
     """Smallest threshold of the success curve (squared distance, > 0); None: the env's default
-    (c3po.evaluate.EPS_RANGE: the maze 1e-2, the bodies 1e-3 m^2)."""
+    (``envs.spec(env).eps_range``: the maze 1e-2, the bodies 1e-3 m^2)."""
 
     eps_max: float | None = None
     """Largest threshold of the success curve (> 0, above eps_min); None: the env's default (the maze 1e3,

@@ -33,7 +33,7 @@ from torch import Tensor
 
 from c3po.goals import GoalTask, body_points, goal_distance
 from c3po.policy import GoalPolicy, call_policy, load_policy
-from chronogem import bridge
+from chronogem import bridge, envs
 from chronogem.agents import Collector, Policy
 from chronogem.dataset import GoalSet
 from chronogem.envs import Env
@@ -42,12 +42,6 @@ from chronogem.envs import Env
 # callable of that shape (a scripted oracle, a baseline).
 GoalPolicyFn = Callable[[Tensor, Tensor], Tensor]
 
-# The default eps range of each env, in the criterion's squared distance. The maze: from 0.1 units (a tenth
-# of the largest step) to 31.6 units (about a room of the compact layout, a sixth of the 200-wide square),
-# eps 1e-2 to 1e3. The bodies: squared metres, from 3 cm (every body part within 3 cm of its goal position)
-# to 3.2 m, eps 1e-3 to 10.
-EPS_RANGE: dict[str, tuple[float, float]] = {"maze": (1e-2, 1e3)}
-BODY_EPS_RANGE: tuple[float, float] = (1e-3, 1e1)
 
 
 # -- one rollout per goal ------------------------------------------------------------------------------
@@ -100,8 +94,8 @@ def evaluate_success(evaluator: Collector, policy: Policy, key: jax.Array, eps: 
 
 
 def default_eps_range(env_name: str) -> tuple[float, float]:
-    """(eps_min, eps_max) for ``env_name``: ``EPS_RANGE`` for the maze, ``BODY_EPS_RANGE`` otherwise."""
-    return EPS_RANGE.get(env_name, BODY_EPS_RANGE)
+    """(eps_min, eps_max) for ``env_name`` (``envs.spec(env_name).eps_range``)."""
+    return envs.spec(env_name).eps_range
 
 
 def eps_grid(env_name: str, eps_min: float | None = None, eps_max: float | None = None,
@@ -251,6 +245,6 @@ def evaluate_policy(policy: str | GoalPolicyFn, env: Env, eval_goals: Any, episo
 # -- cross-validation ------------------------------------------------------------------------------------
 
 
-__all__ = ["BODY_EPS_RANGE", "EPS_RANGE", "GoalPolicyFn", "auc", "check_policy_env", "default_eps_range", "flat_policy",
+__all__ = ["GoalPolicyFn", "auc", "check_policy_env", "default_eps_range", "flat_policy",
            "entropy_weights", "eps_grid", "evaluate_policy", "evaluate_success", "ewga", "make_evaluator",
            "rollout_distances", "success_curve", "summarize_distances"]

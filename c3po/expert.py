@@ -32,7 +32,7 @@ from torch import Tensor
 
 from chronogem import bridge, envs, validate
 from chronogem.agents import PolicyNet, SACConfig, policy_parts, train
-from chronogem.envs import Env
+from chronogem.envs import Env, GymReward
 from chronogem.files import atomic_write, load_torch
 
 EXPERT_FILE = "expert.pt"
@@ -44,67 +44,17 @@ EXPERT_FORMAT = "c3po.expert/1"
 # --------------------------------------------------------------------------------------------------------
 
 
-@dataclasses.dataclass(frozen=True)
-class GymReward:
-    """The constants of one body's gymnasium v5 reward and health test (gymnasium's defaults)."""
-
-    forward_weight: float
-    """forward_reward_weight: multiplier of the x velocity."""
-
-    ctrl_cost_weight: float
-    """ctrl_cost_weight: multiplier of the squared norm of the applied control."""
-
-    healthy_reward: float = 0.0
-    """Reward of every step that ends healthy."""
-
-    healthy_z: tuple[float, float] | None = None
-    """Range of the root's height ``qpos[z_index]`` for a healthy state; None: no height test."""
-
-    z_index: int = 1
-    """Index of the root's height in qpos."""
-
-    healthy_angle: tuple[float, float] | None = None
-    """Range of the torso's angle ``qpos[angle_index]``; None: no angle test."""
-
-    angle_index: int = 2
-    """Index of the torso's angle in qpos."""
-
-    healthy_state_range: tuple[float, float] | None = None
-    """Range of every entry of ``concat(qpos, qvel)[state_from:]``; None: no such test."""
-
-    state_from: int = 2
-    """First entry of the state vector that ``healthy_state_range`` covers."""
-
-    finite_state: bool = False
-    """Healthy requires every qpos and qvel entry finite (ant)."""
-
-    inclusive: bool = False
-    """Ranges are closed (ant's test) rather than open (hopper's and walker2d's)."""
-
-    excluded_positions: int = 1
-    """Leading qpos entries (the ground position) that gymnasium's observation leaves out: 1 for the planar
-    bodies (x), 2 for ant and humanoid (x, y)."""
-
-    x_from_com: bool = False
-    """The forward term follows the x of the centre of mass (humanoid) instead of the root's ``qpos[0]``."""
-
-    @property
-    def has_health(self) -> bool:
-        return (self.healthy_z is not None or self.healthy_angle is not None
-                or self.healthy_state_range is not None or self.finite_state)
+def gym_reward(env_name: str) -> GymReward:
+    """gymnasium v5's reward constants of ``env_name`` (``envs.spec(env_name).gym_reward``; contact costs
+    left out: see the module docstring); a ValueError naming the bodies that have one otherwise."""
+    found = envs.SPECS[env_name].gym_reward if env_name in envs.SPECS else None
+    if found is None:
+        raise ValueError(f"no gymnasium forward reward for {env_name!r}; supported: {', '.join(REWARDED)}")
+    return found
 
 
-GYM_REWARDS: dict[str, GymReward] = {
-    "hopper": GymReward(1.0, 1e-3, healthy_reward=1.0, healthy_z=(0.7, math.inf), healthy_angle=(-0.2, 0.2),
-                        healthy_state_range=(-100.0, 100.0)),
-    "walker2d": GymReward(1.0, 1e-3, healthy_reward=1.0, healthy_z=(0.8, 2.0), healthy_angle=(-1.0, 1.0)),
-    "halfcheetah": GymReward(1.0, 0.1),
-    "ant": GymReward(1.0, 0.5, healthy_reward=1.0, healthy_z=(0.2, 1.0), z_index=2, finite_state=True,
-                     inclusive=True, excluded_positions=2),
-    "humanoid": GymReward(1.25, 0.1, healthy_reward=5.0, healthy_z=(1.0, 2.0), z_index=2, excluded_positions=2,
-                          x_from_com=True),
-}
-"""Gymnasium v5's reward constants per body (contact costs left out: see the module docstring)."""
+REWARDED: tuple[str, ...] = tuple(name for name, spec in envs.SPECS.items() if spec.gym_reward is not None)
+"""The envs with a gymnasium forward reward (the experts' task)."""
 
 
 def _within(x: Tensor, bounds: tuple[float, float], inclusive: bool) -> Tensor:
@@ -172,9 +122,7 @@ def forward_reward(env: Env | str) -> ForwardReward:
     one step of that env."""
     if isinstance(env, str):
         env = envs.make(env)
-    if env.name not in GYM_REWARDS:
-        raise ValueError(f"no gymnasium forward reward for {env.name!r}; supported: {', '.join(GYM_REWARDS)}")
-    spec = GYM_REWARDS[env.name]
+    spec = gym_reward(env.name)
     return ForwardReward(env.name, spec, env.control_dt, env.action_low, env.action_high, env.config.action_scale,
                          x_of=com_x(env) if spec.x_from_com else None)
 

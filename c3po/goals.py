@@ -27,11 +27,6 @@ from torch import Tensor
 from chronogem import envs
 from chronogem.envs import Env, State
 
-# The paper's humanoid prior: below this torso height the humanoid has fallen (gymnasium's failure
-# condition). Other envs have no default fall height.
-FALL_HEIGHT: dict[str, float] = {"humanoid": 0.8}
-
-
 @dataclasses.dataclass(frozen=True)
 class GoalLayout:
     """Where the bodies sit in an env's observation."""
@@ -203,7 +198,8 @@ class GoalTask:
 
 def default_fall_height(env_name: str, fall_height: float | None) -> float | None:
     """The fall height to use: ``fall_height`` if given (a non-finite value disables the penalty), else
-    the env's default from ``FALL_HEIGHT`` (humanoid 0.8, none for the others)."""
+    the env's (``envs.spec(env_name).min_torso_height``: the paper's humanoid prior, 0.8, gymnasium's failure
+    height; none for the others)."""
     if fall_height is None:
-        return FALL_HEIGHT.get(env_name)
+        return envs.spec(env_name).min_torso_height
     return fall_height if math.isfinite(fall_height) else None

@@ -33,7 +33,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from c3po.expert import GYM_REWARDS, ForwardReward, ForwardTask, forward_reward
+from c3po.expert import REWARDED, ForwardReward, ForwardTask, forward_reward
 from c3po.goals import body_points, goal_distance, goal_layout
 from c3po.policy import call_policy
 from chronogem import bridge, envs
@@ -93,7 +93,7 @@ def _positions(state: State) -> tuple[Tensor, Tensor]:
 
 
 def _reward_of(env: Env) -> ForwardReward | None:
-    return forward_reward(env) if env.name in GYM_REWARDS else None
+    return forward_reward(env) if env.name in REWARDED else None
 
 
 def _trajectory(env: Env, states: list[State], actions: list[Tensor]) -> Trajectory:
@@ -334,7 +334,7 @@ def imitate_chronogem(policy: GoalConditioned, env: Env, goals: Any, indices: Se
         row = {"index": int(i), "replay_error": replay_error, "steps": len(demo), "every_n": every_n,
                "mean_target_distance": float(np.mean(run.target_min_distance())),
                "final_distance": float(final[0])}
-        if out is not None and video is not None and envs.traits(env.name).body:
+        if out is not None and video is not None and envs.spec(env.name).body:
             row["video"] = video(env, run.qpos[:, 0], os.path.join(out, f"chronogem_{int(i)}.mp4"),
                                         ghost_qpos=demo.qpos)
         rows.append(row)

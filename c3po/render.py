@@ -38,7 +38,7 @@ import torch
 
 from c3po.goals import goal_distance
 from c3po.imitation import pursue
-from chronogem import validate
+from chronogem import envs, validate
 from chronogem.files import atomic_write
 
 if TYPE_CHECKING:  # mujoco is imported where it is used: importing c3po must not load a renderer
@@ -49,14 +49,6 @@ BACKENDS: tuple[str, ...] = ("egl", "osmesa")
 
 GHOST_RGBA = (1.0, 0.05, 0.05, 0.45)
 """Colour of the goal's ghost: red, semi-transparent."""
-
-# Per body, the free camera's distance to the body (m) with nothing else to fit in, and its elevation (deg):
-# a side view for the planar bodies, from above at an angle for the 3-D ones.
-_CAMERA: dict[str, tuple[float, float]] = {
-    "hopper": (3.0, -10.0), "walker2d": (3.5, -10.0), "halfcheetah": (4.0, -10.0),
-    "ant": (6.0, -35.0), "humanoid": (5.0, -15.0),
-}
-
 
 @dataclasses.dataclass(frozen=True)
 class RenderConfig:
@@ -243,7 +235,7 @@ class Offscreen:
         self._cam = mujoco.MjvCamera()
         self._cam.type = mujoco.mjtCamera.mjCAMERA_FREE
         self._cam.azimuth = config.azimuth
-        self._base_distance, self._cam.elevation = _CAMERA.get(name, (4.0, -15.0))
+        self._base_distance, self._cam.elevation = envs.spec(name).camera or (4.0, -15.0)
         self._data = mujoco.MjData(model)
         self._ghost = mujoco.MjData(model)
         self._viewport = mujoco.MjrRect(0, 0, config.width, config.height)

@@ -26,13 +26,12 @@ from chronogem.agents import AUTO, UPDATE_MODES
 from chronogem.compare import CompareConfig, check_methods, run_compare
 from chronogem.dataset import distinct_rows
 from chronogem.explorer import (
-    ENV_DEFAULTS,
-    ENV_PRIORS,
     Explorer,
     ExplorerConfig,
     ExploreResult,
     StepStats,
     env_config,
+    env_defaults,
     env_prior,
     save_result,
 )
@@ -43,7 +42,7 @@ from chronogem.plots import maze_heatmap, sky_view
 
 
 def explore_config(env_name: str, args: argparse.Namespace) -> ExplorerConfig:
-    """The explorer's config: ExplorerConfig's defaults, the env's (``ENV_DEFAULTS``), the options given."""
+    """The explorer's config: ExplorerConfig's defaults, the env's (``env_defaults``), the options given."""
     return env_config(env_name, **given_fields(args, ExplorerConfig))
 
 
@@ -60,7 +59,7 @@ def _summary(env_name: str, env: envs.Env, result: ExploreResult, wall: float) -
                "entropy_estimate_last": -result.stats[-1].mean_log_prob,
                "distinct_states": len(distinct_rows(bridge.to_torch(result.states.obs))),
                "diverged_total": sum(s.invalid for s in result.stats), **totals}
-    if envs.traits(env_name).rooms:
+    if envs.spec(env_name).rooms:
         rooms = np.asarray(env.room_index(result.states.obs))
         summary["room_shares"] = {n: float(np.mean(rooms == i)) for i, (n, _) in enumerate(env.config.rooms)}
     return summary
@@ -74,7 +73,7 @@ def _write_outputs(folder: str, args: argparse.Namespace, env: envs.Env, config:
     xy = np.asarray(env.root_xy(result.states))
     title = f"ChronoGEM {args.env}: N={config.num_states} K={config.branching} T={config.horizon}"
     picture = os.path.join(folder, "heatmap.png")
-    if envs.traits(args.env).rooms:
+    if envs.spec(args.env).rooms:
         maze_heatmap(picture, xy, env.walls, title)
     else:
         sky_view(picture, xy, title)
@@ -98,7 +97,7 @@ def cmd_explore(args: argparse.Namespace) -> int:
         return 2
     env = envs.make(args.env, **overrides)
     prior = env_prior(args.env, args.min_torso_height)
-    min_torso = args.min_torso_height if args.min_torso_height is not None else ENV_PRIORS.get(args.env)
+    min_torso = args.min_torso_height if args.min_torso_height is not None else envs.spec(args.env).min_torso_height
     try:
         distributed.shard(config.num_states, dist)
     except ValueError as err:
@@ -191,7 +190,7 @@ def _explore_parser(sub: Any) -> None:
     ex.add_argument("--no-ancestry", action="store_true", help="do not store the trajectories' ancestry")
     ex.add_argument("--overwrite", action="store_true",
                     help="replace the run in --out (its files are replaced all at once, when the new run is complete)")
-    add_config_options(ex, ExplorerConfig, defaults=ENV_DEFAULTS["maze"])
+    add_config_options(ex, ExplorerConfig, defaults=env_defaults("maze"))
     ex.set_defaults(func=cmd_explore)
 
 
@@ -230,7 +229,7 @@ def _compare_parser(sub: Any) -> None:
                     help="take the random walk's, RND's and SMM's runs that --out lacks from the comparison in DIR "
                     "(its settings must agree on everything they depend on: all but ChronoGEM's own options; "
                     "default: run them)")
-    add_config_options(cp, ExplorerConfig, defaults=ENV_DEFAULTS["maze"])
+    add_config_options(cp, ExplorerConfig, defaults=env_defaults("maze"))
     cp.set_defaults(func=cmd_compare)
 
 

@@ -232,16 +232,16 @@ def point_metrics(coords: np.ndarray, xy: np.ndarray, env: Any, env_name: str, c
     positions: both entropy estimates, grid coverage of the root, the maze's room shares and free cells,
     the planar bodies' x histogram, the roots' spread; ``coords`` and ``root_xy`` come back with them."""
     record: dict[str, Any] = {"measured_states": len(coords), **entropies(coords, config), "coords": coords}
-    traits = envs.traits(env_name)
-    extent, cell = traits.grid
+    spec = envs.spec(env_name)
+    extent, cell = spec.grid
     cov = metrics.coverage(xy, extent, cell)
     record.update({f"grid_{k}": v for k, v in cov.items()})
-    if traits.rooms:
+    if spec.rooms:
         free = env.free_cell_mask(cell)
         record.update({f"free_{k}": v for k, v in metrics.free_space_coverage(xy, free, extent, cell).items()})
         rooms = np.asarray(env.room_index(jnp.asarray(xy, jnp.float32)))
         record["room_shares"] = {name: float(np.mean(rooms == i)) for i, (name, _) in enumerate(env.config.rooms)}
-    if traits.planar:
+    if spec.planar:
         h = metrics.x_histogram(xy[:, 0], bins=int((extent[1] - extent[0]) / cell), range=(extent[0], extent[1]))
         record.update({f"x_{k}": v for k, v in h.items() if k not in ("counts", "edges")})
     record["root_xy"] = xy  # (n, 2): run_compare stores it beside the metrics, not in their JSON

@@ -29,15 +29,15 @@ def summarize(config: Any, records: dict[str, list[dict]], budget: int,
     of the methods by mean entropy; ``measured_states``: how many states of each set were measured."""
     keys = ["entropy", "entropy_knn", "num_distinct", "grid_occupied", "grid_kl_to_uniform_occupied", "root_spread",
             "run_wall_s"]
-    traits = envs.traits(config.env)
-    if traits.rooms:
+    spec = envs.spec(config.env)
+    if spec.rooms:
         keys += ["free_visited_fraction", "free_kl_to_uniform"]
-    if traits.planar:
+    if spec.planar:
         keys += ["x_occupied"]
     methods = {}
     for method, recs in records.items():
         row = {k: _mean_std([r.get(k) for r in recs]) for k in keys}
-        if traits.rooms:
+        if spec.rooms:
             rooms = sorted({name for r in recs for name in r["room_shares"]})
             row["room_shares"] = {name: _mean_std([r["room_shares"][name] for r in recs]) for name in rooms}
         methods[method] = row
@@ -113,13 +113,13 @@ def _table_lines(config: Any, summary: dict[str, Any]) -> list[str]:
     header = ["method", "entropy upper bound (nats)", "k-NN entropy (nats)", "distinct states", "occupied grid cells",
               "KL to uniform (occupied)"]
     extra, rooms = [], []
-    traits = envs.traits(config.env)
-    if traits.rooms:
+    spec = envs.spec(config.env)
+    if spec.rooms:
         header += ["free cells visited", "KL to uniform (free)"]
         extra = ["free_visited_fraction", "free_kl_to_uniform"]
         rooms = list(next(iter(summary["methods"].values()))["room_shares"])
         header += [f"share in {r}" for r in rooms]
-    if traits.planar:
+    if spec.planar:
         header += ["occupied x bins"]
         extra = ["x_occupied"]
     header += ["root spread (RMS)", "wall time per run (s)"]
@@ -133,7 +133,7 @@ def _table_lines(config: Any, summary: dict[str, Any]) -> list[str]:
 
 
 def _report_text(config: Any, summary: dict[str, Any]) -> str:
-    extent, cell = envs.traits(config.env).grid
+    extent, cell = envs.spec(config.env).grid
     mixed = len(summary.get("run_devices", {})) > 1
     coords = ", ".join(summary.get("coordinates") or ["observations"])
     knn = summary.get("ordering_by_knn_entropy")
@@ -176,7 +176,7 @@ def write_report(out: str, config: Any, env: Any, records: dict[str, list[dict]]
     the measured states: ``chronogem.compare.heatmap_roots``) heatmaps.png and, for the planar bodies,
     x_hist.png. ``config``: the run's ``CompareConfig``."""
     write_json(os.path.join(out, "summary.json"), summary, default=float)
-    extent, cell = envs.traits(config.env).grid
+    extent, cell = envs.spec(config.env).grid
     text = _report_text(config, summary)
     write_text(os.path.join(out, "table.md"), text)
     plots.entropy_boxplot(os.path.join(out, "entropy_box.png"),
@@ -187,11 +187,11 @@ def write_report(out: str, config: Any, env: Any, records: dict[str, list[dict]]
     if not found:
         return
     panels = [(m if s == 0 else f"{m} (seed {s})", xy) for m, s, xy in found]
-    if envs.traits(config.env).rooms:  # the whole maze, walls drawn
+    if envs.spec(config.env).rooms:  # the whole maze, walls drawn
         plots.heatmap_grid(os.path.join(out, "heatmaps.png"), panels, extent, cell, walls=np.asarray(env.walls))
     else:  # the bodies: zoomed to where the roots are (at small N and T they cover a few cells of the grid)
         plots.heatmap_grid(os.path.join(out, "heatmaps.png"), panels, *view_extent([xy for _, xy in panels], extent))
-    if envs.traits(config.env).planar:
+    if envs.spec(config.env).planar:
         plots.x_histograms(os.path.join(out, "x_hist.png"), {m: xy[:, 0] for m, xy in panels},
                            title=f"{config.env}: root x of the goal sets (seed 0 unless named)")
 

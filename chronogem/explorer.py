@@ -29,7 +29,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from chronogem import bridge, density, validate
+from chronogem import bridge, density, envs, validate
 from chronogem.dataset import distinct_rows, save_goals
 from chronogem.density.base import num_minibatches
 from chronogem.distributed import Dist, gather_scores, gather_tree, my_draws, shard, take_global
@@ -133,20 +133,6 @@ class ExplorerConfig:
         density.check_fields(self, "density", "density_hparams", lr=self.lr, batch_size=self.batch_size)
 
 
-# Per-env settings on top of ExplorerConfig's defaults (which are the paper's for the bodies).
-ENV_DEFAULTS: dict[str, dict[str, object]] = {
-    # CPU-sized (about 5 minutes on 2 cores at T = 1000), chosen by measurement on the default layout
-    # (docs/maze.md): fitting the flow 4 epochs per step instead of 1 stops the population swinging between
-    # rooms, systematic resampling and bounded log-weights stop it collapsing; T = 1000 is the paper's
-    # horizon. Compiled, the fit (nine tenths of the time) runs 1.5 to 2.0x faster on the CPU.
-    "maze": dict(num_states=2048, branching=4, horizon=1000, resampling="systematic", max_log_weight_ratio=3.0,
-                 min_ess_fraction=None, fit_epochs=4, lr=1e-3, batch_size=2048, compile_density=True,
-                 density_hparams=(("hidden_features", 32), ("num_layers", 3), ("backend", "nflows"))),
-    "humanoid": dict(num_states=2**15, branching=64),
-}
-ENV_PRIORS: dict[str, float] = {"humanoid": 0.8}  # minimum torso height (the paper's humanoid prior)
-
-
 def compiles_density(config: ExplorerConfig, device: torch.device, model: Any) -> bool:
     """Whether the explorer compiles its density's fit step and scoring (``ExplorerConfig.compile_density``)."""
     if config.compile_density is False or (device.type == "cuda" and getattr(model.config, "backend", "") == "nflows"):
@@ -159,15 +145,20 @@ def compiles_density(config: ExplorerConfig, device: torch.device, model: Any) -
     return True
 
 
+def env_defaults(env_name: str) -> dict[str, object]:
+    """``env_name``'s ChronoGEM settings over ExplorerConfig's defaults (``envs.spec(env_name).explorer``)."""
+    return dict(envs.spec(env_name).explorer)
+
+
 def env_config(env_name: str, **given: object) -> ExplorerConfig:
-    """``env_name``'s ExplorerConfig: the defaults, then ``ENV_DEFAULTS[env_name]``, then ``given``."""
-    return ExplorerConfig(**{**ENV_DEFAULTS.get(env_name, {}), **given})
+    """``env_name``'s ExplorerConfig: the defaults, then the env's (``env_defaults``), then ``given``."""
+    return ExplorerConfig(**{**env_defaults(env_name), **given})
 
 
 def env_prior(env_name: str, min_torso_height: float | None = None) -> Prior | None:
     """The prior of ``env_name``: a torso above ``min_torso_height`` if given (-inf or below -1e9: none),
-    else ``ENV_PRIORS``' height for the env, else none."""
-    height = min_torso_height if min_torso_height is not None else ENV_PRIORS.get(env_name)
+    else the env's (``envs.spec(env_name).min_torso_height``), else none."""
+    height = min_torso_height if min_torso_height is not None else envs.spec(env_name).min_torso_height
     return torso_above(height) if height is not None and height > -1e9 else None
 
 

@@ -4,7 +4,7 @@ the maze's CPU settings and at settings that weigh the inverse density less.
     python studies/maze_wall_share.py --out benchmarks/results/maze_wall_share_cpu
 
 Each setting runs ChronoGEM on the default layout (N, K = 4, T steps; the maze's settings of
-``chronogem.explorer.ENV_DEFAULTS`` with the variant's fields replaced) and measures the share of the final
+``chronogem.explorer.env_defaults`` with the variant's fields replaced) and measures the share of the final
 states within ``--within`` units of a wall or of the square's edge. A move blocked by a wall leaves the
 point where it was ("stay"), so candidates pile up in front of walls, and an inverse-density weight that
 favours the low-density band along a wall keeps them there. The reference is a uniform sample of the free

@@ -78,7 +78,7 @@ def test_body_points_reward_and_success_closed_forms() -> None:
 def test_humanoid_pays_for_falling_below_the_torso_height() -> None:
     humanoid = envs.make("humanoid")
     task = c3po.GoalTask(humanoid, np.zeros((3, 39), np.float32), torch.tensor(0.5),
-                         fall_height=c3po.FALL_HEIGHT["humanoid"], fall_penalty=10.0)
+                         fall_height=envs.spec("humanoid").min_torso_height, fall_penalty=10.0)
     assert task.layout.torso_z == 2 and task.obs_dim == 78
     assert task.layout.torso_z == humanoid._torso_col + 2  # the column env.torso_height reads
     obs = torch.zeros(2, 39)

@@ -31,21 +31,24 @@ def test_unknown_env_and_override_are_clear_errors() -> None:
     with pytest.raises(ValueError, match=r"PhysicsOptions.integrator = 'leapfrog': must be one of 'euler'"):
         envs.make("hopper", integrator="leapfrog")
     with pytest.raises(ValueError, match="unknown env 'pong'.*maze"):
-        envs.traits("pong")
+        envs.spec("pong")
 
 
-def test_each_env_has_the_traits_its_table_declares(any_env: CompiledEnv) -> None:
-    """The per-env table the tools ask instead of an env's name: rooms with walls and room shares, a MuJoCo
-    body to render, a root that moves along x only; and a coverage grid with a positive cell."""
+def test_each_env_has_the_facts_its_spec_declares(any_env: CompiledEnv) -> None:
+    """The per-env record the tools ask instead of an env's name: rooms with walls and room shares, a MuJoCo
+    body to render (with a camera and gymnasium's reward), a root that moves along x only; a coverage grid
+    with a positive cell; an eps range."""
     env = any_env.env
-    traits = envs.traits(env.name)
-    assert set(envs.TRAITS) == set(envs.NAMES)
-    assert traits.rooms == all(hasattr(env, a) for a in ("walls", "room_index", "free_cell_mask"))
-    assert traits.body == hasattr(env, "mj_model") == (env.name in envs.BODY_NAMES)
-    (x0, x1, y0, y1), cell = traits.grid
+    spec = envs.spec(env.name)
+    assert set(envs.SPECS) == set(envs.NAMES)
+    assert spec.rooms == all(hasattr(env, a) for a in ("walls", "room_index", "free_cell_mask"))
+    assert spec.body == hasattr(env, "mj_model") == (env.name in envs.BODY_NAMES)
+    assert (spec.camera is not None) == spec.body and 0 < spec.eps_range[0] < spec.eps_range[1]
+    assert (spec.gym_reward is not None) == spec.body  # gymnasium has a forward reward for every body here
+    (x0, x1, y0, y1), cell = spec.grid
     assert x0 < x1 and y0 < y1 and cell > 0
     # a planar body's root slides along x and z only (its "rooty" is the pitch hinge); the others slide on y too
-    assert traits.planar == (traits.body and "rootx" in env.coordinate_names and "root_y" not in env.coordinate_names)
+    assert spec.planar == (spec.body and "rootx" in env.coordinate_names and "root_y" not in env.coordinate_names)
 
 
 def test_shapes_and_declared_sizes(any_env: CompiledEnv) -> None:
@@ -56,7 +59,7 @@ def test_shapes_and_declared_sizes(any_env: CompiledEnv) -> None:
     assert all(leaf.shape[0] == NUM for leaf in jax.tree_util.tree_leaves(s))
     assert env.action_low.shape == env.action_high.shape == (env.action_dim,)
     assert np.all(env.action_low < env.action_high)
-    if envs.traits(env.name).body:
+    if envs.spec(env.name).body:
         assert env.obs_dim == 3 * len(env.body_names)
     s1 = any_env.step(s, _actions(env, jax.random.key(1), 1)[0])
     assert s1.obs.shape == (NUM, env.obs_dim)
@@ -86,7 +89,7 @@ def test_deterministic_for_a_key(any_env: CompiledEnv) -> None:
     s2 = any_env.step(any_env.reset(jax.random.key(4)), a)
     for x, y in zip(jax.tree_util.tree_leaves(s1), jax.tree_util.tree_leaves(s2)):
         np.testing.assert_array_equal(x, y)
-    if envs.traits(env.name).body:  # the bodies draw reset noise: another key, another start
+    if envs.spec(env.name).body:  # the bodies draw reset noise: another key, another start
         other = any_env.reset(jax.random.key(6))
         assert not np.array_equal(np.asarray(other.obs), np.asarray(any_env.reset(jax.random.key(4)).obs))
 

@@ -131,7 +131,7 @@ def test_eps_grid_bounds() -> None:
     np.testing.assert_allclose(ratios, ratios[0])  # log-spaced
     hopper = c3po.eps_grid("hopper", num=5)  # bodies: squared metres
     np.testing.assert_allclose(hopper, [1e-3, 1e-2, 1e-1, 1.0, 10.0])
-    assert evaluate.default_eps_range("humanoid") == evaluate.BODY_EPS_RANGE
+    assert evaluate.default_eps_range("humanoid") == envs.spec("humanoid").eps_range == (1e-3, 1e1)
     np.testing.assert_allclose(c3po.eps_grid("maze", eps_min=0.5, eps_max=8.0, num=5), [0.5, 1, 2, 4, 8])
     for kwargs in ({"eps_min": 10.0, "eps_max": 1.0}, {"eps_min": 0.0}, {"eps_max": math.inf}, {"num": 1}):
         with pytest.raises(ValueError, match="eps grid"):

@@ -253,12 +253,12 @@ def test_few_density_updates_a_step_are_warned_about() -> None:
         Explorer(env, ExplorerConfig(num_states=2**11, **small))
     import warnings
 
-    from chronogem.explorer import ENV_DEFAULTS
+    from chronogem.explorer import env_defaults
 
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         # (compile_density=False: on a machine without a C++ compiler the maze's compiled fit warns)
-        Explorer(env, ExplorerConfig(**{**ENV_DEFAULTS["maze"], **small, "compile_density": False}))  # 16 updates a step
+        Explorer(env, ExplorerConfig(**{**env_defaults("maze"), **small, "compile_density": False}))  # 16 updates a step
         Explorer(env, ExplorerConfig(num_states=2**11, batch_size=256, lr=1e-3, **small))  # the GPU comparison's
     with pytest.raises(ValueError, match="ExplorerConfig.batch_size = 0: must be an integer >= 1"):
         Explorer(env, ExplorerConfig(batch_size=0, **small))
@@ -348,17 +348,17 @@ def test_maze_default_compiles_its_nflows_density_and_fits_as_eagerly() -> None:
     import shutil as sh
 
     from chronogem import explorer
-    from chronogem.explorer import ENV_DEFAULTS
+    from chronogem.explorer import env_defaults
 
     if not (sh.which("c++") or sh.which("g++") or sh.which("clang++")):
         pytest.skip("no C++ compiler for torch.compile on the CPU")
-    assert ENV_DEFAULTS["maze"]["compile_density"] is True
+    assert env_defaults("maze")["compile_density"] is True
     env = envs.make("maze")
     tiny = dict(num_states=64, branching=2, horizon=1, batch_size=64, fit_epochs=2,
                 density_hparams=(("hidden_features", 8), ("num_layers", 1), ("backend", "nflows")))
     firsts = []
     for compile_density in (True, False):
-        ex = Explorer(env, ExplorerConfig(**{**ENV_DEFAULTS["maze"], **tiny, "compile_density": compile_density}))
+        ex = Explorer(env, ExplorerConfig(**{**env_defaults("maze"), **tiny, "compile_density": compile_density}))
         assert explorer.compiles_density(ex.config, ex.device, ex.model) is compile_density
         firsts.append(ex.run(progress=False).stats[0])
     assert firsts[0].mean_log_prob == pytest.approx(firsts[1].mean_log_prob, abs=1e-4)

@@ -34,7 +34,7 @@ from chronogem.agents import Actor, PolicyNet, RunningNorm, SACConfig
 
 
 def _hopper_reward(dt: float = 0.048, scale: float = 0.1) -> ex.ForwardReward:
-    return ex.ForwardReward("hopper", ex.GYM_REWARDS["hopper"], dt, -np.ones(3), np.ones(3), scale)
+    return ex.ForwardReward("hopper", ex.gym_reward("hopper"), dt, -np.ones(3), np.ones(3), scale)
 
 
 def test_forward_reward_by_hand() -> None:
@@ -61,7 +61,7 @@ def test_forward_reward_by_hand() -> None:
         assert not bool(t["is_healthy"]) and t["healthy"].item() == 0.0
         assert t["reward"].item() == pytest.approx(0.06 / 0.048 - ctrl)
 
-    cheetah = ex.ForwardReward("halfcheetah", ex.GYM_REWARDS["halfcheetah"], 0.05, -np.ones(6), np.ones(6), 1.0)
+    cheetah = ex.ForwardReward("halfcheetah", ex.gym_reward("halfcheetah"), 0.05, -np.ones(6), np.ones(6), 1.0)
     q0, q1 = torch.zeros(1, 9), torch.zeros(1, 9)
     q1[0, 0], q1[0, 1] = 0.1, -5.0  # halfcheetah has no health test: any height is fine
     a = torch.full((1, 6), 0.5)
@@ -125,7 +125,7 @@ def test_forward_reward_matches_gymnasium_humanoid_up_to_its_contact_cost(monkey
     com_c = (mass[:, None] * data.xipos).sum(0) / mass.sum()
     com_ours = np.asarray(env.center_of_mass(jax.numpy.asarray(data.qpos[None], jax.numpy.float32)))[0]
     assert np.abs(com_ours - com_c).max() < 1e-5
-    spec = ex.GYM_REWARDS["humanoid"]
+    spec = ex.gym_reward("humanoid")
     reward = ex.ForwardReward("humanoid", spec, gym.dt, env.action_low, env.action_high, 1.0, x_of=ex.com_x(env))
     ours = reward(torch.as_tensor(qpos)[None], torch.as_tensor(data.qpos.copy())[None],
                   torch.as_tensor(data.qvel.copy())[None], torch.as_tensor(ctrl)[None])

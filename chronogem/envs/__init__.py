@@ -2,9 +2,10 @@
 
 from chronogem.envs.core import (Env, State, batch_placement, clip_actions, random_walk, replicate, rollout, take,
                                  uniform_actions)
-from chronogem.envs.registry import (BODY_NAMES, ENGINE_FIELDS, NAMES, TRAITS, Traits, engine_overrides,
-                                     identity_overrides, make, obs_dim, traits)
+from chronogem.envs.registry import (BODY_NAMES, ENGINE_FIELDS, NAMES, engine_overrides, identity_overrides, make,
+                                     obs_dim)
+from chronogem.envs.spec import SPECS, EnvSpec, GymReward, spec
 
-__all__ = ["BODY_NAMES", "ENGINE_FIELDS", "Env", "NAMES", "State", "TRAITS", "Traits", "batch_placement", "clip_actions", "engine_overrides",
+__all__ = ["BODY_NAMES", "ENGINE_FIELDS", "Env", "EnvSpec", "GymReward", "NAMES", "SPECS", "State", "batch_placement", "clip_actions", "engine_overrides",
            "identity_overrides", "make",
-           "obs_dim", "random_walk", "replicate", "rollout", "take", "traits", "uniform_actions"]
+           "obs_dim", "random_walk", "replicate", "rollout", "spec", "take", "uniform_actions"]

@@ -8,6 +8,7 @@ from typing import Any, Callable
 from chronogem import validate
 from chronogem.envs.core import Env
 from chronogem.envs.maze import Maze, MazeConfig
+from chronogem.envs.spec import SPECS
 
 _BODY_NAMES = ("hopper", "walker2d", "halfcheetah", "ant", "humanoid")
 
@@ -27,46 +28,7 @@ def engine_overrides(overrides: dict[str, Any] | None) -> dict[str, Any]:
     return {k: v for k, v in dict(overrides or {}).items() if k in ENGINE_FIELDS}
 NAMES: tuple[str, ...] = ("maze",) + _BODY_NAMES
 
-Extent = tuple[float, float, float, float]
-
-
-@dataclasses.dataclass(frozen=True)
-class Traits:
-    """What the tools do differently per env (reports, pictures, rendering), asked of this table by the env's
-    name instead of branched on it."""
-
-    rooms: bool
-    """The env has walls and named rooms (``walls``, ``free_cell_mask``, ``room_index``, ``config.rooms``):
-    reports give free-space coverage and room shares, and pictures draw the walls."""
-
-    body: bool
-    """A MuJoCo body: it can be rendered (videos, frames) and imitates demonstrations as videos."""
-
-    planar: bool
-    """The root moves along x only (a 2-D body): reports add the x histogram."""
-
-    grid: tuple[Extent, float]
-    """The fixed grid of coverage: (extent (x0, x1, y0, y1), cell). The maze is its square; the bodies a square
-    around the origin wide enough for what ChronoGEM reached on the GPU (points outside are counted as
-    outside, never dropped silently)."""
-
-
-_BODY = dict(rooms=False, body=True)
-TRAITS: dict[str, Traits] = {
-    "maze": Traits(rooms=True, body=False, planar=False, grid=((-100.0, 100.0, -100.0, 100.0), 2.0)),
-    "hopper": Traits(**_BODY, planar=True, grid=((-20.0, 20.0, -20.0, 20.0), 0.25)),
-    "walker2d": Traits(**_BODY, planar=True, grid=((-20.0, 20.0, -20.0, 20.0), 0.25)),
-    "halfcheetah": Traits(**_BODY, planar=True, grid=((-40.0, 40.0, -40.0, 40.0), 0.5)),
-    "ant": Traits(**_BODY, planar=False, grid=((-40.0, 40.0, -40.0, 40.0), 0.5)),
-    "humanoid": Traits(**_BODY, planar=False, grid=((-20.0, 20.0, -20.0, 20.0), 0.25)),
-}
-BODY_NAMES: tuple[str, ...] = tuple(n for n in NAMES if TRAITS[n].body)
-
-
-def traits(name: str) -> Traits:
-    """``TRAITS[name]``; an unknown name is a ValueError naming the valid ones."""
-    _check_name(name)
-    return TRAITS[name]
+BODY_NAMES: tuple[str, ...] = tuple(n for n in NAMES if SPECS[n].body)
 
 
 def _field_names(cls: type) -> set[str]:
@@ -123,7 +85,7 @@ def obs_dim(name: str, **overrides: Any) -> int:
     """The observation width of ``make(name, **overrides)`` without building it (no MJX model): the maze
     2, a body 3 per body of its MuJoCo model but the world. Overrides are checked as ``make`` checks them."""
     _check_name(name)
-    if not TRAITS[name].body:
+    if not SPECS[name].body:
         _maze_config(**overrides)
         return Maze.obs_dim
     from chronogem.envs.locomotion import asset_obs_dim
