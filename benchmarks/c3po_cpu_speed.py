@@ -36,7 +36,6 @@ import time
 from typing import Any
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-sys.path.insert(0, ROOT)
 
 # A goal set per body (what the goals are does not change the speed): hopper's random walk, ChronoGEM's others.
 GOALS = {name: os.path.join(ROOT, "benchmarks", "results", file) for name, file in (
@@ -92,7 +91,7 @@ def worker(v: dict[str, str], iters: int) -> dict[str, Any]:
     import torch
 
     import c3po  # noqa: F401  (chronogem first: JAX's settings)
-    from benchmarks.common import device_name
+    from chronogem.report import device_name
     from c3po.config import c3po_config
     from c3po.train import Trainer
 
@@ -166,12 +165,13 @@ def _run(text: str, args: argparse.Namespace) -> dict[str, Any]:
 
 
 def _report(rows: list[dict[str, Any]], out: str, load: tuple[tuple[float, ...], tuple[float, ...]]) -> None:
-    from benchmarks.common import markdown_table, write_atomic, write_json
+    from chronogem.files import write_text as write_atomic, write_json
+    from chronogem.report import markdown_table
     from chronogem.plots import bar_chart
 
     devices = sorted({r["device"] for r in rows if r.get("device")})
     write_json(os.path.join(out, "c3po_cpu_speed.json"), {"devices": devices, "rows": rows,
-                                                          "load_before": load[0], "load_after": load[1]})
+                                                          "load_before": load[0], "load_after": load[1]}, sort_keys=True)
     keys = ["env", "engine", "envs", "hidden", "batch", "ups", "emitters", "sharded", "torch_threads", "env_steps_per_s", "updates_per_s",
             "iteration_ms", "env_step_ms", "collect_ms", "updates_ms", "ms_per_update", "rest_ms",
             "env_only_steps_per_s", "error"]
@@ -201,9 +201,9 @@ def main() -> None:
     p.add_argument("--json", default=None, help=argparse.SUPPRESS)
     args = p.parse_args()
     if args.worker:
-        from benchmarks.common import write_json
+        from chronogem.files import write_json
 
-        write_json(args.json, worker(parse_variant(args.worker), args.iters))
+        write_json(args.json, worker(parse_variant(args.worker), args.iters), sort_keys=True)
         return
     for text in args.variants:
         parse_variant(text)  # a bad variant fails before the first one runs

@@ -36,7 +36,6 @@ import time
 from typing import Any
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-sys.path.insert(0, ROOT)
 
 DEFAULT_VARIANTS = ["hopper:cuda-graph:tf32", "hopper:cuda-graph-compiled:tf32", "hopper:cuda-graph:bf16",
                     "hopper:reduce-overhead:tf32", "walker2d:cuda-graph:tf32", "ant:cuda-graph:tf32"]
@@ -100,7 +99,6 @@ def _update_flops(trainer: Any) -> int:
 
 def worker(env_name: str, mode: str, precision: str, goals: str | None, small: bool, iters: int) -> dict[str, Any]:
     """One variant, measured in this process (see the module docstring)."""
-    import torch
 
     import c3po  # noqa: F401  (imports chronogem first: JAX's memory setting)
     from chronogem.precision import matmul_precision
@@ -121,7 +119,7 @@ def _measure(env_name: str, mode: str, precision: str, goals: str | None, small:
     import jax
     import torch
 
-    from benchmarks.common import device_name
+    from chronogem.report import device_name
     from c3po.train import Trainer
     from chronogem import envs
 
@@ -228,7 +226,8 @@ def _run_worker(variant: str, args: argparse.Namespace, first_env: str) -> dict[
 
 
 def _report(rows: list[dict[str, Any]], out: str, small: bool) -> None:
-    from benchmarks.common import markdown_table, write_atomic, write_json
+    from chronogem.files import write_text as write_atomic, write_json
+    from chronogem.report import markdown_table
     from chronogem.plots import bar_chart
 
     devices = sorted({r["device"] for r in rows if r.get("device")})
@@ -239,7 +238,7 @@ def _report(rows: list[dict[str, Any]], out: str, small: bool) -> None:
         ref = reference.get(r.get("env"))
         if ref and r.get("loop_env_steps_per_s"):
             r["x_reference"] = r["loop_env_steps_per_s"] / ref
-    write_json(os.path.join(out, "c3po_speed.json"), {"devices": devices, "small": small, "rows": rows})
+    write_json(os.path.join(out, "c3po_speed.json"), {"devices": devices, "small": small, "rows": rows}, sort_keys=True)
     keys = ["env", "mode", "precision", "float32_matmul", "loop_env_steps_per_s", "loop_updates_per_s", "ms_per_iteration",
             "x_reference", "updates_per_s", "ms_per_update", "tflop_per_s", "collector_env_steps_per_s",
             "host_sync", "error"]
@@ -283,9 +282,9 @@ def main() -> None:
 
             torch.set_num_threads(1)  # tiny networks: intra-op threads cost more than they give
         result = worker(env, mode, precision, args.goals, args.small, args.iters)
-        from benchmarks.common import write_json
+        from chronogem.files import write_json
 
-        write_json(args.json, result)
+        write_json(args.json, result, sort_keys=True)
         print(f"{args.worker}: {result['loop_env_steps_per_s']:.0f} env steps/s, {result['loop_updates_per_s']:.0f} "
               f"updates/s in the iteration; updates alone {result['updates_per_s']:.0f}/s "
               f"({result['tflop_per_s']:.1f} TFLOP/s); collector alone {result['collector_env_steps_per_s']:.0f}",

@@ -15,9 +15,9 @@ import sys
 import tempfile
 import time
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from benchmarks.common import device_name, write_atomic  # noqa: E402
+from chronogem.files import write_text as write_atomic
+from chronogem.report import device_name
 
 
 def run(env_name: str, cache: str, out: str) -> float:

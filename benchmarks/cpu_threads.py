@@ -24,12 +24,10 @@ from __future__ import annotations
 import argparse
 import os
 import statistics
-import sys
 import threading
 import time
 from typing import Any, Callable
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -129,7 +127,8 @@ def _time_all(fit_step: Callable[[], float], counts: dict[str, int], args: argpa
 def _report(args: argparse.Namespace, config: Any, facts: dict[str, Any], times: dict[tuple[str, str], list[float]],
             counts: dict[str, int]) -> None:
     """cpu_threads_TAG.json and .md."""
-    from benchmarks.common import markdown_table, write_atomic, write_json
+    from chronogem.files import write_text as write_atomic, write_json
+    from chronogem.report import markdown_table
 
     n_k = config.num_states * config.branching
     rows, results = [], []
@@ -143,7 +142,7 @@ def _report(args: argparse.Namespace, config: Any, facts: dict[str, Any], times:
     write_json(base + ".json", {**f, "rounds": args.rounds, "warmup": args.warmup,
                                 "fit": {"density": config.density, "hparams": dict(config.density_hparams),
                                         "candidates": n_k, "batch_size": config.batch_size,
-                                        "fit_epochs": config.fit_epochs, "lr": config.lr}, "results": results})
+                                        "fit_epochs": config.fit_epochs, "lr": config.lr}, "results": results}, sort_keys=True)
     md = (f"# Torch CPU threads for the maze explorer's density fit, JAX beside it\n\n"
           f"Device: **{f['device']}** ({f['cpus']} CPUs available; torch {f['torch']}, its default "
           f"{f['torch_default_threads']} threads; JAX {f['jax']} on the CPU). One fit step: {config.density} "
@@ -169,7 +168,7 @@ def main() -> None:
     import torch
 
     import chronogem  # noqa: F401  (JAX memory setting before JAX starts)
-    from benchmarks.common import device_name
+    from chronogem.report import device_name
     from chronogem import envs
     from chronogem.explorer import env_defaults
     from chronogem.cpu_threads import available_cpus, torch_cpu_threads

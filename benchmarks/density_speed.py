@@ -16,11 +16,9 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import os
-import sys
 import time
 import traceback
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -65,7 +63,7 @@ def _markdown(records: list[dict], tag: str, device_name: str, dim: int, layers:
               args: argparse.Namespace) -> str:
     import torch
 
-    from benchmarks.common import markdown_table
+    from chronogem.report import markdown_table
 
     rows = [[r["variant"], r.get("params", ""), r.get("train_ms_per_step", r.get("error", "")), r.get("score_s", ""),
              r.get("chronogem_step_s", ""), r.get("held_out_log_likelihood", ""), r.get("compile_s", "")]
@@ -84,7 +82,7 @@ def main() -> None:
     import torch
 
     import chronogem  # noqa: F401
-    from benchmarks.common import write_atomic, write_json
+    from chronogem.files import write_text as write_atomic, write_json
 
     cuda = torch.cuda.is_available()
     dev = torch.device("cuda" if cuda else "cpu")
@@ -117,7 +115,7 @@ def main() -> None:
         records.append(rec)
         print({k: (f"{x:.4g}" if isinstance(x, float) else x) for k, x in rec.items()}, flush=True)
         write_json(path + ".json", {"device": device_name, "dim": dim, "batch": batch, "n_score": n_score,
-                                    "torch": torch.__version__, "results": records})
+                                    "torch": torch.__version__, "results": records}, sort_keys=True)
         if cuda:
             torch.cuda.empty_cache()
     md = _markdown(records, tag, device_name, dim, layers, batch, n_score, args)

@@ -32,7 +32,6 @@ import time
 from typing import Any
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-sys.path.insert(0, ROOT)
 
 ENGINES = ("mjx", "mujoco")
 RECIPE = "envs=512,ups=4,jax=2,torch=1"  # the CPU recipe (c3po.CPU_DEFAULTS) in c3po_cpu_speed's variant form
@@ -46,7 +45,7 @@ def step_worker(body: str, engine: str, num: int, devices: int, threads: int, re
     import numpy as np
 
     import chronogem  # noqa: F401  (JAX's host devices first)
-    from benchmarks.common import device_name
+    from chronogem.report import device_name
     from chronogem import envs
 
     overrides = {"engine": engine} | ({"engine_threads": threads} if engine == "mujoco" else {})
@@ -199,12 +198,13 @@ def _medians(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
 
 
 def report(rows: list[dict[str, Any]], out: str, load: tuple) -> None:
-    from benchmarks.common import device_name, markdown_table, write_atomic, write_json
+    from chronogem.files import write_text as write_atomic, write_json
+    from chronogem.report import device_name, markdown_table
     from chronogem.plots import bar_chart
 
     device = device_name()
     write_json(os.path.join(out, "engine_speed.json"), {"device": device, "rows": rows, "load_before": load[0],
-                                                        "load_after": load[1], "date": time.strftime("%Y-%m-%d")})
+                                                        "load_after": load[1], "date": time.strftime("%Y-%m-%d")}, sort_keys=True)
     md = [f"# MJX and MuJoCo C side by side: {device}, {time.strftime('%Y-%m-%d')}\n",
           f"Every row a fresh process. Load average (1, 5, 15 min) before {load[0]}, after {load[1]}.\n"]
     steps = [r for r in rows if r.get("part") == "step"]
@@ -270,10 +270,10 @@ def main() -> None:
     p.add_argument("--json", default=None, help=argparse.SUPPRESS)
     args = p.parse_args()
     if args.step_worker:
-        from benchmarks.common import write_json
+        from chronogem.files import write_json
 
         body, engine, num, devices, threads = args.step_worker.split(":")
-        write_json(args.json, step_worker(body, engine, int(num), int(devices), int(threads), args.reps))
+        write_json(args.json, step_worker(body, engine, int(num), int(devices), int(threads), args.reps), sort_keys=True)
         return
     os.makedirs(os.path.join(args.out, "parts"), exist_ok=True)
     load0, rows = os.getloadavg(), []

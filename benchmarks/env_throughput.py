@@ -19,10 +19,8 @@ import concurrent.futures
 import dataclasses
 import math
 import os
-import sys
 import time
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 # Ablation variants, cumulative: each adds one option to the previous one. The last is the default.
 ABLATION: tuple[tuple[str, dict], ...] = (
@@ -162,7 +160,8 @@ def main() -> None:
     import torch
 
     import chronogem  # noqa: F401
-    from benchmarks.common import device_name, markdown_table, write_atomic, write_json
+    from chronogem.files import write_text as write_atomic, write_json
+    from chronogem.report import device_name, markdown_table
     from chronogem import envs
 
     platform = jax.devices()[0].platform
@@ -208,7 +207,7 @@ def main() -> None:
         print({k: (f"{v:.4g}" if isinstance(v, float) else v) for k, v in record.items()}, flush=True)
         payload = {"device": dev, "tag": tag, "xla_flags": os.environ.get("XLA_FLAGS", ""), "jax": jax.__version__,
                    "ablation_batch": None if args.no_ablation else 2**args.ablation_log2_batch, "results": rows}
-        write_json(results_path + ".json", payload)
+        write_json(results_path + ".json", payload, sort_keys=True)
     pool.shutdown()
     write_atomic(results_path + ".md", render_markdown(payload, markdown_table))
     print(open(results_path + ".md").read())

@@ -47,7 +47,6 @@ import time
 import numpy as np
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-sys.path.insert(0, ROOT)
 
 NFLOWS = ["--density-hparams", "hidden_features=32,num_layers=3,backend=nflows", "--no-compile-density"]
 VARIANTS = {  # every option spelled out, so that a change of the maze's defaults does not move a variant
@@ -106,7 +105,8 @@ def report(rows: list[dict], load: list, out: str, before_label: str = "this che
            before_root: str = "this checkout", dates: list[str] | None = None) -> str:
     """OUT/explore_main_job_speed.json and .md: every run, then each variant's mean over its seeds.
     ``before_root``: the name of the checkout that ran ``before`` (``_checkout_name``)."""
-    from benchmarks.common import device_name, markdown_table, write_atomic, write_json
+    from chronogem.files import write_text as write_atomic, write_json
+    from chronogem.report import device_name, markdown_table
 
     rooms = sorted({r for row in rows for r in (row.get("room_shares") or {})})
     uniform = uniform_room_shares()
@@ -115,7 +115,7 @@ def report(rows: list[dict], load: list, out: str, before_label: str = "this che
     write_json(os.path.join(out, "explore_main_job_speed.json"),
                {"device": device_name(), "date": date, "load_average": load, "before_from": before_label,
                 "before_root": before_root, "uniform_room_shares": uniform,
-                "distance_to_uniform": [tv.get(id(r)) for r in rows], "rows": rows})
+                "distance_to_uniform": [tv.get(id(r)) for r in rows], "rows": rows}, sort_keys=True)
     before = {r["seed"]: r["wall_s"] for r in rows if r["variant"] == "before" and "wall_s" in r}
     header = ["settings", "seed", "wall s", "fit s", "score s", "simulation s", *[f"share {r}" for r in rooms],
               "distance to uniform", "x faster than before (same seed)"]

@@ -15,10 +15,8 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import os
-import sys
 import time
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 
 def raw_step_time(env, cfg, steps: int) -> float:
@@ -101,7 +99,8 @@ def main() -> None:
     import numpy as np
 
     import chronogem  # noqa: F401
-    from benchmarks.common import device_name, markdown_table, write_atomic, write_json
+    from chronogem.files import write_text as write_atomic, write_json
+    from chronogem.report import device_name, markdown_table
     from chronogem import envs
     from chronogem.explorer import Explorer, env_prior, save_result
     from chronogem.plots import maze_heatmap, sky_view
@@ -124,7 +123,7 @@ def main() -> None:
     base = os.path.join(args.out, f"explore_scale_{args.env}_{tag}")
     if args.save_goals:
         save_result(base + "_goals.npz", args.env, result, cfg, env_overrides=overrides, with_ancestry=False)
-    write_json(base + ".json", record)
+    write_json(base + ".json", record, sort_keys=True)
     rows = [[k.replace("_s", ""), v] for k, v in split.items()] + [["raw env step at N*K", raw_step_s]]
     md = (f"# ChronoGEM on {args.env} ({tag})\n\nDevice: **{dev}**, engine {env.engine}. N={cfg.num_states}, K={cfg.branching}, "
           f"T={cfg.horizon}, density {cfg.density} {dict(cfg.density_hparams)}; {result.interactions} interactions "

@@ -18,7 +18,6 @@ import tempfile
 import time
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-sys.path.insert(0, ROOT)
 
 
 def worker(out: str, num: int, steps: int) -> None:
@@ -58,7 +57,8 @@ def main() -> None:
         return
     import numpy as np
 
-    from benchmarks.common import device_name, markdown_table, write_atomic, write_json
+    from chronogem.files import write_text as write_atomic, write_json
+    from chronogem.report import device_name, markdown_table
 
     os.makedirs(args.out, exist_ok=True)
     tmp, rows = tempfile.mkdtemp(prefix="xla_emitters_"), {}
@@ -75,7 +75,7 @@ def main() -> None:
     result = {"device": device_name(), "date": time.strftime("%Y-%m-%d"), "num": args.num, "steps": args.steps,
               "rows": list(rows.values()), "obs_max_difference_on_vs_off": drift,
               "obs_max_difference_on_vs_on": same}
-    write_json(os.path.join(args.out, "xla_emitters.json"), result)
+    write_json(os.path.join(args.out, "xla_emitters.json"), result, sort_keys=True)
     table = markdown_table(["fusion emitters", "compile s", "step ms", "largest |obs|"],
                            [[r["emitters"], r["compile_s"], r["step_ms"], r["obs_abs_max"]] for r in rows.values()])
     write_atomic(os.path.join(args.out, "xla_emitters.md"),

@@ -39,7 +39,7 @@ import torch
 from c3po.goals import goal_distance
 from c3po.imitation import pursue
 from chronogem import envs, validate
-from chronogem.files import atomic_write
+from chronogem.files import atomic_write, save_png
 
 if TYPE_CHECKING:  # mujoco is imported where it is used: importing c3po must not load a renderer
     import mujoco
@@ -299,13 +299,6 @@ class Offscreen:
 # --------------------------------------------------------------------------------------------------------
 # Files
 # --------------------------------------------------------------------------------------------------------
-
-
-def save_png(path: str, image: np.ndarray) -> None:
-    """Write an (H, W, 3) uint8 image as a PNG, atomically."""
-    from PIL import Image
-
-    atomic_write(path, lambda tmp: Image.fromarray(image).save(tmp, format="PNG"), ".png")
 
 
 def tile(frames: Sequence[np.ndarray], columns: int, labels: Sequence[str] | None = None) -> np.ndarray:

@@ -12,7 +12,8 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from chronogem.files import write_text
-from chronogem.plots import pyplot, save_png
+from chronogem.files import save_png
+from chronogem.plots import pyplot
 from chronogem.report import pm
 
 
@@ -86,7 +87,7 @@ def plot_success_curves(path: str, results: dict[str, Any]) -> None:
         axes[r][0].set_ylabel("success rate")
     fig.suptitle(f"{results['env']}: success within eps, {results['episode_length']}-step episodes", fontsize=10)
     fig.tight_layout()
-    save_png(fig, path)
+    save_png(path, fig)
     plt.close(fig)
 
 
@@ -102,7 +103,7 @@ def plot_ewga(path: str, results: dict[str, Any]) -> None:
     ax.set_ylabel("EWGA (entropy-weighted AUC)")
     ax.set_title(f"{results['env']}: Entropy Weighted Goal Achievement", fontsize=9)
     fig.tight_layout()
-    save_png(fig, path)
+    save_png(path, fig)
     plt.close(fig)
 
 
@@ -152,7 +153,7 @@ def plot_training_curves(path: str, runs: Mapping[str, str], title: str = "C3PO 
     ax_e.legend(fontsize=7)
     fig.suptitle(title, fontsize=10)
     fig.tight_layout()
-    save_png(fig, path)
+    save_png(path, fig)
     plt.close(fig)
 
 

@@ -57,7 +57,6 @@ from c3po.report import plot_training_curves
 from c3po.run_log import LOSSES, METRICS, RunLog
 from chronogem import bridge, envs
 from chronogem.interrupt import deferred_interrupt
-from chronogem.precision import matmul_precision
 from chronogem.agents import SAC, Collector, Every, Hooks, Loop, ReplayBuffer, policy_parts, read_back, run_loop
 from chronogem.dataset import GoalSet, load_goals, split
 from chronogem.distributed import Dist, broadcast_module_

@@ -14,6 +14,7 @@ import shutil
 import tempfile
 from typing import IO, Any, Callable, Iterator
 
+import numpy as np
 import torch
 
 
@@ -50,6 +51,16 @@ def atomic_file(path: str, write: Callable[[IO], None], mode: str = "w") -> str:
 
 def write_text(path: str, text: str) -> str:
     return atomic_file(path, lambda f: f.write(text))
+
+
+def save_png(path: str, picture: Any, dpi: int = 120) -> str:
+    """A PNG of ``picture``, atomically: an (H, W, 3) uint8 image array, or a matplotlib figure (at ``dpi``).
+    The temporary name is ``atomic_write``'s, which ``remove_stale_temporaries`` knows."""
+    if isinstance(picture, np.ndarray):
+        from PIL import Image
+
+        return atomic_write(path, lambda tmp: Image.fromarray(picture).save(tmp, format="PNG"), ".png")
+    return atomic_write(path, lambda tmp: picture.savefig(tmp, dpi=dpi, format="png"), ".png")
 
 
 def write_json(path: str, payload: Any, **dumps: Any) -> str:

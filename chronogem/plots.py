@@ -3,17 +3,9 @@ the comparisons of methods (entropy boxes, heatmaps side by side on one colour s
 
 from __future__ import annotations
 
-import os
-
 import numpy as np
 
-
-def save_png(fig, path: str) -> None:
-    """Save a matplotlib figure as PNG atomically (temporary file, then rename)."""
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    tmp = path + ".tmp.png"
-    fig.savefig(tmp, dpi=120)
-    os.replace(tmp, path)
+from chronogem.files import save_png
 
 
 def log_frequency(xy: np.ndarray, extent: tuple[float, float, float, float], cell: float) -> np.ndarray:
@@ -46,7 +38,7 @@ def maze_heatmap(path: str, xy: np.ndarray, walls: np.ndarray, title: str, cell:
     ax.set_title(title, fontsize=9)
     fig.colorbar(im, ax=ax, label="log10 count per cell")
     fig.tight_layout()
-    save_png(fig, path)
+    save_png(path, fig)
     plt.close(fig)
 
 
@@ -67,7 +59,7 @@ def sky_view(path: str, xy: np.ndarray, title: str, cells: int = 64) -> None:
     ax.set_title(title, fontsize=9)
     fig.colorbar(im, ax=ax, label="log10 count per cell")
     fig.tight_layout()
-    save_png(fig, path)
+    save_png(path, fig)
     plt.close(fig)
 
 
@@ -99,7 +91,7 @@ def entropy_boxplot(path: str, entropies: dict[str, list[float]], title: str) ->
     ax.set_ylabel("entropy upper bound (nats)")
     ax.set_title(title, fontsize=9)
     fig.tight_layout()
-    save_png(fig, path)
+    save_png(path, fig)
     plt.close(fig)
 
 
@@ -137,7 +129,7 @@ def heatmap_grid(path: str, panels: list[tuple[str, np.ndarray]], extent: tuple[
         ax.set_xlabel("x")
     axes[0][0].set_ylabel("y")
     fig.colorbar(im, ax=list(axes[0]), label="log10 count per cell", shrink=0.9)
-    save_png(fig, path)
+    save_png(path, fig)
     plt.close(fig)
 
 
@@ -163,7 +155,7 @@ def x_histograms(path: str, xs: dict[str, np.ndarray], bins: int = 60, title: st
     if title:
         ax.set_title(title, fontsize=9)
     fig.tight_layout()
-    save_png(fig, path)
+    save_png(path, fig)
     plt.close(fig)
 
 
@@ -189,7 +181,7 @@ def entropy_panels(path: str, panels: dict[str, dict[str, list[float]]],
         pad = 0.15 * (hi - lo) + 1e-6
         ax.set_ylim(lo - pad, hi + pad)
     fig.tight_layout()
-    save_png(fig, path)
+    save_png(path, fig)
     plt.close(fig)
 
 
@@ -205,5 +197,5 @@ def bar_chart(path: str, labels: list[str], values: list[float], ylabel: str, ti
     ax.set_ylabel(ylabel)
     ax.set_title(title, fontsize=9)
     fig.tight_layout()
-    save_png(fig, path)
+    save_png(path, fig)
     plt.close(fig)

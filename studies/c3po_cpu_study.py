@@ -30,7 +30,6 @@ import time
 from typing import Any
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-sys.path.insert(0, ROOT)
 
 # Arms: C3PO settings (flat names, as `c3po train` takes them) over the recipe (and --base). Values as the command line takes them.
 ARMS: dict[str, dict[str, str]] = {
@@ -110,10 +109,12 @@ def _mean(values: list[float]) -> float:
 
 
 def report(out: str, runs: list[dict[str, Any]], title: str) -> None:
-    from benchmarks.common import device_name, markdown_table, write_atomic, write_json
-    from chronogem.plots import pyplot, save_png
+    from chronogem.files import write_text as write_atomic, write_json
+    from chronogem.report import device_name, markdown_table
+    from chronogem.files import save_png
+    from chronogem.plots import pyplot
 
-    write_json(os.path.join(out, "study.json"), {"device": device_name(), "runs": runs})
+    write_json(os.path.join(out, "study.json"), {"device": device_name(), "runs": runs}, sort_keys=True)
     cols = ["arm", "seed", "env_steps", "eps", "anneals", "success_rate_running", "success@1", "success@0.25",
             "success@0.1", "auc", "env_steps_per_s", "time_s"]
     per_run = [[r.get(c, "") for c in cols] for r in runs]
@@ -138,7 +139,7 @@ def report(out: str, runs: list[dict[str, Any]], title: str) -> None:
             ax.plot(runs[0]["eps_grid"], mean, color=f"C{i}", label=f"{a} (AUC {_mean([r['auc'] for r in runs if r['arm'] == a]):.2f})")
     ax.set_xscale("log"), ax.set_ylim(-0.02, 1.02), ax.set_xlabel("eps (squared distance, m^2)")
     ax.set_ylabel("held-out goals reached"), ax.legend(fontsize=8), ax.set_title(title, fontsize=9)
-    save_png(fig, os.path.join(out, "success_curves.png"))
+    save_png(os.path.join(out, "success_curves.png"), fig)
 
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
     for i, a in enumerate(arms):
@@ -154,7 +155,7 @@ def report(out: str, runs: list[dict[str, Any]], title: str) -> None:
     for ax in axes:
         ax.set_xlabel("env steps")
     fig.suptitle(title, fontsize=9)
-    save_png(fig, os.path.join(out, "training.png"))
+    save_png(os.path.join(out, "training.png"), fig)
 
 
 def main() -> None:
@@ -182,9 +183,9 @@ def main() -> None:
             if not os.path.exists(done):
                 print(f"[{time.strftime('%H:%M:%S')}] {arm} seed {seed}: training", flush=True)
                 train_run(run, args.env, args.goals, settings, seed, args.steps)
-                from benchmarks.common import write_json
+                from chronogem.files import write_json
 
-                write_json(done, {"settings": settings, "seed": seed, **evaluate_run(run, args.env, args.goals)})
+                write_json(done, {"settings": settings, "seed": seed, **evaluate_run(run, args.env, args.goals)}, sort_keys=True)
             record = json.load(open(done))
             runs.append({"arm": arm, "seed": seed, "run": run, "settings": settings, **final_metrics(run), **record})
             print(f"[{time.strftime('%H:%M:%S')}] {arm} seed {seed}: eps {runs[-1]['eps']:.3g}, success@0.25 "

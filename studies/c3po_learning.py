@@ -14,10 +14,7 @@ from __future__ import annotations
 import argparse
 import csv
 import math
-import os
-import sys
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from c3po.report import plot_training_curves, read_training_metrics  # noqa: E402
 from chronogem.files import atomic_file, write_text  # noqa: E402

@@ -14,11 +14,9 @@ from __future__ import annotations
 
 import argparse
 import os
-import sys
 
 import numpy as np
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 EPS = (1.0, 10.0, 100.0)  # squared maze units: within 1, 3.2 and 10 units of the goal
 
@@ -65,7 +63,8 @@ def main() -> None:
     p.add_argument("--goals", required=True, help="its goal file")
     p.add_argument("--out", required=True)
     args = p.parse_args()
-    from benchmarks.common import device_name, markdown_table, write_atomic, write_json
+    from chronogem.files import write_text as write_atomic, write_json
+    from chronogem.report import device_name, markdown_table
 
     seeds = (0, 1, 2)
     r = closest_points(args.run, args.goals, seeds)
@@ -85,7 +84,7 @@ def main() -> None:
     os.makedirs(args.out, exist_ok=True)
     write_json(os.path.join(args.out, "reach.json"), {"device": device_name(), "run": args.run, "seeds": list(seeds),
                                                       "episode_length": r["steps"], "per_room": per_room,
-                                                      "all": overall, "eps": list(EPS)})
+                                                      "all": overall, "eps": list(EPS)}, sort_keys=True)
     header = ["room of the goal", "goals"] + [f"reached within eps {e:g}" for e in EPS]
     write_atomic(os.path.join(args.out, "reach.md"),
                  f"# C3PO on the maze: held-out goals reached, by room\n\n{device_name()}; run `{args.run}`; one "
@@ -100,7 +99,8 @@ def _plot(path: str, r: dict, per_room: dict, overall: dict) -> None:
     """The maze with its walls and rooms, each goal joined to the closest point reached (seed 0)."""
     from matplotlib.patches import Rectangle
 
-    from chronogem.plots import pyplot, save_png
+    from chronogem.files import save_png
+    from chronogem.plots import pyplot
 
     env, goals, dist = r["env"], r["goals"], r["distance"]
     plt = pyplot()
@@ -127,7 +127,7 @@ def _plot(path: str, r: dict, per_room: dict, overall: dict) -> None:
     ax.set_title(f"C3PO on the maze: {overall['success@10']:.0%} of {len(goals)} held-out goals within 3.2 units",
                  fontsize=9)
     fig.tight_layout()
-    save_png(fig, path)
+    save_png(path, fig)
 
 
 if __name__ == "__main__":

@@ -22,7 +22,6 @@ import sys
 
 import numpy as np
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from chronogem import plots  # noqa: E402
 from chronogem.compare import METHODS  # noqa: E402

@@ -25,10 +25,8 @@ from __future__ import annotations
 import argparse
 import itertools
 import os
-import sys
 import time
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 # Per scale: rollouts, horizon, epochs, and the configurations of each model (grids around the paper's
 # selected values; the paper's table lists the full grid it searched).
@@ -103,7 +101,7 @@ def main() -> None:
     from tqdm import tqdm
 
     import chronogem  # noqa: F401
-    from benchmarks.common import device_name
+    from chronogem.report import device_name
     from chronogem import density
 
     scale = SCALES[args.scale]
@@ -180,10 +178,10 @@ def write_report(base: str, curves: dict, envs_: list[str], all_envs: list[str],
                  shapes: dict, before: dict | None = None) -> str:
     """Select each model's best configuration over the environments in ``envs_`` (the paper's Algorithm)
     and write BASE.json, .md and .png atomically; returns the markdown."""
-    import numpy as np
     import torch
 
-    from benchmarks.common import markdown_table, write_atomic, write_json
+    from chronogem.files import write_text as write_atomic, write_json
+    from chronogem.report import markdown_table
 
     auc, best, config_rows, comparison, norm = _select(curves, envs_, models, configs, fit_seconds)
     missing = [e for e in all_envs if e not in envs_]
@@ -195,7 +193,7 @@ def write_report(base: str, curves: dict, envs_: list[str], all_envs: list[str],
         "best_config": {m: configs[m][best[m]] for m in models},
         "data": {e: shapes[e] for e in envs_},
         "before": before,
-    })
+    }, sort_keys=True)
     shape_rows = [[e] + [shapes[e][k] for k in ("states", "distinct", "dims", "constant", "local_dims")]
                   + ["yes" if shapes[e]["local_dims"] < shapes[e]["dims"] - shapes[e]["constant"] else "no"]
                   for e in envs_]
@@ -254,7 +252,7 @@ def _select(curves: dict, envs_: list[str], models: list[str], configs: dict, fi
 
 
 def _before_markdown(before: dict, envs_: list[str], models: list[str], auc: dict, best: dict) -> str:
-    from benchmarks.common import markdown_table
+    from chronogem.report import markdown_table
 
     shared = [e for e in envs_ if e in before["envs"]]
     rows = [[m] + [v for e in shared for v in (before["auc"][m][e], auc[(e, m, best[m])])]
@@ -280,9 +278,9 @@ def _bar_plot(path: str, models: list[str], envs_: list[str], norm: dict, dev_na
     ax.set_title(f"Density models, best configurations ({dev_name})", fontsize=9)
     ax.legend(fontsize=7, ncol=2)
     fig.tight_layout()
-    from chronogem.plots import save_png
+    from chronogem.files import save_png
 
-    save_png(fig, path)
+    save_png(path, fig)
 
 
 if __name__ == "__main__":

@@ -13,10 +13,8 @@ from __future__ import annotations
 
 import argparse
 import os
-import sys
 import time
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 # min_ess_fraction=None: the exact density^-temperature weights these variants are measured with (not the
 # adaptive tempering that ExplorerConfig's defaults apply for the bodies).
@@ -52,7 +50,8 @@ def main() -> None:
     args = p.parse_args()
 
     import chronogem  # noqa: F401
-    from benchmarks.common import device_name, markdown_table, write_atomic, write_json
+    from chronogem.files import write_text as write_atomic, write_json
+    from chronogem.report import device_name, markdown_table
     from chronogem import envs
     from chronogem.envs.maze import COMPACT_LAYOUT
 
@@ -73,7 +72,7 @@ def main() -> None:
         results[name] = _run_variant(env, name, base, args)
         write_json(path + ".json", {"device": device_name(), "layout": args.layout,
                                     "base": {k: str(v) for k, v in base.items()},
-                                    "horizon": args.horizon, "seed": args.seed, "rooms": rooms, "results": results})
+                                    "horizon": args.horizon, "seed": args.seed, "rooms": rooms, "results": results}, sort_keys=True)
 
     checkpoints = [t for t in (100, 200, 300, 400, 600, 800, 1000) if t <= args.horizon] + (
         [args.horizon] if args.horizon not in (100, 200, 300, 400, 600, 800, 1000) else [])
@@ -137,9 +136,9 @@ def _plot(path: str, results: dict, rooms: list[str], uniform: list[float]) -> N
     axes[0].set_ylabel("share of the N states")
     axes[-1].legend(fontsize=7)
     fig.tight_layout()
-    from chronogem.plots import save_png
+    from chronogem.files import save_png
 
-    save_png(fig, path)
+    save_png(path, fig)
 
 
 if __name__ == "__main__":

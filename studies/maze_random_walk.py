@@ -9,9 +9,7 @@ from __future__ import annotations
 
 import argparse
 import os
-import sys
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 
 def main() -> None:
@@ -25,7 +23,8 @@ def main() -> None:
     import jax
 
     import chronogem  # noqa: F401
-    from benchmarks.common import markdown_table, write_atomic, write_json
+    from chronogem.files import write_text as write_atomic, write_json
+    from chronogem.report import markdown_table
     from chronogem import envs
     from chronogem.envs.maze import random_walk_room_fractions
 
@@ -33,7 +32,7 @@ def main() -> None:
     results = {t: random_walk_room_fractions(maze, jax.random.key(args.seed), args.num, t) for t in args.steps}
     names = list(next(iter(results.values())))
     write_json(os.path.join(args.out, "maze_random_walk.json"),
-               {"num": args.num, "seed": args.seed, "fractions_by_steps": results})
+               {"num": args.num, "seed": args.seed, "fractions_by_steps": results}, sort_keys=True)
     md = (f"# Uniform random walk in the default maze\n\n{args.num} walkers from the start point, seed "
           f"{args.seed}: fraction ending in each room.\n\n"
           + markdown_table(["steps"] + names, [[t] + [results[t][n] for n in names] for t in args.steps]))

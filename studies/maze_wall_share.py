@@ -15,11 +15,8 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import os
-import sys
 import time
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 import numpy as np  # noqa: E402
 
@@ -59,7 +56,8 @@ def main() -> None:
     p.add_argument("--seed", type=int, default=0)
     args = p.parse_args()
 
-    from benchmarks.common import device_name, write_json
+    from chronogem.files import write_json
+    from chronogem.report import device_name
     from chronogem import bridge, envs
     from chronogem.cpu_threads import set_torch_cpu_threads
     from chronogem.explorer import Explorer, env_config
@@ -84,7 +82,7 @@ def main() -> None:
         print(rows[-1], flush=True)
     result = {"device": device_name(), "num_states": args.num_states, "horizon": args.horizon, "within": args.within,
               "seed": args.seed, "rows": rows}
-    write_json(args.out + ".json", result)
+    write_json(args.out + ".json", result, sort_keys=True)
     md = [f"# ChronoGEM's maze states against walls: {device_name()}\n",
           f"Default layout, N = {args.num_states}, K = 4, T = {args.horizon}, seed {args.seed}: the share of final "
           f"states within {args.within:g} of a wall or of the square's edge.\n",

@@ -12,9 +12,7 @@ from __future__ import annotations
 
 import argparse
 import os
-import sys
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 CHECKPOINTS = (1, 2, 5, 10, 20)
 
@@ -31,7 +29,8 @@ def main() -> None:
     import numpy as np
 
     import chronogem  # noqa: F401
-    from benchmarks.common import markdown_table, write_atomic, write_json
+    from chronogem.files import write_text as write_atomic, write_json
+    from chronogem.report import markdown_table
     from chronogem import envs
     from chronogem.envs.locomotion import mujoco_rollout
 
@@ -56,7 +55,7 @@ def main() -> None:
             records.append({"body": body, "variant": label, "max_abs_error_after_steps": errs})
             rows.append([body, label] + [errs[t] for t in CHECKPOINTS])
             print(rows[-1], flush=True)
-    write_json(os.path.join(args.out, "mujoco_agreement.json"), {"num_states": args.num, "results": records})
+    write_json(os.path.join(args.out, "mujoco_agreement.json"), {"num_states": args.num, "results": records}, sort_keys=True)
     md = ("# MJX (float32) vs MuJoCo C (float64): largest body-position difference\n\n"
           f"{args.num} states per body from reset, the same uniform random actions; metres.\n\n"
           + markdown_table(["body", "variant"] + [f"after {t} steps" for t in CHECKPOINTS], rows))

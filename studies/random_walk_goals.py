@@ -7,10 +7,7 @@ of T steps, in ChronoGEM's goal format (``chronogem.dataset``), with the interac
 from __future__ import annotations
 
 import argparse
-import os
-import sys
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 
 def main() -> None:

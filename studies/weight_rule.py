@@ -26,7 +26,6 @@ from typing import Any
 import numpy as np
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-sys.path.insert(0, ROOT)
 
 N, K, T = 1024, 4, 128  # the study's sizes: every variant's and the random walk's budget is N * K * T
 BASE = ["--num-states", str(N), "--branching", str(K), "--horizon", str(T), "--density-hparams",
@@ -79,7 +78,7 @@ def random_walk(env_name: str, seed: int, out: str) -> str:
     folder = os.path.join(out, "runs", f"{RANDOM_WALK}_seed{seed}")
     if os.path.exists(os.path.join(folder, "summary.json")):
         return folder
-    from benchmarks.common import write_json
+    from chronogem.files import write_json
     from chronogem import envs
     from chronogem.baselines import RandomWalkConfig, random_walk_goals, save_random_walk
 
@@ -90,7 +89,7 @@ def random_walk(env_name: str, seed: int, out: str) -> str:
     os.makedirs(folder, exist_ok=True)
     save_random_walk(os.path.join(folder, "goals.npz"), env_name, state, config)
     write_json(os.path.join(folder, "summary.json"), {"wall_s": time.perf_counter() - t0,
-                                                      "interactions": info["interactions"]})
+                                                      "interactions": info["interactions"]}, sort_keys=True)
     return folder
 
 
@@ -147,11 +146,12 @@ def measured(folder: str, env_name: str, num_states: int | None = None,
 
 
 def report(rows: list[dict[str, Any]], out: str, env_name: str) -> None:
-    from benchmarks.common import device_name, markdown_table, write_atomic, write_json
+    from chronogem.files import write_text as write_atomic, write_json
+    from chronogem.report import device_name, markdown_table
     from chronogem import plots
 
     write_json(os.path.join(out, "weight_rule.json"), {"env": env_name, "device": device_name(), "base": BASE,
-                                                       "variants": VARIANTS, "rows": rows})
+                                                       "variants": VARIANTS, "rows": rows}, sort_keys=True)
     keys = ["variant", "seed", "ess_median", "ess_below_2", "log_prob_std_median", "beta_median", "distinct_median", "distinct_last",
             "num_distinct", "measured_states", "entropy", "entropy_knn", "entropy_knn20", "num_parents", "entropy_knn_thinned",
             "entropy_knn_same_size", "grid_occupied", "wall_s"]
@@ -172,7 +172,7 @@ def report(rows: list[dict[str, Any]], out: str, env_name: str) -> None:
         ax.semilogy(np.arange(1, len(r["ess"]) + 1), r["ess"], label=f"{r['variant']} seed {r['seed']}", lw=1)
     ax.set_xlabel("step"), ax.set_ylabel("ESS of the weights"), ax.legend(fontsize=7)
     ax.set_title(f"ChronoGEM's weight rule on {env_name}: ESS per step ({device_name()})")
-    plots.save_png(fig, os.path.join(out, "weight_rule.png"))
+    plots.save_png(os.path.join(out, "weight_rule.png"), fig)
 
 
 def kept_rows(path: str, variants: list[str]) -> list[dict[str, Any]]:

@@ -13,14 +13,12 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import sys
 import time
 from typing import Any
 
 import numpy as np
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-sys.path.insert(0, ROOT)
 
 ESTIMATES = {"entropy": "entropy bound", "entropy_knn": "k-NN, k = 3", "entropy_knn20": "k-NN, k = 20",
              "entropy_knn_thinned": "k-NN, k = 3, one per parent", "grid_occupied": "grid cells occupied"}
@@ -54,7 +52,8 @@ def main() -> None:
     p.add_argument("--root", required=True, help="folder holding BODY/weight_rule.json")
     p.add_argument("--variants", nargs="+", required=True, help="the first is the one the others are set against")
     args = p.parse_args()
-    from benchmarks.common import markdown_table, write_atomic
+    from chronogem.files import write_text as write_atomic
+    from chronogem.report import markdown_table
     from chronogem import plots
 
     studies = {}
@@ -96,7 +95,7 @@ def main() -> None:
     fig.suptitle(f"ChronoGEM's weight rule (nats, joint coordinates; points: seeds, lines: their mean), {device}",
                  fontsize=9)
     fig.tight_layout()
-    plots.save_png(fig, os.path.join(args.root, "bodies.png"))
+    plots.save_png(os.path.join(args.root, "bodies.png"), fig)
     print(md)
 
 

@@ -403,7 +403,7 @@ API_CASES: list[tuple[str, Callable[[dict], Any], type[Exception], tuple[str, ..
      ValueError, ("batch_size",)),
     ("density dim 2.5", lambda f: density.make("nsf", 2.5), ValueError, ("'nsf'", "dim must be an integer", "2.5")),
     ("density load missing", lambda f: density.load(f["missing"]), FileNotFoundError,
-     ("no density-model file", "missing.npz")),
+     ("no density model at", "missing.npz")),
     ("density load a folder", lambda f: density.load(f["dir"]), FileNotFoundError, ("(a folder)",)),
     ("goals a folder", lambda f: dataset.load_goals(f["dir"]), ValueError, ("is a folder, not a goal file",)),
     ("log_prob NaN", lambda f: _log_prob(torch.tensor([[0.0, 1.0], [float("nan"), 0.0]])), ValueError,

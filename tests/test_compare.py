@@ -177,7 +177,7 @@ def test_entropy_panels_name_their_estimate(tmp_path, monkeypatch) -> None:
     from chronogem import plots
 
     labels = []
-    monkeypatch.setattr(plots, "save_png", lambda fig, path: labels.append([ax.get_ylabel() for ax in fig.axes]))
+    monkeypatch.setattr(plots, "save_png", lambda path, fig: labels.append([ax.get_ylabel() for ax in fig.axes]))
     panels = {"hopper": {"chronogem": [-9.0], "random": [-13.0]}, "ant": {"random": [11.5]}}
     plots.entropy_panels(str(tmp_path / "b.png"), panels)
     plots.entropy_panels(str(tmp_path / "k.png"), panels, ylabel="k-NN entropy (nats)")

@@ -12,9 +12,7 @@ import sys
 import numpy as np
 import pytest
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-
-from studies import compare_bodies, compare_neighbours, weight_rule, weight_rule_bodies  # noqa: E402
+from studies import compare_bodies, compare_neighbours, weight_rule, weight_rule_bodies
 
 D = 3
 STD = np.array([1.0, 2.0, 0.5])

@@ -95,11 +95,11 @@ def test_unknown_names_and_corrupt_files(tmp_path) -> None:
     bad = os.path.join(tmp_path, "bad.pt")
     with open(bad, "wb") as f:
         f.write(b"not a checkpoint")
-    with pytest.raises(ValueError, match="not a readable density-model file"):
+    with pytest.raises(ValueError, match="corrupt or unreadable density model"):
         density.load(bad)
     foreign = os.path.join(tmp_path, "foreign.pt")
     torch.save({"weights": torch.zeros(2)}, foreign)
-    with pytest.raises(ValueError, match="not a chronogem density-model file"):
+    with pytest.raises(ValueError, match="not a density model file"):
         density.load(foreign)
     with pytest.raises(ValueError, match="NaN"):
         density.fit(density.make("gaussian", 2), torch.tensor([[0.0, float("nan")], [1.0, 2.0]]))

@@ -7,7 +7,6 @@ process writes what it found to a JSON file that the tests read."""
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import os
 

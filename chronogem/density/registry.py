@@ -15,7 +15,9 @@ from chronogem.density.autoregressive import MADE, RNADE, MADEConfig, RNADEConfi
 from chronogem.density.base import DensityModel
 from chronogem.density.flows import MAF, NSF, MAFConfig, NSFConfig, RealNVP, RealNVPConfig
 from chronogem.density.gaussian import Gaussian, GaussianConfig, Mixture, MixtureConfig
-from chronogem.files import atomic_file
+from chronogem.files import atomic_file, load_torch
+
+FORMAT = "chronogem.density/1"  # the "format" entry of a saved model
 
 MODELS: dict[str, tuple[type[DensityModel], type]] = {
     "gaussian": (Gaussian, GaussianConfig),
@@ -79,7 +81,7 @@ def check_fields(config: Any, name_field: str, hparams_field: str, **fixed: Any)
 def save(model: DensityModel, path: str) -> None:
     """Write the model (name, dim, config, weights, standardisation) to ``path`` atomically."""
     payload = {
-        "format": "chronogem.density/1",
+        "format": FORMAT,
         "name": model.name,
         "dim": model.dim,
         "config": dataclasses.asdict(model.config),
@@ -89,16 +91,10 @@ def save(model: DensityModel, path: str) -> None:
 
 
 def load(path: str, map_location: str | torch.device = "cpu") -> DensityModel:
-    """A model written by ``save``; a missing, corrupt or foreign file is a clear error."""
-    if not os.path.isfile(path):
-        raise FileNotFoundError(f"no density-model file at {path}" + (" (a folder)" if os.path.isdir(path) else ""))
-    try:
-        payload = torch.load(path, map_location=map_location, weights_only=True)
-    except Exception as err:
-        first = str(err).strip().splitlines()[0] if str(err).strip() else ""  # torch adds paragraphs of advice
-        raise ValueError(f"{path}: not a readable density-model file ({type(err).__name__}: {first})") from err
-    if not isinstance(payload, dict) or payload.get("format") != "chronogem.density/1":
-        raise ValueError(f"{path}: not a chronogem density-model file")
+    """A model written by ``save``; a missing, corrupt or foreign file is a clear error (``files.load_torch``)."""
+    if os.path.isdir(path):
+        raise FileNotFoundError(f"no density model at {path} (a folder)")
+    payload = load_torch(path, FORMAT, "density model")
     model = make(payload["name"], payload["dim"], **payload["config"])
     model.load_state_dict(payload["state_dict"])
     return model.to(map_location).eval()
