@@ -60,8 +60,7 @@ def _summary(env_name: str, env: envs.Env, result: ExploreResult, wall: float) -
                "distinct_states": len(distinct_rows(bridge.to_torch(result.states.obs))),
                "diverged_total": sum(s.invalid for s in result.stats), **totals}
     if envs.spec(env_name).rooms:
-        rooms = np.asarray(env.room_index(result.states.obs))
-        summary["room_shares"] = {n: float(np.mean(rooms == i)) for i, (n, _) in enumerate(env.config.rooms)}
+        summary["room_shares"] = env.room_shares(result.states.obs)
     return summary
 
 

@@ -25,7 +25,6 @@ import os
 import time
 from typing import Any, Callable
 
-import jax.numpy as jnp
 import numpy as np
 import torch
 from tqdm import tqdm
@@ -239,8 +238,7 @@ def point_metrics(coords: np.ndarray, xy: np.ndarray, env: Any, env_name: str, c
     if spec.rooms:
         free = env.free_cell_mask(cell)
         record.update({f"free_{k}": v for k, v in metrics.free_space_coverage(xy, free, extent, cell).items()})
-        rooms = np.asarray(env.room_index(jnp.asarray(xy, jnp.float32)))
-        record["room_shares"] = {name: float(np.mean(rooms == i)) for i, (name, _) in enumerate(env.config.rooms)}
+        record["room_shares"] = env.room_shares(xy)
     if spec.planar:
         h = metrics.x_histogram(xy[:, 0], bins=int((extent[1] - extent[0]) / cell), range=(extent[0], extent[1]))
         record.update({f"x_{k}": v for k, v in h.items() if k not in ("counts", "edges")})

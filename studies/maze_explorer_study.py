@@ -100,14 +100,12 @@ def _run_variant(env, name: str, base: dict, args: argparse.Namespace) -> dict:
     from chronogem.explorer import Explorer, ExplorerConfig
     from chronogem.metrics import free_space_coverage
 
-    rooms = env.config.rooms
     cfg = ExplorerConfig(**{**base, **VARIANTS[name], "horizon": args.horizon, "seed": args.seed})
     shares, ess = {}, []
 
     def on_step(t, state):
         if t % args.every == 0 or t == args.horizon:
-            idx = np.asarray(env.room_index(state.obs))
-            shares[t] = [float(np.mean(idx == i)) for i in range(len(rooms))]
+            shares[t] = list(env.room_shares(state.obs).values())
 
     t0 = time.perf_counter()
     res = Explorer(env, cfg).run(progress=True, log=lambda s: ess.append(s.ess), on_step=on_step)

@@ -75,9 +75,8 @@ def main() -> None:
         t0 = time.perf_counter()
         result = Explorer(env, config).run(progress=False)
         xy = np.asarray(env.root_xy(result.states), np.float64)
-        rooms = np.asarray(env.room_index(result.states.obs))
         rows.append({"setting": name, "share": float(np.mean(wall_distance(xy, walls) <= args.within)),
-                     "top_left_share": float(np.mean(rooms == 2)), "wall_s": time.perf_counter() - t0,
+                     "top_left_share": env.room_shares(result.states.obs)["top_left"], "wall_s": time.perf_counter() - t0,
                      "fields": {k: v for k, v in fields.items()}})
         print(rows[-1], flush=True)
     result = {"device": device_name(), "num_states": args.num_states, "horizon": args.horizon, "within": args.within,

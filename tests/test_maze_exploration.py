@@ -34,8 +34,7 @@ def compact():
 def test_chronogem_fills_every_room(compact) -> None:
     res = Explorer(compact, CONFIG).run(progress=False)
     xy = np.asarray(res.states.obs)
-    rooms = np.asarray(compact.room_index(xy))
-    shares = {n: float(np.mean(rooms == i)) for i, (n, _) in enumerate(compact.config.rooms)}
+    shares = compact.room_shares(xy)
     cover = free_space_coverage(xy, compact.free_cell_mask(CELL), (-100, 100, -100, 100), CELL)
     print("room shares", shares, "coverage", cover)
     assert shares["top_left"] > 0.15 and min(shares.values()) > 0.15, shares

@@ -17,13 +17,14 @@ second room at the bottom left, and a second narrow corridor up into the top-lef
 from __future__ import annotations
 
 import dataclasses
+from typing import Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from chronogem import validate
-from chronogem.envs.core import State, clip_actions
+from chronogem.envs.core import State, clip_actions, random_walk
 
 Rect = tuple[float, float, float, float]  # (x_min, y_min, x_max, y_max)
 
@@ -245,6 +246,15 @@ class Maze:
         pts = np.stack([xx.ravel(), yy.ravel()], -1).astype(np.float32)
         return ~np.asarray(self.in_wall(pts)).reshape(n, n)
 
+    def room_shares(self, points: Any, corridor: bool = False) -> dict[str, float]:
+        """The share of ``points`` (n, 2) in each named room ({name: share}); with ``corridor`` also the
+        share in no room, under "corridor" (then the shares sum to 1)."""
+        rooms = np.asarray(self.room_index(jnp.asarray(points, jnp.float32)))
+        out = {name: float(np.mean(rooms == i)) for i, (name, _) in enumerate(self.config.rooms)}
+        if corridor:
+            out["corridor"] = float(np.mean(rooms == -1))
+        return out
+
     def uniform_room_shares(self, cell: float = 0.5) -> dict[str, float]:
         """The share of each room in a uniform spread over the free space ({name: share}, summing to 1):
         the free cells of ``free_cell_mask(cell)`` counted by the room holding their centre, corridors (in
@@ -260,15 +270,7 @@ class Maze:
 
 
 def random_walk_room_fractions(env: Maze, key: jax.Array, num: int, steps: int) -> dict[str, float]:
-    """Fraction of ``num`` uniform random walkers of ``steps`` steps that end in each named room (and in
-    no room, under "corridor")."""
-
-    def body(pos: jax.Array, k: jax.Array) -> tuple[jax.Array, None]:
-        return env.move(pos, jax.random.uniform(k, pos.shape, jnp.float32, -1.0, 1.0)), None
-
-    start = env.reset(key, num).physics["pos"]
-    final, _ = jax.jit(lambda p, ks: jax.lax.scan(body, p, ks))(start, jax.random.split(key, steps))
-    rooms = np.asarray(env.room_index(final))
-    out = {name: float(np.mean(rooms == i)) for i, (name, _) in enumerate(env.config.rooms)}
-    out["corridor"] = float(np.mean(rooms == -1))
-    return out
+    """Fraction of ``num`` uniform random walkers of ``steps`` steps (``envs.random_walk``) that end in each
+    named room (and in no room, under "corridor")."""
+    final = jax.jit(lambda k: random_walk(env, k, num, steps)[-1])(key)  # the maze observes its point
+    return env.room_shares(final, corridor=True)
