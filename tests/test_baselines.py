@@ -364,7 +364,7 @@ def _spread_wider_than_a_random_walk() -> None:
 
 def test_historical_averaging_deals_episodes_to_frozen_past_policies() -> None:
     from chronogem.agents import SAC, SACConfig
-    from chronogem.baselines.rnd import frozen_policy, mixture_policy
+    from chronogem.baselines.intrinsic import frozen_policy, mixture_policy
 
     constant = [lambda obs, c=c: torch.full((obs.shape[0], 1), float(c)) for c in range(3)]
     out = mixture_policy(constant, 10)(torch.zeros(10, 2))

@@ -29,7 +29,7 @@ def _check_resampling(dist, method: str) -> dict:
     from chronogem.distributed import gather_scores, my_draws, take_global
     from chronogem.envs import State
     from chronogem.explorer import ExplorerConfig, log_weights, weight_exponent
-    from chronogem.resampling import resample
+    from chronogem.explorer.weights import resample
 
     cfg = ExplorerConfig(num_states=N, branching=K, resampling=method, min_ess_fraction=0.5)
     total, per = N * K, N * K // dist.world

@@ -14,7 +14,7 @@ from scipy import stats
 from chronogem import density, envs
 from chronogem.envs.core import State
 from chronogem.explorer import (Explorer, ExplorerConfig, fit_updates_per_step, log_weights, replay, torso_above, weight_exponent)
-from chronogem.resampling import ess, resample, tempered_exponent
+from chronogem.explorer.weights import ess, resample, tempered_exponent
 
 TINY = dict(density_hparams=(("hidden_features", 16), ("num_layers", 2)), lr=1e-3, batch_size=256)
 
@@ -281,20 +281,20 @@ def test_compile_density_is_gpu_only_unless_asked(monkeypatch) -> None:
     --no-compile-density, or neither (None)."""
     import argparse
 
-    from chronogem import explorer
+    from chronogem.explorer import config as explorer_config
     from chronogem.options import add_config_options
 
     cpu, gpu = torch.device("cpu"), torch.device("cuda")
     zuko_model = density.make("nsf", 2, hidden_features=8, num_layers=1, backend="zuko")
     nflows_model = density.make("nsf", 2, hidden_features=8, num_layers=1, backend="nflows")
-    monkeypatch.setattr(explorer.shutil, "which", lambda name: "/usr/bin/" + name)
-    decide = {flag: [explorer.compiles_density(ExplorerConfig(compile_density=flag), d, m)
+    monkeypatch.setattr(explorer_config.shutil, "which", lambda name: "/usr/bin/" + name)
+    decide = {flag: [explorer_config.compiles_density(ExplorerConfig(compile_density=flag), d, m)
                      for d in (cpu, gpu) for m in (zuko_model, nflows_model)] for flag in (None, True, False)}
     assert decide == {None: [False, False, True, False], True: [True, True, True, False],
                       False: [False, False, False, False]}
-    monkeypatch.setattr(explorer.shutil, "which", lambda name: None)
+    monkeypatch.setattr(explorer_config.shutil, "which", lambda name: None)
     with pytest.warns(UserWarning, match="no C\\+\\+ compiler"):
-        assert not explorer.compiles_density(ExplorerConfig(compile_density=True), cpu, zuko_model)
+        assert not explorer_config.compiles_density(ExplorerConfig(compile_density=True), cpu, zuko_model)
     with pytest.raises(ValueError, match="compile_density"):
         ExplorerConfig(compile_density="yes")
     parser = argparse.ArgumentParser()
@@ -328,13 +328,13 @@ def test_density_on_coordinates_fits_and_scores_the_joint_coordinates(monkeypatc
 def test_step_summary_closed_form() -> None:
     """One step's packed summary: mean and standard deviation of the valid candidates' log-densities (the
     spread the step record logs), the ESS and largest weight of the normalised weights, and the counts."""
-    from chronogem.explorer import _WeightSummary
+    from chronogem.explorer import WeightSummary
 
     log_prob = torch.tensor([-1.0, -3.0, 0.0, 100.0])
     valid = torch.tensor([True, True, True, False])
     allowed = torch.tensor([True, False, True, False])
     logw = torch.log(torch.tensor([1.0, 1.0, 2.0, 1e-30]))
-    got = _WeightSummary(*_WeightSummary.pack(log_prob, valid, allowed, logw, torch.tensor(0.5)).tolist())
+    got = WeightSummary(*WeightSummary.pack(log_prob, valid, allowed, logw, torch.tensor(0.5)).tolist())
     w = np.array([1.0, 1.0, 2.0, 1e-30]) / 4.0
     assert got.mean_log_prob == pytest.approx(-4.0 / 3)
     assert got.log_prob_std == pytest.approx(np.std([-1.0, -3.0, 0.0]), rel=1e-6)

@@ -309,7 +309,7 @@ def _goal_poses() -> tuple[np.ndarray, np.ndarray]:
 def test_goal_frames_without_a_backend_is_a_clear_error(monkeypatch: pytest.MonkeyPatch,
                                                         tmp_path: os.PathLike) -> None:
     monkeypatch.delenv("MUJOCO_GL", raising=False)
-    monkeypatch.setattr(render, "probe_backend", lambda name: f"lib{name} not found")
+    monkeypatch.setattr(render.backend, "probe_backend", lambda name: f"lib{name} not found")
     render.gl_backend.cache_clear()
     try:
         with pytest.raises(RuntimeError, match="no OpenGL backend works here .egl: libegl not found; osmesa: "
@@ -353,7 +353,7 @@ def test_videos_and_their_fallback(backend: str | None, hopper: envs.Env, tmp_pa
     gif = render.write_video(str(tmp_path / "a.gif"), frames, fps=10)
     with Image.open(gif) as image:
         assert image.n_frames == 3
-    if render._mp4_writer() is None:
+    if render.video._mp4_writer() is None:
         with pytest.warns(UserWarning, match="no mp4 writer"):
             written = render.write_video(str(tmp_path / "b.mp4"), frames, fps=10)
         assert written.endswith("b.gif") and os.path.exists(written)

@@ -1,7 +1,8 @@
 """Exploration baselines the paper compares ChronoGEM with, each writing the same goal-set format."""
 
 from chronogem.baselines.random_walk import RandomWalkConfig, num_walkers, random_walk_goals, save_random_walk
-from chronogem.baselines.rnd import RND, RNDConfig, rnd_goals, save_rnd, training_steps
+from chronogem.baselines.intrinsic import training_steps
+from chronogem.baselines.rnd import RND, RNDConfig, rnd_goals, save_rnd
 from chronogem.baselines.smm import SMM, SkillTask, SMMConfig, save_smm, smm_goals
 
 __all__ = [

@@ -45,7 +45,7 @@ from torch import Tensor, nn
 
 from chronogem import bridge, density, validate
 from chronogem.agents import EnvTask, RunningNorm, SACConfig, Task, mlp
-from chronogem.baselines.rnd import (
+from chronogem.baselines.intrinsic import (
     BASELINE_SAC,
     run_intrinsic,
     save_baseline,

@@ -1,24 +1,6 @@
-"""Pictures of the bodies: the frame closest to each goal with the goal overlaid in red (the paper's figure
-"best frames"), and videos of a policy pursuing a sequence of goals.
-
-Rendering is MuJoCo C's, offscreen: the physics states (``qpos``) that the JAX envs produce are copied into a
-``mujoco.MjData`` of the same model and ``mj_kinematics`` places the bodies, so nothing here needs MJX or a
-compilation. The goal is drawn as a ghost: after the scene of the current pose is built, the geoms of the
-goal pose are appended to the same scene (``mjv_addGeoms`` from a second MjData) and repainted a
-semi-transparent red, so one render shows both, with correct occlusion.
-
-The OpenGL backend: ``MUJOCO_GL`` if it is set (egl, osmesa or glfw), else the first of EGL (a GPU's driver,
-or Mesa's software EGL) and OSMesa (CPU) that can make a context, probed once per process in a subprocess
-(a failed in-process attempt would pin PyOpenGL to the wrong platform for the rest of the process). When
-none works the error names every backend tried and why. The context is created directly from the chosen
-backend's ``GLContext``, so the choice holds even though ``import mujoco`` happened earlier with another
-``MUJOCO_GL``.
-
-Videos: ``.mp4`` through imageio (with imageio-ffmpeg) when installed, else through an ``ffmpeg`` binary on
-the PATH; when neither exists the frames are written as an animated GIF (Pillow) beside the requested
-path, with a warning, and the path actually written is returned. ``.gif`` always uses Pillow. Every file
-is written to a temporary name and renamed.
-"""
+"""The offscreen renderer of the bodies: which OpenGL backend (``MUJOCO_GL``, else the first of EGL and OSMesa
+that makes a context, probed in a subprocess), the frame settings, the model of a body and its poses, and
+``Offscreen``, which draws a pose with an optional goal ghost (see the package docstring)."""
 
 from __future__ import annotations
 
@@ -27,19 +9,15 @@ import dataclasses
 import functools
 import importlib
 import os
-import shutil
 import subprocess
 import sys
-import warnings
 from typing import TYPE_CHECKING, Any, Callable, Sequence
 
 import numpy as np
 import torch
 
 from c3po.goals import goal_distance
-from c3po.imitation import pursue
 from chronogem import envs, validate
-from chronogem.files import atomic_write, save_png
 
 if TYPE_CHECKING:  # mujoco is imported where it is used: importing c3po must not load a renderer
     import mujoco
@@ -77,9 +55,6 @@ class RenderConfig:
         validate.positive(self, "margin")
 
 
-# --------------------------------------------------------------------------------------------------------
-# Backend selection
-# --------------------------------------------------------------------------------------------------------
 
 _BACKEND_MODULES = {"egl": "mujoco.egl", "osmesa": "mujoco.osmesa", "glfw": "mujoco.glfw"}
 # Imports only mujoco's backend module (not this library, which would load JAX and torch) in the probe.
@@ -294,168 +269,3 @@ class Offscreen:
         mujoco.mjr_render(self._viewport, self._scene, self._con)
         mujoco.mjr_readPixels(self._rgb, None, self._viewport, self._con)
         return np.flipud(self._rgb).copy()  # OpenGL's rows run bottom-up
-
-
-# --------------------------------------------------------------------------------------------------------
-# Files
-# --------------------------------------------------------------------------------------------------------
-
-
-def tile(frames: Sequence[np.ndarray], columns: int, labels: Sequence[str] | None = None) -> np.ndarray:
-    """Frames (each (H, W, 3)) laid out in a grid of ``columns`` (blank cells black), each with its label
-    written in its top-left corner."""
-    from PIL import Image, ImageDraw
-
-    if not frames:
-        raise ValueError("tile: no frames")
-    h, w = frames[0].shape[:2]
-    columns = max(1, min(columns, len(frames)))
-    rows = -(-len(frames) // columns)
-    grid = Image.new("RGB", (columns * w, rows * h))
-    draw = ImageDraw.Draw(grid)
-    for i, frame in enumerate(frames):
-        x, y = (i % columns) * w, (i // columns) * h
-        grid.paste(Image.fromarray(frame), (x, y))
-        if labels is not None:
-            draw.text((x + 4, y + 2), labels[i], fill=(255, 255, 255))
-    return np.asarray(grid)
-
-
-def write_video(path: str, frames: Sequence[np.ndarray] | np.ndarray, fps: float) -> str:
-    """Write frames (T, H, W, 3) uint8 as a video at ``fps``; returns the path written (see the module
-    docstring: an .mp4 without imageio-ffmpeg or ffmpeg becomes a .gif beside it, with a warning)."""
-    frames = np.asarray(frames, np.uint8)
-    if frames.ndim != 4 or frames.shape[-1] != 3 or len(frames) == 0:
-        raise ValueError(f"write_video: frames must be (T, H, W, 3) uint8 with T >= 1, got {frames.shape}")
-    root, ext = os.path.splitext(path)
-    ext = ext.lower()
-    if ext == ".mp4":
-        writer = _mp4_writer()
-        if writer is not None:
-            atomic_write(path, lambda tmp: writer(tmp, frames, fps), ".mp4")
-            return path
-        warnings.warn(f"no mp4 writer here (pip install imageio imageio-ffmpeg, or put ffmpeg on the PATH): "
-                      f"writing {root}.gif instead of {path}", stacklevel=2)
-        path, ext = root + ".gif", ".gif"
-    if ext != ".gif":
-        raise ValueError(f"write_video: {path!r} must end in .mp4 or .gif")
-    atomic_write(path, lambda tmp: _write_gif(tmp, frames, fps), ".gif")
-    return path
-
-
-def _write_gif(path: str, frames: np.ndarray, fps: float) -> None:
-    from PIL import Image
-
-    images = [Image.fromarray(f) for f in frames]
-    images[0].save(path, format="GIF", save_all=True, append_images=images[1:], loop=0,
-                   duration=max(20, int(round(1000.0 / fps))))
-
-
-def _mp4_writer() -> Callable[[str, np.ndarray, float], None] | None:
-    """A function writing frames as H.264 mp4, or None when neither imageio-ffmpeg nor ffmpeg is here."""
-    try:
-        import imageio.v2 as imageio
-        import imageio_ffmpeg  # noqa: F401  (imageio's mp4 plugin)
-
-        def write(path: str, frames: np.ndarray, fps: float) -> None:
-            imageio.mimwrite(path, list(frames), fps=fps, format="FFMPEG", codec="libx264", macro_block_size=2)
-
-        return write
-    except ImportError:
-        pass
-    binary = shutil.which("ffmpeg")
-    if binary is None:
-        return None
-
-    def write_ffmpeg(path: str, frames: np.ndarray, fps: float) -> None:
-        t, h, w, _ = frames.shape
-        # libx264 with yuv420p needs even sizes: pad by one black row/column where odd.
-        cmd = [binary, "-y", "-loglevel", "error", "-f", "rawvideo", "-pix_fmt", "rgb24", "-s", f"{w}x{h}",
-               "-r", f"{fps}", "-i", "-", "-vf", "pad=ceil(iw/2)*2:ceil(ih/2)*2", "-pix_fmt", "yuv420p",
-               "-vcodec", "libx264", "-f", "mp4", path]
-        subprocess.run(cmd, input=np.ascontiguousarray(frames).tobytes(), check=True)
-
-    return write_ffmpeg
-
-
-# --------------------------------------------------------------------------------------------------------
-# The pictures
-# --------------------------------------------------------------------------------------------------------
-
-
-def goal_frames(env: Any, rollouts_qpos: np.ndarray, goals_qpos: np.ndarray, path: str | None = None,
-                config: RenderConfig = RenderConfig(), columns: int = 4) -> dict[str, Any]:
-    """The paper's figure: for each goal g, the frame of rollout g closest to goal g (C3PO's distance), with
-    goal g's pose as a red ghost, tiled in a grid of ``columns``; written as a PNG to ``path`` if given.
-
-    ``env`` is a body name or a Locomotion env; ``rollouts_qpos`` (G, T, nq) the rollouts' poses (e.g. the
-    ``qpos`` of a policy's episode towards each goal, initial state included), ``goals_qpos`` (G, nq).
-    Returns ``image`` (rows * H, columns * W, 3), ``frames`` (G, H, W, 3), ``step`` (G,) the chosen time
-    steps and ``distance`` (G,) their distances to the goals."""
-    rollouts_qpos = np.asarray(rollouts_qpos, np.float64)
-    goals_qpos = np.asarray(goals_qpos, np.float64)
-    if rollouts_qpos.ndim != 3 or goals_qpos.shape != (rollouts_qpos.shape[0], rollouts_qpos.shape[2]):
-        raise ValueError(f"goal_frames: rollouts must be (G, T, nq) and goals (G, nq), got "
-                         f"{rollouts_qpos.shape} and {goals_qpos.shape}")
-    model = body_model(env)
-    name = env if isinstance(env, str) else env.name
-    step, distance = closest_frames(model, rollouts_qpos, goals_qpos)
-    with Offscreen(model, config, name) as renderer:
-        frames = np.stack([renderer.render(rollouts_qpos[g, t], goals_qpos[g]) for g, t in enumerate(step)])
-    labels = [f"goal {g}: t={t}, d={d:.3g}" for g, (t, d) in enumerate(zip(step, distance))]
-    image = tile(list(frames), columns, labels)
-    if path is not None:
-        save_png(path, image)
-    return {"image": image, "frames": frames, "step": step, "distance": distance}
-
-
-def render_video(env: Any, qpos: np.ndarray, path: str, ghost_qpos: np.ndarray | None = None,
-                 fps: float | None = None, config: RenderConfig = RenderConfig()) -> str:
-    """A video of poses ``qpos`` (T, nq), with ``ghost_qpos`` (T, nq) (e.g. the current target, or the
-    demonstration at the same time) as the red ghost of each frame; the camera follows the body.
-    ``fps`` defaults to real time (1 / the env's control step). Returns the path
-    written (see ``write_video``)."""
-    qpos = np.asarray(qpos, np.float64)
-    if ghost_qpos is not None and np.shape(ghost_qpos) != qpos.shape:
-        raise ValueError(f"render_video: ghost poses {np.shape(ghost_qpos)} must match the poses {qpos.shape}")
-    model = body_model(env)
-    name = env if isinstance(env, str) else env.name
-    if fps is None:
-        fps = 1.0 / control_dt(env)
-    with Offscreen(model, config, name) as renderer:
-        frames = [renderer.render(q, None if ghost_qpos is None else ghost_qpos[t]) for t, q in enumerate(qpos)]
-    return write_video(path, frames, fps)
-
-
-def policy_video(env: Any, policy: Callable, goals: dict[str, Any], path: str, seed: int = 0,
-                 steps_per_goal: int = 64, eps: float | None = None, config: RenderConfig = RenderConfig(),
-                 fps: float | None = None) -> str:
-    """A video (mp4, or the GIF fallback) of a C3PO ``policy`` ((obs, goal) -> action, torch) pursuing goals
-    in turn from the start of env seed ``seed`` of the Locomotion ``env``: each for ``steps_per_goal``
-    steps, or less once within ``eps`` if given (``c3po.imitation.pursue``); the goal pursued is the red
-    ghost. ``goals`` holds ``obs`` (K, obs_dim) and their poses ``qpos`` (K, nq), e.g. a dataset's ``obs``
-    and ``physics["qpos"]``. Returns the path written."""
-
-    if "obs" not in goals or "qpos" not in goals:
-        raise ValueError("policy_video: goals must hold 'obs' (K, obs_dim) and 'qpos' (K, nq)")
-    goals_obs = np.asarray(goals["obs"], np.float32)
-    goals_qpos = np.asarray(goals["qpos"], np.float64)
-    run = pursue(policy, env, goals_obs, steps=steps_per_goal * len(goals_obs), budget=steps_per_goal, eps=eps,
-                 seeds=(seed,))
-    target = np.concatenate([run.target[:1, 0], run.target[:, 0]])  # the goal pursued at each frame
-    return render_video(env, run.qpos[:, 0], path, ghost_qpos=goals_qpos[target], fps=fps, config=config)
-
-
-def policy_goal_frames(env: Any, policy: Callable, goals: dict[str, Any], path: str | None = None, steps: int = 128,
-                       seed: int = 0, config: RenderConfig = RenderConfig(), columns: int = 4) -> dict[str, Any]:
-    """``goal_frames`` for a C3PO ``policy`` ((obs, goal) -> action, torch): one episode of ``steps`` steps
-    per goal from the start of env seed ``seed`` of the Locomotion ``env``, then the frame closest to each
-    goal with the goal's pose as the red ghost. ``goals`` holds ``obs`` (G, obs_dim) and ``qpos`` (G, nq).
-    Returns what ``goal_frames`` returns."""
-
-    if "obs" not in goals or "qpos" not in goals:
-        raise ValueError("policy_goal_frames: goals must hold 'obs' (G, obs_dim) and 'qpos' (G, nq)")
-    goals_obs = np.asarray(goals["obs"], np.float32)
-    rollouts = np.stack([pursue(policy, env, goals_obs[g : g + 1], steps=steps, budget=steps, seeds=(seed,)).qpos[:, 0]
-                         for g in range(len(goals_obs))])  # (G, steps + 1, nq)
-    return goal_frames(env, rollouts, np.asarray(goals["qpos"], np.float64), path, config, columns)
