@@ -67,12 +67,7 @@ def _check_out(args: argparse.Namespace, what: str) -> None:
 def cmd_train(args: argparse.Namespace) -> int:
     if args.env not in envs.NAMES:
         return _error(f"unknown env {args.env!r}; valid names: {', '.join(envs.NAMES)}")
-    try:  # everything about the goal file, before anything is built or compiled
-        goals = load_goals(args.goals, env=args.env)
-    except (FileNotFoundError, ValueError) as err:
-        if errors.debugging(args):  # --debug: the traceback instead of the line
-            raise
-        return _error(str(err))
+    goals = load_goals(args.goals, env=args.env)  # the goal file, before anything is built or compiled
     # Under torchrun: join the process group before JAX or torch touch a device (it picks this process's GPU).
     dist = distributed.init()
     try:
@@ -93,10 +88,10 @@ def _train(args: argparse.Namespace, goals: Any, dist: Any) -> int:
         trainer = Trainer(args.env, goals, args.out, config, resume=args.resume, overwrite=args.overwrite,
                           device=args.device,
                           env_overrides=_overrides(args.env_overrides), dist=dist)
-    except (FileNotFoundError, FileExistsError, ValueError, TypeError) as err:
-        if errors.debugging(args):  # --debug: the traceback instead of the line
+    except errors.INPUT_ERRORS:
+        if main:  # errors.run prints it; the other processes of a torchrun group stay silent
             raise
-        return _error(str(err)) if main else 2
+        return 2
     say(f"C3PO on {args.env}: {len(trainer.train_goals)} training goals, {config.num_envs} envs, "
         f"{config.total_env_steps} steps" + (f", resumed at {trainer.env_steps}" if args.resume else "")
         + (f" on {dist.world} processes" if dist is not None else ""), flush=True)
@@ -149,41 +144,37 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         return _error(f"unknown env {args.env!r}; valid names: {', '.join(envs.NAMES)}")
     if args.seeds < 1:
         return _error(f"--seeds must be >= 1, got {args.seeds}")
-    try:  # everything about the inputs, before anything is built or compiled
-        check_output_folder(args.out)
-        policies = _named(args.policies, "--policies")
-        eval_sets = _named(args.eval_goals, "--eval-goals", compare_eval_sets)
-        found = training_settings(policies)
-        default = C3POConfig()
-        entropy = EntropyConfig() if args.entropy_epochs is None else EntropyConfig(epochs=args.entropy_epochs)
-        config = EvalConfig(
-            episode_length=_from_training(args.episode_length, "episode_length", "--episode-length", found,
-                                          default.episode_length),
-            seeds=tuple(range(args.seeds)), eps_min=args.eps_min, eps_max=args.eps_max, num_eps=args.num_eps,
-            num_train_goals=_from_training(args.num_train_goals, "num_train_goals", "--num-train-goals", found,
-                                           default.num_train_goals),
-            num_eval_goals=_from_training(args.num_eval_goals, "num_eval_goals", "--num-eval-goals", found,
-                                          default.num_eval_goals),
-            split_seed=_from_training(args.split_seed, "seed", "--split-seed", found, default.sac.seed),
-            whole_file=args.whole_file, entropy=entropy, entropy_of=args.entropy_of,
-            entropy_on=args.entropy_on)
-        entropies = None
-        if args.entropies:
-            try:
-                entropies = {k: float(v) for k, v in _named(args.entropies, "--entropies").items()}
-            except ValueError as err:
-                raise ValueError(f"--entropies: expected NAME=NATS,..., got {args.entropies!r} ({err})") from err
-            unknown, missing = sorted(set(entropies) - set(eval_sets)), sorted(set(eval_sets) - set(entropies))
-            if unknown or missing:
-                raise ValueError(f"--entropies must name every evaluation set ({', '.join(eval_sets)}) and no "
-                                 f"other: unknown {unknown}, missing {missing}")
-        inputs = prepare_inputs(args.env, policies, eval_sets, config)
-        eps_grid(args.env, config.eps_min, config.eps_max, config.num_eps)  # a bad grid fails now, not after rollouts
-        _check_out(args, "C3PO evaluation")
-    except (FileNotFoundError, FileExistsError, ValueError) as err:
-        if errors.debugging(args):  # --debug: the traceback instead of the line
-            raise
-        return _error(str(err))
+    # everything about the inputs, before anything is built or compiled
+    check_output_folder(args.out)
+    policies = _named(args.policies, "--policies")
+    eval_sets = _named(args.eval_goals, "--eval-goals", compare_eval_sets)
+    found = training_settings(policies)
+    default = C3POConfig()
+    entropy = EntropyConfig() if args.entropy_epochs is None else EntropyConfig(epochs=args.entropy_epochs)
+    config = EvalConfig(
+        episode_length=_from_training(args.episode_length, "episode_length", "--episode-length", found,
+                                      default.episode_length),
+        seeds=tuple(range(args.seeds)), eps_min=args.eps_min, eps_max=args.eps_max, num_eps=args.num_eps,
+        num_train_goals=_from_training(args.num_train_goals, "num_train_goals", "--num-train-goals", found,
+                                       default.num_train_goals),
+        num_eval_goals=_from_training(args.num_eval_goals, "num_eval_goals", "--num-eval-goals", found,
+                                      default.num_eval_goals),
+        split_seed=_from_training(args.split_seed, "seed", "--split-seed", found, default.sac.seed),
+        whole_file=args.whole_file, entropy=entropy, entropy_of=args.entropy_of,
+        entropy_on=args.entropy_on)
+    entropies = None
+    if args.entropies:
+        try:
+            entropies = {k: float(v) for k, v in _named(args.entropies, "--entropies").items()}
+        except ValueError as err:
+            raise ValueError(f"--entropies: expected NAME=NATS,..., got {args.entropies!r} ({err})") from err
+        unknown, missing = sorted(set(entropies) - set(eval_sets)), sorted(set(eval_sets) - set(entropies))
+        if unknown or missing:
+            raise ValueError(f"--entropies must name every evaluation set ({', '.join(eval_sets)}) and no "
+                             f"other: unknown {unknown}, missing {missing}")
+    inputs = prepare_inputs(args.env, policies, eval_sets, config)
+    eps_grid(args.env, config.eps_min, config.eps_max, config.num_eps)  # a bad grid fails now, not after rollouts
+    _check_out(args, "C3PO evaluation")
     print(f"C3PO evaluation on {args.env}: {len(policies)} policies x {len(eval_sets)} evaluation sets "
           f"({', '.join(f'{k} {len(v)}' for k, v in inputs.eval_goals.items())} goals), {args.seeds} seed(s), "
           f"{config.episode_length} steps", flush=True)
@@ -329,23 +320,18 @@ def cmd_render(args: argparse.Namespace) -> int:
         return _error(f"render needs a body, one of: {', '.join(envs.BODY_NAMES)}")
     if args.num_goals < 1:
         return _error(f"--num-goals must be >= 1, got {args.num_goals}")
-    try:
-        check_output_folder(args.out)
-        policy = load_policy(args.policy)
-        if policy.meta["env"] != args.env:
-            raise ValueError(f"{args.policy} is a policy for {policy.meta['env']!r}, not {args.env!r}")
-        found = training_settings({"policy": args.policy})
-        # the held-out goals of the policy's own training split (the run's sizes and seed, as it saved them)
-        defaults = flat_settings(C3POConfig())
-        trained = c3po_config(**{k: _from_training(None, k, "", found, defaults[k])
-                                 for k in ("num_train_goals", "num_eval_goals", "seed")})
-        _, held_out, _ = goal_split(args.env, args.goals, trained)
-        if "qpos" not in held_out.physics:
-            raise ValueError(f"{args.goals} holds no qpos for its goals: cannot draw their poses")
-    except (FileNotFoundError, ValueError) as err:
-        if errors.debugging(args):  # --debug: the traceback instead of the line
-            raise
-        return _error(str(err))
+    check_output_folder(args.out)
+    policy = load_policy(args.policy)
+    if policy.meta["env"] != args.env:
+        raise ValueError(f"{args.policy} is a policy for {policy.meta['env']!r}, not {args.env!r}")
+    found = training_settings({"policy": args.policy})
+    # the held-out goals of the policy's own training split (the run's sizes and seed, as it saved them)
+    defaults = flat_settings(C3POConfig())
+    trained = c3po_config(**{k: _from_training(None, k, "", found, defaults[k])
+                             for k in ("num_train_goals", "num_eval_goals", "seed")})
+    _, held_out, _ = goal_split(args.env, args.goals, trained)
+    if "qpos" not in held_out.physics:
+        raise ValueError(f"{args.goals} holds no qpos for its goals: cannot draw their poses")
     env = envs.make(args.env, **dict(policy.meta.get("env_overrides") or {}))
     k = min(args.num_goals, len(held_out))
     goals = {"obs": held_out.obs[:k].numpy(), "qpos": held_out.physics["qpos"][:k].numpy()}

@@ -97,13 +97,7 @@ def cmd_explore(args: argparse.Namespace) -> int:
     env = envs.make(args.env, **overrides)
     prior = env_prior(args.env, args.min_torso_height)
     min_torso = args.min_torso_height if args.min_torso_height is not None else envs.spec(args.env).min_torso_height
-    try:
-        distributed.shard(config.num_states, dist)
-    except ValueError as err:
-        if errors.debugging(args):  # --debug: the traceback instead of the line
-            raise
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+    distributed.shard(config.num_states, dist)
     check_output_folder(args.out)
     if main and not args.overwrite:
         recover_run_folder(args.out)
@@ -143,13 +137,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
         print(f"error: unknown env {args.env!r}; valid names: {', '.join(envs.NAMES)}", file=sys.stderr)
         return 2
     methods = tuple(m.strip() for m in args.methods.split(",") if m.strip())
-    try:
-        check_methods(methods)
-    except ValueError as err:
-        if errors.debugging(args):  # --debug: the traceback instead of the line
-            raise
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+    check_methods(methods)
     entropy = EntropyConfig() if args.entropy_epochs is None else EntropyConfig(epochs=args.entropy_epochs)
     config = CompareConfig(env=args.env, methods=methods, seeds=args.seeds, interactions=args.interactions,
                            entropy=entropy, learner_update_mode=args.learner_update_mode,
