@@ -200,33 +200,44 @@ class NSFConfig:
         validate.one_of(self, "backend", ("nflows", "zuko"))
 
 
-class NSF(DensityModel):
+class NflowsNSF(_NflowsModel):
+    """NSF from nflows (``NSFConfig.backend`` "nflows"): its autoregressive spline layers with residual
+    networks, evaluated through ``rq_spline_forward`` (every element, the tails chosen by ``torch.where``),
+    so that torch.compile traces it; order reversal between layers."""
+
     name = "nsf"
 
     def __init__(self, dim: int, config: NSFConfig = NSFConfig()):
         super().__init__(dim, config)
-        if config.backend == "nflows":
-            self.flow = _nflows_nsf(dim, config)
-        else:  # "zuko" (NSFConfig checks the name)
-            import zuko
+        self.flow = _nflows_nsf(dim, config)
 
-            self.flow = zuko.flows.NSF(
-                features=dim, transforms=config.num_layers, bins=config.num_bins,
-                hidden_features=[config.hidden_features] * config.num_blocks,
-            )
-            self._zuko_bound = config.tail_bound
+
+class ZukoNSF(DensityModel):
+    """NSF from zuko (``NSFConfig.backend`` "zuko"): one network of ``num_blocks`` plain hidden layers per
+    transform. zuko's splines act on [-5, 5]: the data is rescaled so that ``tail_bound`` maps onto it (an
+    affine map, whose log-Jacobian is added)."""
+
+    name = "nsf"
+
+    def __init__(self, dim: int, config: NSFConfig = NSFConfig()):
+        super().__init__(dim, config)
+        import zuko
+
+        self.flow = zuko.flows.NSF(features=dim, transforms=config.num_layers, bins=config.num_bins,
+                                   hidden_features=[config.hidden_features] * config.num_blocks)
+        self._scale = 5.0 / config.tail_bound
 
     def _log_prob(self, z: torch.Tensor) -> torch.Tensor:
-        if self.config.backend == "nflows":
-            return self.flow.log_prob(z)
-        # zuko's splines act on [-5, 5]; rescale so tail_bound maps onto it (an affine map: add its log-Jacobian).
-        s = 5.0 / self._zuko_bound
+        s = self._scale
         return self.flow().log_prob(z * s) + z.shape[-1] * torch.log(torch.tensor(s, device=z.device))
 
     def _sample(self, n: int) -> torch.Tensor:
-        if self.config.backend == "nflows":
-            return self.flow.sample(n)
-        return self.flow().sample((n,)) * (self._zuko_bound / 5.0)
+        return self.flow().sample((n,)) / self._scale
+
+
+def NSF(dim: int, config: NSFConfig = NSFConfig()) -> DensityModel:  # noqa: N802  (the registry's constructor)
+    """The neural spline flow of ``config.backend``: ``NflowsNSF`` or ``ZukoNSF``."""
+    return (NflowsNSF if config.backend == "nflows" else ZukoNSF)(dim, config)
 
 
 def _nflows_nsf(dim: int, config: NSFConfig):
