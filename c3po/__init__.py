@@ -25,18 +25,8 @@ from c3po.goals import (  # noqa: E402
 )
 from c3po.expert import ExpertConfig, ForwardReward, ForwardTask, forward_reward, load_expert  # noqa: E402
 from c3po.expert import train_expert  # noqa: E402
-from c3po.imitation import (  # noqa: E402
-    Imitation,
-    Pursuit,
-    StudyConfig,
-    Trajectory,
-    expert_trajectory,
-    imitate,
-    imitate_chronogem,
-    imitation_study,
-    imitation_table,
-    pursue,
-)
+from c3po.imitation import Imitation, StudyConfig, imitate, imitate_chronogem, imitation_study, imitation_table  # noqa: E402
+from c3po.pursuit import Pursuit, Trajectory, expert_trajectory, pursue  # noqa: E402
 from c3po.policy import GoalPolicy, load_policy  # noqa: E402
 from c3po.render import goal_frames, policy_video, render_video  # noqa: E402  (light: mujoco loads on use)
 # (the function c3po.train.train is not re-exported: ``c3po.train`` names the module)

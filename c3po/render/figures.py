@@ -7,7 +7,7 @@ from typing import TYPE_CHECKING, Any, Callable
 
 import numpy as np
 
-from c3po.imitation import pursue
+from c3po.pursuit import pursue
 from chronogem.files import save_png
 
 if TYPE_CHECKING:  # mujoco is imported where it is used: importing c3po must not load a renderer
@@ -67,7 +67,7 @@ def policy_video(env: Any, policy: Callable, goals: dict[str, Any], path: str, s
                  fps: float | None = None) -> str:
     """A video (mp4, or the GIF fallback) of a C3PO ``policy`` ((obs, goal) -> action, torch) pursuing goals
     in turn from the start of env seed ``seed`` of the Locomotion ``env``: each for ``steps_per_goal``
-    steps, or less once within ``eps`` if given (``c3po.imitation.pursue``); the goal pursued is the red
+    steps, or less once within ``eps`` if given (``c3po.pursuit.pursue``); the goal pursued is the red
     ghost. ``goals`` holds ``obs`` (K, obs_dim) and their poses ``qpos`` (K, nq), e.g. a dataset's ``obs``
     and ``physics["qpos"]``. Returns the path written."""
 
