@@ -23,6 +23,7 @@ import torch
 
 from c3po import expert as ex
 from c3po import imitation as im
+from c3po import pursuit
 from c3po import render
 from chronogem import envs
 from chronogem.agents import Actor, PolicyNet, RunningNorm, SACConfig
@@ -362,7 +363,7 @@ def test_videos_and_their_fallback(backend: str | None, hopper: envs.Env, tmp_pa
     if backend is None:
         pytest.skip("no OpenGL backend here")
     model = render.body_model("hopper")
-    goals = {"obs": np.stack([np.asarray(im.starts(hopper, [0]).obs[0])] * 2),
+    goals = {"obs": np.stack([np.asarray(pursuit.starts(hopper, [0]).obs[0])] * 2),
              "qpos": np.stack([model.qpos0] * 2)}
     path = render.policy_video(hopper, lambda o, g: torch.zeros(o.shape[0], 3), goals, str(tmp_path / "p.mp4"),
                                steps_per_goal=3, config=render.RenderConfig(width=64, height=48))
@@ -403,7 +404,7 @@ def _write_chronogem_goals(path: os.PathLike, env: envs.Env) -> None:
     from chronogem.envs.locomotion import mujoco_rollout
     from chronogem.explorer import Ancestry
 
-    first = [im.starts(env, [s]) for s in (0, 1)]
+    first = [pursuit.starts(env, [s]) for s in (0, 1)]
     physics = {k: np.concatenate([np.asarray(f.physics[k]) for f in first]) for k in first[0].physics}
     obs0 = np.concatenate([np.asarray(f.obs) for f in first])
     parents = np.array([[1, 0], [0, 0], [1, 1], [0, 1], [1, 0], [0, 0]], np.int32)
