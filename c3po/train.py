@@ -38,7 +38,6 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
-import shutil
 import time
 from typing import Any, Callable
 
@@ -47,21 +46,21 @@ import torch
 from torch import Tensor
 
 from c3po import checkpoint
-from c3po.checkpoint import CHECKPOINT, load_checkpoint, read_checkpoint_config
+from c3po.checkpoint import load_checkpoint, read_checkpoint_config
 from c3po.config import RESUMABLE_FIELDS, C3POConfig, config_from_dict, flat_settings
 from c3po.curriculum import Curriculum
 from c3po.evaluate import evaluate_success, make_evaluator
 from c3po.goals import GoalTask, default_fall_height
-from c3po.policy import POLICY_FILE, POLICY_FORMAT
+from c3po.policy import POLICY_FORMAT
 from c3po.report import plot_training_curves
+from c3po.run_folder import RunFolder
 from c3po.run_log import LOSSES, METRICS, RunLog
 from chronogem import bridge, envs
 from chronogem.interrupt import deferred_interrupt
 from chronogem.agents import SAC, Collector, Every, Hooks, Loop, ReplayBuffer, policy_parts, read_back, run_loop
 from chronogem.dataset import GoalSet, load_goals, split
 from chronogem.distributed import Dist, broadcast_module_
-from chronogem.files import (atomic_file, check_output_folder, holds_run, load_torch, remove_stale_temporaries,
-                             tuplify, write_json)
+from chronogem.files import tuplify
 
 
 def goal_split(env: str, goals: str | GoalSet, config: C3POConfig,
@@ -98,9 +97,7 @@ class Trainer:
     def __init__(self, env: str, goals: str | GoalSet, out: str, config: C3POConfig = C3POConfig(), *,
                  env_overrides: dict[str, Any] | None = None, resume: bool = False, overwrite: bool = False,
                  device: torch.device | str | None = None, dist: Dist | None = None):
-        if resume and overwrite:
-            raise ValueError("resume and overwrite exclude each other")
-        check_output_folder(out)
+        self.folder = RunFolder(out, dist)
         train_goals, eval_goals, overrides = goal_split(env, goals, config, env_overrides)
         self.dist = dist
         self.world = dist.world if dist is not None else 1
@@ -113,10 +110,9 @@ class Trainer:
         self.env_name = env
         self.env_overrides = envs.identity_overrides(overrides)
         """The env's overrides as the run records them (no engine fields: ``goal_split``)."""
-        self.checkpoint_path = os.path.join(out, CHECKPOINT)
-        saved = self._saved_run(resume, overwrite, config, overrides, train_goals.obs)
-        if self.is_main and overwrite and not resume and os.path.isdir(out):
-            shutil.rmtree(out)  # --overwrite: the earlier run goes (every process checked the folder first)
+        self.checkpoint_path = self.folder.checkpoint_path
+        saved = self.folder.claim(resume, overwrite,
+                                  lambda ckpt: self._check_resumable(ckpt, config, overrides, train_goals.obs))
         self.config = config
         self.train_goals = train_goals.obs.to(torch.float32).cpu()  # (num_train_goals, obs_dim)
         self.eval_goals = eval_goals.obs.to(torch.float32).cpu()  # (num_eval_goals, obs_dim)
@@ -132,46 +128,17 @@ class Trainer:
         self.interrupted = False
         if saved is not None:
             self.load_state_dict(checkpoint.share(saved, self.rank, self.world, self.buffer.capacity))
-        if self.is_main:
-            # What a killed write left (atomic_write's temporaries); then the policy of the checkpoint resumed
-            # from, should a kill have come between the checkpoint's write and the policy's.
-            remove_stale_temporaries(out)
-            if saved is not None and not self._policy_matches():
-                self.save_policy()
+        self.folder.tidy()
+        if saved is not None and self.folder.policy_steps() != self.env_steps:
+            # A kill between the checkpoint's write and the policy's: the policy of the state resumed from.
+            self.folder.save_policy(self.policy_state())
         self._last_mark = (self.env_steps, self.updates, time.perf_counter())
         self.start_time = time.perf_counter()
-        os.makedirs(out, exist_ok=True)
+        self.folder.write_config({"env": self.env_name, "env_overrides": self.env_overrides, "engine": self.env.engine,
+                                  "config": dataclasses.asdict(config)})
         self.log_file: RunLog | None = None
         if self.is_main:
             self.log_file = RunLog(out, config, self.env_steps if saved is not None else None, config.tensorboard)
-            write_json(os.path.join(out, "config.json"), {"env": self.env_name, "env_overrides": self.env_overrides,
-                                                         "engine": self.env.engine,
-                                                         "config": dataclasses.asdict(config)}, default=str)
-
-    def _saved_run(self, resume: bool, overwrite: bool, config: C3POConfig, overrides: dict[str, Any],
-                   train_goals: Tensor) -> dict[str, Any] | None:
-        """The checkpoint to resume from (checked against this run), None for a new run in an empty folder
-        (or, with ``overwrite``, in place of the run there); with several processes all agree before the
-        first collective, so an error on one stops all."""
-        saved, error = None, None
-        try:  # every process reads the folder (several hosts need a shared file system)
-            if resume:
-                saved = load_checkpoint(self.checkpoint_path)
-                self._check_resumable(saved, config, overrides, train_goals)
-            elif os.path.exists(self.checkpoint_path) and not overwrite:
-                raise FileExistsError(f"{self.out} already holds a C3PO run ({CHECKPOINT}); resume it, pass "
-                                      "--overwrite to replace it, or use another folder")
-            elif holds_run(self.out) and not overwrite:
-                raise FileExistsError(f"{self.out} already holds files but no {CHECKPOINT} (another command's output, or "
-                                      "a run stopped before its first checkpoint); pass --overwrite to replace them, "
-                                      "or use another folder")
-        except (FileNotFoundError, FileExistsError, ValueError) as err:
-            error = err
-        if self.dist is not None and self.dist.any(error is not None) and error is None:
-            raise RuntimeError(f"another process could not start the run in {self.out} (see its error)")
-        if error is not None:
-            raise error
-        return saved
 
     def _build(self, config: C3POConfig, overrides: dict[str, Any]) -> None:
         """The env, curriculum, goal task, learner, replay, collector and their loop (this process's share)."""
@@ -425,29 +392,13 @@ class Trainer:
                 setattr(self, name, Every(every, _next_multiple(self.env_steps, every)))
 
     def save_checkpoint(self) -> None:
-        """Write ``checkpoint.pt`` and ``policy.pt`` atomically (a crash mid-write leaves the previous ones).
-        With several processes every one calls it, and rank 0 writes."""
-        state = checkpoint.gather(self.state_dict(), self.dist)
-        error = None
-        if state is not None:
-            try:
-                atomic_file(self.checkpoint_path, lambda f: torch.save(state, f), mode="wb")
-                # The policy second: a kill between the two leaves the previous policy, which records its
-                # env_steps, and a resume rewrites it from the checkpoint (checkpoint.policy_matches).
-                self.save_policy()
-            except OSError as err:  # disk full, permissions: every process must hear of it, not wait
-                error = err
-        # Nobody goes on (to resume, say) before the files are in place, or all stop if they are not.
-        if self.dist is not None and self.dist.any(error is not None) and error is None:
-            raise RuntimeError(f"rank 0 could not write the checkpoint in {self.out}")
-        if error is not None:
-            raise error
+        """Write ``checkpoint.pt`` and the ``policy.pt`` of the same state (``RunFolder.save``). With several
+        processes every one calls it, and rank 0 writes."""
+        self.folder.save(checkpoint.gather(self.state_dict(), self.dist), self.policy_state)
 
     def save_policy(self) -> None:
         """Write ``policy.pt`` (rank 0) atomically: the actor and normaliser as they are now."""
-        if self.is_main:
-            policy = self.policy_state()
-            atomic_file(os.path.join(self.out, POLICY_FILE), lambda f: torch.save(policy, f), mode="wb")
+        self.folder.save_policy(self.policy_state())
 
     def policy_state(self) -> dict[str, Any]:
         """What ``load_policy`` needs: the actor, the normaliser and the shapes (no critics, no buffer)."""
@@ -455,15 +406,6 @@ class Trainer:
                 "obs_dim": self.env.obs_dim, "action_dim": self.env.action_dim, "velocity_dim": self.task.velocity_dim,
                 **policy_parts(self.sac.actor, self.sac.obs_norm, self.config.sac.normalize_obs),
                 "eps": float(self.curriculum.eps), "env_steps": self.env_steps}
-
-    def _policy_matches(self) -> bool:
-        """Whether the folder's ``policy.pt`` is the one of this state (the same env steps), so that a policy
-        never belongs to another checkpoint than the one the run stands at."""
-        try:
-            saved = load_torch(os.path.join(self.out, POLICY_FILE), POLICY_FORMAT, "C3PO policy")
-        except (FileNotFoundError, ValueError):
-            return False
-        return int(saved.get("env_steps", -1)) == self.env_steps
 
 
 def _next_multiple(value: int, every: int) -> int:
