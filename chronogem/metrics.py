@@ -243,11 +243,8 @@ class EntropyConfig:
 
     hparams: tuple[tuple[str, object], ...] = (("hidden_features", 64), ("num_layers", 4), ("backend", "zuko"))
     """Hyperparameters of the density model, as (name, value) pairs checked against its config (lr and
-    batch_size are this config's own fields). zuko's NSF because on a 2-core CPU an
-    epoch costs 2.3x less CPU time than nflows' NSF of the same width (39 coordinates, batch 512), and for
-    less time it scores as well: on 10^4 curved, clustered synthetic states of 39 coordinates, zuko at 40
-    epochs and lr 1e-2 reached 14.24 nats in 20 s, nflows at 20 epochs and lr 3e-3 14.43 in 35 s, a Gaussian
-    22.3 (one run each, on 2 shared cores)."""
+    batch_size are this config's own fields). zuko's NSF: on a CPU it fits faster than nflows' NSF of the
+    same width and bounds as tightly (docs/density.md)."""
 
     epochs: int = 40
     """Passes over the train part (>= 1)."""

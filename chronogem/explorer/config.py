@@ -42,8 +42,8 @@ class ExplorerConfig:
     density_hparams: tuple[tuple[str, object], ...] = (("hidden_features", 512), ("num_layers", 8), ("backend", "zuko"))
     """Hyperparameters of the density model, as (name, value) pairs, checked against its config (lr and
     batch_size are this config's own fields, not hyperparameters here). The default is NSF at the paper's size
-    (8 layers of [512, 512]) from zuko: compiled on an H100 it trains 7x faster than nflows' NSF eager and
-    scores 2^19 states in 0.09 s against 2.2 s, at a held-out log-likelihood no worse (density_speed_gpu*)."""
+    (8 layers of [512, 512]) from zuko, which compiles on a GPU where nflows' NSF does not (docs/performance.md
+    has the timings)."""
 
     lr: float = 3e-5
     """Learning rate of the density model (Adam, the same optimiser throughout the run; > 0)."""
@@ -56,8 +56,8 @@ class ExplorerConfig:
 
     resampling: Literal["multinomial", "systematic"] = "systematic"
     """"systematic" (N evenly spaced points on the weights' CDF: about one child per parent under near-flat
-    weights, a parent's K children being adjacent; higher by both entropy estimates on every body,
-    docs/bodies.md) or "multinomial" (the paper: N independent draws, which keep families of siblings)."""
+    weights, a parent's K children being adjacent; docs/bodies.md compares the two) or "multinomial" (the
+    paper: N independent draws, which keep families of siblings)."""
 
     temperature: float = 1.0
     """Resample with probability proportional to density^-temperature (1: the paper's 1/density); finite
@@ -70,11 +70,9 @@ class ExplorerConfig:
     min_ess_fraction: float | None = 0.75
     """If set (in (0, 1]), adaptive tempering: each step the weights' exponent is lowered from ``temperature`` just
     enough that their effective sample size stays at least this fraction of the allowed candidates (as in
-    adaptive SMC samplers). Exact 1/density weights of a fitted flow whose tails are off put almost all the
-    mass on one candidate and the population collapses onto it (ant at the paper's scale ends with every
-    state in one cell: benchmarks/results/explore_scale_ant_gpu_paper_weights.*). 0.75: of the rules
-    measured (ESS 1/4, 1/2, 3/4, capped exact weights), the one above the random walk by both entropy
-    estimates on every body (docs/bodies.md). None: the paper's fixed exponent."""
+    adaptive SMC samplers): exact 1/density weights of a fitted flow whose tails are off put almost all the
+    mass on one candidate, and the population collapses onto it. The default is the rule of those compared
+    in docs/bodies.md that spread every body widest. None: the paper's fixed exponent."""
 
     max_abs_obs: float = 1e3
     """A candidate with any |observation| above this (> 0) is treated as diverged physics."""
@@ -85,11 +83,11 @@ class ExplorerConfig:
     compile_density: bool | None = None
     """torch.compile the density fit step and scoring: None on a GPU only, True on a CPU too (where a C++
     compiler is found: inductor needs one; else a warning, and eager), False never. nflows' NSF: on a CPU
-    only (not yet measured compiled on a GPU, where nflows' own spline failed: docs/performance.md)."""
+    only (docs/performance.md says why)."""
 
     precision: str = "tf32"
     """The density model's float32 matrix products on a GPU, held by ``run`` (``chronogem.precision``): tf32
-    (TF32 tensor cores; density_speed.py measured with it) or fp32 (torch's default). A CPU: float32."""
+    (TF32 tensor cores) or fp32 (torch's default). A CPU: float32."""
 
     seed: int = 0
     """Seed of the JAX key (reset, actions, resampling offsets) and of torch (model init, minibatches);
