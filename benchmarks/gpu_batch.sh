@@ -99,7 +99,7 @@ case "$stage" in
     # if one fails, the stage stops with a line saying so, never switching mode behind the reader's back.
     # COMPARE_GRAPH_TEST=0 skips them (a resumed call on a machine where they passed; or, on purpose, with
     # COMPARE_ARGS="--learner-update-mode eager").
-    if [ "${COMPARE_GRAPH_TEST:-1}" != 0 ] && ! job 240 graph_test_loops python -m pytest -q tests/test_sac.py \
+    if [ "${COMPARE_GRAPH_TEST:-1}" != 0 ] && ! job 240 graph_test_loops python -m pytest -q tests/test_sac.py tests/test_sac_loop.py \
         tests/test_baselines.py -k graphed; then
       echo "STOPPED compare: the CUDA-graph loop tests failed ($R/graph_test_loops.log); rerun with" \
            "COMPARE_GRAPH_TEST=0 COMPARE_ARGS='--learner-update-mode eager' to compare with eager updates"
@@ -145,7 +145,7 @@ case "$stage" in
   c3po)
     # A failing GPU test is reported on its own line; the speed benchmark still runs every mode (each row
     # records its own error), and c3po_long should then be given a mode that passed (LONG_ARGS=--update-mode).
-    job "${GRAPH_TEST_S:-300}" graph_tests python -m pytest -q -rs -s tests/test_sac.py tests/test_baselines.py tests/test_c3po.py \
+    job "${GRAPH_TEST_S:-300}" graph_tests python -m pytest -q -rs -s tests/test_sac.py tests/test_sac_loop.py tests/test_baselines.py tests/test_c3po.py \
         -k "${GRAPH_TEST_K:-gpu or cuda}" || echo "FAILED graph_tests: see $R/graph_tests.log before trusting a mode"
     base=${BASELINE_ROOT:-.old}; [ -d "$base/c3po" ] && base_arg=(--baseline-root "$base") || base_arg=()
     job "${SPEED_S:-420}" c3po_speed python benchmarks/c3po_speed.py --goals "$HG" "${base_arg[@]}" --out "$R/c3po_speed" \

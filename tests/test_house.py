@@ -166,9 +166,12 @@ SCRIPTS = sorted(os.path.join(ROOT, folder, f) for folder in SCRIPT_FOLDERS
                  for f in os.listdir(os.path.join(ROOT, folder)) if f.endswith(".py"))
 
 
-@pytest.mark.parametrize("path", sorted(MODULES.values()) + SCRIPTS, ids=lambda p: os.path.relpath(p, ROOT))
+TESTS = sorted(os.path.join(ROOT, "tests", f) for f in os.listdir(os.path.join(ROOT, "tests")) if f.endswith(".py"))
+
+
+@pytest.mark.parametrize("path", sorted(MODULES.values()) + SCRIPTS + TESTS, ids=lambda p: os.path.relpath(p, ROOT))
 def test_files_and_functions_hold_one_idea(path: str) -> None:
-    """The size rules, over the packages and the scripts alike."""
+    """The size rules, over the packages, the scripts and the tests alike."""
     with open(path) as f:
         lines = f.read().count("\n")
     assert lines <= MAX_FILE_LINES, f"{path}: {lines} lines"
