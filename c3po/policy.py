@@ -11,6 +11,7 @@ from __future__ import annotations
 import os
 from typing import Any, Callable
 
+import numpy as np
 import torch
 from torch import Tensor, nn
 
@@ -73,6 +74,24 @@ class GoalPolicy(nn.Module):
             bad = [n for n, t in zip(names, tensors) if not bool(torch.isfinite(torch.as_tensor(t)).all())]
             raise ValueError(f"C3PO policy for {self.meta.get('env', '?')}: {' and '.join(bad)} hold NaN or inf")
         return self.net(x).to(obs.device)
+
+
+    def predict(self, observation: dict[str, Any], state: Any = None, episode_start: Any = None,
+                deterministic: bool = True) -> tuple[np.ndarray, None]:
+        """Stable-Baselines3's ``predict`` over a goal environment's dict observation (``c3po.gym_env``; one
+        observation or a batch): the actions as a NumPy array, and no recurrent state. The policy is
+        deterministic (the squashed mean) whatever ``deterministic`` says. Its ``observation`` entry holds the
+        env's observation, then its velocities where the goal env observes them (``observe_velocity``)."""
+        seen = np.asarray(observation["observation"], np.float32)
+        if seen.shape[-1] < self.obs_dim + self.velocity_dim:
+            raise ValueError(f"C3PO policy for {self.meta.get('env', '?')}: it observes "
+                             f"{self.obs_dim + self.velocity_dim} numbers (with {self.velocity_dim} velocities), the "
+                             f"goal env gives {seen.shape[-1]}; make the env with observe_velocity="
+                             f"{bool(self.velocity_dim)}")
+        obs = torch.as_tensor(seen[..., :self.obs_dim])
+        velocity = torch.as_tensor(seen[..., self.obs_dim:self.obs_dim + self.velocity_dim]) if self.velocity_dim else None
+        goal = torch.as_tensor(np.asarray(observation["desired_goal"], np.float32))
+        return self(obs, goal, velocity).cpu().numpy(), None
 
 
 def load_policy(path: str, device: torch.device | str | None = None) -> GoalPolicy:
