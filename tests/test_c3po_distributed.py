@@ -141,7 +141,7 @@ def _check_training(dist, out: str, goals: str) -> dict:
     grown_from = grown.env_steps
     grown.run(progress=False)
     # an error on one process stops all of them (no one is left waiting in a collective)
-    import c3po.train as train_module
+    from c3po import run_folder
 
     folder = os.path.join(out, "straight" if dist.rank == 0 else "nowhere")
     try:
@@ -153,14 +153,14 @@ def _check_training(dist, out: str, goals: str) -> dict:
     def disk_full(*args, **kwargs):
         raise OSError("No space left on device")
 
-    kept, train_module.atomic_file = train_module.atomic_file, disk_full
+    kept, run_folder.atomic_file = run_folder.atomic_file, disk_full
     try:
         grown.save_checkpoint()
         write_error = "none"
     except (RuntimeError, OSError) as err:
         write_error = type(err).__name__
     finally:
-        train_module.atomic_file = kept
+        run_folder.atomic_file = kept
     return {
         "env_steps": straight.env_steps, "updates": straight.updates, "local_envs": straight.collector.num_envs,
         "eps": float(straight.curriculum.eps), "anneals": int(straight.curriculum.anneals),
