@@ -44,7 +44,9 @@ def test_gymnasium_and_sb3_check_the_goal_envs(maze_goals: str) -> None:
     from gymnasium.utils.env_checker import check_env as gym_check
     from stable_baselines3.common.env_checker import check_env as sb3_check
 
-    for env in (gymnasium.make(gym_env.env_id("maze"), goals=maze_goals, eps=4.0, **SMALL).unwrapped,
+    made = gymnasium.make("c3po.gym_env:chronogem/maze-goal-v0", goals=maze_goals, eps=4.0, **SMALL)  # README's form
+    assert isinstance(made.unwrapped, gym_env.GoalEnv) and made.unwrapped.task.eps == 4.0
+    for env in (made.unwrapped,
                 gym_env.GoalEnv("hopper", HOPPER_GOALS, observe_velocity=True, episode_length=10)):
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # the checkers' notes on unbounded boxes
