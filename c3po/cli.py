@@ -43,6 +43,7 @@ from chronogem.files import check_output_folder, holds_run, recover_run_folder, 
 from chronogem.metrics import EntropyConfig
 from chronogem.agents import SACConfig
 from chronogem.options import add_config_options, given_fields, parse_pairs
+from chronogem.report import provenance
 
 
 def _overrides(text: str) -> dict[str, Any] | None:
@@ -182,7 +183,8 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     results = run_cross_validation(inputs, config, entropies, device=args.device, log=print)
     runs = {k: v if os.path.isdir(v) else os.path.dirname(v) for k, v in policies.items()}
     runs = {k: v for k, v in runs.items() if os.path.isfile(os.path.join(v, "metrics.csv"))}
-    with run_folder(args.out, args.overwrite, "C3PO evaluation") as folder:
+    used = {f"policy {k}": v for k, v in policies.items()} | {f"evaluation set {k}": v for k, v in eval_sets.items()}
+    with run_folder(args.out, args.overwrite, "C3PO evaluation", provenance(used)) as folder:
         write_report(folder, results)
         if runs:  # policies given as run folders: their training curves side by side
             plot_training_curves(os.path.join(folder, "training_curves.png"), runs, f"C3PO training on {args.env}")
@@ -338,7 +340,8 @@ def cmd_render(args: argparse.Namespace) -> int:
     steps = _from_training(args.steps, "episode_length", "--steps", found, C3POConfig.episode_length)
     _check_out(args, "rendering")
     errors.inputs_checked(args)
-    with run_folder(args.out, args.overwrite, "rendering") as folder:
+    with run_folder(args.out, args.overwrite, "rendering",
+                    provenance({"policy": args.policy, "goals": args.goals})) as folder:
         frames = policy_goal_frames(env, policy, goals, os.path.join(folder, "goal_frames.png"), steps=steps,
                                     seed=args.seed)
         print(f"goal_frames.png: {k} held-out goals, closest squared distances "
@@ -404,7 +407,9 @@ def cmd_imitate(args: argparse.Namespace) -> int:
             return _error(f"{args.goals}: saved without its ancestry, so its trajectories cannot be rebuilt")
     policies, overrides = _imitation_policies(args, device)
     _check_out(args, "C3PO imitation")
-    with run_folder(args.out, args.overwrite, "C3PO imitation") as folder:
+    named = {f"policy {i}": p for i, p in enumerate(args.policy)} | ({"expert": args.expert} if args.expert else {})
+    named |= {"goals": args.goals} if args.goals else {}
+    with run_folder(args.out, args.overwrite, "C3PO imitation", provenance(named)) as folder:
         status = _imitate_into(folder, args, device, config, goals, policies, overrides)
     print(f"wrote {args.out}")
     return status

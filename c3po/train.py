@@ -61,6 +61,7 @@ from chronogem.agents import SAC, Collector, Every, Hooks, Loop, ReplayBuffer, p
 from chronogem.dataset import GoalSet, load_goals, split
 from chronogem.distributed import Dist, broadcast_module_
 from chronogem.files import tuplify
+from chronogem.report import provenance
 
 
 def goal_split(env: str, goals: str | GoalSet, config: C3POConfig,
@@ -135,7 +136,8 @@ class Trainer:
         self._last_mark = (self.env_steps, self.updates, time.perf_counter())
         self.start_time = time.perf_counter()
         self.folder.write_config({"env": self.env_name, "env_overrides": self.env_overrides, "engine": self.env.engine,
-                                  "config": dataclasses.asdict(config)})
+                                  "config": dataclasses.asdict(config),
+                                  **provenance({"goals": goals} if isinstance(goals, str) else {})})
         self.log_file: RunLog | None = None
         if self.is_main:
             self.log_file = RunLog(out, config, self.env_steps if saved is not None else None, config.tensorboard)

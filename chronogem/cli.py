@@ -39,6 +39,7 @@ from chronogem.files import RUN_MANIFEST, check_output_folder, holds_run, recove
 from chronogem.metrics import EntropyConfig
 from chronogem.options import add_config_options, given_fields, parse_pairs
 from chronogem.plots import maze_heatmap, sky_view
+from chronogem.report import provenance
 
 
 def explore_config(env_name: str, args: argparse.Namespace) -> ExplorerConfig:
@@ -107,7 +108,9 @@ def cmd_explore(args: argparse.Namespace) -> int:
             return 2
     explorer = Explorer(env, config, prior=prior, device=args.device, dist=dist)  # a bad --device fails here
     errors.inputs_checked(args)
-    with run_folder(args.out, args.overwrite, "ChronoGEM run") if main else contextlib.nullcontext(None) as folder:
+    record = {**provenance(), "engine": env.engine}
+    with (run_folder(args.out, args.overwrite, "ChronoGEM run", record) if main
+          else contextlib.nullcontext(None)) as folder:
         if main:
             print(f"ChronoGEM on {args.env}: N={config.num_states} K={config.branching} T={config.horizon} "
                   f"density={config.density}{dict(config.density_hparams)} resampling={config.resampling}"

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import hashlib
 import json
 import os
 import re
@@ -82,6 +83,26 @@ def load_torch(file: str, fmt: str, what: str) -> dict:
     if not isinstance(saved, dict) or saved.get("format") != fmt:
         raise ValueError(f"{file}: not a {what} file (expected format {fmt!r})")
     return saved
+
+
+def file_record(path: str) -> dict[str, Any]:
+    """An input as a run records it: the path as given and the sha256 of its content (of a run folder: of
+    the file that is read from it, named in ``file``). A missing path is recorded as such."""
+    record: dict[str, Any] = {"path": path}
+    target = path
+    if os.path.isdir(path):  # a C3PO run folder or an expert folder: the file read from it
+        found = [f for f in ("policy.pt", "expert.pt") if os.path.isfile(os.path.join(path, f))]
+        if not found:
+            return {**record, "sha256": None}
+        target = os.path.join(path, found[0])
+        record["file"] = found[0]
+    if not os.path.isfile(target):
+        return {**record, "sha256": None}
+    digest = hashlib.sha256()
+    with open(target, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return {**record, "sha256": digest.hexdigest()}
 
 
 def tuplify(x: Any) -> Any:
@@ -164,10 +185,11 @@ def holds_run(out: str) -> bool:
 
 
 @contextlib.contextmanager
-def run_folder(out: str, overwrite: bool = False, what: str = "run") -> Iterator[str]:
+def run_folder(out: str, overwrite: bool = False, what: str = "run",
+               record: dict[str, Any] | None = None) -> Iterator[str]:
     """A fresh folder for a run's outputs that appear at ``out`` all at once: yields a staging folder beside
-    ``out``; when the block ends without an error, a manifest (``run.json``: the files and their sizes) is
-    written and the staging folder takes ``out``'s place in one atomic swap (two renames where the system
+    ``out``; when the block ends without an error, a manifest (``run.json``: the files and their sizes, and
+    ``record``: the run's inputs and provenance) is written and the staging folder takes ``out``'s place in one atomic swap (two renames where the system
     has no exchange; ``recover_run_folder`` repairs a kill between them), and the earlier run, if any, is
     removed. A kill at any moment leaves ``out`` holding the earlier run or the new one, never a mix; what a
     killed run left beside it is removed by the next ``run_folder`` of the same ``out``. A folder that holds
@@ -182,7 +204,7 @@ def run_folder(out: str, overwrite: bool = False, what: str = "run") -> Iterator
         yield staging
         files = sorted(f for f in os.listdir(staging) if not f.startswith("."))
         write_json(os.path.join(staging, RUN_MANIFEST),
-                   {"files": {f: os.path.getsize(os.path.join(staging, f)) for f in files}})
+                   {"files": {f: os.path.getsize(os.path.join(staging, f)) for f in files}, **(record or {})})
         umask = os.umask(0)
         os.umask(umask)
         os.chmod(staging, 0o777 & ~umask)  # mkdtemp's folder is private; a run folder is not

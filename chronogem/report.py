@@ -5,9 +5,13 @@ from __future__ import annotations
 import math
 import os
 import platform
+import subprocess
+import time
 from typing import Any
 
 import jax
+
+from chronogem.files import file_record
 
 
 def pm(mean: float, std: float, digits: int = 3) -> str:
@@ -23,6 +27,28 @@ def markdown_table(header: list[str], rows: list[list[Any]]) -> str:
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     lines += ["| " + " | ".join(fmt(v) for v in r) + " |" for r in rows]
     return "\n".join(lines) + "\n"
+
+
+def code_commit() -> dict[str, Any]:
+    """The git commit of the code that runs (``commit``, None outside a git checkout) and whether the checkout
+    differs from it (``modified``)."""
+    here = os.path.dirname(os.path.abspath(__file__))
+    try:
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True, timeout=10)
+        status = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=here,
+                                capture_output=True, text=True, timeout=10)
+    except (OSError, subprocess.SubprocessError):
+        return {"commit": None, "modified": None}
+    if commit.returncode:
+        return {"commit": None, "modified": None}
+    return {"commit": commit.stdout.strip(), "modified": bool(status.stdout.strip())}
+
+
+def provenance(inputs: dict[str, str] | None = None) -> dict[str, Any]:
+    """What a run records of where it comes from: its input files (name -> path, each with its content's
+    hash: ``files.file_record``), the code's commit, the device and the date."""
+    return {"inputs": {name: file_record(path) for name, path in (inputs or {}).items()},
+            "code": code_commit(), "device": device_name(), "date": time.strftime("%Y-%m-%d")}
 
 
 def device_name() -> str:
