@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
 import os
 import sys
 from typing import Any, Callable
@@ -169,6 +170,9 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
             entropies = {k: float(v) for k, v in _named(args.entropies, "--entropies").items()}
         except ValueError as err:
             raise ValueError(f"--entropies: expected NAME=NATS,..., got {args.entropies!r} ({err})") from err
+        bad = {k: v for k, v in entropies.items() if not math.isfinite(v)}
+        if bad:
+            raise ValueError(f"--entropies: every entropy must be a finite number of nats, got {bad}")
         unknown, missing = sorted(set(entropies) - set(eval_sets)), sorted(set(eval_sets) - set(entropies))
         if unknown or missing:
             raise ValueError(f"--entropies must name every evaluation set ({', '.join(eval_sets)}) and no "
@@ -322,6 +326,8 @@ def cmd_render(args: argparse.Namespace) -> int:
         return _error(f"render needs a body, one of: {', '.join(envs.BODY_NAMES)}")
     if args.num_goals < 1:
         return _error(f"--num-goals must be >= 1, got {args.num_goals}")
+    if args.steps is not None and args.steps < 1:
+        return _error(f"--steps must be >= 1, got {args.steps}")
     check_output_folder(args.out)
     policy = load_policy(args.policy)
     if policy.meta["env"] != args.env:

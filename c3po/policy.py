@@ -15,6 +15,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
+from c3po.checkpoint import CHECKPOINT
 from chronogem.agents import PolicyNet
 from chronogem.files import load_torch
 
@@ -95,9 +96,16 @@ class GoalPolicy(nn.Module):
 
 
 def load_policy(path: str, device: torch.device | str | None = None) -> GoalPolicy:
-    """The policy of a C3PO run: ``path`` is its output folder or a ``policy.pt`` file."""
+    """The policy of a C3PO run: ``path`` is its output folder or a ``policy.pt`` file. A folder's policy must
+    belong to the checkpoint beside it (the same env steps): a write cut between the two files is an error
+    that says to resume, not a silently older or newer policy."""
     file = os.path.join(path, POLICY_FILE) if os.path.isdir(path) else path
     saved = load_torch(file, POLICY_FORMAT, "C3PO policy")
+    checkpoint_steps = _checkpoint_steps(os.path.join(os.path.dirname(os.path.abspath(file)), CHECKPOINT))
+    if checkpoint_steps is not None and checkpoint_steps != int(saved.get("env_steps", -1)):
+        raise ValueError(f"{file} ({saved.get('env_steps')} env steps) does not belong to the checkpoint beside it "
+                         f"({checkpoint_steps} env steps): a write was cut between the two; resume the run "
+                         f"(c3po train --resume) to write the policy of its checkpoint")
     try:
         obs_dim, action_dim = int(saved["obs_dim"]), int(saved["action_dim"])
         velocity_dim = int(saved.get("velocity_dim", 0))
@@ -107,6 +115,18 @@ def load_policy(path: str, device: torch.device | str | None = None) -> GoalPoli
     net = PolicyNet.from_parts(2 * obs_dim + velocity_dim, action_dim, saved, meta, what=f"{file}: corrupt C3PO policy")
     policy = GoalPolicy(net, obs_dim, velocity_dim).eval()
     return policy.to(device) if device is not None else policy
+
+
+def _checkpoint_steps(path: str) -> int | None:
+    """The env steps of the C3PO checkpoint at ``path``, read without loading its tensors (memory-mapped);
+    None where there is none or it cannot be read (``c3po train --resume`` reports that)."""
+    if not os.path.isfile(path):
+        return None
+    try:
+        ckpt = torch.load(path, map_location="cpu", weights_only=True, mmap=True)
+        return int(ckpt["loop"]["env_steps"])
+    except Exception:  # a damaged or foreign checkpoint is the resume's error to report, not the policy's
+        return None
 
 
 def call_policy(policy: Callable[..., Tensor], obs: Tensor, goal: Tensor, velocity: Tensor | None,

@@ -40,6 +40,40 @@ class Parser(argparse.ArgumentParser):
     def error(self, message: str) -> None:  # type: ignore[override]
         self.exit(2, f"error: {one_line(message)} (see {self.prog} --help)\n")
 
+    def parse_known_args(self, args=None, namespace=None):  # type: ignore[override]
+        # argparse takes "--eval-eps -1,abc" for an option followed by another option ("-1,abc") and answers
+        # "expected one argument"; joined as "--eval-eps=-1,abc", the value reaches the option's own check,
+        # whose message says what is wrong with it.
+        return super().parse_known_args(_join_dash_values(self, sys.argv[1:] if args is None else list(args)),
+                                        namespace)
+
+
+def _join_dash_values(parser: argparse.ArgumentParser, argv: list[str]) -> list[str]:
+    """``argv`` with every option that takes one value joined to a following value that starts with "-" but
+    is no option of ``parser`` or of its subcommands ("--eval-eps", "-1,abc" -> "--eval-eps=-1,abc")."""
+    takes_value, known = set(), set()
+    parsers = [parser]
+    while parsers:
+        p = parsers.pop()
+        for action in p._actions:
+            known.update(action.option_strings)
+            if action.option_strings and action.nargs is None and action.const is None and \
+                    not isinstance(action, (argparse._StoreTrueAction, argparse._StoreFalseAction)):
+                takes_value.update(action.option_strings)
+            if isinstance(action, argparse._SubParsersAction):
+                parsers.extend(action.choices.values())
+    out: list[str] = []
+    i = 0
+    while i < len(argv):
+        if argv[i] in takes_value and i + 1 < len(argv) and argv[i + 1].startswith("-") and argv[i + 1] not in known \
+                and argv[i + 1] != "--":
+            out.append(f"{argv[i]}={argv[i + 1]}")
+            i += 2
+        else:
+            out.append(argv[i])
+            i += 1
+    return out
+
 
 def one_line(message: object) -> str:
     """``message`` with its line breaks and runs of spaces folded into single spaces."""

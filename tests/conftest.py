@@ -90,3 +90,15 @@ def spy_updates(monkeypatch):
 
     monkeypatch.setattr(loop, "make_updates", spy)
     return made
+
+
+def assert_drawn(path: str, min_colours: int = 4) -> None:
+    """The PNG at ``path`` decodes and holds a picture: a size, and at least ``min_colours`` colours (an empty
+    or one-colour canvas fails, as a figure whose drawing failed would)."""
+    from PIL import Image
+
+    with Image.open(path) as im:
+        im.load()
+        assert im.format == "PNG" and im.width > 10 and im.height > 10, path
+        colours = im.convert("RGB").getcolors(maxcolors=1 << 24)
+        assert len(colours) >= min_colours, f"{path}: {len(colours)} colour(s)"

@@ -12,6 +12,7 @@ import sys
 import numpy as np
 import pytest
 
+from conftest import assert_drawn
 from studies import compare_bodies, compare_neighbours, weight_rule, weight_rule_bodies
 
 D = 3
@@ -70,7 +71,8 @@ def test_compare_bodies_tables_both_estimators_with_the_paper_ordering(folder: s
     assert run["entropies_knn_paper_ordering"]["ordering"] == ["random", "chronogem"]
     text = open(out + ".md").read()
     assert "k-NN entropy" in text and "intrinsic" in text
-    assert os.path.getsize(out + ".png") > 0 and os.path.getsize(out + "_knn.png") > 0
+    assert_drawn(out + ".png")
+    assert_drawn(out + "_knn.png")
 
 
 def test_compare_neighbours_writes_one_row_per_method(folder: str, tmp_path, monkeypatch) -> None:
@@ -81,7 +83,8 @@ def test_compare_neighbours_writes_one_row_per_method(folder: str, tmp_path, mon
         result = json.load(f)["envs"]["toy"]
     assert sorted(result) == ["chronogem", "random"] and all(len(v) == 2 for v in result.values())
     assert all(abs(r["gaussian"] - TRUE_GAUSSIAN) < 0.3 for v in result.values() for r in v)
-    assert open(out + ".md").read().count("| toy |") == 2 and os.path.getsize(out + ".png") > 0
+    assert open(out + ".md").read().count("| toy |") == 2
+    assert_drawn(out + ".png")
 
 
 def test_weight_rule_bodies_compares_seed_by_seed_and_keeps_collapsed_sets_apart(tmp_path, monkeypatch) -> None:

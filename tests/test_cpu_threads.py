@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import pytest
 import torch
 
@@ -20,7 +22,7 @@ def test_half_the_cpus_beside_jax_on_the_cpu() -> None:
     assert [cpu_threads.torch_cpu_threads(c, jax_on_cpu=False) for c in (1, 2, 16)] == [1, 2, 16]
     with pytest.raises(ValueError, match="at least one CPU"):
         cpu_threads.torch_cpu_threads(0, jax_on_cpu=True)
-    assert 1 <= cpu_threads.available_cpus()
+    assert cpu_threads.available_cpus() == len(os.sched_getaffinity(0))  # the affinity mask, not the machine's cores
 
 
 def test_processes_sharing_the_cpus_share_them_out() -> None:

@@ -22,6 +22,7 @@ from c3po.cli import main
 from c3po.config import c3po_config
 from c3po.train import Trainer
 from chronogem import dataset, envs
+from conftest import assert_drawn
 from chronogem.options import field_docs
 from chronogem.envs import rollout
 from chronogem.envs.maze import COMPACT_LAYOUT
@@ -247,19 +248,22 @@ def test_cross_validation_of_two_trained_policies_writes_the_report(trained, tmp
     assert np.isfinite(results["auc"]).all() and (results["auc"] >= 0).all() and (results["auc"] <= 1).all()
     assert results["min_distance"]["wide"]["near"].shape == (2, TINY.num_eval_goals)
     assert all(math.isfinite(h) for h in results["entropy"].values())
-    h = [results["entropy"][s] for s in results["eval_sets"]]
-    np.testing.assert_allclose(results["ewga"], c3po.ewga(results["auc"], h))
+    h = np.array([results["entropy"][s] for s in results["eval_sets"]])
+    w = np.exp(h - h.max())  # EWGA's closed form: AUCs weighted by exp(entropy), normalised
+    np.testing.assert_allclose(results["ewga"], results["auc"] @ (w / w.sum()), rtol=1e-12)
     # the still policy's distances are those of the start point: its row is a closed form
     still = ((inputs.eval_goals["wide"].numpy() - START) ** 2).sum(1)
     np.testing.assert_allclose(results["min_distance"]["still"]["wide"][0], still, rtol=1e-5)
-    assert results["auc"][2, 1] == pytest.approx(c3po.auc(results["eps"], c3po.success_curve(still, results["eps"])))
+    log_eps = np.log(results["eps"])  # the AUC's closed form: the success curve's mean over log(eps), trapezoids
+    curve = (still[None, :] < results["eps"][:, None]).mean(1)
+    area = np.sum(0.5 * (curve[1:] + curve[:-1]) * np.diff(log_eps)) / (log_eps[-1] - log_eps[0])
+    assert results["auc"][2, 1] == pytest.approx(area)
 
     out = str(tmp_path / "report")
     c3po.write_report(out, results)
     assert sorted(os.listdir(out)) == sorted(report.REPORT_FILES)  # no temporary files left behind
     for png in ("success_curves.png", "ewga.png"):
-        with open(os.path.join(out, png), "rb") as f:
-            assert f.read(8) == b"\x89PNG\r\n\x1a\n"
+        assert_drawn(os.path.join(out, png))
     table = open(os.path.join(out, "table.md")).read()
     assert "| policy \\ evaluation set | near | wide | EWGA |" in table
     assert sum(line.startswith(("| near |", "| wide |", "| still |")) for line in table.splitlines()) == 3

@@ -268,7 +268,10 @@ def test_default_density_is_zukos_nsf_at_paper_size_and_runs() -> None:
     cfg = ExplorerConfig()
     model = density.make(cfg.density, 39, **dict(cfg.density_hparams))
     assert model.config.backend == "zuko" and model.config.num_layers == 8 and model.config.hidden_features == 512
-    assert 5.5e6 < model.num_parameters() < 6.5e6  # 5.9M, as measured in benchmarks/results/density_speed_gpu.md
+    # zuko's NSF: per layer an MLP 39 -> 512 -> 512 -> 39 * (3 * 8 - 1) spline parameters (bins: 8 widths,
+    # 8 heights, 7 inner derivatives), weights and biases
+    per_layer = (39 * 512 + 512) + (512 * 512 + 512) + (512 * 39 * 23 + 39 * 23)
+    assert model.num_parameters() == 8 * per_layer == 5_946_376
     small = ExplorerConfig(num_states=32, branching=2, horizon=3, lr=1e-3, batch_size=32,
                            density_hparams=(("hidden_features", 16), ("num_layers", 2), ("backend", "zuko")))
     res = Explorer(envs.make("maze"), small).run(progress=False)

@@ -200,8 +200,11 @@ def test_noisy_start_stays_free() -> None:
     assert float(jnp.std(s.obs[:, 1])) > 1.0
 
 
-def test_the_maze_is_in_the_registry() -> None:
-    assert isinstance(compiled_env("maze").env, Maze)
+def test_the_registry_builds_the_default_maze_and_its_overrides() -> None:
+    env = compiled_env("maze").env
+    assert isinstance(env, Maze) and env.config.collision == "stay" and env.config.walls == DEFAULT_WALLS
+    np.testing.assert_array_equal(np.asarray(env.reset(jax.random.key(0), 2).obs), [[50.0, 0.0], [50.0, 0.0]])
+    assert envs.make("maze", collision="stop").config.collision == "stop"
 
 
 def test_rooms_belong_to_their_layout() -> None:

@@ -13,6 +13,8 @@ import numpy as np
 import pytest
 import torch
 
+from conftest import assert_drawn
+
 from chronogem import dataset, envs
 from chronogem.baselines import RandomWalkConfig, num_walkers, random_walk_goals, save_random_walk
 from chronogem.dataset import distinct_rows
@@ -318,9 +320,8 @@ def test_comparison_plots_write_pngs(tmp_path) -> None:
     plots.heatmap_grid(paths[2], [("ant", rng.normal(0, 2, (300, 2)))], (-8, 8, -8, 8), 0.5)
     plots.x_histograms(paths[3], {"chronogem": rng.normal(0, 3, 400), "random walk": rng.normal(0, 1, 400)}, 30)
     for p in paths:
-        with open(p, "rb") as f:
-            assert f.read(8) == b"\x89PNG\r\n\x1a\n", p
-    assert not [f for f in os.listdir(tmp_path) if ".tmp" in f]
+        assert_drawn(p)
+    assert sorted(os.listdir(tmp_path)) == sorted(os.path.basename(p) for p in paths)  # no temporary left
 
 
 # -- the random-walk baseline -----------------------------------------------------------------------------

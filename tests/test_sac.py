@@ -3,6 +3,7 @@ update modes (tests/test_sac_loop.py holds the training loop)."""
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 import os
@@ -203,17 +204,18 @@ def test_update_moves_every_parameter_and_targets_by_polyak() -> None:
 
 def test_critic_target_bootstraps_through_truncation_but_not_termination() -> None:
     """The critic loss of ``update`` against the closed-form target, recomputed with the same noise."""
-    cfg = dataclasses.replace(SMALL, lr=0.0, gamma=0.9, init_alpha=0.3)  # lr 0: nothing moves
+    cfg = dataclasses.replace(SMALL, gamma=0.9, init_alpha=0.3)
     sac = _sac(cfg)
+    before = copy.deepcopy(sac)  # the networks as the update found them
     b = _batch()
     torch.manual_seed(7)
     out = sac.update(b)
     torch.manual_seed(7)  # the target's action noise is the first draw in update
     with torch.no_grad():
-        next_a, next_lp = sac.actor(sac.normalize(b["next_obs"]))
-        tq = torch.minimum(*sac.target_critic(sac.normalize(b["next_obs"]), next_a))
+        next_a, next_lp = before.actor(before.normalize(b["next_obs"]))
+        tq = torch.minimum(*before.target_critic(before.normalize(b["next_obs"]), next_a))
         y = b["reward"] + 0.9 * (~b["terminated"]).float() * (tq - 0.3 * next_lp)
-        q1, q2 = sac.critic(sac.normalize(b["obs"]), b["action"])
+        q1, q2 = before.critic(before.normalize(b["obs"]), b["action"])
     expected = 0.5 * ((q1 - y) ** 2).mean() + 0.5 * ((q2 - y) ** 2).mean()
     torch.testing.assert_close(out["critic_loss"], expected)
     # terminated rows really differ from what bootstrapping would give

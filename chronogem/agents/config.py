@@ -30,7 +30,7 @@ class SACConfig:
     """Widths of the hidden layers of the actor and of each critic."""
 
     lr: float = 3e-4
-    """Adam learning rate of the actor, the critics and the temperature (>= 0)."""
+    """Adam learning rate of the actor, the critics and the temperature (> 0)."""
 
     gamma: float = 0.99
     """Discount factor, in [0, 1)."""
@@ -83,8 +83,7 @@ class SACConfig:
 
     def __post_init__(self) -> None:
         validate.widths(self, "hidden")
-        validate.positive(self, "init_alpha", "obs_clip")
-        validate.at_least(self, 0.0, "lr")  # 0 freezes the networks (tests use it)
+        validate.positive(self, "init_alpha", "obs_clip", "lr")  # a learning rate of 0 would train nothing
         validate.in_interval(self, "gamma", 0.0, 1.0, closed_high=False)
         validate.in_interval(self, "tau", 0.0, 1.0, closed_low=False)
         validate.integer_at_least(self, 1, "batch_size", "buffer_size")
