@@ -379,6 +379,8 @@ def test_a_resume_removes_killed_writes_and_rewrites_a_policy_of_another_checkpo
     assert older["env_steps"] == 160
     stale = {**older, "env_steps": 80}  # as if the kill came after the checkpoint at 160, before its policy
     torch.save(stale, os.path.join(out, "policy.pt"))
+    with pytest.raises(ValueError, match=r"\(80 env steps\) does not belong to the checkpoint beside it \(160 env"):
+        c3po.load_policy(out)  # a reader never takes the policy of another step for the run's
     for junk in (".checkpoint.pt-k2j3x8_q.tmp", ".policy.pt-a81xq0zz.tmp", ".metrics.csv-q0w9e8r7.tmp"):
         with open(os.path.join(out, junk), "wb") as f:
             f.write(b"half")
