@@ -37,8 +37,8 @@ from typing import Any
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
-DEFAULT_VARIANTS = ["hopper:cuda-graph:tf32", "hopper:cuda-graph-compiled:tf32", "hopper:cuda-graph:bf16",
-                    "hopper:reduce-overhead:tf32", "walker2d:cuda-graph:tf32", "ant:cuda-graph:tf32"]
+DEFAULT_VARIANTS = ["hopper:cuda-graph:tf32", "hopper:cuda-graph:bf16", "hopper:cuda-graph-compiled:bf16",
+                    "walker2d:cuda-graph:tf32", "ant:cuda-graph:tf32"]
 
 
 def _sync(device: Any) -> None:

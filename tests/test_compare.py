@@ -271,8 +271,8 @@ def test_seed_zero_of_every_method_runs_first(tmp_path, monkeypatch) -> None:
 
 def test_learner_update_mode_reaches_the_baselines_sac(tmp_path) -> None:
     for kind in ("rnd", "smm"):
-        cfg = compare.learned_config(kind, TINY_EXPLORER, seed=3, update_mode="reduce-overhead")
-        assert (cfg.sac.update_mode, cfg.seed, cfg.episode_length, cfg.num_states) == ("reduce-overhead", 3, 20, 128)
+        cfg = compare.learned_config(kind, TINY_EXPLORER, seed=3, update_mode="compile")
+        assert (cfg.sac.update_mode, cfg.seed, cfg.episode_length, cfg.num_states) == ("compile", 3, 20, 128)
         assert compare.learned_config(kind, TINY_EXPLORER, seed=0).sac.update_mode == "auto"
     with pytest.raises(ValueError, match="update_mode"):
         run_compare(CompareConfig(learner_update_mode="fast"), str(tmp_path), TINY_EXPLORER)

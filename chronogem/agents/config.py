@@ -12,11 +12,12 @@ from chronogem.precision import PRECISIONS
 # How a training loop runs its gradient updates:
 #   eager                 plain PyTorch, one kernel launch at a time (the CPU's mode)
 #   compile               torch.compile of the update (its default mode)
-#   reduce-overhead       torch.compile's mode of the same name (CUDA graphs between graph breaks)
 #   cuda-graph            every update of a loop iteration, replay sampling included, captured in one CUDA graph
 #   cuda-graph-compiled   the same with torch.compile's kernels inside the graph
 # "auto" picks per device (``resolve_update_mode``).
-UPDATE_MODES = ("eager", "compile", "reduce-overhead", "cuda-graph", "cuda-graph-compiled")
+# (torch.compile's "reduce-overhead" mode was one too: a third of cuda-graph's speed at the paper's sizes on an
+# H100, docs/performance.md, with no case where it is the one to choose.)
+UPDATE_MODES = ("eager", "compile", "cuda-graph", "cuda-graph-compiled")
 GRAPH_MODES = ("cuda-graph", "cuda-graph-compiled")
 AUTO = "auto"
 
@@ -68,7 +69,7 @@ class SACConfig:
     """Transitions collected (with uniform random actions) before the first update."""
 
     update_mode: str = AUTO
-    """How the updates run (``UPDATE_MODES``): eager, compile, reduce-overhead, cuda-graph,
+    """How the updates run (``UPDATE_MODES``): eager, compile (several processes on GPUs), cuda-graph,
     cuda-graph-compiled, or auto: cuda-graph on a GPU, eager on a CPU and with several processes. Modes
     other than eager apply on a GPU only; on a CPU every mode runs eager, since compiling costs more there
     than it saves."""
@@ -110,5 +111,5 @@ def resolve_update_mode(mode: str, device: torch.device, data_parallel: bool = F
         return "eager" if data_parallel else "cuda-graph"
     if mode in GRAPH_MODES and data_parallel:
         raise ValueError(f"update mode {mode!r} cannot run with several processes (the gradient collectives "
-                         f"are not captured); use eager, compile or reduce-overhead")
+                         f"are not captured); use eager or compile")
     return mode

@@ -4,7 +4,7 @@
 optionally rewrites each (``relabel``: RND's and SMM's current intrinsic reward) and takes n SAC updates,
 returning the last update's losses. Nothing in it synchronises with the host.
 
-- eager, compile, reduce-overhead: a Python loop over ``SAC.update`` or its ``torch.compile`` form.
+- eager, compile: a Python loop over ``SAC.update`` or its ``torch.compile`` form.
 - cuda-graph, cuda-graph-compiled (``GraphedUpdates``): a block of updates, sampling included, recorded
   once in one CUDA graph and replayed, so an iteration's 32 updates are one launch with no Python or
   per-kernel launch overhead between them. The replay generator is registered with the graph, so every
@@ -54,9 +54,6 @@ class EagerUpdates:
     def __call__(self, n: int) -> Losses:
         losses: Losses = {}
         for _ in range(n):
-            if self.mode == "reduce-overhead":
-                # Replaying torch's graphs may overwrite the previous call's outputs (only the last is kept).
-                torch.compiler.cudagraph_mark_step_begin()
             losses = self.fn(_sample(self.buffer, self.batch_size, self.generator, self.relabel))
         return losses
 
@@ -78,7 +75,7 @@ class GraphedUpdates:
             raise ValueError(f"GraphedUpdates: CUDA graphs need the learner on a GPU, it is on {sac.device}")
         if sac.grad_mean is not None:
             raise ValueError("GraphedUpdates: the data-parallel update (grad_mean) is not captured; use eager, "
-                             "compile or reduce-overhead with several processes")
+                             "or compile with several processes")
         if block < 1 or warmup < 1:
             raise ValueError(f"GraphedUpdates: block and warmup must be >= 1, got {block}, {warmup}")
         self.mode = mode
@@ -141,8 +138,6 @@ def make_updates(sac: SAC, buffer: ReplayBuffer, batch_size: int, generator: tor
         raise ValueError(f"update mode must be one of {UPDATE_MODES}, got {mode!r}")
     if mode == "eager":
         fn = sac.update
-    elif mode == "reduce-overhead":
-        fn = sac.compiled_update("reduce-overhead")
     else:
         fn = sac.compiled_update(None) if mode in ("compile", "cuda-graph-compiled") else sac.update
     if mode in GRAPH_MODES:
