@@ -27,9 +27,21 @@ def _claims() -> list[dict[str, Any]]:
 
 
 def value_of(claim: dict[str, Any]) -> float:
-    """The number a claim's result file holds: at ``path`` in a JSON file (keys and list indices), or in a CSV
-    file's ``column`` of the row whose ``row_key`` column equals ``row_value`` (the last such row)."""
+    """The number a claim's result file holds: at ``path`` in a JSON file (keys and list indices); in a CSV
+    file's ``column`` of the row whose ``row_key`` column equals ``row_value`` (the last such row); or in a
+    markdown table's ``column`` (0 = the first cell) of the first row whose first cell is ``row_value``, after
+    the heading that starts with ``section`` if one is named."""
     path = os.path.join(ROOT, claim["file"])
+    if path.endswith(".md"):
+        with open(path) as f:
+            lines = f.read().splitlines()
+        if "section" in claim:
+            lines = lines[next(i for i, line in enumerate(lines) if line.lstrip("# ").startswith(claim["section"])):]
+        for line in lines:
+            cells = [c.strip() for c in line.strip().strip("|").split("|")]
+            if line.lstrip().startswith("|") and cells[0] == str(claim["row_value"]):
+                return float(cells[int(claim["column"])])
+        raise KeyError(f"{claim['file']}: no table row {claim['row_value']!r}")
     if path.endswith(".json"):
         with open(path) as f:
             node: Any = json.load(f)
@@ -51,7 +63,7 @@ def test_the_claims_file_is_well_formed() -> None:
     assert claims, "no claims"
     for c in claims:
         assert {"doc", "text", "file", "format"} <= set(c), c
-        assert ("path" in c) != ("column" in c), c
+        assert ("path" in c) != ("column" in c) and (c["file"].endswith(".json") == ("path" in c)), c
         assert c["text"].count("{}") == 1, f"the claim's words hold its number once as {{}}: {c['text']!r}"
 
 
