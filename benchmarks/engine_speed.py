@@ -163,20 +163,21 @@ def run_explore(args: argparse.Namespace) -> list[dict[str, Any]]:
 
 def _ratio(rows: list[dict[str, Any]], key: str, match: tuple[str, ...], lower_is_better: bool) -> list[dict]:
     """Per group of ``match`` keys, how many times faster MuJoCo C is than MJX by ``key``. Step rows compare
-    each engine on the whole machine: MJX on the most devices, MuJoCo C on the most threads."""
+    each engine on the whole machine as far as it ran there: MJX on the most devices that gave a result
+    (ant's and humanoid's sharded steps did not compile in time: one device), MuJoCo C on the most threads."""
     ok = [r for r in rows if r.get(key) is not None and "error" not in r]
-    most = {e: max([r.get("devices" if e == "mjx" else "threads") or 0 for r in ok if r["engine"] == e] or [0])
-            for e in ENGINES}
-    groups: dict[tuple, dict[str, float]] = {}
+    spread = lambda r: (r.get("devices") if r["engine"] == "mjx" else r.get("threads")) or 0  # noqa: E731
+    groups: dict[tuple, dict[str, dict[str, Any]]] = {}
     for r in ok:
-        if r.get("part") == "step" and (r.get("devices" if r["engine"] == "mjx" else "threads") or 0) != most[r["engine"]]:
-            continue
-        groups.setdefault(tuple(r.get(k) for k in match), {})[r["engine"]] = r[key]
+        group = groups.setdefault(tuple(r.get(k) for k in match), {})
+        if r["engine"] not in group or (r.get("part") == "step" and spread(r) > spread(group[r["engine"]])):
+            group[r["engine"]] = r
     out = []
     for g, by in groups.items():
         if set(by) == set(ENGINES):
-            ratio = by["mjx"] / by["mujoco"] if lower_is_better else by["mujoco"] / by["mjx"]
-            out.append({**dict(zip(match, g)), "mjx": by["mjx"], "mujoco": by["mujoco"], "x_faster_on_mujoco_c": ratio})
+            mjx, c = by["mjx"][key], by["mujoco"][key]
+            out.append({**dict(zip(match, g)), "mjx": mjx, "mujoco": c, "mjx_devices": by["mjx"].get("devices"),
+                        "x_faster_on_mujoco_c": mjx / c if lower_is_better else c / mjx})
     return out
 
 
@@ -215,9 +216,10 @@ def report(rows: list[dict[str, Any]], out: str, load: tuple) -> None:
             [[r["env"], r["engine"], r["num"], r.get("devices", ""), r.get("threads") or "", r.get("first_call_s", ""),
               r.get("step_ms", ""), r.get("env_steps_per_s", ""), r.get("error", "")] for r in steps])]
         ratios = _ratio(steps, "step_ms", ("env", "num"), True)
-        md += ["MJX on every device over MuJoCo C on every thread (ms per env step):\n", markdown_table(
-            ["env", "envs", "MJX ms", "MuJoCo C ms", "x faster on MuJoCo C"],
-            [[r["env"], r["num"], r["mjx"], r["mujoco"], r["x_faster_on_mujoco_c"]] for r in ratios])]
+        md += ["MJX on the most JAX devices that gave a result over MuJoCo C on every thread (ms per env step):\n",
+               markdown_table(["env", "envs", "MJX devices", "MJX ms", "MuJoCo C ms", "x faster on MuJoCo C"],
+                              [[r["env"], r["num"], r["mjx_devices"], r["mjx"], r["mujoco"], r["x_faster_on_mujoco_c"]]
+                               for r in ratios])]
     c3po = [r for r in rows if r.get("part") == "c3po"]
     if c3po:
         md += ["## The C3PO CPU recipe's iteration (512 envs, 2 x 256, batch 256, 4 updates a step)\n", markdown_table(
@@ -266,6 +268,9 @@ def main() -> None:
     p.add_argument("--explore-n", type=int, default=1024)
     p.add_argument("--explore-timeout", type=float, default=1800.0)
     p.add_argument("--out", default="benchmarks/results/engine_speed_cpu")
+    p.add_argument("--rows-from", nargs="+", default=None, metavar="JSON",
+                   help="write the report from these files' rows instead of measuring (engine_speed.json, or a "
+                        "c3po_cpu_speed.json whose rows join the C3PO part: more alternations of a later call)")
     p.add_argument("--step-worker", default=None, help=argparse.SUPPRESS)
     p.add_argument("--json", default=None, help=argparse.SUPPRESS)
     args = p.parse_args()
@@ -274,6 +279,17 @@ def main() -> None:
 
         body, engine, num, devices, threads = args.step_worker.split(":")
         write_json(args.json, step_worker(body, engine, int(num), int(devices), int(threads), args.reps), sort_keys=True)
+        return
+    if args.rows_from:
+        rows, loads = [], []
+        for path in args.rows_from:
+            saved = json.load(open(path))
+            part = None if "c3po_cpu_speed" not in os.path.basename(path) else "c3po"
+            rows += [r if part is None else {"part": part, **r} for r in saved["rows"]]
+            loads.append((tuple(saved.get("load_before", ())), tuple(saved.get("load_after", ()))))
+        os.makedirs(args.out, exist_ok=True)
+        report(rows, args.out, (loads[0][0], loads[-1][1]))
+        print(open(os.path.join(args.out, "engine_speed.md")).read())
         return
     os.makedirs(os.path.join(args.out, "parts"), exist_ok=True)
     load0, rows = os.getloadavg(), []
