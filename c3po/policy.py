@@ -91,7 +91,7 @@ class GoalPolicy(nn.Module):
                              f"{bool(self.velocity_dim)}")
         obs = torch.as_tensor(seen[..., :self.obs_dim])
         velocity = torch.as_tensor(seen[..., self.obs_dim:self.obs_dim + self.velocity_dim]) if self.velocity_dim else None
-        goal = torch.as_tensor(np.asarray(observation["desired_goal"], np.float32))
+        goal = torch.as_tensor(observation["desired_goal"], dtype=torch.float32)
         return self(obs, goal, velocity).cpu().numpy(), None
 
 

@@ -11,6 +11,9 @@ import subprocess
 import sys
 import time
 
+import pytest
+import torch
+
 from chronogem import dataset
 from chronogem.files import complete_run
 
@@ -113,7 +116,11 @@ def test_killed_c3po_training_resumes_to_the_straight_runs_end(tmp_path) -> None
     # Killed between checkpoints: a random moment after the first one (a checkpoint every 5 iterations).
     _killed(_train(goals, out), env, when=os.path.join(out, "checkpoint.pt"), then=random.Random(1).uniform(0.2, 0.6))
     steps = c3po.load_checkpoint(os.path.join(out, "checkpoint.pt"))["loop"]["env_steps"]
-    assert 0 < steps <= 960 and c3po.load_policy(out).meta["env_steps"] in (steps, steps - 40)
+    policy = torch.load(os.path.join(out, "policy.pt"), weights_only=True)
+    assert 0 < steps <= 960 and policy["env_steps"] in (steps, steps - 40)
+    if policy["env_steps"] != steps:  # the kill came between the two renames: no reader takes that policy
+        with pytest.raises(ValueError, match="does not belong to the checkpoint beside it"):
+            c3po.load_policy(out)
     subprocess.run(_train(goals, out, "--resume"), cwd=ROOT, env=env, check=True, capture_output=True)
     assert sorted(os.listdir(out)) == sorted(os.listdir(straight))
     assert c3po.load_policy(out).meta["env_steps"] == c3po.load_policy(straight).meta["env_steps"] == 960

@@ -115,7 +115,7 @@ def test_a_shipped_policy_succeeds_in_the_goal_env_as_c3po_evaluate_counts() -> 
     goals = held_out.obs[:16]
     hopper = envs.make("hopper")
     evaluator = make_evaluator(hopper, goals, 128, jax.random.key(0))
-    counted = evaluate_policy(policy, hopper, goals, 128, seeds=[0], eps=[0.25], evaluator=evaluator)
+    counted = evaluate_policy(policy, hopper, goals, 128, seeds=[0], eps=[0.25, 1.0], evaluator=evaluator)
     evaluator.reset(jax.random.key(0))  # the starts evaluate_policy's seed 0 rolled out from
     starts = evaluator.state.env
     env = gym_env.GoalEnv("hopper", HOPPER_GOALS, eps=0.25, split="eval", observe_velocity=True)
