@@ -5,7 +5,8 @@
 #
 #   bash studies/c3po_bodies_campaign.sh STAGE...       # stages run in the order given
 #   sets:BODY        the random walk's, RND's and SMM's goal sets at ChronoGEM's budget (N = 2^14, K N T =
-#                    8.4M env steps each; `chronogem compare --methods random,rnd,smm --seeds 1`) into
+#                    8.4M env steps each; `chronogem compare --methods random,rnd,smm --seeds 1`; SETS_N and SETS_T
+#                    make them smaller) into
 #                    OUT/sets_BODY (goals/METHOD_seed0.npz, their entropies in table.md)
 #   train:BODY:SET   c3po train on BODY with SET's goals (chronogem, random, rnd or smm) for STEPS env steps
 #                    (default 5M) with the CPU defaults (c3po.CPU_DEFAULTS) and OPTIONS: OUT/BODY_SET
@@ -52,8 +53,8 @@ goals_of() {  # goals_of BODY SET: the goal file
 stage_sets() {  # the baselines' sets at ChronoGEM's budget (resumable: compare continues its folder)
   local body=$1 methods=${SET_METHODS:-random,rnd,smm}
   log "sets $body: $methods"
-  python -m chronogem.cli compare --env "$body" --methods "$methods" --seeds 1 --num-states 16384 --branching 4 \
-      --horizon 128 --no-progress --out "$OUT/sets_$body" >> "$OUT/sets_$body.log" 2>&1
+  python -m chronogem.cli compare --env "$body" --methods "$methods" --seeds 1 --num-states "${SETS_N:-16384}" \
+      --branching 4 --horizon "${SETS_T:-128}" --no-progress --out "$OUT/sets_$body" >> "$OUT/sets_$body.log" 2>&1
 }
 
 stage_train() {  # c3po train, resumed from its checkpoint when there is one
