@@ -4,6 +4,10 @@
 # brings back what they have written so far.
 #
 #   bash benchmarks/gpu_arms.sh start SECONDS ARM...   start the arms, then watch them for SECONDS
+#   bash benchmarks/gpu_arms.sh sets ENV:METHOD...     start a goal set per ENV:METHOD (detached `chronogem
+#                                                      compare --methods METHOD --seeds 1` at SETS_N = 2^14
+#                                                      states, K = 4, SETS_T = 128) into ARMS_DIR/sets_ENV_METHOD;
+#                                                      its goals: ARMS_DIR/sets_ENV_METHOD/goals/METHOD_seed0.npz
 #   bash benchmarks/gpu_arms.sh watch SECONDS          watch the running arms for SECONDS, then pack
 #   bash benchmarks/gpu_arms.sh stop                   SIGINT every arm (each writes its checkpoint and
 #                                                      policy.pt), wait for them, then pack with the policies
@@ -12,9 +16,11 @@
 #   "walker_b:walker2d:benchmarks/results/walker2d_goals.npz:--lr 3e-4 --hidden 256,256 --observe-velocity"
 # Every arm also gets --no-progress --no-tensorboard --checkpoint-every 0 --no-checkpoint-replay and
 # ARMS_ARGS (default: --eval-every 500000 --log-every 250000). The arms run in ARMS_DIR (default
-# /tmp/c3po_arms, kept on the machine). A pack writes $OUT/arms.tgz.partNN (15 MB parts: the device tool
+# /tmp/c3po_arms, kept on the machine). An arm whose GOALS file does not exist yet (a set still running) waits
+# for it, so that one call can start the sets and the arms that train on them. A pack writes $OUT/arms.tgz.partNN (15 MB parts: the device tool
 # brings back at most 8 files of 16 MiB): metrics.csv, config.json, training.png and the log of every arm,
-# and with `stop` their policy.pt too. Reassemble with `cat arms.tgz.part* | tar xz -C DEST`.
+# every policy.pt under 2 MB (the CPU widths; every 4 x 1024 one with `stop`), and every set's goal file,
+# summary.json, table.md and log. Reassemble with `cat arms.tgz.part* | tar xz -C DEST`.
 #
 # The arms share the GPU: their speeds are not the loop's speed (benchmarks/c3po_speed.py measures that);
 # what they compare is learning per env step. Inductor compiles in-process (TORCHINDUCTOR_COMPILE_THREADS=1):
@@ -30,7 +36,9 @@ pack() {  # pack [policies]: the arms' files so far into $OUT/arms.tgz.partNN
     for d in "$D"/*/; do
         [ -d "$d" ] || continue
         for f in metrics.csv config.json training.png; do [ -f "$d$f" ] && files+=("${d#$D/}$f"); done
-        [ "${1:-}" = policies ] && [ -f "${d}policy.pt" ] && files+=("${d#$D/}policy.pt")
+        if [ -f "${d}policy.pt" ] && { [ "${1:-}" = policies ] || [ "$(stat -c %s "${d}policy.pt")" -lt 2000000 ]; }
+        then files+=("${d#$D/}policy.pt"); fi
+        for f in "$d"goals/*.npz "$d"summary.json "$d"table.md; do [ -f "$f" ] && files+=("${f#$D/}"); done
     done
     for f in "$D"/*.log; do [ -f "$f" ] && files+=("$(basename "$f")"); done
     nvidia-smi --query-gpu=name --format=csv,noheader > "$D/device.txt" 2>&1 && files+=(device.txt)
@@ -43,6 +51,9 @@ status() {  # the last metrics row of every arm (env steps, eps, running success
     local d
     for d in "$D"/*/; do
         [ -d "$d" ] || continue
+        case "$(basename "$d")" in sets_*)
+            echo "$(basename "$d"): $(ls "$d"goals 2>/dev/null | tr '\n' ' ')$(tail -c 200 "${d%/}.log" 2>/dev/null | tr '\r\n' '  ' | tail -c 120)"
+            continue ;; esac
         [ -f "${d}metrics.csv" ] || { echo "$(basename "$d"): no metrics yet"; continue; }
         python3 - "$d" <<'EOF'
 import csv, os, sys
@@ -62,29 +73,41 @@ watch() {  # watch SECONDS: report every minute, stop watching early if no arm i
     while [ "$(date +%s)" -lt "$end" ]; do
         sleep $(( end - $(date +%s) < 60 ? (end - $(date +%s) > 0 ? end - $(date +%s) : 0) : 60 ))
         echo "[$(date +%T)]"; status
-        pgrep -f "c3po.cli train" > /dev/null || { echo "no arm is running"; break; }
+        pgrep -f "c3po.cli train|chronogem.cli compare|arm_waits" > /dev/null || { echo "no arm is running"; break; }
     done
 }
 
-cmd=${1:?usage: $0 start SECONDS ARM... | watch SECONDS | stop}; shift
+cmd=${1:?usage: $0 start SECONDS ARM... | sets ENV:METHOD... | watch SECONDS | stop}; shift
 case "$cmd" in
   start)
     seconds=${1:?start needs SECONDS}; shift
     for arm in "$@"; do
         IFS=: read -r name env goals options <<< "$arm"
-        [ -n "$name" ] && [ -n "$env" ] && [ -f "$goals" ] || { echo "bad arm $arm (NAME:ENV:GOALS:OPTIONS, GOALS a file)"; exit 2; }
-        # shellcheck disable=SC2086
-        setsid nohup python -m c3po.cli train --env "$env" --goals "$goals" --out "$D/$name" --no-progress \
-            --no-tensorboard --checkpoint-every 0 --no-checkpoint-replay ${ARMS_ARGS:---eval-every 500000 --log-every 250000} \
+        [ -n "$name" ] && [ -n "$env" ] && [ -n "$goals" ] || { echo "bad arm $arm (NAME:ENV:GOALS:OPTIONS)"; exit 2; }
+        # arm_waits names the waiting shell for watch's pgrep; the goal file is written by rename, whole
+        # shellcheck disable=SC2016
+        setsid nohup bash -c 'arm_waits=1; until [ -f "$1" ]; do sleep 5; done; shift; exec "$@"' arm "$goals" \
+            python -m c3po.cli train --env "$env" --goals "$goals" --out "$D/$name" --no-progress --no-tensorboard \
+            ${ARMS_ARGS:---checkpoint-every 1000000 --no-checkpoint-replay --eval-every 500000 --log-every 250000} \
             $options > "$D/$name.log" 2>&1 < /dev/null &
-        echo "started $name: $env on $goals, $options"
+        echo "started $name: $env on $goals$([ -f "$goals" ] || echo " (waits for it)"), $options"
     done
     watch "$seconds"; pack ;;
+  sets)
+    for spec in "$@"; do
+        IFS=: read -r env method <<< "$spec"
+        [ -n "$env" ] && [ -n "$method" ] || { echo "bad set $spec (ENV:METHOD)"; exit 2; }
+        setsid nohup python -m chronogem.cli compare --env "$env" --methods "$method" --seeds 1 \
+            --num-states "${SETS_N:-16384}" --branching 4 --horizon "${SETS_T:-128}" --no-progress \
+            --out "$D/sets_${env}_$method" > "$D/sets_${env}_$method.log" 2>&1 < /dev/null &
+        echo "started the $method set of $env: $D/sets_${env}_$method/goals/${method}_seed0.npz"
+    done ;;
   watch) watch "${1:?watch needs SECONDS}"; pack ;;
   stop)
-    pkill -INT -f "c3po.cli train"
-    for _ in $(seq 90); do pgrep -f "c3po.cli train" > /dev/null || break; sleep 2; done
-    pkill -KILL -f "c3po.cli train"
+    pkill -f arm_waits
+    pkill -INT -f "c3po.cli train|chronogem.cli compare"
+    for _ in $(seq 90); do pgrep -f "c3po.cli train|chronogem.cli compare" > /dev/null || break; sleep 2; done
+    pkill -KILL -f "c3po.cli train|chronogem.cli compare"
     status; pack policies
     for f in "$D"/*.log; do echo "== $f"; tail -n 3 "$f"; done ;;
   *) echo "unknown command $cmd" >&2; exit 2 ;;
