@@ -29,6 +29,11 @@ set -u
 OUT=${OUT:-gpu_out}
 D=${ARMS_DIR:-/tmp/c3po_arms}
 mkdir -p "$OUT" "$D"
+# The patterns match from the start of a command line: a looser one also matches the shell of whoever runs
+# this script with those words in its own command (the device tool's), and `stop` would then kill it.
+WORKING='^python -m (c3po\.cli train|chronogem\.cli compare) '
+WAITING='^bash -c arm_waits='
+RUNNING="$WORKING|$WAITING"
 export PYTHONUNBUFFERED=1 XLA_PYTHON_CLIENT_PREALLOCATE=false TORCHINDUCTOR_COMPILE_THREADS=${TORCHINDUCTOR_COMPILE_THREADS:-1}
 
 pack() {  # pack [policies]: the arms' files so far into $OUT/arms.tgz.partNN
@@ -73,7 +78,7 @@ watch() {  # watch SECONDS: report every minute, stop watching early if no arm i
     while [ "$(date +%s)" -lt "$end" ]; do
         sleep $(( end - $(date +%s) < 60 ? (end - $(date +%s) > 0 ? end - $(date +%s) : 0) : 60 ))
         echo "[$(date +%T)]"; status
-        pgrep -f "c3po.cli train|chronogem.cli compare|arm_waits" > /dev/null || { echo "no arm is running"; break; }
+        pgrep -f "$RUNNING" > /dev/null || { echo "no arm is running"; break; }
     done
 }
 
@@ -104,10 +109,10 @@ case "$cmd" in
     done ;;
   watch) watch "${1:?watch needs SECONDS}"; pack ;;
   stop)
-    pkill -f arm_waits
-    pkill -INT -f "c3po.cli train|chronogem.cli compare"
-    for _ in $(seq 90); do pgrep -f "c3po.cli train|chronogem.cli compare" > /dev/null || break; sleep 2; done
-    pkill -KILL -f "c3po.cli train|chronogem.cli compare"
+    pkill -f "$WAITING"
+    pkill -INT -f "$WORKING"
+    for _ in $(seq 90); do pgrep -f "$WORKING" > /dev/null || break; sleep 2; done
+    pkill -KILL -f "$WORKING"
     status; pack policies
     for f in "$D"/*.log; do echo "== $f"; tail -n 3 "$f"; done ;;
   *) echo "unknown command $cmd" >&2; exit 2 ;;

@@ -84,6 +84,12 @@ def goal_split(env: str, goals: str | GoalSet, config: C3POConfig,
     return train_goals, eval_goals, overrides
 
 
+def _goal_inputs(goals: str | GoalSet) -> dict[str, str]:
+    """The goal file a run trained on, by name, for its provenance (none for a set built in memory)."""
+    path = goals if isinstance(goals, str) else goals.source
+    return {"goals": path} if path is not None else {}
+
+
 class Trainer:
     """A C3PO run in the folder ``out`` (see the module docstring).
 
@@ -137,7 +143,7 @@ class Trainer:
         self.start_time = time.perf_counter()
         self.folder.write_config({"env": self.env_name, "env_overrides": self.env_overrides, "engine": self.env.engine,
                                   "config": dataclasses.asdict(config),
-                                  **provenance({"goals": goals} if isinstance(goals, str) else {})})
+                                  **provenance(_goal_inputs(goals))})
         self.log_file: RunLog | None = None
         if self.is_main:
             self.log_file = RunLog(out, config, self.env_steps if saved is not None else None, config.tensorboard)

@@ -42,6 +42,7 @@ class GoalSet:
     physics: dict[str, torch.Tensor]  # each (N, ...)
     meta: dict[str, Any]
     ancestry: dict[str, Any] | None = None  # "initial" (dict), "initial_obs", "parents", "actions" as tensors
+    source: str | None = None  # the file it was read from (``load_goals``): what a run records as its input
 
     def __len__(self) -> int:
         return self.obs.shape[0]
@@ -52,7 +53,7 @@ class GoalSet:
 
     def subset(self, idx: torch.Tensor) -> "GoalSet":
         """The goals at ``idx`` (ancestry dropped: it indexes the whole population)."""
-        return GoalSet(self.obs[idx], {k: v[idx] for k, v in self.physics.items()}, dict(self.meta), None)
+        return GoalSet(self.obs[idx], {k: v[idx] for k, v in self.physics.items()}, dict(self.meta), None, self.source)
 
 
 def library_versions() -> dict[str, str]:
@@ -157,7 +158,7 @@ def load_goals(path: str, env: str | None = None, device: str | torch.device = "
             "parents": t(arrays["ancestry/parents"]),
             "actions": t(arrays["ancestry/actions"]),
         }
-    return GoalSet(t(arrays["obs"]), physics, meta, ancestry)
+    return GoalSet(t(arrays["obs"]), physics, meta, ancestry, path)
 
 
 def distinct_rows(x: torch.Tensor) -> torch.Tensor:

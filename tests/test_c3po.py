@@ -5,6 +5,8 @@ compiles, exact checkpoint/resume, the exported policy's contract, and learning 
 from __future__ import annotations
 
 import csv
+import hashlib
+import json
 import dataclasses
 import math
 import os
@@ -21,6 +23,7 @@ from c3po.goals import GoalLayout, goal_layout
 from c3po.config import c3po_config, with_settings
 from c3po.train import C3POConfig, Trainer, read_checkpoint_config
 from chronogem import dataset, envs
+from chronogem.dataset import load_goals
 from chronogem.agents import Collector, uniform_policy
 from chronogem.options import field_docs
 
@@ -486,3 +489,23 @@ def test_c3po_learns_to_reach_maze_goals(tmp_path, device: str) -> None:
     assert trained_success[0] >= 0.8 and trained_success[1] >= 0.9
     assert history[-1]["eps"] < LEARN.initial_eps and history[-1]["anneals"] > 0  # the curriculum worked
     assert history[-1]["diverged"] == 0 and all(math.isfinite(h["critic_loss"]) for h in history[1:])
+
+
+def test_a_run_records_the_goal_file_it_trained_on_when_given_the_loaded_set(tmp_path) -> None:
+    """`c3po train` loads the goal file before building anything and hands the Trainer the loaded set: the
+    run's config.json still names that file and its sha256 (and a set built in memory names none)."""
+    goals = _goal_file(os.path.join(tmp_path, "goals.npz"))
+    with open(goals, "rb") as f:
+        digest = hashlib.sha256(f.read()).hexdigest()
+    loaded = load_goals(goals, env="maze")
+    assert loaded.source == goals and loaded.subset(torch.arange(3)).source == goals
+    out = os.path.join(tmp_path, "run")
+    Trainer("maze", loaded, out, dataclasses.replace(TINY, total_env_steps=80)).run(progress=False)
+    with open(os.path.join(out, "config.json")) as f:
+        recorded = json.load(f)["inputs"]
+    assert recorded == {"goals": {"path": goals, "sha256": digest}}
+    in_memory = dataclasses.replace(loaded, source=None)
+    out2 = os.path.join(tmp_path, "run2")
+    Trainer("maze", in_memory, out2, dataclasses.replace(TINY, total_env_steps=80)).run(progress=False)
+    with open(os.path.join(out2, "config.json")) as f:
+        assert json.load(f)["inputs"] == {}
