@@ -129,9 +129,15 @@ def test_a_policy_trained_with_every_option_saves_loads_and_is_evaluated_with_it
         policy(pos, goal)
     action = policy(pos, goal, trainer.task.velocity(x))
     torch.testing.assert_close(action, trainer.sac.act(x, deterministic=True))
-    result = evaluate_policy(policy, trainer.env, trainer.eval_goals, episode_length=4, seeds=(0,),
-                             eps=np.array([0.1, 1.0]))
-    assert result["min_distance"].shape == (1, 8) and np.isfinite(result["min_distance"]).all()
+    eps = np.array([0.1, 1.0, 1e9])
+    result = evaluate_policy(policy, trainer.env, trainer.eval_goals, episode_length=4, seeds=(0, 1), eps=eps)
+    d = result["min_distance"]
+    assert d.shape == (2, 8) and (d >= 0).all() and not np.array_equal(d[0], d[1])  # two seeds, two resets
+    # the success curve is the share of goals whose closest approach is under each eps; eps 1e9 takes all
+    np.testing.assert_allclose(result["curve"], (d[:, :, None] < eps).mean(axis=1))
+    assert (result["curve"][:, -1] == 1.0).all()
+    again = evaluate_policy(policy, trainer.env, trainer.eval_goals, episode_length=4, seeds=(1,), eps=eps)
+    np.testing.assert_array_equal(again["min_distance"][0], d[1])  # a seed's episodes are reproducible
 
 
 def test_the_options_are_part_of_a_run_and_cannot_change_on_resume() -> None:

@@ -105,12 +105,18 @@ def test_unknown_names_and_corrupt_files(tmp_path) -> None:
         density.fit(density.make("gaussian", 2), torch.tensor([[0.0, float("nan")], [1.0, 2.0]]))
 
 
-def test_constant_coordinates_stay_finite() -> None:
+def test_a_constant_coordinate_is_learned_as_a_narrow_density_not_a_nan() -> None:
+    """A coordinate that never moves (hopper's y) has zero variance: the fit stays finite, and the model puts
+    its mass on the constant, so moving that coordinate off it lowers every point's log-density."""
     x = _data()
-    x[:, 1] = 7.0  # hopper's y never moves
+    x[:, 1] = 7.0
     m = density.make("nsf", DIM, **SMALL["nsf"])
-    density.fit(m, x, epochs=1, batch_size=128)
-    assert torch.isfinite(m.log_prob(x)).all()
+    density.fit(m, x, epochs=3, batch_size=128)
+    on = m.log_prob(x)
+    off = x.clone()
+    off[:, 1] = 7.5
+    assert torch.isfinite(on).all()
+    assert (m.log_prob(off) < on).all()
 
 
 def test_gaussian_cross_entropy_matches_the_true_entropy() -> None:
