@@ -20,7 +20,10 @@ for each seed asked (variants take turns within a seed, so that the machine's dr
 - nflows_compiled: the default's flow and schedule (nflows' NSF, 32 x 3, 4 epochs at lr 1e-3), its fit
   step and scoring compiled (the layers' static-shape spline, ``density.flows.rq_spline_forward``, makes
   them traceable);
-- nflows_eager: the same, eager.
+- nflows_eager: the same, eager;
+- grid_N2048: a smoothed histogram of 128 x 128 cells, a kernel of one cell (``density.grid``), fitted in
+  closed form each step, N = 2048;
+- grid: the same at N = 4096 (the maze's defaults).
 ``--merge DIR...`` writes one report over earlier calls (more seeds in a later call).
 ``--before-root DIR`` runs ``before`` from another checkout (e.g. one made by ``git archive REV chronogem |
 tar -x -C DIR``), so that "before" is the code before a change to the flow itself; the others always run
@@ -48,20 +51,25 @@ import numpy as np
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
-NFLOWS = ["--density-hparams", "hidden_features=32,num_layers=3,backend=nflows", "--no-compile-density"]
+# Every variant names its density and N: the maze's defaults (a grid density, N = 4096) differ from the NSF's.
+NSF = ["--density", "nsf", "--num-states", "2048"]
+NFLOWS = [*NSF, "--density-hparams", "hidden_features=32,num_layers=3,backend=nflows", "--no-compile-density"]
+GRID = ["--density", "grid", "--density-hparams", "cells=128,bandwidth=1.0", "--no-compile-density"]
 VARIANTS = {  # every option spelled out, so that a change of the maze's defaults does not move a variant
     "before": [*NFLOWS, "--fit-epochs", "4", "--lr", "1e-3"],
-    "zuko_compiled": ["--density-hparams", "hidden_features=32,num_layers=3,backend=zuko", "--compile-density",
+    "zuko_compiled": [*NSF, "--density-hparams", "hidden_features=32,num_layers=3,backend=zuko", "--compile-density",
                       "--fit-epochs", "4", "--lr", "1e-3"],
     "two_epochs": [*NFLOWS, "--fit-epochs", "2", "--lr", "2e-3"],
-    "two_epochs_two_layers": ["--density-hparams", "hidden_features=32,num_layers=2,backend=nflows",
+    "two_epochs_two_layers": [*NSF, "--density-hparams", "hidden_features=32,num_layers=2,backend=nflows",
                               "--no-compile-density", "--fit-epochs", "2", "--lr", "2e-3"],
     "batch_512": [*NFLOWS, "--fit-epochs", "1", "--batch-size", "512", "--lr", "1e-3"],
-    "zuko_compiled_batch_512": ["--density-hparams", "hidden_features=32,num_layers=3,backend=zuko",
+    "zuko_compiled_batch_512": [*NSF, "--density-hparams", "hidden_features=32,num_layers=3,backend=zuko",
                                 "--compile-density", "--fit-epochs", "1", "--batch-size", "512", "--lr", "1e-3"],
-    "nflows_compiled": ["--density-hparams", "hidden_features=32,num_layers=3,backend=nflows", "--compile-density",
-                        "--fit-epochs", "4", "--lr", "1e-3"],
+    "nflows_compiled": [*NSF, "--density-hparams", "hidden_features=32,num_layers=3,backend=nflows",
+                        "--compile-density", "--fit-epochs", "4", "--lr", "1e-3"],
     "nflows_eager": [*NFLOWS, "--fit-epochs", "4", "--lr", "1e-3"],
+    "grid_N2048": [*GRID, "--num-states", "2048"],
+    "grid": [*GRID, "--num-states", "4096"],
 }
 
 

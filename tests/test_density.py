@@ -22,6 +22,7 @@ SMALL = {
     "realnvp": {"num_layers": 2, "hidden_features": 16},
     "maf": {"num_layers": 2, "hidden_features": 16},
     "nsf": {"num_layers": 2, "hidden_features": 16},
+    "grid": {"cells": 32},
 }
 DIM = 3
 
@@ -32,7 +33,7 @@ def _data(n: int = 512, seed: int = 0) -> torch.Tensor:
 
 
 def test_registry_is_complete_and_small_configs_cover_it() -> None:
-    assert set(density.NAMES) == {"gaussian", "mixture", "rnade", "made", "realnvp", "maf", "nsf"}
+    assert set(density.NAMES) == {"gaussian", "mixture", "rnade", "made", "realnvp", "maf", "nsf", "grid"}
     assert set(SMALL) == set(density.NAMES)
 
 
@@ -64,7 +65,8 @@ def test_contract(model: density.DensityModel, tmp_path) -> None:
 
     model.train()
     model.zero_grad()
-    (-model.log_prob(x[:64]).mean()).backward()
+    if any(True for _ in model.parameters()):  # the grid has none: its fit is its counts
+        (-model.log_prob(x[:64]).mean()).backward()
     model.eval()
     for name, p in model.named_parameters():
         assert p.grad is not None and torch.isfinite(p.grad).all(), name
@@ -319,25 +321,27 @@ def test_log_prob_is_finite_however_far(name: str) -> None:
     """Every registered model: finite log-densities (neither -inf nor NaN) at any finite point, lower far
     away than at the data; the guard leaves points near the data as the model scores them."""
     torch.manual_seed(0)
+    dim = 3 if name == "grid" else FAR_DIM  # the grid's table holds cells^dim entries: dim <= 3
     if name == "nsf-zuko":
         model = density.make("nsf", FAR_DIM, backend="zuko", **SMALL["nsf"])
     elif name == "maf-paper":  # the paper's size, where nflows' layers overflowed
         model = density.make("maf", FAR_DIM)
     else:
-        model = density.make(name, FAR_DIM, **SMALL[name])
-    x = torch.randn(512, FAR_DIM, generator=torch.Generator().manual_seed(1))
+        model = density.make(name, dim, **SMALL[name])
+    x = torch.randn(512, dim, generator=torch.Generator().manual_seed(1))
+    far_points = FAR[:, :dim]
     density.fit(model, x, epochs=1, batch_size=128, lr=1e-3)
     with torch.no_grad():
-        near, far = model.log_prob(x[:16]), model.log_prob(FAR)
+        near, far = model.log_prob(x[:16]), model.log_prob(far_points)
         unguarded = model._log_prob(model.standardize(x[:16])) - torch.log(model.scale).sum()
     assert torch.isfinite(far).all(), far
     assert (far < near.min()).all() and (far >= density.base.LOG_PROB_FLOOR).all()
     torch.testing.assert_close(near, unguarded)
-    nan_row = torch.cat([x[:2], torch.full((1, FAR_DIM), float("nan"))])
+    nan_row = torch.cat([x[:2], torch.full((1, dim), float("nan"))])
     with pytest.raises(ValueError, match=rf"{model.name}: log_prob got 1 of 3 input rows with NaN or inf"):
         model.log_prob(nan_row)
     with pytest.raises(ValueError, match="NaN or inf"):
-        model.log_prob(torch.full((1, FAR_DIM), float("inf")))
+        model.log_prob(torch.full((1, dim), float("inf")))
     unchecked = model.log_prob(nan_row, check_finite=False)  # the hot paths' form: NaN in, NaN out, row by row
     assert torch.isnan(unchecked[2])
     torch.testing.assert_close(unchecked[:2], model.log_prob(x[:2]))
@@ -435,4 +439,51 @@ def test_nflows_nsf_log_prob_traces_as_one_graph_and_compiles_to_the_eager_fit()
         losses.append([float(step(m, opt, x)) for _ in range(3)])
         params.append(torch.cat([p.detach().flatten() for p in m.parameters()]))
     assert losses[0] == pytest.approx(losses[1], rel=1e-5)
-    assert torch.allclose(params[0], params[1], atol=1e-5)
+    # 1e-4 is a hundredth of one Adam step at lr 1e-2: Adam divides by the gradient's running scale, so a
+    # rounding difference in a near-zero gradient moves its parameter by more than the rounding (1.2e-5
+    # seen on an AMD EPYC, 2026-12-24); a traced step that differed would be off by whole steps
+    assert torch.allclose(params[0], params[1], atol=1e-4)
+
+
+def test_the_grid_is_a_normalised_histogram_of_its_rows() -> None:
+    """Closed forms of the smoothed histogram: with no kernel, a cell's density is its share of the rows
+    over its area; with a kernel, a uniform spread over a box has density 1 / area inside it; the table
+    integrates to one over the grid; counts summed over processes (``reduce``) give the fit of all rows
+    together; and a table of cells^4 is refused."""
+    g = torch.Generator().manual_seed(3)
+    x = torch.rand(40000, 2, generator=g) * torch.tensor([10.0, 2.0]) + torch.tensor([5.0, -1.0])
+    raw = density.make("grid", 2, cells=64, bandwidth=0.0, floor=1e-6)
+    density.fit(raw, x)
+    z = raw.standardize(x)
+    width = 2 * raw.config.extent / raw.config.cells
+    cell_of = ((z + raw.config.extent) / width).long()
+    same = (cell_of == cell_of[0]).all(-1)
+    area = width**2 * float(raw.scale.prod())
+    expected = (1 - 1e-6) * same.float().mean() / area + 1e-6 / (64 * 64 * area)
+    assert float(raw.log_prob(x[:1])[0]) == pytest.approx(math.log(expected), rel=1e-5)
+    assert float((raw.table.exp() * width**2).sum()) == pytest.approx(1.0, rel=1e-5)
+
+    smooth = density.make("grid", 2, cells=128, bandwidth=1.0)
+    density.fit(smooth, x)
+    inner = torch.rand(2000, 2, generator=g) * torch.tensor([8.0, 1.6]) + torch.tensor([6.0, -0.8])
+    assert smooth.log_prob(inner).mean().item() == pytest.approx(-math.log(20.0), abs=0.03)
+    outside = torch.tensor([[20.0, 0.0], [10.0, 4.0]])  # beyond the rows, still on the grid or past it
+    assert (smooth.log_prob(outside) < -math.log(20.0) - 4).all()
+
+    halves = density.make("grid", 2, cells=64, bandwidth=1.0)
+    halves.set_standardization(x)
+    z, other = raw.standardize(x[:20000]), raw.standardize(x[20000:])
+    whole = density.make("grid", 2, cells=64, bandwidth=1.0)
+    whole.set_standardization(x)
+    whole.fit_exactly(torch.cat([z, other]), torch.ones(40000))
+    peer = density.make("grid", 2, cells=64, bandwidth=1.0)
+    peer_counts = {}
+
+    def reduce(counts: torch.Tensor) -> torch.Tensor:  # a second process holding the other half
+        peer.fit_exactly(other, torch.ones(20000), reduce=lambda c: peer_counts.setdefault("c", c))
+        return counts + peer_counts["c"]
+
+    halves.fit_exactly(z, torch.ones(20000), reduce=reduce)
+    torch.testing.assert_close(halves.table, whole.table)
+    with pytest.raises(ValueError, match="dim <= 3"):
+        density.make("grid", 4)

@@ -257,8 +257,8 @@ def test_few_density_updates_a_step_are_warned_about() -> None:
 
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        # (compile_density=False: on a machine without a C++ compiler the maze's compiled fit warns)
-        Explorer(env, ExplorerConfig(**{**env_defaults("maze"), **small, "compile_density": False}))  # 16 updates a step
+        Explorer(env, ExplorerConfig(**env_defaults("maze")))  # its grid density: fitted exactly, no minibatches
+        Explorer(env, ExplorerConfig(num_states=2**11, density="gaussian", density_hparams=()))  # any exact solver
         Explorer(env, ExplorerConfig(num_states=2**11, batch_size=256, lr=1e-3, **small))  # the GPU comparison's
     with pytest.raises(ValueError, match="ExplorerConfig.batch_size = 0: must be an integer >= 1"):
         Explorer(env, ExplorerConfig(batch_size=0, **small))
@@ -345,23 +345,21 @@ def test_step_summary_closed_form() -> None:
     assert (got.invalid, got.rejected, got.allowed, got.exponent) == (1, 1, 2, 0.5)
 
 
-def test_maze_default_compiles_its_nflows_density_and_fits_as_eagerly() -> None:
-    """The maze's defaults compile nflows' NSF on the CPU (inductor; skipped without a C++ compiler): the
-    compiled explorer's first step, fit and scored before any resampling, matches the eager one's."""
+def test_a_compiled_nflows_density_fits_as_the_eager_one() -> None:
+    """nflows' NSF compiled on the CPU (inductor; skipped without a C++ compiler): the compiled explorer's
+    first step on the maze, fitted and scored before any resampling, matches the eager one's."""
     import shutil as sh
 
     from chronogem import explorer
-    from chronogem.explorer import env_defaults
 
     if not (sh.which("c++") or sh.which("g++") or sh.which("clang++")):
         pytest.skip("no C++ compiler for torch.compile on the CPU")
-    assert env_defaults("maze")["compile_density"] is True
     env = envs.make("maze")
-    tiny = dict(num_states=64, branching=2, horizon=1, batch_size=64, fit_epochs=2,
+    tiny = dict(num_states=64, branching=2, horizon=1, batch_size=64, fit_epochs=2, lr=1e-3, density="nsf",
                 density_hparams=(("hidden_features", 8), ("num_layers", 1), ("backend", "nflows")))
     firsts = []
     for compile_density in (True, False):
-        ex = Explorer(env, ExplorerConfig(**{**env_defaults("maze"), **tiny, "compile_density": compile_density}))
+        ex = Explorer(env, ExplorerConfig(**tiny, compile_density=compile_density))
         assert explorer.compiles_density(ex.config, ex.device, ex.model) is compile_density
         firsts.append(ex.run(progress=False).stats[0])
     assert firsts[0].mean_log_prob == pytest.approx(firsts[1].mean_log_prob, abs=1e-4)

@@ -15,14 +15,11 @@ from chronogem.envs.maze import COMPACT_LAYOUT, random_walk_room_fractions
 from chronogem.explorer import Explorer, ExplorerConfig
 from chronogem.metrics import free_space_coverage
 
-# Fitted close to convergence each step (8 epochs) and tempered (density^-0.5): measured on this layout,
-# 1 epoch swings the population into one room and temperature 1 piles it up along the walls
-# (benchmarks/results/maze_explorer_study.md). The zuko NSF (same size) takes 120 s here where nflows took
-# 200 s of the suite's 15 minutes.
-CONFIG = ExplorerConfig(num_states=1024, branching=4, horizon=200, resampling="systematic", fit_epochs=8,
-                        temperature=0.5, max_log_weight_ratio=3.0,
-                        density_hparams=(("hidden_features", 64), ("num_layers", 4), ("backend", "zuko")),
-                        lr=1e-3, batch_size=2048, seed=0, min_ess_fraction=None)  # exact weights, as measured
+# The maze's own density and weight rule (its env defaults: the smoothed histogram, systematic resampling,
+# bounded log-weights), at a CPU-test size on the compact layout.
+CONFIG = ExplorerConfig(num_states=1024, branching=4, horizon=200, resampling="systematic", max_log_weight_ratio=3.0,
+                        density="grid", density_hparams=(("cells", 128), ("bandwidth", 1.0)), seed=0,
+                        min_ess_fraction=None, compile_density=False)
 CELL = 5.0
 
 
@@ -37,10 +34,10 @@ def test_chronogem_fills_every_room(compact) -> None:
     shares = compact.room_shares(xy)
     cover = free_space_coverage(xy, compact.free_cell_mask(CELL), (-100, 100, -100, 100), CELL)
     print("room shares", shares, "coverage", cover)
-    assert shares["top_left"] > 0.15 and min(shares.values()) > 0.15, shares
-    # measured with the zuko NSF under collision="stay" (the default): 1.0, 0.076 (seed 1: 0.99, 0.21);
-    # with nflows' NSF: 0.99, 0.13, and under "stop": 1.0, 0.08
-    assert cover["visited_fraction"] > 0.9 and cover["kl_to_uniform"] < 0.25, cover
+    # the compact layout's rooms are alike: a third each (measured 0.323 / 0.331 / 0.329)
+    assert max(abs(v - 1 / 3) for v in shares.values()) < 0.05, shares
+    # the zuko NSF at 8 epochs a step (the earlier setting of this test) gave 1.0 and 0.076
+    assert cover["visited_fraction"] > 0.95 and cover["kl_to_uniform"] < 0.1, cover  # measured 1.0 and 0.025
 
 
 def test_random_walk_with_as_many_interactions_stays_in_the_start_room(compact) -> None:

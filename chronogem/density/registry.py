@@ -15,6 +15,7 @@ from chronogem.density.autoregressive import MADE, RNADE, MADEConfig, RNADEConfi
 from chronogem.density.base import DensityModel
 from chronogem.density.flows import MAF, NSF, MAFConfig, NSFConfig, RealNVP, RealNVPConfig
 from chronogem.density.gaussian import Gaussian, GaussianConfig, Mixture, MixtureConfig
+from chronogem.density.grid import Grid, GridConfig
 from chronogem.files import atomic_file, load_torch
 
 FORMAT = "chronogem.density/1"  # the "format" entry of a saved model
@@ -27,6 +28,7 @@ MODELS: dict[str, tuple[type[DensityModel], type]] = {
     "realnvp": (RealNVP, RealNVPConfig),
     "maf": (MAF, MAFConfig),
     "nsf": (NSF, NSFConfig),
+    "grid": (Grid, GridConfig),
 }
 NAMES: tuple[str, ...] = tuple(MODELS)
 

@@ -111,14 +111,14 @@ _BODY = dict(rooms=False, body=True)
 SPECS: dict[str, EnvSpec] = {
     "maze": EnvSpec(
         rooms=True, body=False, planar=False, grid=((-100.0, 100.0, -100.0, 100.0), 2.0), eps_range=(1e-2, 1e3),
-        # CPU-sized (about 5 minutes on 2 cores at T = 1000), chosen by measurement on the default layout
-        # (docs/maze.md): 4 epochs of the fit per step stop the population swinging between rooms,
-        # systematic resampling and bounded log-weights stop it collapsing; T = 1000 is the paper's horizon;
-        # compiled, the fit runs faster on the CPU.
-        explorer=(("num_states", 2048), ("branching", 4), ("horizon", 1000), ("resampling", "systematic"),
-                  ("max_log_weight_ratio", 3.0), ("min_ess_fraction", None), ("fit_epochs", 4), ("lr", 1e-3),
-                  ("batch_size", 2048), ("compile_density", True),
-                  ("density_hparams", (("hidden_features", 32), ("num_layers", 3), ("backend", "nflows"))))),
+        # Measured on the default layout (docs/maze.md): a smoothed histogram fitted in closed form each step
+        # is the exact density of two coordinates at a fraction of a flow's cost (15 to 20 s on 2 cores
+        # against 225 to 312 s), and N = 4096 lets the population through the corridors within the paper's
+        # T = 1000 (room shares 0.01 from the free space's in total variation on each of 5 seeds); systematic
+        # resampling and bounded log-weights stop the population collapsing.
+        explorer=(("num_states", 4096), ("branching", 4), ("horizon", 1000), ("resampling", "systematic"),
+                  ("max_log_weight_ratio", 3.0), ("min_ess_fraction", None), ("density", "grid"),
+                  ("density_hparams", (("cells", 128), ("bandwidth", 1.0))), ("compile_density", False))),
     "hopper": EnvSpec(
         **_BODY, planar=True, grid=((-20.0, 20.0, -20.0, 20.0), 0.25), camera=(3.0, -10.0),
         gym_reward=GymReward(1.0, 1e-3, healthy_reward=1.0, healthy_z=(0.7, math.inf), healthy_angle=(-0.2, 0.2),

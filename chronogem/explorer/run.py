@@ -42,8 +42,6 @@ class Explorer:
 
     def __init__(self, env: Env, config: ExplorerConfig, prior: Prior | None = None, device: str | None = None,
                  dist: Dist | None = None):
-        if (message := few_updates_warning(config)) is not None:
-            warnings.warn(message, stacklevel=2)
         self.env = env
         self.config = config
         self.dist = dist
@@ -54,7 +52,11 @@ class Explorer:
         features_dim = env.obs_dim if config.density_on == "obs" else len(env.coordinate_names)
         self.model = density.make(config.density, features_dim, **dict(config.density_hparams),
                                   lr=config.lr, batch_size=config.batch_size).to(self.device)
-        self.optimizer = density.make_optimizer(self.model)
+        # A model fitted by its own solver (the grid's counts, the Gaussian's moments) takes no minibatch
+        # updates and carries no optimiser state.
+        if not self.model.fits_exactly and (message := few_updates_warning(config)) is not None:
+            warnings.warn(message, stacklevel=2)
+        self.optimizer = None if self.model.fits_exactly else density.make_optimizer(self.model)
         # Scored unchecked: invalid candidates (diverged physics) are masked after scoring.
         self._fit_step, self._score = density.fit_step, functools.partial(self.model.log_prob, check_finite=False)
         if compiles_density(config, self.device, self.model):
