@@ -124,9 +124,11 @@ def report(rows: list[dict], load: list, out: str, before_label: str = "this che
                {"device": device_name(), "date": date, "load_average": load, "before_from": before_label,
                 "before_root": before_root, "uniform_room_shares": uniform,
                 "distance_to_uniform": [tv.get(id(r)) for r in rows], "rows": rows}, sort_keys=True)
-    before = {r["seed"]: r["wall_s"] for r in rows if r["variant"] == "before" and "wall_s" in r}
+    # the reference: `before` where it ran, else the first variant of the call
+    ref = "before" if any(r["variant"] == "before" for r in rows) else rows[0]["variant"]
+    before = {r["seed"]: r["wall_s"] for r in rows if r["variant"] == ref and "wall_s" in r}
     header = ["settings", "seed", "wall s", "fit s", "score s", "simulation s", *[f"share {r}" for r in rooms],
-              "distance to uniform", "x faster than before (same seed)"]
+              "distance to uniform", f"x faster than {ref} (same seed)"]
     table = [[r["variant"], r["seed"], r.get("wall_s"), r.get("fit_s"), r.get("score_s"), r.get("sim_s"),
               *[(r.get("room_shares") or {}).get(x) for x in rooms], tv.get(id(r), ""),
               before[r["seed"]] / r["wall_s"] if r["seed"] in before and r.get("wall_s") else ""] for r in rows]
@@ -140,20 +142,20 @@ def report(rows: list[dict], load: list, out: str, before_label: str = "this che
                           *[f"{np.mean(v):.3f} ({min(v):.3f} to {max(v):.3f})" for v in shares]])
     # The distance's mean against before's, in standard errors of the difference (Welch): whether six seeds
     # tell two settings' spread apart.
-    base = [tv[id(r)] for r in rows if r["variant"] == "before" and id(r) in tv]
+    base = [tv[id(r)] for r in rows if r["variant"] == ref and id(r) in tv]
     for m in means:
         other = [tv[id(r)] for r in rows if r["variant"] == m[0] and id(r) in tv]
         se = (np.var(base, ddof=1) / len(base) + np.var(other, ddof=1) / len(other)) ** 0.5 \
             if len(base) > 1 and len(other) > 1 else 0.0
-        m.append(f"{(np.mean(other) - np.mean(base)) / se:+.1f}" if se > 0 and m[0] != "before" else "")
+        m.append(f"{(np.mean(other) - np.mean(base)) / se:+.1f}" if se > 0 and m[0] != ref else "")
     md = (f"# The main job before and after: {device_name()}, {date}\n\n"
-          f"`chronogem explore` (the maze, N = 2048, K = 4, T = 1000), run after run in "
+          f"`chronogem explore` (the maze, K = 4, T = 1000; N and the density as each variant says), run after run in "
           f"{'one call' if calls == 1 else f'{calls} calls (merged by --merge)'}, the variants "
           f"taking turns within each seed; `before` run from {before_label}. Load average (1, 5, 15 min) before "
           f"each run and after the last: {load}.\n\n"
           + markdown_table(header, table) + "\n\nMean over the seeds (room shares: mean, then lowest to highest):\n\n"
           + markdown_table(["settings", "runs", "wall s", "fit s", *[f"share {r}" for r in rooms], "distance to uniform",
-                            "distance, against before (standard errors)"], means)
+                            f"distance, against {ref} (standard errors)"], means)
           + f"\n\nDistance to uniform: the total-variation distance between a run's room shares and those of a "
           f"uniform spread over the free space ({', '.join(f'{k} {v:.3f}' for k, v in uniform.items())}).\n\n"
           + "\n".join(f"- {n}: `{' '.join(VARIANTS[n])}`" for n in dict.fromkeys(r["variant"] for r in rows)) + "\n")

@@ -85,7 +85,7 @@ def _train(args: argparse.Namespace, goals: Any, dist: Any) -> int:
     given = {**given_fields(args, SACConfig), **given_fields(args, C3POConfig)}
     try:
         device = bridge.learner_device(args.device)
-        base = read_checkpoint_config(args.out) if args.resume else device_config(device)
+        base = read_checkpoint_config(args.out) if args.resume else device_config(device, args.env)
         config = with_settings(base, **given)
         trainer = Trainer(args.env, goals, args.out, config, resume=args.resume, overwrite=args.overwrite,
                           device=args.device,

@@ -9,7 +9,7 @@ from typing import Any
 
 import torch
 
-from chronogem import validate
+from chronogem import envs, validate
 from chronogem.agents import SACConfig
 
 
@@ -174,11 +174,13 @@ def flat_settings(config: C3POConfig) -> dict[str, Any]:
     return {**dataclasses.asdict(config.sac), **own}
 
 
-def device_config(device: Any, **given: Any) -> C3POConfig:
+def device_config(device: Any, env_name: str | None = None, **given: Any) -> C3POConfig:
     """The C3POConfig for learning on ``device`` (a torch device): C3POConfig's defaults (the paper's), then
-    ``CPU_DEFAULTS`` where ``device`` is a CPU, then ``given`` (flat names)."""
+    ``CPU_DEFAULTS`` where ``device`` is a CPU, then the settings of ``env_name`` if given
+    (``chronogem.envs.spec(env_name).c3po``: the maze's units), then ``given`` (flat names)."""
     cpu = torch.device(device).type == "cpu"
-    return c3po_config(**{**(CPU_DEFAULTS if cpu else {}), **given})
+    env = dict(envs.spec(env_name).c3po) if env_name is not None else {}
+    return c3po_config(**{**(CPU_DEFAULTS if cpu else {}), **env, **given})
 
 
 # Fields (flat names) that may change when a run is resumed; every other setting must match the checkpoint's.

@@ -509,3 +509,29 @@ def test_a_run_records_the_goal_file_it_trained_on_when_given_the_loaded_set(tmp
     Trainer("maze", in_memory, out2, dataclasses.replace(TINY, total_env_steps=80)).run(progress=False)
     with open(os.path.join(out2, "config.json")) as f:
         assert json.load(f)["inputs"] == {}
+
+
+def test_the_mazes_own_recipe_learns_to_reach_goals_in_its_units(tmp_path) -> None:
+    """The maze's C3PO settings (``envs.spec("maze").c3po`` over the CPU's: reward scale, discount,
+    tolerances of 20 / 10 / 5 units, curriculum) with only the sizes made small: 16 envs, episodes of 60
+    steps, goals uniform within 20 units of the start. A uniform random policy reaches few of the held-out
+    goals within 5 units; the trained one most of them."""
+    obs = _disc_goals(160, radius=20.0)
+    goals = os.path.join(tmp_path, "goals.npz")
+    dataset.save_goals(goals, env="maze", obs=obs, physics={"pos": obs}, method="test", config={}, seed=0,
+                       interactions=0)
+    recipe = c3po.device_config("cpu", "maze")
+    assert (recipe.reward_scale, recipe.eval_eps) == (1e-3, (400.0, 100.0, 25.0))
+    small = with_settings(recipe, total_env_steps=12000, num_envs=16, episode_length=60, num_train_goals=128,
+                          num_eval_goals=32, success_window=64.0, learning_starts=1000, buffer_size=50_000,
+                          eval_every=0, log_every=3000, checkpoint_every=0, tensorboard=False)
+    trainer = Trainer("maze", goals, os.path.join(tmp_path, "run"), small)
+    history = trainer.run(progress=False)
+    key, eps = jax.random.key(7), (25.0, 100.0)
+    random_policy = uniform_policy(trainer.task.action_low, trainer.task.action_high)
+    random_success = trainer.evaluate(key, eps, policy=random_policy)["success"].tolist()
+    trained_success = trainer.evaluate(key, eps)["success"].tolist()
+    print(f"success within 5 / 10 units: random {random_success}, trained {trained_success}; eps "
+          f"{history[-1]['eps']:.3g}")
+    assert random_success[0] <= 0.25
+    assert trained_success[0] >= 0.8 and trained_success[1] >= 0.9

@@ -89,6 +89,10 @@ class EnvSpec:
     """ChronoGEM's settings for this env on top of ``ExplorerConfig``'s defaults (the paper's for the bodies),
     as (field, value) pairs (``chronogem.explorer.env_config``)."""
 
+    c3po: tuple[tuple[str, object], ...] = ()
+    """C3PO's settings for this env by flat name (``c3po.config.with_settings``) over the paper's defaults and,
+    on a CPU, the CPU's (``c3po.device_config``): what `c3po train --env NAME` takes without flags."""
+
     min_torso_height: float | None = None
     """The paper's prior of this env (humanoid: 0.8, gymnasium's failure height): ChronoGEM keeps only
     candidates whose torso is above it, and C3PO's goal task counts a step below it as a fall. None: none."""
@@ -118,7 +122,18 @@ SPECS: dict[str, EnvSpec] = {
         # resampling and bounded log-weights stop the population collapsing.
         explorer=(("num_states", 4096), ("branching", 4), ("horizon", 1000), ("resampling", "systematic"),
                   ("max_log_weight_ratio", 3.0), ("min_ess_fraction", None), ("density", "grid"),
-                  ("density_hparams", (("cells", 128), ("bandwidth", 1.0))), ("compile_density", False))),
+                  ("density_hparams", (("cells", 128), ("bandwidth", 1.0))), ("compile_density", False)),
+        # C3PO in the maze's units (docs/c3po.md, "The maze"): the reward -d^2 scaled by 1e-3 (-10 a step
+        # 100 units away, where scale 1 gave a critic loss of 7e6), tolerances of 20, 10 and 5 units (squared), episodes long enough to cross two
+        # rooms (about 350 units at up to 1.4 a step), a longer discount for it, more episodes per env
+        # step (128 envs) and a shorter success window, and an eps that anneals once half the episodes succeed
+        # (a goal behind a wall is far harder than one in the start room), and an entropy weight starting at
+        # 0.1 (at 1 the entropy bonus drowns rewards of -0.4 a step near the goal); 3840 + 128 goals leave
+        # room for the copies that resampling leaves in the 4096 states of the default run.
+        c3po=(("num_envs", 128), ("episode_length", 500), ("reward_scale", 1e-3), ("gamma", 0.99),
+              ("initial_eps", 400.0), ("eps_threshold", 0.5), ("eps_multiplier", 0.95), ("success_window", 256.0),
+              ("eval_eps", (400.0, 100.0, 25.0)), ("num_train_goals", 3840), ("num_eval_goals", 128),
+              ("init_alpha", 0.1))),
     "hopper": EnvSpec(
         **_BODY, planar=True, grid=((-20.0, 20.0, -20.0, 20.0), 0.25), camera=(3.0, -10.0),
         gym_reward=GymReward(1.0, 1e-3, healthy_reward=1.0, healthy_z=(0.7, math.inf), healthy_angle=(-0.2, 0.2),
