@@ -18,7 +18,7 @@ import os
 import numpy as np
 
 
-EPS = (1.0, 10.0, 100.0)  # squared maze units: within 1, 3.2 and 10 units of the goal
+EPS = (1.0, 10.0, 100.0)  # squared maze units: within 1, 3.2 and 10 units of the goal, beside the run's own
 
 
 def closest_points(run: str, goals_path: str, seeds: tuple[int, ...]) -> dict[str, np.ndarray]:
@@ -54,7 +54,7 @@ def closest_points(run: str, goals_path: str, seeds: tuple[int, ...]) -> dict[st
         points.append(where.numpy())
         distances.append(best.numpy())
     return {"points": np.stack(points), "distance": np.stack(distances), "goals": eval_goals.obs.numpy(),
-            "env": env, "steps": config.episode_length}
+            "env": env, "steps": config.episode_length, "eps": tuple(sorted({*EPS, *config.eval_eps}))}
 
 
 def main() -> None:
@@ -64,11 +64,11 @@ def main() -> None:
     p.add_argument("--out", required=True)
     args = p.parse_args()
     from chronogem.files import write_text as write_atomic, write_json
-    from chronogem.report import device_name, markdown_table
+    from chronogem.report import device_name, markdown_table, provenance
 
     seeds = (0, 1, 2)
     r = closest_points(args.run, args.goals, seeds)
-    env, goals, dist = r["env"], r["goals"], r["distance"]
+    env, goals, dist, thresholds = r["env"], r["goals"], r["distance"], r["eps"]
     names = [n for n, _ in env.config.rooms] + ["corridor"]
     room = np.asarray(env.room_index(goals))  # (G,), -1: no room
     rows, per_room = [], {}
@@ -76,16 +76,18 @@ def main() -> None:
         mask = room == (i if i < len(names) - 1 else -1)
         if not mask.any():
             continue
-        at = {f"success@{e:g}": float((dist[:, mask] < e).mean()) for e in EPS}
+        at = {f"success@{e:g}": float((dist[:, mask] < e).mean()) for e in thresholds}
         per_room[name] = {"goals": int(mask.sum()), **at}
-        rows.append([name, int(mask.sum())] + [at[f"success@{e:g}"] for e in EPS])
-    overall = {f"success@{e:g}": float((dist < e).mean()) for e in EPS}
-    rows.append(["all", len(goals)] + [overall[f"success@{e:g}"] for e in EPS])
+        rows.append([name, int(mask.sum())] + [at[f"success@{e:g}"] for e in thresholds])
+    overall = {f"success@{e:g}": float((dist < e).mean()) for e in thresholds}
+    rows.append(["all", len(goals)] + [overall[f"success@{e:g}"] for e in thresholds])
     os.makedirs(args.out, exist_ok=True)
     write_json(os.path.join(args.out, "reach.json"), {"device": device_name(), "run": args.run, "seeds": list(seeds),
                                                       "episode_length": r["steps"], "per_room": per_room,
-                                                      "all": overall, "eps": list(EPS)}, sort_keys=True)
-    header = ["room of the goal", "goals"] + [f"reached within eps {e:g}" for e in EPS]
+                                                      "all": overall, "eps": list(thresholds),
+                                                      **provenance({"policy": args.run, "goals": args.goals})},
+               sort_keys=True)
+    header = ["room of the goal", "goals"] + [f"reached within eps {e:g}" for e in thresholds]
     write_atomic(os.path.join(args.out, "reach.md"),
                  f"# C3PO on the maze: held-out goals reached, by room\n\n{device_name()}; run `{args.run}`; one "
                  f"episode of {r['steps']} steps per goal and env seed ({len(seeds)} seeds), deterministic actions; "
