@@ -99,8 +99,8 @@ def test_explore_command_end_to_end(tmp_path, capsys, monkeypatch) -> None:
     threads = torch.get_num_threads()
     try:
         rc = main(["explore", "--env", "maze", "--num-states", "64", "--branching", "2", "--horizon", "6",
-                   "--density-hparams", "hidden_features=16,num_layers=2", "--batch-size", "64", "--out", out,
-                   "--no-compile-density",
+                   "--density", "nsf", "--density-hparams", "hidden_features=16,num_layers=2", "--batch-size", "64",
+                   "--out", out, "--no-compile-density",
                    "--no-progress", "--log-every", "3"])
         # torch on the CPU beside JAX on the CPU: half the CPUs (chronogem.cpu_threads)
         assert torch.get_num_threads() == max(1, cpu_threads.available_cpus() // 2)

@@ -175,7 +175,8 @@ def test_cli_explore_under_torchrun_writes_once(tmp_path) -> None:
     cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_addr", "127.0.0.1",
            "--master_port", str(free_port()), "-m", "chronogem.cli", "explore", "--env", "maze",
            "--num-states", str(N), "--branching", str(K), "--horizon", str(T), "--fit-epochs", "1",
-           "--density-hparams", "hidden_features=16,num_layers=2", "--no-compile-density", "--no-progress", "--out", str(out)]
+           "--density", "nsf", "--density-hparams", "hidden_features=16,num_layers=2", "--no-compile-density",
+           "--no-progress", "--out", str(out)]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
     assert proc.stdout.count("ChronoGEM on maze") == 1 and "on 2 processes" in proc.stdout

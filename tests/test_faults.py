@@ -22,8 +22,10 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 def _command(out: str, seed: int, overwrite: bool) -> list[str]:
     return [sys.executable, "-m", "chronogem.cli", "explore", "--env", "maze", "--num-states", "64", "--branching", "2",
-            "--horizon", "30", "--density-hparams", "hidden_features=16,num_layers=2", "--batch-size", "64", "--no-compile-density",
-            "--seed", str(seed), "--out", out, "--no-progress", "--log-every", "0"] + (["--overwrite"] if overwrite else [])
+            "--horizon", "30", "--density", "nsf", "--density-hparams", "hidden_features=16,num_layers=2",
+            "--batch-size", "64", "--no-compile-density",
+            "--seed", str(seed), "--out", out, "--no-progress", "--log-every", "0"] + (
+                ["--overwrite"] if overwrite else [])
 
 
 def _run_seed(out: str) -> int:

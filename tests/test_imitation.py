@@ -166,7 +166,7 @@ class _Oracle:
 def test_oracle_imitation_earns_the_expert_return(hopper: envs.Env) -> None:
     demo = im.expert_trajectory(_fixed_expert(hopper), hopper, steps=60, seed=0)
     assert demo.obs.shape == (61, hopper.obs_dim) and demo.actions.shape == (60, 3) and demo.rewards.shape == (60,)
-    assert np.isfinite(demo.rewards).all() and demo.ret != 0.0
+    assert np.isfinite(demo.rewards).all() and demo.ret == pytest.approx(float(demo.rewards.sum()), rel=1e-6)
     result = im.imitate(_Oracle(demo.actions), hopper, demo, every_n=5, seeds=(0,))
     assert result.returns.shape == (1,)
     assert result.returns[0] == pytest.approx(demo.ret, rel=1e-6, abs=1e-6)

@@ -36,7 +36,7 @@ def test_chronogem_fills_every_room(compact) -> None:
     print("room shares", shares, "coverage", cover)
     # the compact layout's rooms are alike: a third each (measured 0.323 / 0.331 / 0.329)
     assert max(abs(v - 1 / 3) for v in shares.values()) < 0.05, shares
-    # the zuko NSF at 8 epochs a step (the earlier setting of this test) gave 1.0 and 0.076
+    # the zuko NSF at 8 epochs a step, tempered, gives 1.0 and 0.076 here
     assert cover["visited_fraction"] > 0.95 and cover["kl_to_uniform"] < 0.1, cover  # measured 1.0 and 0.025
 
 

@@ -1,13 +1,13 @@
 """A smoothed histogram on a grid: the density of a few coordinates (the maze's two) in closed form.
 
-The fitted rows' weights are binned on a regular grid of ``cells`` cells per coordinate over
-[-extent, extent] standard deviations of the rows (the base class's standardisation), the counts are smoothed by a Gaussian kernel of ``bandwidth`` cells
-(separably, coordinate after coordinate), mixed with a uniform share ``floor`` over the grid so that no
-cell has zero density, and normalised to integrate to one over the grid. ``log_prob`` reads the cell of
-each point; outside the grid the density falls off as the base class's tail does from the grid's edge
-cells. The fit is exact (``fits_exactly``: no epochs, no optimiser) and costs one pass over the rows, so a
-ChronoGEM step on the maze costs what its simulation costs. The table has cells^dim entries: the model is
-for dim <= 3.
+The fitted rows' weights are binned on a regular grid of ``cells`` cells per coordinate over [-extent,
+extent] standard deviations of the rows (the base class's standardisation), the counts are smoothed by a
+Gaussian kernel of ``bandwidth`` cells (separably, coordinate after coordinate), mixed with a uniform share
+``floor`` over the grid so that no cell has zero density, and normalised to integrate to one over the
+grid. ``log_prob`` reads the cell of each point; outside the grid the density falls off by one nat per cell
+beyond the edge. The fit is exact (``fits_exactly``: no epochs, no optimiser) and costs one pass over the
+rows, so a ChronoGEM step on the maze costs what its simulation costs. The table has cells^dim entries: the
+model is for dim <= 3.
 """
 
 from __future__ import annotations

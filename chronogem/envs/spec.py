@@ -116,20 +116,22 @@ SPECS: dict[str, EnvSpec] = {
     "maze": EnvSpec(
         rooms=True, body=False, planar=False, grid=((-100.0, 100.0, -100.0, 100.0), 2.0), eps_range=(1e-2, 1e3),
         # Measured on the default layout (docs/maze.md): a smoothed histogram fitted in closed form each step
-        # is the exact density of two coordinates at a fraction of a flow's cost (15 to 20 s on 2 cores
-        # against 225 to 312 s), and N = 4096 lets the population through the corridors within the paper's
-        # T = 1000 (room shares 0.01 from the free space's in total variation on each of 5 seeds); systematic
+        # is the exact density of two coordinates at a fraction of a flow's cost (9.7 to 15.6 s on 2 cores
+        # against 167 to 233 s for nflows' NSF), and N = 4096 lets the population through the corridors within
+        # the paper's T = 1000 (room shares within 0.012 of the free space's in total variation on each of 5
+        # seeds); systematic
         # resampling and bounded log-weights stop the population collapsing.
         explorer=(("num_states", 4096), ("branching", 4), ("horizon", 1000), ("resampling", "systematic"),
                   ("max_log_weight_ratio", 3.0), ("min_ess_fraction", None), ("density", "grid"),
                   ("density_hparams", (("cells", 128), ("bandwidth", 1.0))), ("compile_density", False)),
         # C3PO in the maze's units (docs/c3po.md, "The maze"): the reward -d^2 scaled by 1e-3 (-10 a step
-        # 100 units away, where scale 1 gave a critic loss of 7e6), tolerances of 20, 10 and 5 units (squared), episodes long enough to cross two
-        # rooms (about 350 units at up to 1.4 a step), a longer discount for it, more episodes per env
-        # step (128 envs) and a shorter success window, and an eps that anneals once half the episodes succeed
-        # (a goal behind a wall is far harder than one in the start room), and an entropy weight starting at
-        # 0.1 (at 1 the entropy bonus drowns rewards of -0.4 a step near the goal); 3840 + 128 goals leave
-        # room for the copies that resampling leaves in the 4096 states of the default run.
+        # 100 units away, where scale 1 gave a critic loss of 7e6), tolerances of 20, 10 and 5 units
+        # (squared), episodes long enough to cross two rooms (about 350 units at up to 1.4 a step), a longer
+        # discount for it, more episodes per env step (128 envs) and a shorter success window, an eps that
+        # anneals once half the episodes succeed (a goal behind a wall is far harder than one in the start
+        # room), and an entropy weight starting at 0.1 (at 1 the entropy bonus drowns rewards of -0.4 a step
+        # near the goal); 3840 + 128 goals leave room for the copies that resampling leaves in the 4096
+        # states of the default run.
         c3po=(("num_envs", 128), ("episode_length", 500), ("reward_scale", 1e-3), ("gamma", 0.99),
               ("initial_eps", 400.0), ("eps_threshold", 0.5), ("eps_multiplier", 0.95), ("success_window", 256.0),
               ("eval_eps", (400.0, 100.0, 25.0)), ("num_train_goals", 3840), ("num_eval_goals", 128),
