@@ -18,6 +18,14 @@ from chronogem import dataset
 from chronogem.agents import uniform_policy
 from tests.test_c3po import _disc_goals, _goal_file
 
+def _random_and_trained_success(trainer: Trainer, eps: tuple[float, ...]) -> tuple[list, list]:
+    """Held-out success at each eps of a uniform random policy and of the trained one, same resets."""
+    key = jax.random.key(7)
+    random_policy = uniform_policy(trainer.task.action_low, trainer.task.action_high)
+    return (trainer.evaluate(key, eps, policy=random_policy)["success"].tolist(),
+            trainer.evaluate(key, eps)["success"].tolist())
+
+
 LEARN = c3po_config(total_env_steps=8000, num_envs=16, episode_length=30, batch_size=256, gamma=0.9, lr=1e-3,
                    hidden=(64, 64), init_alpha=0.1, learning_starts=500, buffer_size=50_000, updates_per_step=4.0,
                    initial_eps=4.0, success_window=64, num_train_goals=128, num_eval_goals=32, eval_every=0,
@@ -38,18 +46,13 @@ def test_c3po_learns_to_reach_maze_goals(tmp_path, device: str) -> None:
     trainer = Trainer("maze", goals, os.path.join(tmp_path, "run"), LEARN, device=device)
     assert trainer.loop.mode == ("cuda-graph" if device == "cuda" else "eager")
     history = trainer.run(progress=False)
-    key, eps = jax.random.key(7), (1.0, 4.0)
-    random_policy = uniform_policy(trainer.task.action_low, trainer.task.action_high)
-    random_success = trainer.evaluate(key, eps, policy=random_policy)["success"].tolist()
-    trained_success = trainer.evaluate(key, eps)["success"].tolist()
+    random_success, trained_success = _random_and_trained_success(trainer, (1.0, 4.0))
     print(f"success at eps 1 / 4: random {random_success}, trained {trained_success}; "
           f"eps reached {history[-1]['eps']:.3g}, running success {history[-1]['success_rate_running']:.2f}")
     assert random_success[0] <= 0.25
     assert trained_success[0] >= 0.8 and trained_success[1] >= 0.9
     assert history[-1]["eps"] < LEARN.initial_eps and history[-1]["anneals"] > 0  # the curriculum worked
     assert history[-1]["diverged"] == 0 and all(math.isfinite(h["critic_loss"]) for h in history[1:])
-
-
 
 
 def test_the_mazes_own_recipe_learns_to_reach_goals_in_its_units(tmp_path) -> None:
@@ -68,10 +71,7 @@ def test_the_mazes_own_recipe_learns_to_reach_goals_in_its_units(tmp_path) -> No
                           eval_every=0, log_every=3000, checkpoint_every=0, tensorboard=False)
     trainer = Trainer("maze", goals, os.path.join(tmp_path, "run"), small)
     history = trainer.run(progress=False)
-    key, eps = jax.random.key(7), (25.0, 100.0)
-    random_policy = uniform_policy(trainer.task.action_low, trainer.task.action_high)
-    random_success = trainer.evaluate(key, eps, policy=random_policy)["success"].tolist()
-    trained_success = trainer.evaluate(key, eps)["success"].tolist()
+    random_success, trained_success = _random_and_trained_success(trainer, (25.0, 100.0))
     print(f"success within 5 / 10 units: random {random_success}, trained {trained_success}; eps "
           f"{history[-1]['eps']:.3g}")
     assert random_success[0] <= 0.25
