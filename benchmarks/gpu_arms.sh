@@ -8,6 +8,8 @@
 #                                                      compare --methods METHOD --seeds 1` at SETS_N = 2^14
 #                                                      states, K = 4, SETS_T = 128) into ARMS_DIR/sets_ENV_METHOD;
 #                                                      its goals: ARMS_DIR/sets_ENV_METHOD/goals/METHOD_seed0.npz
+#   bash benchmarks/gpu_arms.sh experts NAME:ENV:OPTIONS...  start a forward-reward expert per word (detached
+#                                                      `c3po expert --env ENV OPTIONS`) into ARMS_DIR/NAME
 #   bash benchmarks/gpu_arms.sh watch SECONDS          watch the running arms for SECONDS, then pack
 #   bash benchmarks/gpu_arms.sh stop                   SIGINT every arm (each writes its checkpoint and
 #                                                      policy.pt), wait for them, then pack with the policies
@@ -31,7 +33,7 @@ D=${ARMS_DIR:-/tmp/c3po_arms}
 mkdir -p "$OUT" "$D"
 # The patterns match from the start of a command line: a looser one also matches the shell of whoever runs
 # this script with those words in its own command (the device tool's), and `stop` would then kill it.
-WORKING='^python -m (c3po\.cli train|chronogem\.cli compare) '
+WORKING='^python -m (c3po\.cli (train|expert)|chronogem\.cli compare) '
 WAITING='^bash -c arm_waits='
 RUNNING="$WORKING|$WAITING"
 export PYTHONUNBUFFERED=1 XLA_PYTHON_CLIENT_PREALLOCATE=false TORCHINDUCTOR_COMPILE_THREADS=${TORCHINDUCTOR_COMPILE_THREADS:-1}
@@ -40,10 +42,13 @@ pack() {  # pack [policies]: the arms' files so far into $OUT/arms.tgz.partNN
     local files=() d f
     for d in "$D"/*/; do
         [ -d "$d" ] || continue
-        for f in metrics.csv config.json training.png; do [ -f "$d$f" ] && files+=("${d#$D/}$f"); done
-        if [ -f "${d}policy.pt" ] && { [ "${1:-}" = policies ] || [ "$(stat -c %s "${d}policy.pt")" -lt 2000000 ]; }
-        then files+=("${d#$D/}policy.pt"); fi
-        for f in "$d"goals/*.npz "$d"summary.json "$d"table.md; do [ -f "$f" ] && files+=("${f#$D/}"); done
+        for f in metrics.csv config.json training.png history.csv expert.json expert.png "$d"demonstration_seed*.npz; do
+            f=${f#$d}; [ -f "$d$f" ] && files+=("${d#$D/}$f"); done
+        for f in policy.pt expert.pt; do
+            if [ -f "$d$f" ] && { [ "${1:-}" = policies ] || [ "$(stat -c %s "$d$f")" -lt 2000000 ]; }
+            then files+=("${d#$D/}$f"); fi
+        done
+        for f in "$d"goals/*.npz "$d"goals/*.json "$d"goals/*.md "$d"summary.json "$d"table.md; do [ -f "$f" ] && files+=("${f#$D/}"); done
     done
     for f in "$D"/*.log; do [ -f "$f" ] && files+=("$(basename "$f")"); done
     nvidia-smi --query-gpu=name --format=csv,noheader > "$D/device.txt" 2>&1 && files+=(device.txt)
@@ -59,6 +64,9 @@ status() {  # the last metrics row of every arm (env steps, eps, running success
         case "$(basename "$d")" in sets_*)
             echo "$(basename "$d"): $(ls "$d"goals 2>/dev/null | tr '\n' ' ')$(tail -c 200 "${d%/}.log" 2>/dev/null | tr '\r\n' '  ' | tail -c 120)"
             continue ;; esac
+        if [ -f "${d}history.csv" ]; then  # an expert: its last log record
+            echo "$(basename "$d"): $(tail -n 1 "${d}history.csv" | cut -d, -f1,3,4 | tr , ' ') (env steps, return, length)"
+            continue; fi
         [ -f "${d}metrics.csv" ] || { echo "$(basename "$d"): no metrics yet"; continue; }
         python3 - "$d" <<'EOF'
 import csv, os, sys
@@ -102,10 +110,20 @@ case "$cmd" in
     for spec in "$@"; do
         IFS=: read -r env method <<< "$spec"
         [ -n "$env" ] && [ -n "$method" ] || { echo "bad set $spec (ENV:METHOD)"; exit 2; }
-        setsid nohup python -m chronogem.cli compare --env "$env" --methods "$method" --seeds 1 \
-            --num-states "${SETS_N:-16384}" --branching 4 --horizon "${SETS_T:-128}" --no-progress \
-            --out "$D/sets_${env}_$method" > "$D/sets_${env}_$method.log" 2>&1 < /dev/null &
+        # SETS_PLATFORM=cpu: JAX (and so the env, on MuJoCo C, and the baseline's learner) on the machine's
+        # cores, the entropy measurement still on the GPU: RND's and SMM's 256 envs are latency-bound on MJX
+        env ${SETS_PLATFORM:+JAX_PLATFORMS=$SETS_PLATFORM} setsid nohup python -m chronogem.cli compare --env "$env" \
+            --methods "$method" --seeds 1 --num-states "${SETS_N:-16384}" --branching 4 --horizon "${SETS_T:-128}" \
+            --no-progress --out "$D/sets_${env}_$method" > "$D/sets_${env}_$method.log" 2>&1 < /dev/null &
         echo "started the $method set of $env: $D/sets_${env}_$method/goals/${method}_seed0.npz"
+    done ;;
+  experts)
+    for spec in "$@"; do
+        IFS=: read -r name env options <<< "$spec"
+        [ -n "$name" ] && [ -n "$env" ] || { echo "bad expert $spec (NAME:ENV:OPTIONS)"; exit 2; }
+        setsid nohup python -m c3po.cli expert --env "$env" --out "$D/$name" --no-progress $options \
+            > "$D/$name.log" 2>&1 < /dev/null &
+        echo "started the expert $name: $env, $options"
     done ;;
   watch) watch "${1:?watch needs SECONDS}"; pack ;;
   stop)

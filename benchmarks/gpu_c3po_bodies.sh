@@ -7,16 +7,63 @@
 # ships), lr 3e-4, bf16, velocities observed, 5M env steps, seed 0.
 #
 #   bash benchmarks/gpu_c3po_bodies.sh start SECONDS   the sets and the arms, watched for SECONDS
+#   bash benchmarks/gpu_c3po_bodies.sh rest SECONDS    what the first hold left: walker2d on RND's and SMM's sets
+#                                                      (made here, JAX on the machine's CPU), ChronoGEM's halfcheetah set
+#                                                      (made here, as explore_scale_*_gpu_tempered) and C3PO on it
+#                                                      and on ant's, beside the forward-reward experts of hopper
+#                                                      (two update ratios), walker2d, halfcheetah and ant
+#                                                      (`c3po expert`, EXPERT_S seconds of training each), and
+#                                                      ChronoGEM sets of hopper and walker2d with a torso prior;
+#                                                      walker2d's random-walk set is made again
+#   bash benchmarks/gpu_c3po_bodies.sh strong SECONDS  the experts at gymnasium's strength (action_scale=1.0,
+#                                                      EXPERT_S seconds each), ChronoGEM's halfcheetah set and C3PO
+#                                                      on it and on ant's
 #   bash benchmarks/gpu_arms.sh watch SECONDS          the next calls, on the warm machine
 #   bash benchmarks/gpu_arms.sh stop                   SIGINT what still runs, pack with the policies
 #
 # On the device tool: start with the wheelhouse's install line (benchmarks/gpu_batch.sh's head), carry .whl.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-[ "${1:-}" = start ] || { echo "usage: $0 start SECONDS" >&2; exit 2; }
 D=${ARMS_DIR:-/tmp/c3po_arms}
 R=benchmarks/results
 OPTS="--observe-velocity --precision bf16 --lr 3e-4 --hidden 256,256 --steps ${STEPS:-5000000}"
+if [ "${1:-}" = rest ]; then
+  mkdir -p "$D/sets_halfcheetah_chronogem"
+  setsid nohup python benchmarks/explore_scale.py --env halfcheetah --num-states 16384 --raw-steps 0 --save-goals \
+      --tag gpu_tempered --out "$D/sets_halfcheetah_chronogem/goals" \
+      --set 'precision="fp32"' min_ess_fraction=0.5 'resampling="multinomial"' \
+      > "$D/sets_halfcheetah_chronogem.log" 2>&1 < /dev/null &
+  bash benchmarks/gpu_arms.sh sets walker2d:random  # the first hold's, again: its 12 MB file was not kept
+  SETS_PLATFORM=cpu bash benchmarks/gpu_arms.sh sets walker2d:rnd walker2d:smm
+  for s in hopper:0.7 walker2d:0.8; do  # ChronoGEM with gymnasium's healthy height as a prior: do upright poses survive?
+    mkdir -p "$D/sets_${s%%:*}_prior"
+    setsid nohup python -m chronogem.cli explore --env "${s%%:*}" --num-states 16384 --branching 4 --horizon 128 \
+        --min-torso-height "${s##*:}" --no-ancestry --no-progress --out "$D/sets_${s%%:*}_prior/goals" \
+        > "$D/sets_${s%%:*}_prior.log" 2>&1 < /dev/null &
+  done
+  E="--max-seconds ${EXPERT_S:-1250} --steps 100000000 --log-every 100000 --num-envs 128 --updates-per-step 32"
+  bash benchmarks/gpu_arms.sh experts "e_hopper:hopper:$E" "e_walker2d:walker2d:$E" "e_halfcheetah:halfcheetah:$E" \
+      "e_ant:ant:$E" "e_hopper_half:hopper:${E/--num-envs 128/--num-envs 64}"
+  exec bash benchmarks/gpu_arms.sh start "${2:-500}" \
+      "w_rnd:walker2d:$D/sets_walker2d_rnd/goals/rnd_seed0.npz:$OPTS" \
+      "w_smm:walker2d:$D/sets_walker2d_smm/goals/smm_seed0.npz:$OPTS" \
+      "c_chronogem:halfcheetah:$D/sets_halfcheetah_chronogem/goals/explore_scale_halfcheetah_gpu_tempered_goals.npz:$OPTS" \
+      "a_chronogem:ant:$R/explore_scale_ant_gpu_tempered_goals.npz:$OPTS"
+fi
+if [ "${1:-}" = strong ]; then  # forward-reward experts at gymnasium's strength; halfcheetah and ant on ChronoGEM's sets
+  mkdir -p "$D/sets_halfcheetah_chronogem"
+  setsid nohup python benchmarks/explore_scale.py --env halfcheetah --num-states 16384 --raw-steps 0 --save-goals \
+      --tag gpu_tempered --out "$D/sets_halfcheetah_chronogem/goals" \
+      --set 'precision="fp32"' min_ess_fraction=0.5 'resampling="multinomial"' \
+      > "$D/sets_halfcheetah_chronogem.log" 2>&1 < /dev/null &
+  E="--env-overrides action_scale=1.0 --max-seconds ${EXPERT_S:-780} --steps 100000000 --log-every 100000 --num-envs 128"
+  bash benchmarks/gpu_arms.sh experts "e_hopper:hopper:$E --updates-per-step 32" "e_walker2d:walker2d:$E --updates-per-step 32" \
+      "e_halfcheetah:halfcheetah:$E --updates-per-step 32" "e_ant:ant:$E --updates-per-step 32"
+  exec bash benchmarks/gpu_arms.sh start "${2:-500}" \
+      "c_chronogem:halfcheetah:$D/sets_halfcheetah_chronogem/goals/explore_scale_halfcheetah_gpu_tempered_goals.npz:$OPTS" \
+      "a_chronogem:ant:$R/explore_scale_ant_gpu_tempered_goals.npz:$OPTS"
+fi
+[ "${1:-}" = start ] || { echo "usage: $0 start|rest|strong SECONDS" >&2; exit 2; }
 bash benchmarks/gpu_arms.sh sets hopper:rnd hopper:smm walker2d:random walker2d:rnd walker2d:smm
 arms=("w_chronogem:walker2d:$R/explore_scale_walker2d_gpu_default_goals.npz:$OPTS"
       "h_chronogem:hopper:$R/explore_scale_hopper_gpu_tempered_goals.npz:$OPTS"

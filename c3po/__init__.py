@@ -25,6 +25,8 @@ from c3po.goals import (  # noqa: E402
 )
 from c3po.expert import ExpertConfig, ForwardReward, ForwardTask, forward_reward, load_expert  # noqa: E402
 from c3po.expert import train_expert  # noqa: E402
+from c3po.expert_run import DemoConfig, demonstration_summary, moves, run_expert  # noqa: E402
+from c3po.imitation_diagnostics import nearest_goal_distance, support_report  # noqa: E402
 from c3po.imitation import Imitation, StudyConfig, imitate, imitate_chronogem, imitation_study, imitation_table  # noqa: E402
 from c3po.pursuit import Pursuit, Trajectory, expert_trajectory, pursue  # noqa: E402
 from c3po.policy import GoalPolicy, load_policy  # noqa: E402
@@ -42,4 +44,5 @@ __all__ = [
     "Trajectory", "expert_trajectory", "forward_reward", "goal_frames", "imitate", "imitate_chronogem", "imitation_study",
     "imitation_table",
     "load_expert", "policy_video", "pursue", "render_video", "train_expert",
+    "DemoConfig", "demonstration_summary", "moves", "run_expert", "nearest_goal_distance", "support_report",
 ]

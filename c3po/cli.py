@@ -31,7 +31,9 @@ import jax
 import chronogem
 from c3po.crossval import EvalConfig, compare_eval_sets, prepare_inputs, run_cross_validation, training_settings
 from c3po.evaluate import eps_grid
-from c3po.expert import REWARDED, ExpertConfig, load_expert, train_expert
+from c3po import expert_run
+from c3po.expert import EXPERT_MAY_DIFFER, REWARDED, ExpertConfig, load_expert, train_expert
+from c3po.expert_run import DemoConfig, expert_command, summary_markdown
 from c3po.imitation import StudyConfig, imitation_study, table_markdown
 from c3po.policy import load_policy
 from c3po.render import policy_goal_frames, policy_video, render_video
@@ -304,6 +306,8 @@ def _imitate_parser(sub: Any) -> None:
                    help=f"ChronoGEM trajectories to imitate (default: {StudyConfig.trajectories})")
     p.add_argument("--goal-every", type=int, default=StudyConfig.goal_every,
                    help=f"target every N-th state of those (default: {StudyConfig.goal_every})")
+    p.add_argument("--support", default="", metavar="NAME=FILE,...",
+                   help="goal sets (the policies' training sets) to check the demonstration against: diagnostics.png")
     p.add_argument("--no-video", action="store_true", help="no videos")
     p.add_argument("--device", default=None, help="torch device (default: the GPU if JAX runs on one, else the CPU)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar while the expert trains")
@@ -312,11 +316,37 @@ def _imitate_parser(sub: Any) -> None:
     p.set_defaults(func=cmd_imitate)
 
 
+def _expert_parser(sub: Any) -> None:
+    p = sub.add_parser("expert", help="train a forward-reward expert (SAC on gymnasium's reward) and show it moves",
+                       description=expert_run.__doc__.split("\n\n")[1].replace("``", ""))
+    p.add_argument("--env", required=True, help=f"body, one of: {', '.join(REWARDED)}")
+    p.add_argument("--out", required=True, metavar="DIR", help="folder: expert.pt, history.csv, expert.json, ...")
+    p.add_argument("--env-overrides", default="", metavar="NAME=VALUE,...",
+                   help="the expert's env (e.g. action_scale=1.0: the body at gymnasium's strength; default: none)")
+    p.add_argument("--max-seconds", type=float, default=None, help="stop training after this long (at a log)")
+    p.add_argument("--log-every", type=int, default=None, help="env steps between logs and snapshots")
+    p.add_argument("--demo-steps", type=int, default=DemoConfig.steps, help="steps of each demonstration")
+    p.add_argument("--demo-seeds", type=int, default=DemoConfig.seeds, help="demonstrations (env seeds)")
+    p.add_argument("--device", default=None, help="torch device (default: the GPU if JAX runs on one, else the CPU)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--overwrite", action="store_true", help="remove the expert in --out first")
+    add_config_options(p, ExpertConfig, aliases={"total_env_steps": ["--steps"]}, skip=("sac",))
+    add_config_options(p, SACConfig, defaults=dataclasses.asdict(ExpertConfig.sac))
+    p.set_defaults(func=cmd_expert)
+
+
+def cmd_expert(args: argparse.Namespace) -> int:
+    """`c3po expert`: ``c3po.expert_run.expert_command``. Returns the exit status."""
+    _check_out(args, "forward-reward expert")
+    print(summary_markdown(expert_command(args)), end="")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = errors.Parser(prog="c3po", description="C3PO: goal-conditioned SAC on a goal dataset "
                            "with the success-threshold curriculum.")
     sub = parser.add_subparsers(dest="command", required=True)
-    for add in (_train_parser, _evaluate_parser, _imitate_parser, _render_parser):
+    for add in (_train_parser, _evaluate_parser, _imitate_parser, _render_parser, _expert_parser):
         add(sub)
     return parser
 
@@ -383,11 +413,14 @@ def _expert(args: argparse.Namespace, env: envs.Env, overrides: dict[str, Any], 
         return train_expert(env, config, out=os.path.join(args.out, "expert"), device=device,
                             progress=not args.no_progress, env_overrides=overrides).to(device)
     expert = load_expert(args.expert, device)
-    if expert.meta.get("env") != args.env or dict(expert.meta.get("env_overrides") or {}) != overrides:
-        raise ValueError(f"{args.expert}: the expert is for {expert.meta.get('env')!r} with overrides "
-                         f"{expert.meta.get('env_overrides')}, the policies for {args.env!r} with {overrides}")
+    theirs = dict(expert.meta.get("env_overrides") or {})
+    differ = {k for k in set(theirs) | set(overrides) if theirs.get(k) != overrides.get(k)}
+    if expert.meta.get("env") != args.env or differ - EXPERT_MAY_DIFFER:
+        raise ValueError(f"{args.expert}: the expert is for {expert.meta.get('env')!r} with overrides {theirs}, the "
+                         f"policies for {args.env!r} with {overrides} (only {', '.join(EXPERT_MAY_DIFFER)} may differ)")
     errors.inputs_checked(args)
     return expert
+
 
 
 def cmd_imitate(args: argparse.Namespace) -> int:
@@ -412,9 +445,11 @@ def cmd_imitate(args: argparse.Namespace) -> int:
         if goals.ancestry is None:
             return _error(f"{args.goals}: saved without its ancestry, so its trajectories cannot be rebuilt")
     policies, overrides = _imitation_policies(args, device)
+    args.support_sets = {name: load_goals(str(file), env=args.env).obs for name, file in parse_pairs(args.support,
+                                                                                                   "--support")}
     _check_out(args, "C3PO imitation")
     named = {f"policy {i}": p for i, p in enumerate(args.policy)} | ({"expert": args.expert} if args.expert else {})
-    named |= {"goals": args.goals} if args.goals else {}
+    named |= ({"goals": args.goals} if args.goals else {}) | {f"support {n}": f for n, f in parse_pairs(args.support)}
     with run_folder(args.out, args.overwrite, "C3PO imitation", provenance(named)) as folder:
         status = _imitate_into(folder, args, device, config, goals, policies, overrides)
     print(f"wrote {args.out}")
@@ -431,8 +466,11 @@ def _imitate_into(folder: str, args: argparse.Namespace, device: Any, config: Ex
                         trajectories=args.trajectories, goal_every=args.goal_every)
     extra = {"device": str(jax.devices()[0].device_kind), "expert_env_steps": expert.meta.get("total_env_steps"),
              "env_overrides": overrides}
-    row = imitation_study(folder, env, policies, expert, study, extra, goals=goals,
-                          video=None if args.no_video else render_video, shown_as=args.out)
+    expert_overrides = dict(expert.meta.get("env_overrides") or {})
+    extra["expert_env_overrides"] = expert_overrides
+    expert_env = envs.make(args.env, **expert_overrides) if expert_overrides != overrides else None
+    row = imitation_study(folder, env, policies, expert, study, extra, goals=goals, expert_env=expert_env,
+                          video=None if args.no_video else render_video, shown_as=args.out, support=args.support_sets)
     print(table_markdown([row]), end="")
     return 0
 

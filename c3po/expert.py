@@ -55,6 +55,10 @@ def gym_reward(env_name: str) -> GymReward:
 REWARDED: tuple[str, ...] = tuple(name for name, spec in envs.SPECS.items() if spec.gym_reward is not None)
 """The envs with a gymnasium forward reward (the experts' task)."""
 
+EXPERT_MAY_DIFFER = frozenset({"action_scale"})
+"""Env overrides in which an expert's env may differ from the imitating policies' (``c3po imitate``): its
+strength. The demonstration's states are the same body's; the imitator pursues them at its own strength."""
+
 
 def _within(x: Tensor, bounds: tuple[float, float], inclusive: bool) -> Tensor:
     lo, hi = bounds
@@ -247,18 +251,30 @@ def load_expert(path: str, device: torch.device | str | None = None) -> PolicyNe
 
 def train_expert(env: Env | str, config: ExpertConfig = ExpertConfig(), steps: int | None = None,
                  out: str | None = None, device: torch.device | str | None = None, progress: bool = True,
-                 env_overrides: dict[str, Any] | None = None) -> PolicyNet:
+                 env_overrides: dict[str, Any] | None = None, log_every: int | None = None,
+                 on_log: Callable[[dict[str, float], PolicyNet], bool | None] | None = None) -> PolicyNet:
     """Train a forward-reward expert on ``env`` (an env, or a name built with ``env_overrides``) with
     ``chronogem.agents.train`` for ``steps`` transitions (default ``config.total_env_steps``); saved
-    to ``out`` if given."""
+    to ``out`` if given. Every ``log_every`` transitions (default: a twentieth of the run) ``on_log``, if
+    given, gets the log record and the expert as it is then (on the CPU); it returns True to stop early."""
     if isinstance(env, str):
         env = envs.make(env, **(env_overrides or {}))
     task = ForwardTask(env, terminate_when_unhealthy=config.terminate_when_unhealthy)
     total = int(steps if steps is not None else config.total_env_steps)
-    sac, history = train(task, config.sac, total, config.num_envs, config.episode_length, device=device,
-                         progress=progress, log_every=max(config.num_envs, total // 20))
     meta = {"env": env.name, "env_overrides": envs.identity_overrides(env_overrides), "total_env_steps": total,
-            "config": dataclasses.asdict(config), "history": history}
+            "config": dataclasses.asdict(config)}
+    seen: list[dict[str, float]] = []
+
+    def logged(record: dict[str, float], sac: Any) -> bool | None:
+        seen.append(record)
+        if on_log is None:
+            return None
+        return on_log(record, PolicyNet.of(sac, meta={**meta, "total_env_steps": int(record["env_steps"]),
+                                                      "history": list(seen)}).cpu())
+
+    sac, history = train(task, config.sac, total, config.num_envs, config.episode_length, device=device,
+                         progress=progress, log_every=log_every or max(config.num_envs, total // 20), callback=logged)
+    meta = {**meta, "total_env_steps": int(history[-1]["env_steps"]) if history else total, "history": history}
     expert = PolicyNet.of(sac, meta=meta).cpu()  # the expert outlives its learner, whatever device that used
     if out is not None:
         save_expert(out, expert)

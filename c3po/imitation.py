@@ -25,7 +25,7 @@ import json
 import math
 import os
 import sys
-from typing import Any, Callable, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -34,6 +34,7 @@ import torch
 from torch import Tensor
 
 from c3po.goals import body_points, goal_distance, goal_layout
+from c3po.imitation_diagnostics import plot_diagnostics, support_report
 from c3po.pursuit import GoalConditioned, Pursuit, Trajectory, expert_trajectory, pursue, replay_actions
 from chronogem import bridge, envs
 from chronogem.envs import Env, State
@@ -205,13 +206,17 @@ class StudyConfig:
 
 def imitation_study(folder: str, env: Env, policies: Sequence[tuple[str, GoalConditioned]],
                     expert: Callable[[Tensor], Tensor], config: StudyConfig, extra: dict[str, Any],
-                    goals: Any = None, video: VideoFn | None = None, shown_as: str | None = None) -> dict[str, Any]:
+                    goals: Any = None, video: VideoFn | None = None, shown_as: str | None = None,
+                    support: Mapping[str, Tensor] | None = None, expert_env: Env | None = None) -> dict[str, Any]:
     """The expert's demonstration (``expert_trajectory.npz``) imitated by every policy on ``config.seeds``
     env seeds (``imitation.json`` and ``.md``, with ``extra`` beside the rows), the first policy's imitation
     of ChronoGEM trajectories when ``goals`` has their ancestry, and with ``video`` the demonstration and
-    an imitation as videos, all written into ``folder``. Paths in the report name the folder as
-    ``shown_as`` (where a staged folder will be moved). Returns the table's row."""
-    demo = expert_trajectory(expert, env, config.steps, seed=0)
+    an imitation as videos, and with ``support`` (name -> goals (N, obs_dim), the policies' training sets)
+    the diagnostics of ``c3po.imitation_diagnostics`` (``diagnostics.png``, ``support`` in the JSON), all
+    written into ``folder``. Paths in the report name the folder as ``shown_as`` (where a staged folder
+    will be moved). The expert acts in ``expert_env`` where given (the same body at another strength: its
+    demonstration's return is earned there), else in ``env``. Returns the table's row."""
+    demo = expert_trajectory(expert, expert_env or env, config.steps, seed=0)
     save_trajectory(os.path.join(folder, "expert_trajectory.npz"), demo)
     seeds = tuple(range(config.seeds))
     row = imitation_table(env, policies, demo, config.every, seeds, config.eps, config.budget)
@@ -220,9 +225,14 @@ def imitation_study(folder: str, env: Env, policies: Sequence[tuple[str, GoalCon
     first = policies[0][1]
     if goals is not None:
         extra["chronogem"] = _chronogem_rows(folder, env, first, goals, config, video)
+    run = None
+    if support:
+        run = imitate(first, env, demo, config.every, config.eps, config.budget, seeds=seeds[:1])
+        extra["support"] = support_report(env, demo, support)
+        plot_diagnostics(os.path.join(folder, "diagnostics.png"), env, demo, support, run.pursuit)
     if video is not None:
         try:
-            run = imitate(first, env, demo, config.every, config.eps, config.budget, seeds=seeds[:1])
+            run = run or imitate(first, env, demo, config.every, config.eps, config.budget, seeds=seeds[:1])
             extra["videos"] = {"expert": video(env, demo.qpos, os.path.join(folder, "expert.mp4")),
                                "imitation": video(env, run.pursuit.qpos[:, 0], os.path.join(folder, "imitation.mp4"),
                                                   ghost_qpos=demo.qpos)}

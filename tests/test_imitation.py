@@ -327,3 +327,24 @@ def test_cli_imitate_rejects_bad_input(tmp_path: os.PathLike, capsys: pytest.Cap
     assert "no C3PO policy" in capsys.readouterr().err
     with pytest.raises(SystemExit):  # --expert and --train-expert-steps exclude each other
         cli.parse_args("imitate --env hopper --policy x --expert y --train-expert-steps 5 --out z".split())
+
+
+def test_support_diagnostics_closed_form(hopper: envs.Env, tmp_path: os.PathLike) -> None:
+    from c3po import imitation_diagnostics as diag
+
+    gen = torch.Generator().manual_seed(0)
+    states, goals = torch.randn(7, hopper.obs_dim, generator=gen), torch.randn(11, hopper.obs_dim, generator=gen)
+    near = diag.nearest_goal_distance(hopper, states, goals, chunk=3)  # chunks of 3, 3, 3, 2 goals
+    brute = torch.stack([torch.stack([((s.reshape(-1, 3) - g.reshape(-1, 3)) ** 2).sum(-1).max() for g in goals]).min()
+                         for s in states])
+    torch.testing.assert_close(near, brute)
+    # A demonstration made of goals is inside the set: every state at distance 0, its heights the goals'.
+    demo = pursuit.Trajectory(goals[:4].numpy(), np.zeros((4, 6)), np.zeros((4, 6)), np.zeros((3, 3)), np.zeros(3))
+    report = diag.support_report(hopper, demo, {"set": goals, "far": goals + 10.0}, eps=0.25)
+    assert report["sets"]["set"]["share_within_eps"] == 1.0 and report["sets"]["set"]["median_nearest_distance"] == 0
+    assert report["sets"]["far"]["share_within_eps"] == 0.0
+    z = diag.torso_heights(hopper, goals.numpy())
+    assert report["demo_height"] == pytest.approx([float(z[:4].min()), float(z[:4].max())])
+    assert report["sets"]["set"]["height_max"] == pytest.approx(float(z.max()))
+    path = diag.plot_diagnostics(str(tmp_path / "d.png"), hopper, demo, {"set": goals})
+    assert os.path.getsize(path) > 0
