@@ -24,6 +24,8 @@
 # every policy.pt under 2 MB (the CPU widths; every 4 x 1024 one with `stop`), and every set's goal file,
 # summary.json, table.md and log. Reassemble with `cat arms.tgz.part* | tar xz -C DEST`.
 #
+# The arms live only while the machine is held: it goes back about 30 s after a call returns, and the arms
+# with it. Have the next call (watch, or stop) written before the current one returns and send it at once.
 # The arms share the GPU: their speeds are not the loop's speed (benchmarks/c3po_speed.py measures that);
 # what they compare is learning per env step. Inductor compiles in-process (TORCHINDUCTOR_COMPILE_THREADS=1):
 # its compile-worker pool hung a process at exit on an H100 (2026-12-22, pytorch/pytorch#162199).

@@ -18,6 +18,7 @@
 #   bash benchmarks/gpu_c3po_bodies.sh strong SECONDS  the experts at gymnasium's strength (action_scale=1.0,
 #                                                      EXPERT_S seconds each), ChronoGEM's halfcheetah set and C3PO
 #                                                      on it and on ant's
+#   bash benchmarks/gpu_c3po_bodies.sh walker2d SECONDS  walker2d on RND's and SMM's committed sets (CPU-made)
 #   bash benchmarks/gpu_arms.sh watch SECONDS          the next calls, on the warm machine
 #   bash benchmarks/gpu_arms.sh stop                   SIGINT what still runs, pack with the policies
 #
@@ -63,7 +64,11 @@ if [ "${1:-}" = strong ]; then  # forward-reward experts at gymnasium's strength
       "c_chronogem:halfcheetah:$D/sets_halfcheetah_chronogem/goals/explore_scale_halfcheetah_gpu_tempered_goals.npz:$OPTS" \
       "a_chronogem:ant:$R/explore_scale_ant_gpu_tempered_goals.npz:$OPTS"
 fi
-[ "${1:-}" = start ] || { echo "usage: $0 start|rest|strong SECONDS" >&2; exit 2; }
+if [ "${1:-}" = walker2d ]; then  # walker2d on RND's and SMM's committed sets: the 4 x 4 cross-validation's last two
+  exec bash benchmarks/gpu_arms.sh start "${2:-500}" "w_rnd:walker2d:$R/rnd_walker2d_goals.npz:$OPTS" \
+      "w_smm:walker2d:$R/smm_walker2d_goals.npz:$OPTS"
+fi
+[ "${1:-}" = start ] || { echo "usage: $0 start|rest|strong|walker2d SECONDS" >&2; exit 2; }
 bash benchmarks/gpu_arms.sh sets hopper:rnd hopper:smm walker2d:random walker2d:rnd walker2d:smm
 arms=("w_chronogem:walker2d:$R/explore_scale_walker2d_gpu_default_goals.npz:$OPTS"
       "h_chronogem:hopper:$R/explore_scale_hopper_gpu_tempered_goals.npz:$OPTS"
