@@ -90,3 +90,36 @@ def test_committed_experts_move_as_recorded(summary: str) -> None:
 def test_hopper_and_walker2d_have_a_committed_expert_that_moves() -> None:
     moving = {json.loads(open(p).read())["env"] for p in COMMITTED if json.loads(open(p).read())["moves"]}
     assert {"hopper", "walker2d"} <= moving
+
+
+def test_imitate_demonstrates_in_the_experts_own_env(tmp_path: os.PathLike) -> None:
+    from c3po.pursuit import expert_trajectory
+    from c3po_files import write_policy
+
+    hopper = envs.make("hopper")
+    write_policy(tmp_path / "policy", hopper)
+    strong = os.path.join(RESULTS, "experts_gpu_h100_2026-12-24", "hopper")  # action_scale=1.0, the policy's 0.1
+    out = tmp_path / "out"
+    argv = (f"imitate --env hopper --policy {tmp_path / 'policy'} --expert {strong} --every 5 --seeds 1 --steps 20 "
+            f"--no-video --out {out}").split()
+    assert main(argv) == 0
+    report = json.loads((out / "imitation.json").read_text())
+    assert report["expert_env_overrides"] == {"action_scale": 1.0}
+    demo = expert_trajectory(load_expert(strong), envs.make("hopper", action_scale=1.0), 20, seed=0)
+    assert report["rows"][0]["expert_return"] == pytest.approx(demo.ret, rel=1e-5)
+    weak = expert_trajectory(load_expert(strong), hopper, 20, seed=0)  # the same expert at a tenth of its strength
+    assert abs(weak.ret - demo.ret) > 1.0
+
+
+def test_imitate_refuses_an_expert_of_another_env_configuration(tmp_path: os.PathLike,
+                                                                capsys: pytest.CaptureFixture) -> None:
+    from c3po.expert import save_expert
+    from c3po_files import write_policy
+
+    write_policy(tmp_path / "policy", envs.make("hopper"))
+    expert = load_expert(os.path.join(RESULTS, "experts_gpu_h100_2026-12-24", "hopper"))
+    expert.meta = {**expert.meta, "env_overrides": {"action_scale": 1.0, "action_repeat": 3}}
+    save_expert(str(tmp_path / "expert"), expert)
+    argv = f"imitate --env hopper --policy {tmp_path / 'policy'} --expert {tmp_path / 'expert'} --out {tmp_path / 'o'}"
+    assert main(argv.split()) == 2
+    assert "only action_scale may differ" in capsys.readouterr().err and not (tmp_path / "o").exists()
