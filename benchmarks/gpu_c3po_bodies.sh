@@ -23,6 +23,8 @@
 #   bash benchmarks/gpu_arms.sh stop                   SIGINT what still runs, pack with the policies
 #
 # On the device tool: start with the wheelhouse's install line (benchmarks/gpu_batch.sh's head), carry .whl.
+# The tree with benchmarks/results/ is over the tool's 64 MiB: first `bash benchmarks/gpu_carry.sh aside` with
+# the goal files the mode reads (walker2d: benchmarks/results/{rnd,smm}_walker2d_goals.npz), `back` after.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 D=${ARMS_DIR:-/tmp/c3po_arms}

@@ -1,6 +1,7 @@
 """benchmarks/gpu_batch.sh's c3po_long stage, chained on the CPU as it is on a GPU machine: each call trains
 under a time limit (SIGINT, then a checkpoint with the replay), the next call resumes from the checkpoint
-kept on the machine, and only metrics, curves, config and policy come back in the packed parts."""
+kept on the machine, and only metrics, curves, config and policy come back in the packed parts; and
+benchmarks/gpu_carry.sh, which keeps the tree that travels to the machine small."""
 
 from __future__ import annotations
 
@@ -53,3 +54,34 @@ def test_long_run_resumes_across_calls_and_brings_back_only_small_files(tmp_path
     second = _call(tmp_path, 2, goals, 25)
     a, b = _steps(first), _steps(second)
     assert a and b[: len(a)] == a and b[-1] > a[-1]  # the second call continued the first's run
+
+
+def test_gpu_carry_sets_results_aside_and_back(tmp_path) -> None:
+    """benchmarks/gpu_carry.sh in a scratch repository: `aside` leaves only the kept results in the tree,
+    `back` restores every file byte for byte."""
+    repo = tmp_path / "repo"
+    (repo / "benchmarks" / "results" / "run").mkdir(parents=True)
+    script = open(os.path.join(ROOT, "benchmarks", "gpu_carry.sh")).read()
+    (repo / "benchmarks" / "gpu_carry.sh").write_text(script)
+    files = {"benchmarks/results/keep.npz": b"k", "benchmarks/results/big.npz": b"b" * 1000,
+             "benchmarks/results/run/policy.pt": b"p"}
+    for name, data in files.items():
+        (repo / name).write_bytes(data)
+    git = ["git", "-c", "user.email=t@t", "-c", "user.name=t"]
+    subprocess.run(["git", "init", "-q"], cwd=repo, check=True)
+    subprocess.run(git + ["add", "-A"], cwd=repo, check=True)
+    subprocess.run(git + ["commit", "-qm", "x"], cwd=repo, check=True)
+    env = {**os.environ, "ASIDE": str(tmp_path / "aside")}
+
+    def run(*args: str) -> subprocess.CompletedProcess:
+        return subprocess.run(["bash", "benchmarks/gpu_carry.sh", *args], cwd=repo, env=env, capture_output=True,
+                              text=True)
+
+    assert run("aside", "benchmarks/results/keep.npz").returncode == 0
+    assert (repo / "benchmarks/results/keep.npz").exists() and not (repo / "benchmarks/results/big.npz").exists()
+    assert not (repo / "benchmarks/results/run/policy.pt").exists()
+    assert run("aside").returncode == 2  # already aside: refuse rather than mix two sets of files
+    assert run("back").returncode == 0
+    assert {n: (repo / n).read_bytes() for n in files} == files
+    status = subprocess.run(["git", "status", "--short"], cwd=repo, capture_output=True, text=True).stdout
+    assert status == ""
