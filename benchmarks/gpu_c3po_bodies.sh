@@ -30,12 +30,16 @@ cd "$(dirname "$0")/.."
 D=${ARMS_DIR:-/tmp/c3po_arms}
 R=benchmarks/results
 OPTS="--observe-velocity --precision bf16 --lr 3e-4 --hidden 256,256 --steps ${STEPS:-5000000}"
-if [ "${1:-}" = rest ]; then
+CHEETAH_GOALS=$D/sets_halfcheetah_chronogem/goals/explore_scale_halfcheetah_gpu_tempered_goals.npz
+halfcheetah_set() {  # ChronoGEM's halfcheetah set, detached, with the settings of hopper's and ant's committed sets
   mkdir -p "$D/sets_halfcheetah_chronogem"
   setsid nohup python benchmarks/explore_scale.py --env halfcheetah --num-states 16384 --raw-steps 0 --save-goals \
       --tag gpu_tempered --out "$D/sets_halfcheetah_chronogem/goals" \
       --set 'precision="fp32"' min_ess_fraction=0.5 'resampling="multinomial"' \
       > "$D/sets_halfcheetah_chronogem.log" 2>&1 < /dev/null &
+}
+if [ "${1:-}" = rest ]; then
+  halfcheetah_set
   bash benchmarks/gpu_arms.sh sets walker2d:random  # the first hold's, again: its 12 MB file was not kept
   SETS_PLATFORM=cpu bash benchmarks/gpu_arms.sh sets walker2d:rnd walker2d:smm
   for s in hopper:0.7 walker2d:0.8; do  # ChronoGEM with gymnasium's healthy height as a prior: do upright poses survive?
@@ -50,20 +54,16 @@ if [ "${1:-}" = rest ]; then
   exec bash benchmarks/gpu_arms.sh start "${2:-500}" \
       "w_rnd:walker2d:$D/sets_walker2d_rnd/goals/rnd_seed0.npz:$OPTS" \
       "w_smm:walker2d:$D/sets_walker2d_smm/goals/smm_seed0.npz:$OPTS" \
-      "c_chronogem:halfcheetah:$D/sets_halfcheetah_chronogem/goals/explore_scale_halfcheetah_gpu_tempered_goals.npz:$OPTS" \
+      "c_chronogem:halfcheetah:$CHEETAH_GOALS:$OPTS" \
       "a_chronogem:ant:$R/explore_scale_ant_gpu_tempered_goals.npz:$OPTS"
 fi
 if [ "${1:-}" = strong ]; then  # forward-reward experts at gymnasium's strength; halfcheetah and ant on ChronoGEM's sets
-  mkdir -p "$D/sets_halfcheetah_chronogem"
-  setsid nohup python benchmarks/explore_scale.py --env halfcheetah --num-states 16384 --raw-steps 0 --save-goals \
-      --tag gpu_tempered --out "$D/sets_halfcheetah_chronogem/goals" \
-      --set 'precision="fp32"' min_ess_fraction=0.5 'resampling="multinomial"' \
-      > "$D/sets_halfcheetah_chronogem.log" 2>&1 < /dev/null &
+  halfcheetah_set
   E="--env-overrides action_scale=1.0 --max-seconds ${EXPERT_S:-780} --steps 100000000 --log-every 100000 --num-envs 128"
   bash benchmarks/gpu_arms.sh experts "e_hopper:hopper:$E --updates-per-step 32" "e_walker2d:walker2d:$E --updates-per-step 32" \
       "e_halfcheetah:halfcheetah:$E --updates-per-step 32" "e_ant:ant:$E --updates-per-step 32"
   exec bash benchmarks/gpu_arms.sh start "${2:-500}" \
-      "c_chronogem:halfcheetah:$D/sets_halfcheetah_chronogem/goals/explore_scale_halfcheetah_gpu_tempered_goals.npz:$OPTS" \
+      "c_chronogem:halfcheetah:$CHEETAH_GOALS:$OPTS" \
       "a_chronogem:ant:$R/explore_scale_ant_gpu_tempered_goals.npz:$OPTS"
 fi
 if [ "${1:-}" = walker2d ]; then  # walker2d on RND's and SMM's committed sets: the 4 x 4 cross-validation's last two

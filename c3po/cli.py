@@ -422,7 +422,6 @@ def _expert(args: argparse.Namespace, env: envs.Env, overrides: dict[str, Any], 
     return expert
 
 
-
 def cmd_imitate(args: argparse.Namespace) -> int:
     """`c3po imitate`: see its parser. Returns the exit status."""
     if args.env not in REWARDED:

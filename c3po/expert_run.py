@@ -21,6 +21,7 @@ import shutil
 import time
 from typing import Any, Sequence
 
+import mujoco
 import numpy as np
 import torch
 
@@ -53,8 +54,7 @@ class DemoConfig:
 
 def demonstration_summary(env: Env, demo: Trajectory) -> dict[str, float]:
     """What one demonstration shows: its return, the root's advance in x (m), the healthy steps (gymnasium's
-    test on each state after a step) and the torso height (qpos[1]: hopper's, walker2d's and halfcheetah's
-    root z; ant's and humanoid's root y is qpos[1], so their height is qpos[2])."""
+    test on each state after a step) and the root's height (``height_index``)."""
     reward = forward_reward(env)
     qpos, qvel = torch.as_tensor(demo.qpos), torch.as_tensor(demo.qvel)
     healthy = reward.healthy(qpos[1:], qvel[1:])
@@ -80,8 +80,9 @@ def moves(row: dict[str, float], min_advance: float = MIN_ADVANCE) -> bool:
 
 
 def height_index(env: Env) -> int:
-    """The qpos entry of the root's height: 1 for the planar bodies (x, z, angle...), 2 for the free root."""
-    return 2 if env.name in ("ant", "humanoid") else 1
+    """The qpos entry of the root's height, read from the model: 2 where the root joint is free (x, y, z,
+    quaternion...: ant, humanoid), 1 for the planar bodies (x, z, angle...)."""
+    return 2 if int(env.mj_model.jnt_type[0]) == int(mujoco.mjtJoint.mjJNT_FREE) else 1
 
 
 def demonstrations(expert: PolicyNet, env: Env, config: DemoConfig) -> list[Trajectory]:
@@ -142,13 +143,11 @@ def run_expert(out: str, env: Env, config: ExpertConfig, demo: DemoConfig = Demo
     ``env`` was made with, recorded with the expert (e.g. ``action_scale=1.0``: the body at full strength)."""
     os.makedirs(out, exist_ok=True)
     start = time.perf_counter()
-    history: list[dict[str, float]] = []
 
     with deferred_interrupt() as interrupted:
         def on_log(record: dict[str, float], snapshot: PolicyNet) -> bool:
-            history.append(record)
             save_expert(out, snapshot)
-            write_text(os.path.join(out, HISTORY_FILE), history_csv(history))
+            write_text(os.path.join(out, HISTORY_FILE), history_csv(snapshot.meta["history"]))
             return interrupted() or (max_seconds is not None and time.perf_counter() - start > max_seconds)
 
         expert = train_expert(env, config, device=device, progress=progress, log_every=log_every, on_log=on_log,
@@ -163,7 +162,7 @@ def run_expert(out: str, env: Env, config: ExpertConfig, demo: DemoConfig = Demo
                "device": str(device), "demo_steps": demo.steps, **summarise(env, demos),
                "config": dataclasses.asdict(config)}
     write_json(os.path.join(out, SUMMARY_FILE), summary, default=str)
-    plot_expert(os.path.join(out, "expert.png"), env, history or expert.meta.get("history") or [], demos)
+    plot_expert(os.path.join(out, "expert.png"), env, expert.meta["history"], demos)
     return summary
 
 
@@ -176,7 +175,6 @@ def summary_markdown(summary: dict[str, Any]) -> str:
         lines.append(f"| {s} | {r['return']:.1f} | {r['x_advance']:.3f} | {r['healthy_steps']} / {r['steps']} | "
                      f"{r['height_mean']:.3f} |")
     return "\n".join(lines) + "\n"
-
 
 
 def expert_command(args: argparse.Namespace) -> dict[str, Any]:
