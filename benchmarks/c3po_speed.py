@@ -37,8 +37,23 @@ from typing import Any
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
+# A variant's optional fourth field: inductor's tuning for the compiled modes, set in the worker's environment
+# before torch is imported (max-autotune: triton matmul templates benchmarked against cuBLAS, with the bias and
+# ReLU fused into the product's epilogue; cd: coordinate-descent tuning of every kernel's launch parameters).
+TUNINGS = {"": {}, "autotune": {"TORCHINDUCTOR_MAX_AUTOTUNE": "1"},
+           "autotune-cd": {"TORCHINDUCTOR_MAX_AUTOTUNE": "1", "TORCHINDUCTOR_COORDINATE_DESCENT_TUNING": "1"}}
+
 DEFAULT_VARIANTS = ["hopper:cuda-graph:tf32", "hopper:cuda-graph:bf16", "hopper:cuda-graph-compiled:bf16",
                     "walker2d:cuda-graph:tf32", "ant:cuda-graph:tf32"]
+
+
+def parse_variant(variant: str) -> tuple[str, str, str, str]:
+    """ENV:MODE:PRECISION[:TUNING] -> (env, mode, precision, tuning); tuning "" when absent."""
+    parts = variant.split(":")
+    if len(parts) not in (3, 4) or (len(parts) == 4 and parts[3] not in TUNINGS):
+        raise SystemExit(f"c3po_speed: a variant is ENV:MODE:PRECISION[:TUNING] with TUNING one of "
+                         f"{sorted(t for t in TUNINGS if t)}, got {variant!r}")
+    return parts[0], parts[1], parts[2], parts[3] if len(parts) == 4 else ""
 
 
 def _sync(device: Any) -> None:
@@ -204,24 +219,26 @@ def _tail(log: str, lines: int = 3) -> str:
 
 
 def _run_worker(variant: str, args: argparse.Namespace, first_env: str) -> dict[str, Any]:
-    env, mode, precision = variant.split(":")
+    env, mode, precision, tuning = parse_variant(variant)
     path = os.path.join(args.out, "parts", variant.replace(":", "_") + ".json")
     cmd = [sys.executable, os.path.abspath(__file__), "--worker", variant, "--json", path, "--iters", str(args.iters)]
     cmd += ["--small"] if args.small else []
     cmd += ["--goals", args.goals] if args.goals and env == first_env else []
     t0 = time.perf_counter()
     try:
-        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=args.variant_timeout)
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=args.variant_timeout,
+                              env={**os.environ, **TUNINGS[tuning]})
     except subprocess.TimeoutExpired as err:  # a hung variant is a row that says so, never a hung benchmark
         log = (err.stdout or b"").decode(errors="replace") if isinstance(err.stdout, bytes) else (err.stdout or "")
-        return {"env": env, "mode": mode, "precision": precision,
+        return {"env": env, "mode": mode, "precision": precision, "tuning": tuning,
                 "error": f"no result within {args.variant_timeout} s: {_tail(log)}"}
     sys.stdout.write(proc.stdout)
     if proc.returncode or not os.path.exists(path):
-        return {"env": env, "mode": mode, "precision": precision,
+        return {"env": env, "mode": mode, "precision": precision, "tuning": tuning,
                 "error": f"exit {proc.returncode}: {_tail(proc.stdout + proc.stderr)}"}
     result = json.load(open(path))
     result["process_s"] = time.perf_counter() - t0
+    result["tuning"] = tuning
     return result
 
 
@@ -239,10 +256,10 @@ def _report(rows: list[dict[str, Any]], out: str, small: bool) -> None:
         if ref and r.get("loop_env_steps_per_s"):
             r["x_reference"] = r["loop_env_steps_per_s"] / ref
     write_json(os.path.join(out, "c3po_speed.json"), {"devices": devices, "small": small, "rows": rows}, sort_keys=True)
-    keys = ["env", "mode", "precision", "float32_matmul", "loop_env_steps_per_s", "loop_updates_per_s", "ms_per_iteration",
+    keys = ["env", "mode", "tuning", "precision", "float32_matmul", "loop_env_steps_per_s", "loop_updates_per_s", "ms_per_iteration",
             "x_reference", "updates_per_s", "ms_per_update", "tflop_per_s", "collector_env_steps_per_s",
             "host_sync", "error"]
-    header = ["env", "update mode", "precision", "float32 matmul", "iteration: env steps/s", "iteration: updates/s", "ms/iteration",
+    header = ["env", "update mode", "inductor tuning", "precision", "float32 matmul", "iteration: env steps/s", "iteration: updates/s", "ms/iteration",
               "x reference loop", "updates alone: /s", "ms/update", "TFLOP/s", "collector alone: env steps/s",
               "host syncs", "error"]
     sizes = "16 envs, batch 64, 2 x 32 networks, 2 updates per step" if small else \
@@ -254,7 +271,8 @@ def _report(rows: list[dict[str, Any]], out: str, small: bool) -> None:
     write_atomic(os.path.join(out, "c3po_speed.md"), "\n".join(md))
     done = [r for r in rows if r.get("loop_env_steps_per_s")]
     if done:
-        bar_chart(os.path.join(out, "c3po_speed.png"), [f"{r['env']}\n{r['mode']}\n{r['precision']}" for r in done],
+        bar_chart(os.path.join(out, "c3po_speed.png"),
+                  [f"{r['env']}\n{r['mode']}\n{r['precision']} {r.get('tuning', '')}".strip() for r in done],
                   [r["loop_env_steps_per_s"] for r in done], ylabel="env steps / s (full iteration)",
                   title=f"C3PO iteration, {', '.join(devices)}")
 
@@ -262,7 +280,7 @@ def _report(rows: list[dict[str, Any]], out: str, small: bool) -> None:
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--variants", nargs="+", default=None,
-                   help="ENV:MODE:PRECISION each (default: " + " ".join(DEFAULT_VARIANTS) + "; --small: hopper "
+                   help="ENV:MODE:PRECISION[:TUNING] each, TUNING autotune or autotune-cd (default: " + " ".join(DEFAULT_VARIANTS) + "; --small: hopper "
                         "eager)")
     p.add_argument("--goals", default=None, help="goal dataset of the first variant's env (default: random walk)")
     p.add_argument("--baseline-root", default=None, help="a checkout whose loop is timed as the reference")
@@ -276,7 +294,7 @@ def main() -> None:
     args = p.parse_args()
 
     if args.worker:
-        env, mode, precision = args.worker.split(":")
+        env, mode, precision, _ = parse_variant(args.worker)  # the tuning is in this process's environment
         if args.small:
             import torch
 
@@ -295,6 +313,8 @@ def main() -> None:
         os._exit(0)
 
     variants = args.variants or (["hopper:eager:fp32"] if args.small else DEFAULT_VARIANTS)
+    for variant in variants:  # a misspelt variant stops here, before any process runs
+        parse_variant(variant)
     os.makedirs(os.path.join(args.out, "parts"), exist_ok=True)
     rows: list[dict[str, Any]] = []
     first_env = variants[0].split(":")[0]
