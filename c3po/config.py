@@ -185,7 +185,7 @@ def device_config(device: Any, env_name: str | None = None, **given: Any) -> C3P
 
 # Fields (flat names) that may change when a run is resumed; every other setting must match the checkpoint's.
 RESUMABLE_FIELDS = frozenset({"total_env_steps", "eval_every", "log_every", "checkpoint_every", "checkpoint_replay",
-                              "tensorboard", "update_mode", "precision"})
+                              "tensorboard", "update_mode", "precision", "autotune"})
 
 
 def config_from_dict(values: dict[str, Any]) -> C3POConfig:

@@ -320,6 +320,21 @@ def test_compiled_update_matches_eager() -> None:
         torch.testing.assert_close(u, t, rtol=1e-4, atol=1e-5)
 
 
+def test_autotune_reaches_inductor_on_a_gpu_only(monkeypatch) -> None:
+    """``SACConfig.autotune`` compiles the update with inductor's max_autotune on a GPU (the option
+    c3po_speed measured), and changes nothing on a CPU, where there are no triton templates to time."""
+    calls: list[dict] = []
+    monkeypatch.setattr(torch, "compile", lambda fn, **kwargs: calls.append(kwargs) or fn)
+    _sac(dataclasses.replace(SMALL, autotune=True)).compiled_update()
+    gpu = _sac(dataclasses.replace(SMALL, autotune=True))
+    gpu.device = torch.device("cuda")  # only compiled_update's choice is exercised: nothing runs there
+    gpu.compiled_update()
+    _sac().compiled_update()
+    assert calls == [{"mode": None}, {"options": {"max_autotune": True}}, {"mode": None}]
+    with pytest.raises(ValueError, match="autotune"):
+        dataclasses.replace(SMALL, autotune=1)
+
+
 def test_update_modes_are_checked_and_resolved_per_device() -> None:
     with pytest.raises(ValueError, match="update_mode"):
         dataclasses.replace(SMALL, update_mode="graphs")

@@ -74,6 +74,12 @@ class SACConfig:
     other than eager apply on a GPU only; on a CPU every mode runs eager, since compiling costs more there
     than it saves."""
 
+    autotune: bool = False
+    """In the compiled modes (compile, cuda-graph-compiled) on a GPU, inductor's autotuning (``max_autotune``):
+    each matrix product's triton templates are timed against cuBLAS and the fastest kept, the bias and ReLU
+    fused into it. The same computation, rounded as the chosen kernels round. The first compilation takes
+    minutes (inductor caches its choices on the machine). Measured in docs/performance.md."""
+
     precision: str = "tf32"
     """Matrix-product arithmetic on a GPU (``chronogem.precision.PRECISIONS``): fp32, tf32 (TF32 tensor
     cores) or bf16 (autocast; float32 weights). The training loop holds it for its run
@@ -96,7 +102,7 @@ class SACConfig:
         validate.one_of(self, "precision", PRECISIONS)
         if self.target_entropy is not None:
             validate.finite(self, "target_entropy")
-        validate.boolean(self, "learn_alpha", "normalize_obs")
+        validate.boolean(self, "learn_alpha", "normalize_obs", "autotune")
         validate.integer_at_least(self, 0, "seed")
 
 
