@@ -20,6 +20,9 @@ from chronogem.agents import SACConfig
 # and batch 1024 each transition is sampled 32 times on average. (Per single actor's episode it would be 32
 # updates per transition, 32 x 1024 per vectorised step.) tau, init_alpha and the tuned temperature are not in
 # the paper: SAC's usual values.
+# What the reward is minus (C3POConfig.reward_distance); the path lengths need walls (the maze).
+REWARD_DISTANCES = ("squared", "path", "path_squared")
+
 PAPER_SAC = SACConfig(hidden=(1024, 1024, 1024, 1024), lr=3e-5, gamma=0.98, tau=0.005, batch_size=1024,
                       buffer_size=2**20, init_alpha=1.0, normalize_obs=True, updates_per_step=32.0,
                       learning_starts=2**13)
@@ -75,6 +78,12 @@ class C3POConfig:
     maze has none) beside the body positions; goals and the reward stay on positions, as in the paper
     (whose policy sees positions only: false)."""
 
+    reward_distance: str = "squared"
+    """What the reward is minus (``REWARD_DISTANCES``): "squared", max_i ||b_i - g_i||^2 (the paper's);
+    on the maze only, "path", the length of the shortest path around the walls (``c3po.geodesic``), or
+    "path_squared", its square, so that the reward of a goal behind a wall grows along the way through the
+    corridors. Success and the evaluation stay on the straight-line squared distance."""
+
     relabel_success: bool = False
     """Recompute each sampled transition's termination (success) at the eps in force when it is learned
     from, not the eps it was collected with (``GoalTask.relabel``); false: as stored (the paper's reading)."""
@@ -129,6 +138,7 @@ class C3POConfig:
                          "a number (inf or nan: no penalty) or None")
         validate.boolean(self, "checkpoint_replay", "tensorboard", "observe_velocity", "relabel_success",
                          "tie_goal_norm")
+        validate.one_of(self, "reward_distance", REWARD_DISTANCES)
 
 
 # C3PO without a GPU: settings for a small CPU, on top of C3POConfig's defaults (the paper's, for a GPU), chosen

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any
+from typing import Any, Callable
 
 import jax
 import jax.numpy as jnp
@@ -81,15 +81,22 @@ def success(distance: Tensor, eps: Tensor) -> Tensor:
     return distance < eps
 
 
+RewardDistance = Callable[[Tensor, Tensor], Tensor]  # points (num, 2), goals (num, 2) -> (num,) distances
+
+
 def goal_reward(next_obs: Tensor, layout: GoalLayout, eps: Tensor, fall_height: float | None = None,
-                fall_penalty: float = 0.0) -> tuple[Tensor, Tensor, Tensor]:
+                fall_penalty: float = 0.0, reward_distance: RewardDistance | None = None
+                ) -> tuple[Tensor, Tensor, Tensor]:
     """Reward (num,), termination (num,) bool and distance (num,) of arriving at ``next_obs``
     (num, 2 * obs_dim + v) = (env observation, v velocities, goal). The reward is -goal_distance, minus ``fall_penalty``
     where the torso is below ``fall_height``; the episode terminates on success only (a fall is
-    penalised, not ended: with negative rewards an ending would be a way out)."""
+    penalised, not ended: with negative rewards an ending would be a way out). With ``reward_distance`` (a
+    one-body env, e.g. the maze's path length around its walls, ``c3po.geodesic.Geodesic``) the reward is
+    minus that instead; success and the returned distance stay the straight-line ones."""
     d = layout.obs_dim
-    distance = goal_distance(body_points(layout, next_obs[:, :d]), body_points(layout, next_obs[:, -d:]))
-    reward = -distance
+    points, goal_points = body_points(layout, next_obs[:, :d]), body_points(layout, next_obs[:, -d:])
+    distance = goal_distance(points, goal_points)
+    reward = -(distance if reward_distance is None else reward_distance(points[:, 0], goal_points[:, 0]))
     if fall_height is not None:
         fallen = next_obs[:, layout.torso_z] < fall_height
         reward = reward - fall_penalty * fallen.to(reward.dtype)
@@ -119,13 +126,19 @@ class GoalTask:
     leaving the device; with ``sequential`` env i gets goal i mod len(goals) instead (evaluation: every goal
     once). The policy observes (env observation, goal), (num, 2 * obs_dim), or with ``observe_velocity``
     (env observation, the env's velocities, goal), (num, 2 * obs_dim + env.velocity_dim). ``reward`` is
-    ``goal_reward`` with the current ``eps``; termination is success.
+    ``goal_reward`` with the current ``eps`` (and ``reward_distance``); termination is success.
     """
 
     def __init__(self, env: Env, goals: Any, eps: Tensor, fall_height: float | None = None,
-                 fall_penalty: float = 10.0, sequential: bool = False, observe_velocity: bool = False):
+                 fall_penalty: float = 10.0, sequential: bool = False, observe_velocity: bool = False,
+                 reward_distance: RewardDistance | None = None):
         self.env = env
         self.layout = goal_layout(env)
+        if reward_distance is not None and self.layout.num_bodies != 1:
+            raise ValueError(f"GoalTask: a reward distance of points needs one body, {env.name} has "
+                             f"{self.layout.num_bodies}")
+        self.reward_distance = reward_distance
+        """The reward's distance (``goal_reward``); None: the squared straight one."""
         goals = jnp.asarray(np.asarray(goals, np.float32) if not isinstance(goals, jax.Array) else goals,
                             jnp.float32)
         if goals.ndim != 2 or goals.shape[1] != env.obs_dim or goals.shape[0] < 1:
@@ -168,7 +181,8 @@ class GoalTask:
         return jnp.concatenate([self.env.observe(state.env), *velocity, state.goal], axis=1)
 
     def reward(self, obs: Tensor, action: Tensor, next_obs: Tensor) -> tuple[Tensor, Tensor]:
-        reward, terminated, _ = goal_reward(next_obs, self.layout, self.eps, self.fall_height, self.fall_penalty)
+        reward, terminated, _ = goal_reward(next_obs, self.layout, self.eps, self.fall_height, self.fall_penalty,
+                                            self.reward_distance)
         return reward, terminated
 
     def split_obs(self, obs: Tensor) -> tuple[Tensor, Tensor]:

@@ -50,7 +50,8 @@ from c3po.checkpoint import load_checkpoint, read_checkpoint_config
 from c3po.config import RESUMABLE_FIELDS, C3POConfig, config_from_dict, flat_settings
 from c3po.curriculum import Curriculum
 from c3po.evaluate import evaluate_success, make_evaluator
-from c3po.goals import GoalTask, default_fall_height
+from c3po.geodesic import Geodesic
+from c3po.goals import GoalTask, RewardDistance, default_fall_height
 from c3po.policy import POLICY_FORMAT
 from c3po.report import plot_training_curves
 from c3po.run_folder import RunFolder
@@ -148,6 +149,17 @@ class Trainer:
         if self.is_main:
             self.log_file = RunLog(out, config, self.env_steps if saved is not None else None, config.tensorboard)
 
+    def _reward_distance(self, config: C3POConfig) -> RewardDistance | None:
+        """The reward's distance of ``config.reward_distance``: None for the squared straight one, else the
+        maze's shortest paths around its walls (``c3po.geodesic``), squared or not."""
+        if config.reward_distance == "squared":
+            return None
+        if getattr(self.env, "walls", None) is None:
+            raise ValueError(f"reward_distance {config.reward_distance!r}: {self.env_name} has no walls to go "
+                             f"around (the maze has)")
+        path = Geodesic(self.env.walls, device=self.device)
+        return path if config.reward_distance == "path" else lambda p, g: path(p, g) ** 2
+
     def _build(self, config: C3POConfig, overrides: dict[str, Any]) -> None:
         """The env, curriculum, goal task, learner, replay, collector and their loop (this process's share)."""
         dist = self.dist
@@ -158,7 +170,8 @@ class Trainer:
         self.curriculum = Curriculum(config.initial_eps, config.eps_threshold, config.eps_multiplier,
                                      config.success_window, self.device)
         self.task = GoalTask(self.env, self.train_goals.numpy(), self.curriculum.eps, self.fall_height,
-                             config.fall_penalty, observe_velocity=config.observe_velocity)
+                             config.fall_penalty, observe_velocity=config.observe_velocity,
+                             reward_distance=self._reward_distance(config))
         self.sac = SAC(self.task.obs_dim, self.task.action_dim, self.task.action_low, self.task.action_high,
                        config.sac, self.device, grad_mean=dist.mean if dist is not None else None,
                        obs_tie=self.task.goal_tie() if config.tie_goal_norm else None)
