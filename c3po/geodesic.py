@@ -19,14 +19,17 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from chronogem.envs.maze import HALF_SIZE
+
 # A point no vertex sees (it cannot happen in free space; it can for a point inside a wall): its path
 # length is capped here, four times the square's diagonal, so that a reward stays finite.
-UNREACHABLE = 4 * 200.0 * 2**0.5
+UNREACHABLE = 4 * 2 * HALF_SIZE * 2**0.5
 
 
 def segments_blocked(p: Tensor, q: Tensor, lo: Tensor, hi: Tensor) -> Tensor:
     """(...,) whether each segment p -> q (p, q: (..., 2), broadcast) meets a closed box (lo, hi: (W, 2)):
-    the slab test, touching a face counting as meeting it, as the maze's moves count it."""
+    the slab test, touching a face counting as meeting it, as the maze's moves count it (the torch side of
+    ``chronogem.envs.maze``'s JAX ``_segment_entry``: the reward is computed on the learner's device)."""
     p, q = torch.broadcast_tensors(p, q)
     d = (q - p)[..., None, :]
     p = p[..., None, :]
@@ -43,13 +46,13 @@ def segments_blocked(p: Tensor, q: Tensor, lo: Tensor, hi: Tensor) -> Tensor:
 
 def corner_vertices(walls: np.ndarray, margin: float) -> np.ndarray:
     """(V, 2) the walls' corners moved ``margin`` diagonally out of their wall, those strictly inside the
-    square (-100, 100)^2 and in no (closed) wall."""
+    maze's square and in no (closed) wall."""
     walls = np.asarray(walls, np.float64).reshape(-1, 4)
     corners = np.concatenate([np.stack([walls[:, 0] - margin, walls[:, 1] - margin], 1),
                               np.stack([walls[:, 2] + margin, walls[:, 1] - margin], 1),
                               np.stack([walls[:, 0] - margin, walls[:, 3] + margin], 1),
                               np.stack([walls[:, 2] + margin, walls[:, 3] + margin], 1)])
-    inside = np.all(np.abs(corners) < 100.0, 1)
+    inside = np.all(np.abs(corners) < HALF_SIZE, 1)
     in_wall = np.any(np.all((corners[:, None, :] >= walls[None, :, :2]) & (corners[:, None, :] <= walls[None, :, 2:]),
                             -1), 1)
     return corners[inside & ~in_wall]
@@ -67,7 +70,6 @@ class Geodesic:
         if not margin > 0:
             raise ValueError(f"Geodesic: margin must be > 0, got {margin}")
         walls = np.asarray(walls, np.float32).reshape(-1, 4)
-        self.margin = float(margin)
         self.lo = torch.as_tensor(walls[:, :2], device=device)
         self.hi = torch.as_tensor(walls[:, 2:], device=device)
         self.vertices = torch.as_tensor(corner_vertices(walls, margin), dtype=torch.float32, device=device)
@@ -82,14 +84,6 @@ class Geodesic:
         for k in range(len(v)):  # Floyd-Warshall: V is the walls' corners, a few dozen
             dist = torch.minimum(dist, dist[:, k:k + 1] + dist[k:k + 1, :])
         return dist
-
-    def to(self, device: torch.device | str) -> "Geodesic":
-        """This distance with its tensors on ``device``."""
-        out = object.__new__(Geodesic)
-        out.margin = self.margin
-        out.lo, out.hi, out.vertices, out.between = (t.to(device) for t in (self.lo, self.hi, self.vertices,
-                                                                              self.between))
-        return out
 
     def _to_vertices(self, points: Tensor) -> Tensor:
         """(num, V) straight lengths from each point to each vertex it sees, inf to those it does not."""

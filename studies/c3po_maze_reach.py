@@ -58,14 +58,15 @@ def closest_points(run: str, goals_path: str, seeds: tuple[int, ...]) -> dict[st
     task = evaluator.task
     path = Geodesic(env.walls)
     goals = eval_goals.obs.float()
-    start = path(torch.as_tensor(env.config.start, dtype=torch.float32).expand_as(goals), goals)
+    origin = torch.as_tensor(env.config.start, dtype=torch.float32).expand_as(goals)
+    start = path(origin, goals)
     points, distances, progress, paths = [], [], [], []
     for seed in seeds:
         evaluator.reset(jax.random.key(seed))
         best = torch.full((evaluator.num_envs,), float("inf"))
         shortest = start.clone()
         where = torch.zeros(evaluator.num_envs, 2)
-        trace = [torch.as_tensor(np.asarray(env.config.start), dtype=torch.float32).expand_as(goals)]
+        trace = [origin]
         for _ in range(evaluator.episode_length):
             batch = evaluator.collect(act)
             obs, goal = task.split_obs(batch["next_obs"])

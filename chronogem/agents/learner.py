@@ -161,10 +161,11 @@ class SAC:
         It computes the same step as ``update`` and shares every network and optimiser with it. With
         ``config.autotune`` on a GPU and no ``mode``, inductor autotunes its matrix products."""
         if mode not in self._compiled:
-            # options and mode exclude each other in torch.compile: autotuning goes through options alone.
-            options = {"max_autotune": True} if self.config.autotune and self.device.type == "cuda" else None
-            self._compiled[mode] = (torch.compile(self.update, options=options) if options and mode is None
-                                    else torch.compile(self.update, mode=mode))
+            if mode is None and self.config.autotune and self.device.type == "cuda":
+                # options and mode exclude each other in torch.compile: autotuning goes through options.
+                self._compiled[mode] = torch.compile(self.update, options={"max_autotune": True})
+            else:
+                self._compiled[mode] = torch.compile(self.update, mode=mode)
         return self._compiled[mode]
 
     def modules(self) -> list[nn.Module]:
