@@ -73,6 +73,8 @@ status() {  # the last metrics row of every arm (env steps, eps, running success
         python3 - "$d" <<'EOF'
 import csv, os, sys
 rows = list(csv.DictReader(open(os.path.join(sys.argv[1], "metrics.csv"))))
+if not rows:
+    sys.exit(print(f"{os.path.basename(sys.argv[1].rstrip('/'))}: no metrics yet"))
 last = rows[-1]
 evals = [r for r in rows if r.get("eval_success@0.25")]
 ev = evals[-1]["eval_success@0.25"] if evals else "-"

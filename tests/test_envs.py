@@ -129,6 +129,22 @@ def test_replicate_take_work_on_body_states_under_jit() -> None:
         np.testing.assert_array_equal(x, y)
 
 
+@pytest.mark.parametrize("name, chunk", [("maze", 4), ("maze", 5), ("maze", None), ("hopper", 3)])
+def test_step_in_chunks_is_one_step(name: str, chunk: int | None) -> None:
+    """Chunked stepping gives one call's rows: exact chunks, a remainder, no chunking; a body on MJX, whose
+    chunk shapes may vectorise differently, to rounding."""
+    env = envs.make(name, **({} if name == "maze" else {"engine": "mjx"}))
+    s = envs.replicate(env.reset(jax.random.key(3), 5), 2)  # 10 states
+    a = envs.uniform_actions(env, jax.random.key(4), s.num)
+    whole = jax.jit(env.step)(s, a)
+    chunked = jax.jit(lambda st, ac: envs.step_in_chunks(env, st, ac, chunk))(s, a)
+    for x, y in zip(jax.tree_util.tree_leaves(chunked), jax.tree_util.tree_leaves(whole)):
+        assert x.shape == y.shape
+        np.testing.assert_allclose(x, y, rtol=1e-5, atol=1e-6)
+    with pytest.raises(ValueError, match="chunk >= 1"):
+        envs.step_in_chunks(env, s, a, 0)
+
+
 def test_bodies_stand_on_the_floor(body: CompiledEnv) -> None:
     """Dropping self-collision must keep floor contact: no body sinks through the ground."""
     env = body.env

@@ -155,6 +155,26 @@ def clip_actions(env: Env, action: jax.Array) -> jax.Array:
     return jnp.clip(action, env.action_low, env.action_high)
 
 
+def step_in_chunks(env: Env, state: State, action: jax.Array, chunk: int | None) -> State:
+    """``env.step`` on ``chunk`` states at a time, one chunk after another (``jax.lax.map``; the last
+    ``num % chunk`` states in one more call), so that the step's working memory (MJX's contacts and solver
+    buffers, which scale with the batch) is a chunk's, not the batch's. None, or a batch of at most
+    ``chunk``: one call. The rows are the same as one call's, to the rounding of a different batch shape."""
+    num = state.num
+    if chunk is None or num <= chunk:
+        return env.step(state, action)
+    if chunk < 1:
+        raise ValueError(f"step_in_chunks needs chunk >= 1 or None, got {chunk}")
+    head = num - num % chunk
+    split = lambda x: x[:head].reshape(head // chunk, chunk, *x.shape[1:])  # noqa: E731
+    mapped = jax.lax.map(lambda sa: env.step(*sa), jax.tree_util.tree_map(split, (state, action)))
+    out = jax.tree_util.tree_map(lambda x: x.reshape(head, *x.shape[2:]), mapped)
+    if head == num:
+        return out
+    tail = env.step(*jax.tree_util.tree_map(lambda x: x[head:], (state, action)))
+    return jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b]), out, tail)
+
+
 def rollout(env: Env, state: State, actions: jax.Array) -> tuple[State, jax.Array]:
     """Step through ``actions`` (T, num, action_dim); returns the final state and the (T, num, obs_dim)
     observations after each step. Jittable; one compiled body whatever T."""

@@ -152,7 +152,7 @@ SPECS: dict[str, EnvSpec] = {
                              inclusive=True, excluded_positions=2)),
     "humanoid": EnvSpec(
         **_BODY, planar=False, grid=((-20.0, 20.0, -20.0, 20.0), 0.25), camera=(5.0, -15.0),
-        explorer=(("num_states", 2**15), ("branching", 64)), min_torso_height=0.8,
+        explorer=(("num_states", 2**15), ("branching", 64), ("step_chunk", 2**17)), min_torso_height=0.8,
         gym_reward=GymReward(1.25, 0.1, healthy_reward=5.0, healthy_z=(1.0, 2.0), z_index=2, excluded_positions=2,
                              x_from_com=True)),
 }

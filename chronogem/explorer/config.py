@@ -80,6 +80,12 @@ class ExplorerConfig:
     score_chunk: int = 2**16
     """States scored per log_prob call (bounds memory; >= 1)."""
 
+    step_chunk: int | None = None
+    """Candidates stepped per physics call (>= 1): the N*K candidates go through the env in sequential chunks
+    of this many (``chronogem.envs.step_in_chunks``), which bounds the step's memory. None: all at once.
+    Humanoid's paper size, N*K = 2^21, takes chunks of 2^17: 2^19 humanoids in one call ran out of an
+    H100's memory (benchmarks/results/env_throughput_gpu.md)."""
+
     compile_density: bool | None = None
     """torch.compile the density fit step and scoring: None on a GPU only, True on a CPU too (where a C++
     compiler is found: inductor needs one; else a warning, and eager), False never. nflows' NSF: on a CPU
@@ -102,6 +108,8 @@ class ExplorerConfig:
         validate.one_of(self, "density_on", ("obs", "coordinates"))
         if self.max_log_weight_ratio is not None:
             validate.positive(self, "max_log_weight_ratio")
+        if self.step_chunk is not None:
+            validate.integer_at_least(self, 1, "step_chunk")
         if self.min_ess_fraction is not None:
             validate.in_interval(self, "min_ess_fraction", 0.0, 1.0, closed_low=False)
         validate.one_of(self, "precision", ("fp32", "tf32"))

@@ -16,7 +16,7 @@ from tqdm import tqdm
 from chronogem import bridge, density
 from chronogem.dataset import distinct_rows
 from chronogem.distributed import Dist, gather_scores, my_draws, shard, take_global
-from chronogem.envs import Env, State, replicate, take, uniform_actions
+from chronogem.envs import Env, State, replicate, step_in_chunks, take, uniform_actions
 from chronogem.explorer.config import ExplorerConfig, Prior, compiles_density, few_updates_warning
 from chronogem.explorer.result import Ancestry, ExploreResult, StepStats, gather_result
 from chronogem.explorer.weights import WeightSummary, log_weights, resample, weight_exponent
@@ -70,7 +70,7 @@ class Explorer:
         def branch(state: State, key: jax.Array):
             candidates = replicate(state, k)
             actions = uniform_actions(env, key, n * k)
-            nxt = env.step(candidates, actions)
+            nxt = step_in_chunks(env, candidates, actions, config.step_chunk)
             features = nxt.obs if config.density_on == "obs" else env.coordinates(nxt.physics)
             valid = _valid(nxt, config.max_abs_obs) & jnp.all(jnp.isfinite(features), axis=1)
             allowed = valid if prior is None else valid & prior(env, nxt)
