@@ -30,12 +30,13 @@ import torch
 from torch import Tensor
 
 from chronogem import bridge, envs, validate
-from chronogem.agents import PolicyNet, SACConfig, policy_parts, train
+from chronogem.agents import PolicyNet, SACConfig, policy_file, read_policy, train
 from chronogem.envs import Env, GymReward
-from chronogem.files import atomic_write, load_torch
+from chronogem.files import atomic_write
 
 EXPERT_FILE = "expert.pt"
-EXPERT_FORMAT = "c3po.expert/1"
+EXPERT_KIND = "expert"
+"""The ``kind`` in an expert's meta (``chronogem.agents.POLICY_FORMAT``)."""
 
 
 # --------------------------------------------------------------------------------------------------------
@@ -227,11 +228,15 @@ class ExpertConfig:
         validate.instance(self, "sac", SACConfig)
 
 
+def _legacy(saved: dict) -> tuple[int, int, dict]:
+    """An expert.pt of the format before the shared one ("c3po.expert/1"): its obs_dim is the input size."""
+    return int(saved["obs_dim"]), int(saved["action_dim"]), {"kind": EXPERT_KIND, **json.loads(saved["meta"])}
+
+
 def save_expert(path: str, expert: PolicyNet) -> None:
-    """Write ``expert`` to the folder ``path`` (``expert.pt``), atomically."""
-    state = {"format": EXPERT_FORMAT, "obs_dim": expert.in_dim, "action_dim": expert.action_dim,
-             **policy_parts(expert.actor, expert.obs_norm, expert.normalize_obs),
-             "meta": json.dumps(expert.meta, default=str)}
+    """Write ``expert`` to the folder ``path`` (``expert.pt``, ``chronogem.agents.POLICY_FORMAT``), atomically."""
+    meta = {**expert.meta, "kind": EXPERT_KIND}
+    state = policy_file(PolicyNet(expert.actor, expert.obs_norm, expert.normalize_obs, meta))
     atomic_write(os.path.join(path, EXPERT_FILE), lambda tmp: torch.save(state, tmp), ".pt")
 
 
@@ -239,13 +244,7 @@ def load_expert(path: str, device: torch.device | str | None = None) -> PolicyNe
     """The expert saved by ``save_expert`` (``path``: its folder or its ``expert.pt``): ForwardTask
     observations (..., obs_dim) -> deterministic actions (..., action_dim)."""
     file = os.path.join(path, EXPERT_FILE) if os.path.isdir(path) else path
-    saved = load_torch(file, EXPERT_FORMAT, "expert")
-    try:
-        meta = json.loads(saved["meta"])
-        expert = PolicyNet.from_parts(int(saved["obs_dim"]), int(saved["action_dim"]), saved, meta,
-                                      what=f"{file}: corrupt expert")
-    except (KeyError, TypeError, json.JSONDecodeError) as err:
-        raise ValueError(f"{file}: corrupt expert ({type(err).__name__}: {err})") from err
+    expert = read_policy(file, "expert", EXPERT_KIND, {"c3po.expert/1": _legacy})
     return expert.to(device) if device is not None else expert
 
 

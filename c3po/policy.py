@@ -1,8 +1,9 @@
 """A trained C3PO policy as a plain torch module: ``c3po.load_policy(DIR)(obs, goal) -> action`` (and
 ``(obs, goal, velocity)`` for a policy trained with ``observe_velocity``).
 
-Needs only ``policy.pt`` (written with every checkpoint): the actor, the observation normaliser and the
-shapes; neither the trainer, the critics nor the replay buffer. Actions are deterministic (the squashed
+Needs only ``policy.pt`` (written with every checkpoint, in the one policy format of
+``chronogem.agents.POLICY_FORMAT``, of kind "goal"): the actor, the observation normaliser and the shapes;
+neither the trainer, the critics nor the replay buffer. Actions are deterministic (the squashed
 mean of the policy) and lie inside the env's action bounds.
 """
 
@@ -16,11 +17,23 @@ import torch
 from torch import Tensor, nn
 
 from c3po.checkpoint import CHECKPOINT
-from chronogem.agents import PolicyNet
-from chronogem.files import load_torch
+from chronogem.agents import PolicyNet, policy_header, read_policy
 
 POLICY_FILE = "policy.pt"
-POLICY_FORMAT = "c3po.policy/1"
+POLICY_KIND = "goal"
+"""The ``kind`` in a C3PO policy's meta (``chronogem.agents.POLICY_FORMAT``); its meta also holds env,
+env_overrides, obs_dim, velocity_dim, eps and env_steps."""
+
+
+def _legacy(saved: dict) -> tuple[int, int, dict]:
+    """A policy.pt of the format before the shared one ("c3po.policy/1"): its meta at the top level."""
+    obs_dim, velocity_dim = int(saved["obs_dim"]), int(saved.get("velocity_dim", 0))
+    meta = {"kind": POLICY_KIND, **{k: saved[k] for k in ("env", "env_overrides", "eps", "env_steps")},
+            "obs_dim": obs_dim, "velocity_dim": velocity_dim}
+    return 2 * obs_dim + velocity_dim, int(saved["action_dim"]), meta
+
+
+LEGACY = {"c3po.policy/1": _legacy}
 
 
 class GoalPolicy(nn.Module):
@@ -43,7 +56,8 @@ class GoalPolicy(nn.Module):
         """Velocity columns the policy observes between obs and goal (``C3POConfig.observe_velocity``)."""
         self.action_dim = net.action_dim
         self.meta = net.meta
-        """Where the policy comes from: env, env_overrides, eps reached, env_steps."""
+        """Where the policy comes from: its kind, env, env_overrides, obs_dim, velocity_dim, eps reached,
+        env_steps."""
 
     @property
     def actor(self) -> Any:
@@ -100,21 +114,26 @@ def load_policy(path: str, device: torch.device | str | None = None) -> GoalPoli
     belong to the checkpoint beside it (the same env steps): a write cut between the two files is an error
     that says to resume, not a silently older or newer policy."""
     file = os.path.join(path, POLICY_FILE) if os.path.isdir(path) else path
-    saved = load_torch(file, POLICY_FORMAT, "C3PO policy")
+    net = read_policy(file, "C3PO policy", POLICY_KIND, LEGACY)
     checkpoint_steps = _checkpoint_steps(os.path.join(os.path.dirname(os.path.abspath(file)), CHECKPOINT))
-    if checkpoint_steps is not None and checkpoint_steps != int(saved.get("env_steps", -1)):
-        raise ValueError(f"{file} ({saved.get('env_steps')} env steps) does not belong to the checkpoint beside it "
-                         f"({checkpoint_steps} env steps): a write was cut between the two; resume the run "
+    if checkpoint_steps is not None and checkpoint_steps != int(net.meta.get("env_steps", -1)):
+        raise ValueError(f"{file} ({net.meta.get('env_steps')} env steps) does not belong to the checkpoint beside "
+                         f"it ({checkpoint_steps} env steps): a write was cut between the two; resume the run "
                          f"(c3po train --resume) to write the policy of its checkpoint")
     try:
-        obs_dim, action_dim = int(saved["obs_dim"]), int(saved["action_dim"])
-        velocity_dim = int(saved.get("velocity_dim", 0))
-        meta = {k: saved[k] for k in ("env", "env_overrides", "eps", "env_steps")}
+        obs_dim, velocity_dim = int(net.meta["obs_dim"]), int(net.meta["velocity_dim"])
     except (KeyError, TypeError, ValueError) as err:
         raise ValueError(f"{file}: corrupt C3PO policy ({type(err).__name__}: {err})") from err
-    net = PolicyNet.from_parts(2 * obs_dim + velocity_dim, action_dim, saved, meta, what=f"{file}: corrupt C3PO policy")
     policy = GoalPolicy(net, obs_dim, velocity_dim).eval()
     return policy.to(device) if device is not None else policy
+
+
+def policy_env_steps(file: str) -> int | None:
+    """The env steps a C3PO ``policy.pt`` was saved at, read from its header; None without a readable one."""
+    try:
+        return int(policy_header(file, "C3PO policy", LEGACY)[3].get("env_steps", -1))
+    except (FileNotFoundError, ValueError):
+        return None
 
 
 def _checkpoint_steps(path: str) -> int | None:

@@ -12,9 +12,9 @@ from typing import Any, Callable
 import torch
 
 from c3po.checkpoint import CHECKPOINT, load_checkpoint
-from c3po.policy import POLICY_FILE, POLICY_FORMAT
+from c3po.policy import POLICY_FILE, policy_env_steps
 from chronogem.distributed import Dist
-from chronogem.files import atomic_file, check_output_folder, holds_run, load_torch, remove_stale_temporaries, write_json
+from chronogem.files import atomic_file, check_output_folder, holds_run, remove_stale_temporaries, write_json
 
 
 class RunFolder:
@@ -91,8 +91,4 @@ class RunFolder:
 
     def policy_steps(self) -> int | None:
         """The env steps the folder's ``policy.pt`` was saved at; None without a readable one."""
-        try:
-            saved = load_torch(self.policy_path, POLICY_FORMAT, "C3PO policy")
-        except (FileNotFoundError, ValueError):
-            return None
-        return int(saved.get("env_steps", -1))
+        return policy_env_steps(self.policy_path)

@@ -52,16 +52,17 @@ from c3po.curriculum import Curriculum
 from c3po.evaluate import evaluate_success, make_evaluator
 from c3po.geodesic import Geodesic
 from c3po.goals import GoalTask, RewardDistance, default_fall_height
-from c3po.policy import POLICY_FORMAT
+from c3po.policy import POLICY_KIND
 from c3po.report import plot_training_curves
 from c3po.run_folder import RunFolder
 from c3po.run_log import LOSSES, METRICS, RunLog
 from chronogem import bridge, envs
-from chronogem.interrupt import deferred_interrupt
-from chronogem.agents import SAC, Collector, Every, Hooks, Loop, ReplayBuffer, policy_parts, read_back, run_loop
+from chronogem.agents import (SAC, Collector, Every, Hooks, Loop, PolicyNet, ReplayBuffer, policy_file, read_back,
+                              run_loop)
 from chronogem.dataset import GoalSet, load_goals, split
 from chronogem.distributed import Dist, broadcast_module_
 from chronogem.files import tuplify
+from chronogem.interrupt import deferred_interrupt
 from chronogem.report import provenance
 
 
@@ -423,10 +424,10 @@ class Trainer:
 
     def policy_state(self) -> dict[str, Any]:
         """What ``load_policy`` needs: the actor, the normaliser and the shapes (no critics, no buffer)."""
-        return {"format": POLICY_FORMAT, "env": self.env_name, "env_overrides": self.env_overrides,
-                "obs_dim": self.env.obs_dim, "action_dim": self.env.action_dim, "velocity_dim": self.task.velocity_dim,
-                **policy_parts(self.sac.actor, self.sac.obs_norm, self.config.sac.normalize_obs),
+        meta = {"kind": POLICY_KIND, "env": self.env_name, "env_overrides": self.env_overrides,
+                "obs_dim": self.env.obs_dim, "velocity_dim": self.task.velocity_dim,
                 "eps": float(self.curriculum.eps), "env_steps": self.env_steps}
+        return policy_file(PolicyNet(self.sac.actor, self.sac.obs_norm, self.config.sac.normalize_obs, meta))
 
 
 def _next_multiple(value: int, every: int) -> int:

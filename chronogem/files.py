@@ -70,9 +70,10 @@ def write_json(path: str, payload: Any, **dumps: Any) -> str:
     return write_text(path, json.dumps(payload, **dumps) + "\n")
 
 
-def load_torch(file: str, fmt: str, what: str) -> dict:
-    """A dict saved with torch.save whose "format" entry is ``fmt``; ``what`` names it in errors (missing,
-    damaged, or some other file)."""
+def load_torch(file: str, fmt: str | tuple[str, ...], what: str) -> dict:
+    """A dict saved with torch.save whose "format" entry is ``fmt`` (or one of them); ``what`` names it in
+    errors (missing, damaged, or some other file)."""
+    formats = (fmt,) if isinstance(fmt, str) else tuple(fmt)
     if not os.path.exists(file):
         raise FileNotFoundError(f"no {what} at {file}")
     try:
@@ -80,8 +81,8 @@ def load_torch(file: str, fmt: str, what: str) -> dict:
     except Exception as err:  # a damaged file raises one of many error types inside torch.load
         first = str(err).strip().splitlines()[0] if str(err).strip() else ""  # torch adds paragraphs of advice
         raise ValueError(f"{file}: corrupt or unreadable {what} ({type(err).__name__}: {first})") from err
-    if not isinstance(saved, dict) or saved.get("format") != fmt:
-        raise ValueError(f"{file}: not a {what} file (expected format {fmt!r})")
+    if not isinstance(saved, dict) or saved.get("format") not in formats:
+        raise ValueError(f"{file}: not a {what} file (expected format {formats[0]!r})")
     return saved
 
 

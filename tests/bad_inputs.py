@@ -40,8 +40,8 @@ def _raw_npz(path: str, env: str = "maze", **arrays: Any) -> str:
 
 def _policy(folder: str, env: str) -> str:
     """A C3PO policy folder (policy.pt of an untrained actor) for ``env``, written without training."""
-    from c3po.policy import POLICY_FILE, POLICY_FORMAT
-    from chronogem.agents import Actor, RunningNorm
+    from c3po.policy import POLICY_FILE, POLICY_KIND
+    from chronogem.agents import Actor, PolicyNet, RunningNorm, policy_file
 
     if env == "maze":
         obs_dim, low, high = 2, -torch.ones(2), torch.ones(2)
@@ -52,12 +52,10 @@ def _policy(folder: str, env: str) -> str:
         obs_dim = envs.obs_dim(env)
         low, high = (torch.as_tensor(model.actuator_ctrlrange[:, i], dtype=torch.float32) for i in (0, 1))
     actor = Actor(2 * obs_dim, low.numel(), (16,), low, high)
+    meta = {"kind": POLICY_KIND, "env": env, "env_overrides": {}, "obs_dim": obs_dim, "velocity_dim": 0, "eps": 1.0,
+            "env_steps": 0}
     os.makedirs(folder, exist_ok=True)
-    torch.save({"format": POLICY_FORMAT, "env": env, "env_overrides": {}, "obs_dim": obs_dim,
-                "action_dim": low.numel(), "hidden": (16,), "normalize_obs": True, "obs_clip": 10.0,
-                "action_low": low, "action_high": high, "actor": actor.state_dict(),
-                "obs_norm": RunningNorm(2 * obs_dim).state_dict(), "eps": 1.0, "env_steps": 0},
-               os.path.join(folder, POLICY_FILE))
+    torch.save(policy_file(PolicyNet(actor, RunningNorm(2 * obs_dim), True, meta)), os.path.join(folder, POLICY_FILE))
     return folder
 
 

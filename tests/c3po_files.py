@@ -34,13 +34,12 @@ def parser() -> argparse.ArgumentParser:
 
 
 def write_policy(path: os.PathLike, env: envs.Env) -> None:
-    from c3po.policy import POLICY_FORMAT
+    from c3po.policy import POLICY_KIND
+    from chronogem.agents import PolicyNet, policy_file
 
     actor = Actor(2 * env.obs_dim, env.action_dim, (16,), torch.as_tensor(env.action_low),
                   torch.as_tensor(env.action_high))
+    meta = {"kind": POLICY_KIND, "env": env.name, "env_overrides": {}, "obs_dim": env.obs_dim, "velocity_dim": 0,
+            "eps": 0.5, "env_steps": 0}
     os.makedirs(path, exist_ok=True)
-    torch.save({"format": POLICY_FORMAT, "env": env.name, "env_overrides": {}, "obs_dim": env.obs_dim,
-                "action_dim": env.action_dim, "hidden": (16,), "normalize_obs": True, "obs_clip": 10.0,
-                "action_low": torch.as_tensor(env.action_low), "action_high": torch.as_tensor(env.action_high),
-                "actor": actor.state_dict(), "obs_norm": RunningNorm(2 * env.obs_dim).state_dict(), "eps": 0.5,
-                "env_steps": 0}, os.path.join(path, "policy.pt"))
+    torch.save(policy_file(PolicyNet(actor, RunningNorm(2 * env.obs_dim), True, meta)), os.path.join(path, "policy.pt"))

@@ -379,8 +379,9 @@ def test_a_resume_removes_killed_writes_and_rewrites_a_policy_of_another_checkpo
     first = Trainer("maze", goals, out, TINY)
     first.run(progress=False, callback=stop_at_160)
     older = torch.load(os.path.join(out, "policy.pt"), weights_only=True)
-    assert older["env_steps"] == 160
-    stale = {**older, "env_steps": 80}  # as if the kill came after the checkpoint at 160, before its policy
+    meta = json.loads(older["meta"])
+    assert meta["env_steps"] == 160
+    stale = {**older, "meta": json.dumps({**meta, "env_steps": 80})}  # as if killed after the checkpoint at 160
     torch.save(stale, os.path.join(out, "policy.pt"))
     with pytest.raises(ValueError, match=r"\(80 env steps\) does not belong to the checkpoint beside it \(160 env"):
         c3po.load_policy(out)  # a reader never takes the policy of another step for the run's

@@ -319,7 +319,8 @@ def test_cli_errors_come_before_anything_is_built(trained, tmp_path, monkeypatch
     hopper_policy = os.path.join(root, "hopper_run")
     os.makedirs(hopper_policy)
     saved = torch.load(os.path.join(trained["near"], "policy.pt"), weights_only=True)
-    torch.save({**saved, "env": "hopper"}, os.path.join(hopper_policy, "policy.pt"))
+    hopper_meta = json.dumps({**json.loads(saved["meta"]), "env": "hopper"})
+    torch.save({**saved, "meta": hopper_meta}, os.path.join(hopper_policy, "policy.pt"))
 
     def no_build(*args, **kwargs):
         raise AssertionError("an env was built or compiled before the inputs were checked")

@@ -227,6 +227,39 @@ def test_expert_file_round_trip_without_training(tmp_path: os.PathLike) -> None:
         ex.load_expert(str(tmp_path))
 
 
+def test_one_policy_format_for_experts_and_goal_policies(tmp_path: os.PathLike) -> None:
+    """An expert.pt and a policy.pt are one format (chronogem.agents.POLICY_FORMAT) told apart by their kind:
+    each loader refuses the other's file by what it holds; both older formats still load, to the same actions."""
+    from c3po.policy import load_policy
+    from chronogem.agents import POLICY_FORMAT, policy_parts
+
+    actor, norm = Actor(12, 3, (8,), -torch.ones(3), torch.ones(3)), RunningNorm(12)
+    norm.update(torch.randn(50, 12) * 3 + 1)
+    ex.save_expert(str(tmp_path / "expert"), PolicyNet(actor, norm, True, {"env": "hopper"}))
+    saved = torch.load(tmp_path / "expert" / ex.EXPERT_FILE, weights_only=True)
+    assert saved["format"] == POLICY_FORMAT and saved["in_dim"] == 12
+    with pytest.raises(ValueError, match="not the C3PO policy asked for: it holds a policy of kind 'expert', not 'goal'"):
+        load_policy(str(tmp_path / "expert" / ex.EXPERT_FILE))
+    goal = Actor(2 * 6, 3, (8,), -torch.ones(3), torch.ones(3))  # obs_dim 6: obs and goal
+    write_policy(tmp_path / "policy", envs.make("hopper"))
+    with pytest.raises(ValueError, match="not the expert asked for: it holds a policy of kind 'goal'"):
+        ex.load_expert(str(tmp_path / "policy" / "policy.pt"))
+    obs = torch.randn(4, 12)
+    parts = policy_parts(actor, norm, True)  # the expert as the format before the shared one wrote it
+    torch.save({"format": "c3po.expert/1", "obs_dim": 12, "action_dim": 3, **parts, "meta": '{"env": "hopper"}'},
+               tmp_path / "old_expert.pt")
+    old = ex.load_expert(str(tmp_path / "old_expert.pt"))
+    torch.testing.assert_close(old(obs), ex.load_expert(str(tmp_path / "expert"))(obs))
+    assert old.meta == {"kind": "expert", "env": "hopper"}
+    torch.save({"format": "c3po.policy/1", "env": "hopper", "env_overrides": {}, "obs_dim": 6, "action_dim": 3,
+                "velocity_dim": 0, **policy_parts(goal, RunningNorm(12), True), "eps": 0.5, "env_steps": 7},
+               tmp_path / "old_policy.pt")
+    policy = load_policy(str(tmp_path / "old_policy.pt"))
+    assert (policy.obs_dim, policy.velocity_dim, policy.meta["env_steps"]) == (6, 0, 7)
+    x = torch.randn(4, 6)
+    torch.testing.assert_close(policy(x, x), goal.deterministic(torch.cat([x, x], -1)))
+
+
 # --------------------------------------------------------------------------------------------------------
 # Target switching on the maze
 # --------------------------------------------------------------------------------------------------------

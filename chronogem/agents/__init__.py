@@ -15,7 +15,7 @@ from chronogem.agents.collector import Collector, EnvTask, PendingStep, Policy, 
 from chronogem.agents.config import AUTO, GRAPH_MODES, PRECISIONS, UPDATE_MODES, SACConfig, resolve_update_mode
 from chronogem.agents.learner import SAC, polyak_update
 from chronogem.agents.losses import actor_loss, alpha_loss, critic_loss, critic_target
-from chronogem.agents.policy import PolicyNet, policy_parts
+from chronogem.agents.policy import POLICY_FORMAT, PolicyNet, policy_file, policy_header, policy_parts, read_policy
 from chronogem.agents.loop import EpisodeSums, Every, Hooks, Loop, build_loop, read_back, run_loop, timed_read, train
 from chronogem.agents.networks import Actor, Critic, RunningNorm, mlp
 from chronogem.agents.replay import ReplayBuffer
@@ -25,6 +25,6 @@ from chronogem.agents.updates import EagerUpdates, GraphedUpdates, make_updates
 __all__ = [
     "AUTO", "GRAPH_MODES", "PRECISIONS", "UPDATE_MODES", "Actor", "Collector", "Critic", "EagerUpdates", "EnvTask",
     "EpisodeSums", "Every", "GraphedUpdates", "Hooks", "Loop", "PendingStep", "Policy", "PolicyNet", "ReplayBuffer", "RunningNorm", "SAC",
-    "SACConfig", "Task", "actor_loss", "alpha_loss", "build_loop", "critic_loss", "critic_target", "evaluate", "make_updates", "mlp", "policy_parts", "polyak_update", "resolve_update_mode",
+    "SACConfig", "Task", "actor_loss", "alpha_loss", "build_loop", "critic_loss", "critic_target", "evaluate", "make_updates", "mlp", "policy_parts", "POLICY_FORMAT", "policy_file", "policy_header", "read_policy", "polyak_update", "resolve_update_mode",
     "as_action", "policy_rollout", "read_back", "run_loop", "step_with", "timed_read", "train", "uniform_policy",
 ]

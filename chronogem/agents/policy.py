@@ -2,19 +2,29 @@
 
 ``PolicyNet`` is what a training leaves behind to act with: C3PO's goal policies (``c3po.GoalPolicy`` wraps
 one with the goal's checks), the imitation experts, and the frozen snapshots of RND's and SMM's policies.
-``policy_parts`` / ``PolicyNet.from_parts`` are the one way its tensors and shapes go to a file and come back
-(each file format adds its own header and metadata around them).
+``policy_parts`` / ``PolicyNet.from_parts`` are the one way its tensors and shapes go to a file and come back,
+and ``policy_file`` / ``read_policy`` the one file format around them (``POLICY_FORMAT``): C3PO's ``policy.pt``
+and an expert's ``expert.pt`` differ only in their ``meta`` (its ``kind`` says which is which).
 """
 
 from __future__ import annotations
 
 import copy
-from typing import Any
+import json
+from typing import Any, Callable, Mapping
 
 import torch
 from torch import Tensor, nn
 
 from chronogem.agents.networks import Actor, RunningNorm
+from chronogem.files import load_torch
+
+POLICY_FORMAT = "chronogem.policy/1"
+"""The format of every policy file: the ``policy_parts``, ``in_dim``, ``action_dim`` and ``meta`` (JSON: what
+the policy is, its ``kind``, its env, how it was trained)."""
+
+Legacy = Mapping[str, Callable[[dict], tuple[int, int, dict]]]
+"""Readers of older formats: format name -> (saved dict -> in_dim, action_dim, meta)."""
 
 
 def policy_parts(actor: Actor, obs_norm: RunningNorm, normalize_obs: bool) -> dict[str, Any]:
@@ -79,3 +89,38 @@ class PolicyNet(nn.Module):
         except (RuntimeError, ValueError, KeyError, TypeError) as err:
             raise ValueError(f"{what} ({type(err).__name__}: {str(err).splitlines()[0]})") from err
         return cls(actor, norm, bool(parts["normalize_obs"]), meta).eval()
+
+
+def policy_file(net: PolicyNet) -> dict[str, Any]:
+    """What a policy file holds (``torch.save`` it; ``read_policy`` reads it): ``net``'s parts on the CPU, its
+    sizes, and its ``meta`` as JSON (values JSON cannot hold written as strings)."""
+    return {"format": POLICY_FORMAT, "in_dim": net.in_dim, "action_dim": net.action_dim,
+            **policy_parts(net.actor, net.obs_norm, net.normalize_obs), "meta": json.dumps(net.meta, default=str)}
+
+
+def policy_header(file: str, what: str, legacy: Legacy | None = None) -> tuple[dict[str, Any], int, int, dict[str, Any]]:
+    """A policy file's saved dict, in_dim, action_dim and meta, without building the network; a file of
+    another format (other than one of ``legacy``'s) or a damaged header is a ValueError naming ``what``."""
+    legacy = dict(legacy or {})
+    saved = load_torch(file, (POLICY_FORMAT, *legacy), what)
+    try:
+        if saved["format"] == POLICY_FORMAT:
+            in_dim, action_dim, meta = int(saved["in_dim"]), int(saved["action_dim"]), json.loads(saved["meta"])
+        else:
+            in_dim, action_dim, meta = legacy[saved["format"]](saved)
+        if not isinstance(meta, dict):
+            raise TypeError(f"meta is a {type(meta).__name__}, not a dict")
+    except (KeyError, TypeError, ValueError) as err:
+        raise ValueError(f"{file}: corrupt {what} ({type(err).__name__}: {err})") from err
+    return saved, in_dim, action_dim, meta
+
+
+def read_policy(file: str, what: str, kind: str, legacy: Legacy | None = None) -> PolicyNet:
+    """The ``PolicyNet`` of a policy file whose meta's ``kind`` is ``kind`` (a file of another kind, e.g. an
+    expert's where a C3PO policy is wanted, is a ValueError that says what it holds)."""
+    saved, in_dim, action_dim, meta = policy_header(file, what, legacy)
+    if meta.get("kind") != kind:
+        raise ValueError(f"{file}: not the {what} asked for: it holds a policy of kind {meta.get('kind')!r}, "
+                         f"not {kind!r}")
+    return PolicyNet.from_parts(in_dim, action_dim, saved, meta, what=f"{file}: corrupt {what}")
+
