@@ -291,21 +291,8 @@ def _imitate_parser(sub: Any) -> None:
                         help="train the expert with SAC for N transitions first (saved under OUT/expert)")
     p.add_argument("--expert-num-envs", type=int, default=ExpertConfig.num_envs,
                    help=f"parallel envs of the expert's SAC (default: {ExpertConfig.num_envs})")
-    p.add_argument("--every", type=int, default=StudyConfig.every, metavar="N",
-                   help=f"target every N-th demonstrated state (default: {StudyConfig.every})")
-    p.add_argument("--seeds", type=int, default=StudyConfig.seeds,
-                   help=f"env seeds per policy (default: {StudyConfig.seeds})")
-    p.add_argument("--steps", type=int, default=StudyConfig.steps,
-                   help=f"length of the demonstration and of the imitation (default: {StudyConfig.steps})")
-    p.add_argument("--eps", type=float, default=None,
-                   help="move to the next target once within this squared distance (default: on the clock only)")
-    p.add_argument("--budget", type=int, default=None, help="steps per target at most (default: --every)")
     p.add_argument("--goals", default=None, metavar="FILE",
                    help="a ChronoGEM goal dataset saved with its ancestry: also imitate its trajectories")
-    p.add_argument("--trajectories", type=int, default=StudyConfig.trajectories,
-                   help=f"ChronoGEM trajectories to imitate (default: {StudyConfig.trajectories})")
-    p.add_argument("--goal-every", type=int, default=StudyConfig.goal_every,
-                   help=f"target every N-th state of those (default: {StudyConfig.goal_every})")
     p.add_argument("--support", default="", metavar="NAME=FILE,...",
                    help="goal sets (the policies' training sets) to check the demonstration against: diagnostics.png")
     p.add_argument("--no-video", action="store_true", help="no videos")
@@ -313,6 +300,7 @@ def _imitate_parser(sub: Any) -> None:
     p.add_argument("--no-progress", action="store_true", help="no progress bar while the expert trains")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
     p.add_argument("--overwrite", action="store_true", help=_OVERWRITE_HELP)
+    add_config_options(p, StudyConfig)
     p.set_defaults(func=cmd_imitate)
 
 
@@ -426,15 +414,8 @@ def cmd_imitate(args: argparse.Namespace) -> int:
     """`c3po imitate`: see its parser. Returns the exit status."""
     if args.env not in REWARDED:
         return _error(f"no forward reward for env {args.env!r}; supported: {', '.join(REWARDED)}")
-    if args.steps < 1 or args.every < 1 or args.every > args.steps or args.seeds < 1:
-        return _error(f"--steps must be >= 1, --every in [1, --steps={args.steps}] and --seeds >= 1")
-    for name in ("budget", "trajectories", "goal_every"):  # (the expert's sizes: ExpertConfig checks them)
-        value = getattr(args, name)
-        if value is not None and value < 1:
-            return _error(f"--{name.replace('_', '-')} must be >= 1, got {value}")
-    if args.eps is not None and not args.eps > 0:
-        return _error(f"--eps must be > 0, got {args.eps}")
     # Everything about the inputs before anything is trained or compiled (a ValueError: `error:` and exit 2).
+    args.study = StudyConfig(**given_fields(args, StudyConfig))
     device = bridge.learner_device(args.device)
     config = None if args.expert is not None else ExpertConfig(total_env_steps=args.train_expert_steps,
                                                                num_envs=args.expert_num_envs)
@@ -461,8 +442,7 @@ def _imitate_into(folder: str, args: argparse.Namespace, device: Any, config: Ex
     to --out when complete); the files the report names are named where they will be, under --out."""
     env = envs.make(args.env, **overrides)
     expert = _expert(argparse.Namespace(**{**vars(args), "out": folder}), env, overrides, device, config)
-    study = StudyConfig(steps=args.steps, every=args.every, seeds=args.seeds, eps=args.eps, budget=args.budget,
-                        trajectories=args.trajectories, goal_every=args.goal_every)
+    study = args.study
     extra = {"device": str(jax.devices()[0].device_kind), "expert_env_steps": expert.meta.get("total_env_steps"),
              "env_overrides": overrides}
     expert_overrides = dict(expert.meta.get("env_overrides") or {})

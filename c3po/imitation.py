@@ -36,7 +36,7 @@ from torch import Tensor
 from c3po.goals import body_points, goal_distance, goal_layout
 from c3po.imitation_diagnostics import plot_diagnostics, support_report
 from c3po.pursuit import GoalConditioned, Pursuit, Trajectory, expert_trajectory, pursue, replay_actions
-from chronogem import bridge, envs
+from chronogem import bridge, envs, validate
 from chronogem.envs import Env, State
 from chronogem.explorer import Ancestry
 from chronogem.files import atomic_write, write_text
@@ -202,6 +202,15 @@ class StudyConfig:
 
     goal_every: int = 4
     """Target every N-th state of those."""
+
+    def __post_init__(self) -> None:
+        validate.integer_at_least(self, 1, "steps", "seeds", "trajectories", "goal_every")
+        validate.require(self, "every", lambda v: isinstance(v, int) and 1 <= v <= self.steps,
+                         f"an integer in [1, steps = {self.steps}]")
+        if self.budget is not None:
+            validate.integer_at_least(self, 1, "budget")
+        if self.eps is not None:
+            validate.positive(self, "eps")
 
 
 def imitation_study(folder: str, env: Env, policies: Sequence[tuple[str, GoalConditioned]],

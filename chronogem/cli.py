@@ -22,7 +22,6 @@ import numpy as np
 
 import chronogem
 from chronogem import bridge, cpu_threads, density, distributed, envs, errors
-from chronogem.agents import AUTO, UPDATE_MODES
 from chronogem.compare import CompareConfig, check_methods, run_compare
 from chronogem.dataset import distinct_rows
 from chronogem.explorer import (
@@ -139,13 +138,11 @@ def cmd_compare(args: argparse.Namespace) -> int:
     if args.env not in envs.NAMES:
         print(f"error: unknown env {args.env!r}; valid names: {', '.join(envs.NAMES)}", file=sys.stderr)
         return 2
-    methods = tuple(m.strip() for m in args.methods.split(",") if m.strip())
-    check_methods(methods)
+    given = {k: v for k, v in given_fields(args, CompareConfig).items() if k != "env"}  # --env: checked above
+    if "methods" in given:
+        check_methods(given["methods"])
     entropy = EntropyConfig() if args.entropy_epochs is None else EntropyConfig(epochs=args.entropy_epochs)
-    config = CompareConfig(env=args.env, methods=methods, seeds=args.seeds, interactions=args.interactions,
-                           entropy=entropy, learner_update_mode=args.learner_update_mode,
-                           measure_states=args.measure_states, measure_device=args.measure_device,
-                           coordinates=args.coordinates, knn_k=args.knn_k)
+    config = CompareConfig(env=args.env, entropy=entropy, **given)
     cpu_threads.set_torch_cpu_threads(bridge.learner_device())
     overrides = dict(parse_pairs(args.env_overrides, "--env-overrides")) if args.env_overrides else {}
     summary = run_compare(config, args.out, explore_config(args.env, args), env_overrides=overrides,
@@ -188,28 +185,10 @@ def _compare_parser(sub: Any) -> None:
     cp = sub.add_parser("compare", help="ChronoGEM against the random walk, RND and SMM: goal sets, entropy "
                         "table, box plots, heatmaps (resumable)", description=_CONFIG_NOTE)
     cp.add_argument("--env", default="maze", help=_ENV_HELP)
-    cp.add_argument("--methods", default="chronogem,random,rnd,smm",
-                    help="comma-separated methods (default: chronogem,random,rnd,smm)")
-    cp.add_argument("--seeds", type=int, default=3, help="seeds per method (default: 3)")
-    cp.add_argument("--interactions", type=int, default=None,
-                    help="environment steps per baseline (default: ChronoGEM's K*N*T)")
     cp.add_argument("--entropy-epochs", type=int, default=None,
                     help="epochs of the entropy estimate's fit (default: EntropyConfig's)")
-    cp.add_argument("--measure-states", type=int, default=None,
-                    help="states of each goal set the metrics see (a fixed random subset of a larger set, so every "
-                    "method is measured at one size; default: ChronoGEM's N)")
-    cp.add_argument("--measure-device", default=None,
-                    help="torch device of the entropy estimate's fit (e.g. cpu, cuda:0; default: the GPU if torch "
-                    "sees one, else the CPU)")
     cp.add_argument("--env-overrides", default="", metavar="NAME=VALUE,...",
                     help="overrides passed to chronogem.envs.make (default: none)")
-    cp.add_argument("--coordinates", choices=("intrinsic", "observations"), default="intrinsic",
-                    help="what the entropy estimates see: the env's intrinsic coordinates (Env.coordinates), or "
-                    "the observations, on which the bodies' bound is ill-posed (default: intrinsic)")
-    cp.add_argument("--knn-k", type=int, default=3, help="k of the k-NN entropy estimate (default: 3)")
-    cp.add_argument("--learner-update-mode", default=None, choices=(AUTO,) + UPDATE_MODES,
-                    help="how RND's and SMM's SAC updates run (default: the baselines' own, auto: one CUDA graph "
-                    "per iteration on a GPU, eager on a CPU)")
     cp.add_argument("--out", default="runs/compare",
                     help="output folder: goal sets, metrics, table, plots (default: runs/compare)")
     cp.add_argument("--no-progress", action="store_true", help="no progress bars")
@@ -219,6 +198,7 @@ def _compare_parser(sub: Any) -> None:
                     help="take the random walk's, RND's and SMM's runs that --out lacks from the comparison in DIR "
                     "(its settings must agree on everything they depend on: all but ChronoGEM's own options; "
                     "default: run them)")
+    add_config_options(cp, CompareConfig, skip=("env", "entropy"))
     add_config_options(cp, ExplorerConfig, defaults=env_defaults("maze"))
     cp.set_defaults(func=cmd_compare)
 

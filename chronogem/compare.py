@@ -76,10 +76,8 @@ class CompareConfig:
     grows with the states; its noise is reported)."""
 
     measure_device: str | None = None
-    """Device of the entropy estimate's fit: None picks the GPU when torch sees one, else the CPU. On a
-    GPU machine's host CPU (16 cores), four comparisons run in parallel were each still fitting their first
-    set's estimate after 400 s (benchmarks/results/compare_bodies_gpu_h200_stalled_fits/); on the GPU a fit
-    takes seconds."""
+    """Device of the entropy estimate's fit (e.g. cpu, cuda:0): None picks the GPU when torch sees one, else
+    the CPU (a GPU machine's host CPU fits far slower: benchmarks/results/compare_bodies_gpu_h200_stalled_fits/)."""
 
     learner_update_mode: str | None = None
     """How RND's and SMM's SAC updates run (``chronogem.agents.UPDATE_MODES`` or "auto"); None keeps the

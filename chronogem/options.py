@@ -89,7 +89,8 @@ def _optional(kind: Callable[[str], Any]) -> Callable[[str], Any]:
 
 _PARSERS: dict[str, Callable[[str], Any]] = {
     "int": int, "float": float, "str": str, "float | None": _optional(float), "int | None": _optional(int),
-    "tuple[int, ...]": _tuple_of(int), "tuple[float, ...]": _tuple_of(float),
+    "str | None": _optional(str), "tuple[int, ...]": _tuple_of(int), "tuple[float, ...]": _tuple_of(float),
+    "tuple[str, ...]": _tuple_of(str),
     "tuple[tuple[str, object], ...]": parse_pairs,
 }
 

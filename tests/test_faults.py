@@ -12,7 +12,6 @@ import sys
 import time
 
 import pytest
-import torch
 
 from chronogem import dataset
 from chronogem.files import complete_run
@@ -109,6 +108,7 @@ def test_killed_c3po_training_resumes_to_the_straight_runs_end(tmp_path) -> None
     resume continues: a readable checkpoint and a policy of that checkpoint or the one before; the resumed
     run ends where a straight one does, its policy the checkpoint's, with no temporary file left."""
     import c3po
+    from c3po.policy import policy_env_steps
 
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     goals = _maze_goals(str(tmp_path / "goals.npz"))
@@ -118,9 +118,9 @@ def test_killed_c3po_training_resumes_to_the_straight_runs_end(tmp_path) -> None
     # Killed between checkpoints: a random moment after the first one (a checkpoint every 5 iterations).
     _killed(_train(goals, out), env, when=os.path.join(out, "checkpoint.pt"), then=random.Random(1).uniform(0.2, 0.6))
     steps = c3po.load_checkpoint(os.path.join(out, "checkpoint.pt"))["loop"]["env_steps"]
-    policy = torch.load(os.path.join(out, "policy.pt"), weights_only=True)
-    assert 0 < steps <= 960 and policy["env_steps"] in (steps, steps - 40)
-    if policy["env_steps"] != steps:  # the kill came between the two renames: no reader takes that policy
+    policy_steps = policy_env_steps(os.path.join(out, "policy.pt"))
+    assert 0 < steps <= 960 and policy_steps in (steps, steps - 40)
+    if policy_steps != steps:  # the kill came between the two renames: no reader takes that policy
         with pytest.raises(ValueError, match="does not belong to the checkpoint beside it"):
             c3po.load_policy(out)
     subprocess.run(_train(goals, out, "--resume"), cwd=ROOT, env=env, check=True, capture_output=True)
