@@ -143,6 +143,11 @@ def _from_training(given: Any, key: str, option: str, found: dict[str, dict[str,
     return values.pop() if values else fallback
 
 
+# EvalConfig's fields with options of their own: the episode's and the split's sizes default to the policies'
+# training values, --seeds counts the seeds, --entropy-epochs sets the nested entropy config's.
+_EVAL_OWN = ("episode_length", "seeds", "num_train_goals", "num_eval_goals", "split_seed", "entropy")
+
+
 def cmd_evaluate(args: argparse.Namespace) -> int:
     if args.env not in envs.NAMES:
         return _error(f"unknown env {args.env!r}; valid names: {', '.join(envs.NAMES)}")
@@ -158,14 +163,13 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     config = EvalConfig(
         episode_length=_from_training(args.episode_length, "episode_length", "--episode-length", found,
                                       default.episode_length),
-        seeds=tuple(range(args.seeds)), eps_min=args.eps_min, eps_max=args.eps_max, num_eps=args.num_eps,
+        seeds=tuple(range(args.seeds)),
         num_train_goals=_from_training(args.num_train_goals, "num_train_goals", "--num-train-goals", found,
                                        default.num_train_goals),
         num_eval_goals=_from_training(args.num_eval_goals, "num_eval_goals", "--num-eval-goals", found,
                                       default.num_eval_goals),
         split_seed=_from_training(args.split_seed, "seed", "--split-seed", found, default.sac.seed),
-        whole_file=args.whole_file, entropy=entropy, entropy_of=args.entropy_of,
-        entropy_on=args.entropy_on)
+        entropy=entropy, **given_fields(args, EvalConfig, skip=_EVAL_OWN))
     entropies = None
     if args.entropies:
         try:
@@ -235,28 +239,18 @@ def _evaluate_parser(sub: Any) -> None:
     ev.add_argument("--seeds", type=int, default=3, help="seeds 0 .. N-1 of the reset distribution (default: 3)")
     ev.add_argument("--episode-length", type=int, default=None,
                     help="steps per episode (default: the policies' training episode length, else 128)")
-    ev.add_argument("--eps-min", type=float, default=None,
-                    help="smallest threshold of the curves (default: maze 1e-2, bodies 1e-3, squared distance)")
-    ev.add_argument("--eps-max", type=float, default=None,
-                    help="largest threshold of the curves (default: maze 1e3, bodies 10)")
-    ev.add_argument("--num-eps", type=int, default=33, help="log-spaced thresholds (default: 33)")
-    ev.add_argument("--whole-file", action="store_true",
-                    help="evaluate on every goal of each file, not on its evaluation split")
     ev.add_argument("--num-train-goals", type=int, default=None,
                     help="the split's training size (default: the policies' training value, else 4096)")
     ev.add_argument("--num-eval-goals", type=int, default=None,
                     help="evaluation goals per file (default: the policies' training value, else 128)")
     ev.add_argument("--split-seed", type=int, default=None,
                     help="seed of the split (default: the policies' training seed, else 0)")
-    ev.add_argument("--entropy-of", choices=("eval", "file"), default="eval",
-                    help="entropy of each set's evaluation goals (default) or of its whole goal file")
-    ev.add_argument("--entropy-on", choices=("obs", "coordinates"), default="obs",
-                    help="entropy of the goals as observations (default) or of their joint coordinates")
     ev.add_argument("--entropy-epochs", type=int, default=None, help="epochs of the entropy estimate's fit")
     ev.add_argument("--entropies", default="", metavar="NAME=NATS,...",
                     help="entropies of the evaluation sets, instead of estimating them")
     ev.add_argument("--device", default=None, help="torch device (default: the GPU if JAX runs on one, else the CPU)")
     ev.add_argument("--overwrite", action="store_true", help=_OVERWRITE_HELP)
+    add_config_options(ev, EvalConfig, skip=_EVAL_OWN)
     ev.set_defaults(func=cmd_evaluate)
 
 

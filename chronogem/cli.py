@@ -138,7 +138,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
     if args.env not in envs.NAMES:
         print(f"error: unknown env {args.env!r}; valid names: {', '.join(envs.NAMES)}", file=sys.stderr)
         return 2
-    given = {k: v for k, v in given_fields(args, CompareConfig).items() if k != "env"}  # --env: checked above
+    given = given_fields(args, CompareConfig, skip=("env", "entropy"))  # --env: checked above
     if "methods" in given:
         check_methods(given["methods"])
     entropy = EntropyConfig() if args.entropy_epochs is None else EntropyConfig(epochs=args.entropy_epochs)

@@ -134,10 +134,13 @@ def add_config_options(parser: argparse.ArgumentParser, cls: type, defaults: dic
             raise TypeError(f"no command-line parser for {cls.__name__}.{f.name}: {f.type}")
 
 
-def given_fields(args: argparse.Namespace, cls: type) -> dict[str, Any]:
-    """The fields of ``cls`` given on the command line ("none" read as None)."""
+def given_fields(args: argparse.Namespace, cls: type, skip: tuple[str, ...] = ()) -> dict[str, Any]:
+    """The fields of ``cls`` given on the command line ("none" read as None), but ``skip`` (those the
+    command builds options of its own for, as ``add_config_options``' skip)."""
     out = {}
     for f in dataclasses.fields(cls):
+        if f.name in skip:
+            continue
         value = getattr(args, f.name, None)
         if value is not None:
             out[f.name] = None if value == NONE else value
