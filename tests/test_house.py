@@ -10,6 +10,8 @@ import os
 
 import pytest
 
+from studies.house import module_imports
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 PACKAGES = ("chronogem", "c3po")
 MAX_FILE_LINES = 500
@@ -50,35 +52,14 @@ def _tree(path: str) -> ast.Module:
         return ast.parse(f.read(), path)
 
 
-def _imported(node: ast.AST, module: str) -> list[str]:
-    """The names an import statement brings in, as dotted module names (``from a import b`` gives a.b when
-    a.b is a module, else a)."""
-    if isinstance(node, ast.Import):
-        return [a.name for a in node.names]
-    assert isinstance(node, ast.ImportFrom)
-    if node.level:  # relative: resolve against the importing module's package
-        base = module.split(".")[: -node.level] if not MODULES[module].endswith("__init__.py") else module.split(".")
-        prefix = ".".join(base + ([node.module] if node.module else []))
-    else:
-        prefix = node.module or ""
-    return [f"{prefix}.{a.name}" if f"{prefix}.{a.name}" in MODULES else prefix for a in node.names]
+def _imports(module: str) -> set[str]:
+    """The project modules ``module`` imports, anywhere in its file (TYPE_CHECKING blocks included, since a
+    circle through annotations is still a circle): the graph ``studies/house.py`` draws."""
+    with open(MODULES[module]) as f:
+        return module_imports(os.path.relpath(MODULES[module], ROOT), f.read(), set(MODULES))
 
 
-def _top_level_imports(module: str) -> set[str]:
-    """The project modules ``module`` imports at its top level (TYPE_CHECKING blocks included, since a
-    circle through annotations is still a circle)."""
-    out = set()
-    for node in ast.walk(_tree(MODULES[module])):
-        if isinstance(node, (ast.Import, ast.ImportFrom)):
-            for name in _imported(node, module):
-                while name and name not in MODULES:
-                    name = name.rpartition(".")[0]
-                if name and name != module:
-                    out.add(name)
-    return out
-
-
-GRAPH = {m: _top_level_imports(m) for m in MODULES}
+GRAPH = {m: _imports(m) for m in MODULES}
 
 
 def _cycle() -> list[str] | None:
@@ -211,3 +192,16 @@ def test_every_project_import_names_something_that_exists(path: str) -> None:
             stale += [f"{node.lineno}: {node.module} has no {a.name}" for a in node.names
                       if a.name != "*" and a.name not in defined and f"{node.module}.{a.name}" not in MODULES]
     assert not stale, f"{path}: {stale}"
+
+
+def test_the_house_drawing_reads_imports_and_circles_as_written() -> None:
+    """studies/house.py's graph on sources made up for the test: absolute, relative (from a module and from a
+    package's __init__), lazy and package-level imports; its circles are the strongly connected sets."""
+    from studies.house import circles
+
+    modules = {"p", "p.a", "p.b", "p.q", "p.q.c"}
+    source = "from p import a\nfrom . import b\nfrom .q import c\nimport p.q\ndef f():\n    from p import missing\n"
+    assert module_imports("p/a.py", source, modules) == {"p.b", "p.q.c", "p.q", "p"}
+    assert module_imports("p/q/__init__.py", "from . import c\nfrom .. import b\n", modules) == {"p.q.c", "p.b"}
+    graph = {"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a", "e"}, "e": {"d"}, "f": set()}
+    assert sorted(circles(graph)) == [["a", "b", "c"], ["d", "e"]]
