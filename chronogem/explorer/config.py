@@ -83,8 +83,7 @@ class ExplorerConfig:
     step_chunk: int | None = None
     """Candidates stepped per physics call (>= 1): the N*K candidates go through the env in sequential chunks
     of this many (``chronogem.envs.step_in_chunks``), which bounds the step's memory. None: all at once.
-    Humanoid's paper size, N*K = 2^21, takes chunks of 2^17: 2^19 humanoids in one call ran out of an
-    H100's memory (benchmarks/results/env_throughput_gpu.md)."""
+    Humanoid's defaults step its 2^21 candidates 2^17 at a time (docs/performance.md says why)."""
 
     compile_density: bool | None = None
     """torch.compile the density fit step and scoring: None on a GPU only, True on a CPU too (where a C++
