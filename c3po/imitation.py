@@ -27,7 +27,6 @@ import os
 import sys
 from typing import Any, Callable, Mapping, Sequence
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 import torch
@@ -121,7 +120,7 @@ def write_table(out: str, rows: Sequence[dict[str, Any]], extra: dict[str, Any] 
 def chronogem_demo(env: Env, goals: Any, index: int) -> tuple[State, Trajectory, float]:
     """The trajectory that led ChronoGEM to final state ``index`` of a dataset (a ``GoalSet`` loaded with
     ``with_ancestry=True``): its lineage's initial state (full physics, solver warm start included) replayed
-    with its recorded actions, as in ``chronogem.explorer.replay``. Returns the initial state (a batch of
+    with its recorded actions (``Ancestry.trajectory``, as ``chronogem.explorer.replay``). Returns the initial state (a batch of
     one), the trajectory, and the replay's error: C3PO's distance between its last state and the stored
     goal (zero up to floating-point differences between devices)."""
     anc = goals.ancestry
@@ -133,9 +132,8 @@ def chronogem_demo(env: Env, goals: Any, index: int) -> tuple[State, Trajectory,
     initial = State(physics={k: jnp.asarray(np.asarray(v)) for k, v in anc["initial"].items()},
                     obs=jnp.asarray(np.asarray(anc["initial_obs"])))
     ancestry = Ancestry(initial, [np.asarray(p) for p in anc["parents"]], [np.asarray(a) for a in anc["actions"]])
-    first = int(ancestry.lineage(index)[0])
-    start = jax.tree_util.tree_map(lambda x: x[first:first + 1], initial)
-    trajectory = replay_actions(env, start, ancestry.trajectory_actions(index))
+    start, actions = ancestry.trajectory(index)
+    trajectory = replay_actions(env, start, actions)
     layout = goal_layout(env)
     last = torch.as_tensor(trajectory.obs[-1:])
     stored = bridge.to_host(goals.obs[index:index + 1], torch.float32)

@@ -61,6 +61,11 @@ class Ancestry:
         path = self.lineage(i)
         return np.stack([np.asarray(a)[path[t + 1]] for t, a in enumerate(self.actions)])
 
+    def trajectory(self, i: int) -> tuple[State, np.ndarray]:
+        """What replays final state ``i``: its lineage's initial state (a batch of one, full physics, the
+        solver's warm start included) and the (T, action_dim) actions from there."""
+        return take(self.initial, jnp.asarray([self.lineage(i)[0]])), self.trajectory_actions(i)
+
 
 @dataclasses.dataclass
 class ExploreResult:
@@ -89,10 +94,8 @@ def gather_result(result: ExploreResult, dist: Dist) -> ExploreResult:
 
 def replay(env: Env, result: ExploreResult, i: int) -> State:
     """Re-simulate final state ``i`` from its initial state with its recorded actions (one state)."""
-    anc = result.ancestry
-    start = take(anc.initial, jnp.asarray([anc.lineage(i)[0]]))
-    acts = jnp.asarray(anc.trajectory_actions(i))[:, None]  # (T, 1, action_dim)
-    return _rollout(env, start, acts)[0]
+    start, actions = result.ancestry.trajectory(i)
+    return _rollout(env, start, jnp.asarray(actions)[:, None])[0]  # actions (T, 1, action_dim)
 
 
 # One compiled rollout per env (envs hash by identity), shared by every replay instead of a jit per call.
