@@ -35,7 +35,7 @@ D=${ARMS_DIR:-/tmp/c3po_arms}
 mkdir -p "$OUT" "$D"
 # The patterns match from the start of a command line: a looser one also matches the shell of whoever runs
 # this script with those words in its own command (the device tool's), and `stop` would then kill it.
-WORKING='^python -m (c3po\.cli (train|expert)|chronogem\.cli compare) '
+WORKING='^python -m (c3po\.cli (train|expert)|chronogem\.cli (compare|explore)) '
 WAITING='^bash -c arm_waits='
 RUNNING="$WORKING|$WAITING"
 export PYTHONUNBUFFERED=1 XLA_PYTHON_CLIENT_PREALLOCATE=false TORCHINDUCTOR_COMPILE_THREADS=${TORCHINDUCTOR_COMPILE_THREADS:-1}

@@ -10,7 +10,7 @@ import glob
 import json
 import math
 import os
-from typing import Any, Callable, Mapping
+from typing import Any, Callable, Literal, Mapping
 
 import jax
 import numpy as np
@@ -74,11 +74,11 @@ class EvalConfig:
     entropy: EntropyConfig = EntropyConfig()
     """The entropy estimate of every evaluation set (the same density model and fit for all)."""
 
-    entropy_of: str = "eval"
+    entropy_of: Literal["eval", "file"] = "eval"
     """Which states give an evaluation set's entropy: "eval" (its evaluation goals) or "file" (every goal of
     the file it was taken from: more states, a steadier estimate of the same distribution)."""
 
-    entropy_on: str = "obs"
+    entropy_on: Literal["obs", "coordinates"] = "obs"
     """What the entropy is measured on: "obs" (the goals as observations, the space they are reached in) or
     "coordinates" (the env's intrinsic coordinates, ``Env.coordinates``: the joint positions, a free joint's
     orientation as a rotation vector; goal files only, from their physics states)."""

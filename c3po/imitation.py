@@ -120,9 +120,9 @@ def write_table(out: str, rows: Sequence[dict[str, Any]], extra: dict[str, Any] 
 def chronogem_demo(env: Env, goals: Any, index: int) -> tuple[State, Trajectory, float]:
     """The trajectory that led ChronoGEM to final state ``index`` of a dataset (a ``GoalSet`` loaded with
     ``with_ancestry=True``): its lineage's initial state (full physics, solver warm start included) replayed
-    with its recorded actions (``Ancestry.trajectory``, as ``chronogem.explorer.replay``). Returns the initial state (a batch of
-    one), the trajectory, and the replay's error: C3PO's distance between its last state and the stored
-    goal (zero up to floating-point differences between devices)."""
+    with its recorded actions (``Ancestry.trajectory``, as ``chronogem.explorer.replay``). Returns the
+    initial state (a batch of one), the trajectory, and the replay's error: C3PO's distance between its last
+    state and the stored goal (zero up to floating-point differences between devices)."""
     anc = goals.ancestry
     if anc is None:
         raise ValueError("chronogem_demo: the dataset has no ancestry (load it with with_ancestry=True; it must "

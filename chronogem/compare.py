@@ -23,7 +23,7 @@ import dataclasses
 import json
 import os
 import time
-from typing import Any, Callable
+from typing import Any, Callable, Literal
 
 import numpy as np
 import torch
@@ -83,7 +83,7 @@ class CompareConfig:
     """How RND's and SMM's SAC updates run (``chronogem.agents.UPDATE_MODES`` or "auto"); None keeps the
     baselines' own setting ("auto": cuda-graph on a GPU). A way out should the CUDA graph misbehave."""
 
-    coordinates: str = "intrinsic"
+    coordinates: Literal["intrinsic", "observations"] = "intrinsic"
     """What the entropy estimates see: "intrinsic", the env's coordinates with a density (``Env.coordinates``:
     the maze's point; the bodies' generalised positions, orientations as rotation vectors, the root's
     position kept so that travel counts), or "observations" (the bodies' body positions: a smooth function of

@@ -74,11 +74,17 @@ def _flat(tree: Any, prefix: str = "") -> dict[str, Any]:
     return {prefix[:-1]: tree}
 
 
+# Explorer fields that split the work into pieces, not what it computes (rows agree to rounding): a folder
+# made with other values, or before the field existed, is the same comparison.
+WORK_SPLIT_FIELDS = ("explorer.score_chunk", "explorer.step_chunk")
+
+
 def settings_changes(saved: dict[str, Any], settings: dict[str, Any]) -> list[str]:
-    """Each setting that differs between two ``run_settings``, as "name: saved -> new"."""
+    """Each setting that differs between two ``run_settings``, as "name: saved -> new" (but
+    ``WORK_SPLIT_FIELDS``)."""
     old, new = _flat(saved), _flat(settings)
     return [f"{k}: {old.get(k, '(none)')!r} -> {new.get(k, '(none)')!r}" for k in sorted(set(old) | set(new))
-            if old.get(k) != new.get(k)]
+            if old.get(k) != new.get(k) and k not in WORK_SPLIT_FIELDS]
 
 
 def claim_folder(out: str, settings: dict[str, Any], overwrite: bool = False) -> None:

@@ -3,7 +3,7 @@
 Both command lines (``chronogem`` and ``c3po``) build their options here, so a field's type decides its
 parser in one place: numbers and strings as themselves, booleans as --name / --no-name, tuples as
 comma-separated values, (name, value) pairs as NAME=VALUE,..., a Literal as a choice, and an optional
-number also takes "none" (the field set to None). Every option defaults to "not given", so that the caller
+number or string also takes "none" (the field set to None). Every option defaults to "not given", so that the caller
 can layer the config's defaults, per-env defaults and a checkpoint's saved values under what was typed.
 """
 
@@ -143,5 +143,6 @@ def given_fields(args: argparse.Namespace, cls: type, skip: tuple[str, ...] = ()
             continue
         value = getattr(args, f.name, None)
         if value is not None:
-            out[f.name] = None if value == NONE else value
+            optional = "None" in (f.type if isinstance(f.type, str) else str(f.type))
+            out[f.name] = None if optional and value == NONE else value
     return out

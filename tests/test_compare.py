@@ -440,3 +440,12 @@ def test_cli_compare_baselines_from_a_folder_without_settings_is_one_error_line(
                  "--out", str(tmp_path / "new"), "--baselines-from", str(tmp_path), "--no-progress"]) == 2
     err = capsys.readouterr().err
     assert err.startswith("error: --baselines-from ") and "not a comparison folder" in err and err.count("\n") == 1
+
+
+def test_a_comparison_folder_ignores_how_the_work_was_split() -> None:
+    """Settings that only split the work (score and step chunks) do not make another comparison; the rest do."""
+    from chronogem.compare_runs import settings_changes
+
+    saved = {"env": "humanoid", "explorer": {"num_states": 4, "score_chunk": 8}}
+    assert settings_changes(saved, {"env": "humanoid", "explorer": {"num_states": 4, "step_chunk": 2}}) == []
+    assert settings_changes(saved, {"env": "humanoid", "explorer": {"num_states": 8}}) == ["explorer.num_states: 4 -> 8"]

@@ -23,8 +23,10 @@ from chronogem.agents.rollout import as_action, policy_rollout, step_with
 from chronogem.agents.updates import EagerUpdates, GraphedUpdates, make_updates
 
 __all__ = [
-    "AUTO", "GRAPH_MODES", "PRECISIONS", "UPDATE_MODES", "Actor", "Collector", "Critic", "EagerUpdates", "EnvTask",
-    "EpisodeSums", "Every", "GraphedUpdates", "Hooks", "Loop", "PendingStep", "Policy", "PolicyNet", "ReplayBuffer", "RunningNorm", "SAC",
-    "SACConfig", "Task", "actor_loss", "alpha_loss", "build_loop", "critic_loss", "critic_target", "evaluate", "make_updates", "mlp", "policy_parts", "POLICY_FORMAT", "policy_file", "policy_header", "read_policy", "polyak_update", "resolve_update_mode",
-    "as_action", "policy_rollout", "read_back", "run_loop", "step_with", "timed_read", "train", "uniform_policy",
+    "AUTO", "Actor", "Collector", "Critic", "EagerUpdates", "EnvTask", "EpisodeSums", "Every", "GRAPH_MODES",
+    "GraphedUpdates", "Hooks", "Loop", "POLICY_FORMAT", "PRECISIONS", "PendingStep", "Policy", "PolicyNet",
+    "ReplayBuffer", "RunningNorm", "SAC", "SACConfig", "Task", "UPDATE_MODES", "actor_loss", "alpha_loss",
+    "as_action", "build_loop", "critic_loss", "critic_target", "evaluate", "make_updates", "mlp", "policy_file",
+    "policy_header", "policy_parts", "policy_rollout", "polyak_update", "read_back", "read_policy",
+    "resolve_update_mode", "run_loop", "step_with", "timed_read", "train", "uniform_policy"
 ]

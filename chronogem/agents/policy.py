@@ -98,7 +98,8 @@ def policy_file(net: PolicyNet) -> dict[str, Any]:
             **policy_parts(net.actor, net.obs_norm, net.normalize_obs), "meta": json.dumps(net.meta, default=str)}
 
 
-def policy_header(file: str, what: str, legacy: Legacy | None = None) -> tuple[dict[str, Any], int, int, dict[str, Any]]:
+def policy_header(file: str, what: str,
+                  legacy: Legacy | None = None) -> tuple[dict[str, Any], int, int, dict[str, Any]]:
     """A policy file's saved dict, in_dim, action_dim and meta, without building the network; a file of
     another format (other than one of ``legacy``'s) or a damaged header is a ValueError naming ``what``."""
     legacy = dict(legacy or {})
