@@ -22,6 +22,7 @@
 #   bash benchmarks/gpu_c3po_bodies.sh long SECONDS    the long runs: ChronoGEM's humanoid set at the paper's N = 2^15,
 #                                                      K = 64 with its prior (detached), hopper on the random walk's
 #                                                      set to 22.4M env steps (the paper-size hopper run's length)
+#   bash benchmarks/gpu_c3po_bodies.sh humanoid SECONDS  that humanoid set alone, and C3PO on it once it is written
 #   bash benchmarks/gpu_c3po_bodies.sh long2 SECONDS   C3PO on that humanoid set (waits for it) and ant from eps
 #                                                      2000 (../c3po_ant_initial_eps_cpu_2026-12-24/), 30M steps each
 #   bash benchmarks/gpu_arms.sh watch SECONDS          the next calls, on the warm machine
@@ -72,15 +73,22 @@ if [ "${1:-}" = strong ]; then  # forward-reward experts at gymnasium's strength
       "a_chronogem:ant:$R/explore_scale_ant_gpu_tempered_goals.npz:$OPTS"
 fi
 HUMANOID_GOALS=$D/sets_humanoid_chronogem/goals/goals.npz
-if [ "${1:-}" = long ]; then
+humanoid_set() {  # ChronoGEM's humanoid set at the paper's size, detached
   # NSF minibatches of 2^13, not the paper's 2^11: the same one pass over the 2^21 candidates in 256 updates a
   # step (the count of the paper's N = 2^17, K = 4), a quarter of the fit's launches; the rest is the paper's
   # (the env's explorer defaults: N, K, T = 128, the 0.8 torso prior; 2^17 candidates per physics call).
   mkdir -p "$D/sets_humanoid_chronogem"
   setsid nohup python -m chronogem.cli explore --env humanoid --batch-size 8192 --no-ancestry --no-progress \
       --log-every 8 --out "$D/sets_humanoid_chronogem/goals" > "$D/sets_humanoid_chronogem.log" 2>&1 < /dev/null &
+}
+if [ "${1:-}" = long ]; then
+  humanoid_set
   exec bash benchmarks/gpu_arms.sh start "${2:-500}" \
       "h_random_long:hopper:$R/random_walk_hopper_goals.npz:$OPTS --steps 22400000"
+fi
+if [ "${1:-}" = humanoid ]; then  # the humanoid set alone on the GPU (about 20 minutes), then C3PO on it
+  humanoid_set
+  exec bash benchmarks/gpu_arms.sh start "${2:-500}" "u_chronogem:humanoid:$HUMANOID_GOALS:$OPTS --steps 30000000"
 fi
 if [ "${1:-}" = long2 ]; then
   exec bash benchmarks/gpu_arms.sh start "${2:-500}" "u_chronogem:humanoid:$HUMANOID_GOALS:$OPTS --steps 30000000" \
@@ -90,7 +98,7 @@ if [ "${1:-}" = walker2d ]; then  # walker2d on RND's and SMM's committed sets: 
   exec bash benchmarks/gpu_arms.sh start "${2:-500}" "w_rnd:walker2d:$R/rnd_walker2d_goals.npz:$OPTS" \
       "w_smm:walker2d:$R/smm_walker2d_goals.npz:$OPTS"
 fi
-[ "${1:-}" = start ] || { echo "usage: $0 start|rest|strong|walker2d|long|long2 SECONDS" >&2; exit 2; }
+[ "${1:-}" = start ] || { echo "usage: $0 start|rest|strong|walker2d|long|humanoid|long2 SECONDS" >&2; exit 2; }
 bash benchmarks/gpu_arms.sh sets hopper:rnd hopper:smm walker2d:random walker2d:rnd walker2d:smm
 arms=("w_chronogem:walker2d:$R/explore_scale_walker2d_gpu_default_goals.npz:$OPTS"
       "h_chronogem:hopper:$R/explore_scale_hopper_gpu_tempered_goals.npz:$OPTS"
