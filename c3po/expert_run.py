@@ -33,6 +33,7 @@ from chronogem.options import given_fields, parse_pairs
 from chronogem.envs import Env
 from chronogem.files import atomic_write, save_png, write_json, write_text
 from chronogem.interrupt import deferred_interrupt
+from chronogem.report import markdown_table
 
 SUMMARY_FILE = "expert.json"
 HISTORY_FILE = "history.csv"
@@ -168,13 +169,11 @@ def run_expert(out: str, env: Env, config: ExpertConfig, demo: DemoConfig = Demo
 
 def summary_markdown(summary: dict[str, Any]) -> str:
     """The per-seed table of an ``expert.json``."""
-    lines = [f"{summary['env']} expert, {summary['env_steps']} env steps: {summary['demo_steps']}-step "
-             "demonstrations", "", "| env seed | return | root x advance (m) | healthy steps | mean height (m) |",
-             "|---|---|---|---|---|"]
-    for s, r in enumerate(summary["per_seed"]):
-        lines.append(f"| {s} | {r['return']:.1f} | {r['x_advance']:.3f} | {r['healthy_steps']} / {r['steps']} | "
-                     f"{r['height_mean']:.3f} |")
-    return "\n".join(lines) + "\n"
+    rows = [[s, f"{r['return']:.1f}", f"{r['x_advance']:.3f}", f"{r['healthy_steps']} / {r['steps']}",
+             f"{r['height_mean']:.3f}"] for s, r in enumerate(summary["per_seed"])]
+    return (f"{summary['env']} expert, {summary['env_steps']} env steps: {summary['demo_steps']}-step "
+            "demonstrations\n\n" + markdown_table(["env seed", "return", "root x advance (m)", "healthy steps",
+                                                    "mean height (m)"], rows))
 
 
 def expert_command(args: argparse.Namespace) -> dict[str, Any]:

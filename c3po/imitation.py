@@ -39,6 +39,7 @@ from chronogem import bridge, envs, validate
 from chronogem.envs import Env, State
 from chronogem.explorer import Ancestry
 from chronogem.files import atomic_write, write_text
+from chronogem.report import markdown_table
 
 VideoFn = Callable[..., str]  # c3po.render.render_video's signature
 
@@ -94,15 +95,15 @@ def imitation_table(env: Env, policies: Sequence[tuple[str, GoalConditioned]], t
 def table_markdown(rows: Sequence[dict[str, Any]]) -> str:
     """Rows of ``imitation_table`` as the paper's markdown table: each policy on its own line (mean and
     standard deviation over its env seeds), then, with several policies, all of them pooled."""
-    lines = ["| Environment | Policy | Expert | Zero-shot imitation | Imitation / expert | Runs |",
-             "|---|---|---|---|---|---|"]
+    cells = []
     for r in rows:
         per = r.get("per_policy") or []
         shown = per + ([{**r, "policy": "all pooled", "runs": len(r["runs"])}] if len(per) != 1 else [])
-        for p in shown:
-            lines.append(f"| {r['env']} | {p['policy']} | {r['expert_return']:.2f} | {p['imitation_mean']:.2f} ± "
-                         f"{p['imitation_std']:.2f} | {p['ratio']:.2f} | {p['runs']} |")
-    return "\n".join(lines) + "\n"
+        cells += [[r["env"], p["policy"], f"{r['expert_return']:.2f}",
+                   f"{p['imitation_mean']:.2f} ± {p['imitation_std']:.2f}", f"{p['ratio']:.2f}", p["runs"]]
+                  for p in shown]
+    return markdown_table(["Environment", "Policy", "Expert", "Zero-shot imitation", "Imitation / expert", "Runs"],
+                          cells)
 
 
 def write_table(out: str, rows: Sequence[dict[str, Any]], extra: dict[str, Any] | None = None) -> None:

@@ -14,7 +14,7 @@ import numpy as np
 from chronogem.files import write_text
 from chronogem.files import save_png
 from chronogem.plots import pyplot
-from chronogem.report import pm
+from chronogem.report import markdown_table, pm
 
 
 def _jsonable(x: Any) -> Any:
@@ -37,12 +37,11 @@ def report_table(results: dict[str, Any]) -> str:
     each policy, then each set's entropy and weight."""
     sets, names = results["eval_sets"], results["policies"]
     a, s = np.asarray(results["auc"]), np.asarray(results["auc_std"])
-    lines = ["| policy \\ evaluation set | " + " | ".join(sets) + " | EWGA |", "|---|" + "---|" * (len(sets) + 1)]
-    for i, n in enumerate(names):
-        cells = [pm(a[i, j], s[i, j]) for j in range(len(sets))]
-        lines.append(f"| {n} | " + " | ".join(cells) + f" | {pm(results['ewga'][i], results['ewga_std'][i])} |")
-    lines.append("| entropy (nats) | " + " | ".join(f"{results['entropy'][x]:.3g}" for x in sets) + " | |")
-    lines.append("| weight e^H / sum e^H | " + " | ".join(f"{w:.3g}" for w in results["entropy_weights"]) + " | |")
+    rows = [[n, *(pm(a[i, j], s[i, j]) for j in range(len(sets))), pm(results["ewga"][i], results["ewga_std"][i])]
+            for i, n in enumerate(names)]
+    rows.append(["entropy (nats)", *(f"{results['entropy'][x]:.3g}" for x in sets), ""])
+    rows.append(["weight e^H / sum e^H", *(f"{w:.3g}" for w in results["entropy_weights"]), ""])
+    lines = markdown_table(["policy \\ evaluation set", *sets, "EWGA"], rows).splitlines()
     eps = np.asarray(results["eps"])
     cfg = results["config"]
     entropy = cfg["entropy"]

@@ -12,7 +12,7 @@ import numpy as np
 
 from chronogem import envs, plots
 from chronogem.files import write_json, write_text
-from chronogem.report import device_name, pm
+from chronogem.report import device_name, markdown_table, pm
 
 
 
@@ -123,13 +123,10 @@ def _table_lines(config: Any, summary: dict[str, Any]) -> list[str]:
         header += ["occupied x bins"]
         extra = ["x_occupied"]
     header += ["root spread (RMS)", "wall time per run (s)"]
-    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    for method, row in summary["methods"].items():
-        keys = ["entropy", "entropy_knn", "num_distinct", "grid_occupied", "grid_kl_to_uniform_occupied"] + extra
-        cells = [method] + [pm(*row[k]) for k in keys] + [pm(*row["room_shares"][r]) for r in rooms]
-        cells += [pm(*row["root_spread"]), pm(*row["run_wall_s"])]
-        lines.append("| " + " | ".join(cells) + " |")
-    return lines
+    keys = ["entropy", "entropy_knn", "num_distinct", "grid_occupied", "grid_kl_to_uniform_occupied"] + extra
+    rows = [[method] + [pm(*row[k]) for k in keys] + [pm(*row["room_shares"][r]) for r in rooms]
+            + [pm(*row["root_spread"]), pm(*row["run_wall_s"])] for method, row in summary["methods"].items()]
+    return markdown_table(header, rows).splitlines()
 
 
 def _report_text(config: Any, summary: dict[str, Any]) -> str:

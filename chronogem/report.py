@@ -20,13 +20,14 @@ def pm(mean: float, std: float, digits: int = 3) -> str:
 
 
 def markdown_table(header: list[str], rows: list[list[Any]]) -> str:
-    """A markdown table; floats with 3 significant digits."""
+    """A markdown table; floats with 3 significant digits, an empty cell as "| |"."""
     def fmt(v: Any) -> str:
         return f"{v:.3g}" if isinstance(v, float) else str(v)
 
-    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    lines += ["| " + " | ".join(fmt(v) for v in r) + " |" for r in rows]
-    return "\n".join(lines) + "\n"
+    def line(cells: list[Any]) -> str:
+        return "|" + "|".join(f" {c} " if c != "" else " " for c in map(fmt, cells)) + "|"
+
+    return "\n".join([line(header), "|" + "---|" * len(header)] + [line(r) for r in rows]) + "\n"
 
 
 def code_commit() -> dict[str, Any]:
