@@ -20,6 +20,7 @@ from collections import defaultdict
 
 PACKAGES = ("chronogem", "c3po")
 SIZE_RULE = 500
+NEAR = 0.95  # a file at 95 % of the size rule or more is drawn as near it (met by trimming, perhaps)
 
 
 def files_at(rev: str) -> dict[str, str]:
@@ -137,8 +138,8 @@ def draw(h: dict, path: str) -> None:
         x = 0.0
         for m in sorted((m for m in h["floor"] if h["floor"][m] == f), key=lambda m: -h["lines"][m]):
             n = h["lines"][m]
-            big = n > SIZE_RULE
-            ax.add_patch(Rectangle((x, y - 0.3), n, 0.6, facecolor="#f4a6a6" if big else "#a6c8f4",
+            colour = "#f4a6a6" if n > SIZE_RULE else "#f4d7a6" if n >= NEAR * SIZE_RULE else "#a6c8f4"
+            ax.add_patch(Rectangle((x, y - 0.3), n, 0.6, facecolor=colour,
                                    edgecolor="k", lw=0.4, zorder=2))
             if n > width * 0.025:
                 ax.text(x + n / 2, y, m.rpartition(".")[2], ha="center", va="center", fontsize=6, rotation=90,
@@ -156,7 +157,8 @@ def draw(h: dict, path: str) -> None:
     ax.axis("off")
     arrows = sum(map(len, h["graph"].values()))
     ax.set_title(f"the house at {h['rev']}: {len(h['graph'])} rooms (files, width = lines; red: over "
-                 f"{SIZE_RULE}), {len(floors)} floors (packages), {arrows} arrows (imports), "
+                 f"{SIZE_RULE}, orange: {NEAR * SIZE_RULE:.0f} or more), {len(floors)} floors (packages), {arrows} "
+                 f"arrows (imports), "
                  f"{len(h['circles'])} import circle(s)", fontsize=10)
     save_png(path, fig)
     plt.close(fig)
@@ -175,7 +177,8 @@ def section(h: dict, picture: str) -> str:
     out = [f"## {h['rev']}", "", f"![the house at {h['rev']}]({picture})", "",
            f"{len(h['graph'])} files, {sum(h['lines'].values())} lines, {arrows} imports among them, "
            f"{sum(h['between'].values())} between floors; files over {SIZE_RULE} lines: "
-           f"{sum(1 for n in h['lines'].values() if n > SIZE_RULE)}; import circles: "
+           f"{sum(1 for n in h['lines'].values() if n > SIZE_RULE)}, at {NEAR * SIZE_RULE:.0f} or more: "
+           f"{sum(1 for n in h['lines'].values() if n >= NEAR * SIZE_RULE)}; import circles: "
            f"{'; '.join(' <-> '.join(c) for c in h['circles']) or 'none'}.", "",
            markdown_table(["floor", "files", "lines", "largest file"], rows), "",
            "Largest files: " + ", ".join(f"{m} ({n})" for n, m in big) + ".", "",
