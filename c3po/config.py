@@ -84,6 +84,12 @@ class C3POConfig:
     "path_squared", its square, so that the reward of a goal behind a wall grows along the way through the
     corridors. Success and the evaluation stay on the straight-line squared distance."""
 
+    start_from_goals: float = 0.0
+    """Share of training episodes (in [0, 1]) that start from the state of a training goal drawn uniformly
+    (its full physics, from the goal file) instead of the env's reset; 0: the paper's, every episode from the
+    reset. The evaluation always starts from the reset. A start behind a wall lets the policy learn the far
+    rooms and their corridors from both sides before it can get there from the start."""
+
     relabel_success: bool = False
     """Recompute each sampled transition's termination (success) at the eps in force when it is learned
     from, not the eps it was collected with (``GoalTask.relabel``); false: as stored (the paper's reading)."""
@@ -139,6 +145,7 @@ class C3POConfig:
         validate.boolean(self, "checkpoint_replay", "tensorboard", "observe_velocity", "relabel_success",
                          "tie_goal_norm")
         validate.one_of(self, "reward_distance", REWARD_DISTANCES)
+        validate.in_interval(self, "start_from_goals", 0.0, 1.0)
 
 
 # C3PO without a GPU: settings for a small CPU, on top of C3POConfig's defaults (the paper's, for a GPU), chosen

@@ -25,7 +25,7 @@ import numpy as np
 from torch import Tensor
 
 from chronogem import envs
-from chronogem.envs import Env, State
+from chronogem.envs import Env, State, take
 
 @dataclasses.dataclass(frozen=True)
 class GoalLayout:
@@ -131,8 +131,14 @@ class GoalTask:
 
     def __init__(self, env: Env, goals: Any, eps: Tensor, fall_height: float | None = None,
                  fall_penalty: float = 10.0, sequential: bool = False, observe_velocity: bool = False,
-                 reward_distance: RewardDistance | None = None):
+                 reward_distance: RewardDistance | None = None, starts: State | None = None,
+                 start_share: float = 0.0):
         self.env = env
+        if start_share and (starts is None or starts.num < 1):
+            raise ValueError("GoalTask: start_share > 0 needs starts, a batch of env states to start from")
+        self.starts = starts
+        """Env states (a batch) that an episode may start from instead of the reset, with ``start_share``."""
+        self.start_share = float(start_share)
         self.layout = goal_layout(env)
         if reward_distance is not None and self.layout.num_bodies != 1:
             raise ValueError(f"GoalTask: a reward distance of points needs one body, {env.name} has "
@@ -171,7 +177,18 @@ class GoalTask:
             index = jnp.arange(num, dtype=jnp.int32) % self.num_goals
         else:
             index = jax.random.randint(key_goal, (num,), 0, self.num_goals, dtype=jnp.int32)
-        return GoalState(self.env.reset(key_env, num), self.goals[index], index)
+        state = self.env.reset(key_env, num)
+        if self.start_share:
+            state = self._some_from_starts(state, key_env, num)
+        return GoalState(state, self.goals[index], index)
+
+    def _some_from_starts(self, state: State, key: jax.Array, num: int) -> State:
+        """``state`` with each row replaced, with probability ``start_share``, by a uniformly drawn start."""
+        key_pick, key_which = jax.random.split(jax.random.fold_in(key, 1))
+        picked = jax.random.uniform(key_pick, (num,)) < self.start_share
+        start = take(self.starts, jax.random.randint(key_which, (num,), 0, self.starts.num))
+        return jax.tree_util.tree_map(
+            lambda s, r: jnp.where(picked.reshape((num,) + (1,) * (s.ndim - 1)), r.astype(s.dtype), s), state, start)
 
     def step(self, state: GoalState, action: jax.Array) -> GoalState:
         return dataclasses.replace(state, env=self.env.step(state.env, action))
@@ -208,6 +225,18 @@ class GoalTask:
         (the first ``obs_dim`` columns), so that a pose equal to its goal maps to equal normalised halves."""
         d = self.env.obs_dim
         return tuple(range(d + self.velocity_dim)) + tuple(range(d))
+
+
+def goal_states(env: Env, goals: Any) -> State:
+    """The env states of a goal set (``chronogem.dataset.GoalSet``: the goals' physics and observations), as a
+    batch to start episodes from (``GoalTask(starts=...)``); a set without the env's physics is an error."""
+    names = list(env.reset(jax.random.key(0), 1).physics)
+    missing = [k for k in names if k not in goals.physics]
+    if missing:
+        raise ValueError(f"the goal set holds no {', '.join(missing)} of the {env.name} states: episodes cannot "
+                         f"start from its goals")
+    physics = {k: jnp.asarray(np.asarray(goals.physics[k])) for k in names}
+    return State(physics=physics, obs=jnp.asarray(np.asarray(goals.obs, np.float32)))
 
 
 def default_fall_height(env_name: str, fall_height: float | None) -> float | None:

@@ -51,7 +51,7 @@ from c3po.config import RESUMABLE_FIELDS, C3POConfig, config_from_dict, flat_set
 from c3po.curriculum import Curriculum
 from c3po.evaluate import evaluate_success, make_evaluator
 from c3po.geodesic import Geodesic
-from c3po.goals import GoalTask, RewardDistance, default_fall_height
+from c3po.goals import GoalTask, RewardDistance, default_fall_height, goal_states
 from c3po.policy import POLICY_KIND
 from c3po.report import plot_training_curves
 from c3po.run_folder import RunFolder
@@ -124,6 +124,7 @@ class Trainer:
                                   lambda ckpt: self._check_resumable(ckpt, config, overrides, train_goals.obs))
         self.config = config
         self.train_goals = train_goals.obs.to(torch.float32).cpu()  # (num_train_goals, obs_dim)
+        self.train_goal_set = train_goals  # with their physics: what episodes may start from
         self.eval_goals = eval_goals.obs.to(torch.float32).cpu()  # (num_eval_goals, obs_dim)
         self.device = bridge.learner_device(device)
         self._build(config, overrides)
@@ -170,9 +171,11 @@ class Trainer:
         self.fall_height = default_fall_height(self.env_name, config.fall_height)
         self.curriculum = Curriculum(config.initial_eps, config.eps_threshold, config.eps_multiplier,
                                      config.success_window, self.device)
+        starts = goal_states(self.env, self.train_goal_set) if config.start_from_goals else None
         self.task = GoalTask(self.env, self.train_goals.numpy(), self.curriculum.eps, self.fall_height,
                              config.fall_penalty, observe_velocity=config.observe_velocity,
-                             reward_distance=self._reward_distance(config))
+                             reward_distance=self._reward_distance(config), starts=starts,
+                             start_share=config.start_from_goals)
         self.sac = SAC(self.task.obs_dim, self.task.action_dim, self.task.action_low, self.task.action_high,
                        config.sac, self.device, grad_mean=dist.mean if dist is not None else None,
                        obs_tie=self.task.goal_tie() if config.tie_goal_norm else None)

@@ -8,6 +8,7 @@ import math
 import os
 
 import jax
+import numpy as np
 import pytest
 import torch
 
@@ -76,3 +77,32 @@ def test_the_mazes_own_recipe_learns_to_reach_goals_in_its_units(tmp_path) -> No
           f"{history[-1]['eps']:.3g}")
     assert random_success[0] <= 0.25
     assert trained_success[0] >= 0.8 and trained_success[1] >= 0.9
+
+
+def test_episodes_start_from_goal_states_at_the_share_asked(tmp_path) -> None:
+    """GoalTask's starts: at share 1 every reset is a training goal's state (its physics and observation),
+    at 0 the env's own reset; a Trainer with start_from_goals trains and evaluates from the reset."""
+    from c3po.goals import GoalTask, goal_states
+    from chronogem import envs
+
+    env = envs.make("maze")
+    goals = dataset.load_goals(_goal_file(os.path.join(tmp_path, "goals.npz")))
+    starts = goal_states(env, goals)
+    eps = torch.tensor(1.0)
+    every = GoalTask(env, goals.obs.numpy(), eps, starts=starts, start_share=1.0).reset(jax.random.key(0), 256)
+    pos = torch.tensor(np.asarray(every.env.physics["pos"]))
+    assert all(bool((goals.physics["pos"] == p).all(-1).any()) for p in pos)  # each a goal's state
+    assert torch.equal(torch.tensor(np.asarray(every.env.obs)), pos)
+    none = GoalTask(env, goals.obs.numpy(), eps, starts=starts, start_share=0.0).reset(jax.random.key(0), 256)
+    reset = env.reset(jax.random.split(jax.random.key(0))[0], 256)
+    assert bool((none.env.physics["pos"] == reset.physics["pos"]).all())
+    with pytest.raises(ValueError, match="start_share > 0 needs starts"):
+        GoalTask(env, goals.obs.numpy(), eps, start_share=0.5)
+    half = GoalTask(env, goals.obs.numpy(), eps, starts=starts, start_share=0.5).reset(jax.random.key(1), 2000)
+    moved = float((torch.tensor(np.asarray(half.env.physics["pos"])) != torch.tensor(env.config.start)).any(-1)
+                  .float().mean())
+    assert 0.4 < moved < 0.6
+    config = with_settings(LEARN, total_env_steps=320, start_from_goals=0.5, log_every=160)
+    trainer = Trainer("maze", goals.source, os.path.join(tmp_path, "run"), config)
+    trainer.run(progress=False)
+    assert trainer.env_steps == 320 and trainer.task.start_share == 0.5
