@@ -391,6 +391,8 @@ def test_random_walk_is_deterministic_for_a_seed_and_independent_of_chunks(maze)
     np.testing.assert_array_equal(a, chunked)
     assert np.abs(a - other).max() > 1.0
     assert len(np.unique(a, axis=0)) == 50  # every walker draws its own actions
+    walked = np.asarray(jax.jit(lambda k: envs.random_walk(maze, k, 50, 40))(jax.random.key(7)))
+    np.testing.assert_array_equal(walked[-1], a)  # the env's random walk, kept step by step, is the same walk
 
 
 def test_random_walk_goal_set_round_trip(maze, tmp_path) -> None:

@@ -3,9 +3,10 @@ distribution; the goal set is the last state of each episode. It spends N * T in
 budget of a ChronoGEM run (K * N * T) it has K * N episodes.
 
 The whole walk is one jitted program: one reset of the N states, then the N walkers in equal chunks one
-after another (``jax.lax.map``), each chunk a ``jax.lax.scan`` over the T steps that keeps only the state,
-so memory is bounded by the N states plus one chunk's step whatever T. Each walker's actions come from its
-own key (folded with the step number), so the result does not depend on the chunk size.
+after another (``jax.lax.map``), each chunk the env's random walk (``chronogem.envs.walk``, one scan over the
+T steps that keeps only the state), so memory is bounded by the N states plus one chunk's step whatever T.
+Each walker's actions come from its own key (folded with the step number), so the result does not depend on
+the chunk size, and ``chronogem.envs.random_walk`` with the same key walks the same walks.
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ import numpy as np
 
 from chronogem.dataset import save_goals
 from chronogem import validate
-from chronogem.envs import Env, State
+from chronogem.envs import Env, State, walk
 
 
 @dataclasses.dataclass(frozen=True)
@@ -56,20 +57,6 @@ def num_walkers(config: RandomWalkConfig, interactions: int | None = None) -> in
     return n
 
 
-def _walk(env: Env, state: State, keys: jax.Array, horizon: int) -> State:
-    """``horizon`` uniform random steps of the batch ``state`` (m states), walker i drawing its actions
-    from ``keys[i]`` (m,) folded with the step number. Only the final state is kept."""
-    low = jnp.asarray(env.action_low, jnp.float32)
-    high = jnp.asarray(env.action_high, jnp.float32)
-    draw = jax.vmap(lambda k, t: jax.random.uniform(jax.random.fold_in(k, t), (env.action_dim,), jnp.float32,
-                                                    low, high), in_axes=(0, None))
-
-    def body(s: State, t: jax.Array) -> tuple[State, None]:
-        return env.step(s, draw(keys, t)), None
-
-    return jax.lax.scan(body, state, jnp.arange(horizon))[0]
-
-
 @functools.partial(jax.jit, static_argnums=(0, 2, 3, 4))
 def _random_walk_final(env: Env, key: jax.Array, num: int, horizon: int, chunk_size: int) -> State:
     """The N = ``num`` final states of the walk (one compiled program per env and shapes)."""
@@ -80,7 +67,7 @@ def _random_walk_final(env: Env, key: jax.Array, num: int, horizon: int, chunk_s
     size = -(-num // chunks)  # equal chunks, so one compiled chunk; the padding is at most chunks - 1 walkers
     idx = jnp.minimum(jnp.arange(chunks * size), num - 1)  # pad by repeating the last walker
     split = lambda x: jnp.take(x, idx, axis=0).reshape(chunks, size, *x.shape[1:])  # noqa: E731
-    final = jax.lax.map(lambda a: _walk(env, a[0], a[1], horizon), (jax.tree_util.tree_map(split, state), split(keys)))
+    final = jax.lax.map(lambda a: walk(env, a[0], a[1], horizon)[0], (jax.tree_util.tree_map(split, state), split(keys)))
     return jax.tree_util.tree_map(lambda x: x.reshape(chunks * size, *x.shape[2:])[:num], final)
 
 

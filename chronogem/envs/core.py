@@ -186,10 +186,32 @@ def rollout(env: Env, state: State, actions: jax.Array) -> tuple[State, jax.Arra
     return jax.lax.scan(body, state, actions)
 
 
+def walker_actions(env: Env, keys: jax.Array, t: jax.Array) -> jax.Array:
+    """(num, action_dim) uniform actions at step ``t``, walker i drawing from ``keys[i]`` folded with ``t``: a
+    walker's actions do not depend on the others, so a walk split into chunks draws the same ones."""
+    low = jnp.asarray(env.action_low, jnp.float32)
+    high = jnp.asarray(env.action_high, jnp.float32)
+    return jax.vmap(lambda k: jax.random.uniform(jax.random.fold_in(k, t), (env.action_dim,), jnp.float32, low,
+                                                 high))(keys)
+
+
+def walk(env: Env, state: State, keys: jax.Array, horizon: int,
+         observations: bool = False) -> tuple[State, jax.Array | None]:
+    """``horizon`` uniform random steps of the batch ``state`` (``walker_actions`` with ``keys`` (num,)), as one
+    scan: the final state, and with ``observations`` the (horizon, num, obs_dim) observations after each
+    step (else None: memory for the states only, whatever the horizon)."""
+
+    def body(s: State, t: jax.Array) -> tuple[State, jax.Array | None]:
+        s = env.step(s, walker_actions(env, keys, t))
+        return s, (s.obs if observations else None)
+
+    return jax.lax.scan(body, state, jnp.arange(horizon))
+
+
 def random_walk(env: Env, key: jax.Array, num: int, horizon: int) -> jax.Array:
     """Observations (horizon, num, obs_dim) of ``num`` uniform random walks of ``horizon`` steps from the
-    reset distribution (jit it; the walk runs as one scan)."""
+    reset distribution (jit it; the walk runs as one scan). The walk of the random-walk baseline
+    (``chronogem.baselines.random_walk_goals``) with the same key: its goals are the last row's states."""
     key_reset, key_act = jax.random.split(key)
     state = env.reset(key_reset, num)
-    actions = jax.vmap(lambda k: uniform_actions(env, k, num))(jax.random.split(key_act, horizon))
-    return rollout(env, state, actions)[1]
+    return walk(env, state, jax.random.split(key_act, num), horizon, observations=True)[1]
