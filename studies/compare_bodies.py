@@ -27,6 +27,7 @@ from chronogem import plots  # noqa: E402
 from chronogem.compare import METHODS  # noqa: E402
 from chronogem.compare_report import ordering_text, paper_ordering  # noqa: E402
 from chronogem.files import write_json, write_text  # noqa: E402
+from chronogem.report import markdown_table  # noqa: E402
 
 ESTIMATORS = {"entropy": "entropies", "entropy_knn": "entropies_knn"}  # metrics field -> the run record's key
 
@@ -59,8 +60,7 @@ def load_run(folder: str) -> dict:
 
 def estimator_table(runs: list[dict], field: str, methods: list[str]) -> list[str]:
     """Markdown lines of one estimator's table (``field`` of each run), with the paper's ordering by it."""
-    lines = ["| env | device | coordinates | states measured | " + " | ".join(methods) + " | the paper's ordering |",
-             "|" + "---|" * (len(methods) + 5)]
+    rows = []
     for run in runs:
         if not run[field]:
             continue
@@ -69,9 +69,10 @@ def estimator_table(runs: list[dict], field: str, methods: list[str]) -> list[st
         for m in methods:
             v = run[field].get(m, [])
             cells.append(f"{np.mean(v):.3g} ± {np.std(v, ddof=1) if len(v) > 1 else 0:.2g} ({len(v)})" if v else "n/a")
-        lines.append(f"| {run['env']} | {run['device']} | {', '.join(run['coordinates'])} | {run['measured_states']} | "
-                     + " | ".join(cells) + f" | {ordering_text(verdict)} |")
-    return lines
+        rows.append([run["env"], run["device"], ", ".join(run["coordinates"]), run["measured_states"], *cells,
+                     ordering_text(verdict)])
+    header = ["env", "device", "coordinates", "states measured", *methods, "the paper's ordering"]
+    return markdown_table(header, rows).splitlines()
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -22,6 +22,7 @@ import numpy as np
 
 
 from chronogem.files import write_json, write_text  # noqa: E402
+from chronogem.report import markdown_table  # noqa: E402
 
 
 def eval_config(results: dict):
@@ -76,16 +77,15 @@ def main(argv: list[str] | None = None) -> int:
              f"entropies of the evaluation sets are estimated again with `{config.density}` "
              f"{dict(config.hparams)}, constant coordinates left out: {out['dims']} coordinates modelled, "
              f"{[len(c) for c in out['constant_axes']]} left out.\n",
-             "| evaluation set | entropy in the evaluation (nats) | entropy re-estimated (nats) | weight in the evaluation | weight re-estimated |",
-             "|---|---|---|---|---|"]
-    for i, s in enumerate(sets):
-        lines.append(f"| {s} | {old_h[i]:.3g} | {new_h[i]:.3g} ± {out['entropy_new_se'][i]:.2g} | "
-                     f"{out['weights_old'][i]:.3g} | {out['weights_new'][i]:.3g} |")
-    lines += ["", "| policy | " + " | ".join(f"AUC on {s}" for s in sets) + " | EWGA in the evaluation | EWGA re-weighted |",
-              "|---|" + "---|" * (len(sets) + 2)]
-    for p, name in enumerate(results["policies"]):
-        lines.append(f"| {name} | " + " | ".join(f"{a:.3g}" for a in auc[p]) +
-                     f" | {results['ewga'][p]:.3g} | {new_ewga[p]:.3g} ± {out['ewga_new_std'][p]:.2g} |")
+             markdown_table(["evaluation set", "entropy in the evaluation (nats)", "entropy re-estimated (nats)",
+                             "weight in the evaluation", "weight re-estimated"],
+                            [[s, f"{old_h[i]:.3g}", f"{new_h[i]:.3g} ± {out['entropy_new_se'][i]:.2g}",
+                              f"{out['weights_old'][i]:.3g}", f"{out['weights_new'][i]:.3g}"]
+                             for i, s in enumerate(sets)]).rstrip("\n"), "",
+             markdown_table(["policy", *(f"AUC on {s}" for s in sets), "EWGA in the evaluation", "EWGA re-weighted"],
+                            [[name, *(f"{a:.3g}" for a in auc[p]), f"{results['ewga'][p]:.3g}",
+                              f"{new_ewga[p]:.3g} ± {out['ewga_new_std'][p]:.2g}"]
+                             for p, name in enumerate(results["policies"])]).rstrip("\n")]
     write_json(args.out + ".json", out, default=float)
     write_text(args.out + ".md", "\n".join(lines) + "\n")
     print("\n".join(lines))

@@ -23,6 +23,7 @@ from c3po.goals import body_points, goal_distance, goal_layout
 from chronogem import bridge, envs
 from chronogem.dataset import load_goals
 from chronogem.files import file_record, write_json, write_text
+from chronogem.report import markdown_table
 
 QUANTILES = (0.1, 0.5, 0.9)
 EPS = (2000.0, 1000.0, 100.0, 10.0, 1.0, 0.25, 0.1)
@@ -53,14 +54,11 @@ def main() -> None:
         rows[env_name] = spread(env_name, file)
     os.makedirs(args.out, exist_ok=True)
     write_json(os.path.join(args.out, "goal_spread.json"), {"device": "CPU", "sets": rows})
-    head = "| body | distance from the reset pose, 10 / 50 / 90 % | stand-still success at eps " + \
-        " / ".join(f"{e:g}" for e in EPS) + " |"
-    lines = [head, "|---|---|---|"]
-    for name, r in rows.items():
-        q = " / ".join(f"{v:.3g}" for v in r["quantiles"].values())
-        s = " / ".join(f"{v:.3f}" for v in r["stand_still_success"].values())
-        lines.append(f"| {name} | {q} | {s} |")
-    write_text(os.path.join(args.out, "goal_spread.md"), "\n".join(lines) + "\n")
+    header = ["body", "distance from the reset pose, 10 / 50 / 90 %",
+              "stand-still success at eps " + " / ".join(f"{e:g}" for e in EPS)]
+    cells = [[name, " / ".join(f"{v:.3g}" for v in r["quantiles"].values()),
+              " / ".join(f"{v:.3f}" for v in r["stand_still_success"].values())] for name, r in rows.items()]
+    write_text(os.path.join(args.out, "goal_spread.md"), markdown_table(header, cells))
     print(json.dumps(rows, indent=1))
 
 
