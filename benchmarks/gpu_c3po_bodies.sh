@@ -79,8 +79,12 @@ humanoid_set() {  # ChronoGEM's humanoid set at the paper's size, detached
   # (the env's explorer defaults: N, K, T = 128, the 0.8 torso prior; 2^17 candidates per physics call).
   mkdir -p "$D/sets_humanoid_chronogem"
   setsid nohup python -m chronogem.cli explore --env humanoid --batch-size 8192 --no-ancestry --no-progress \
-      --log-every 8 --out "$D/sets_humanoid_chronogem/goals" > "$D/sets_humanoid_chronogem.log" 2>&1 < /dev/null &
+      --log-every 8 --out "$D/sets_humanoid_chronogem/goals" ${HUMANOID_SET_OPTS:-} \
+      > "$D/sets_humanoid_chronogem.log" 2>&1 < /dev/null &
 }
+# HUMANOID_SET_OPTS (explore options) and HUMANOID_ARM_OPTS (train options) are appended, last one wins: a
+# small rehearsal of the humanoid mode on a CPU before a hold
+HUMANOID_ARM="u_chronogem:humanoid:$HUMANOID_GOALS:$OPTS --steps 30000000 ${HUMANOID_ARM_OPTS:-}"
 if [ "${1:-}" = long ]; then
   humanoid_set
   exec bash benchmarks/gpu_arms.sh start "${2:-500}" \
@@ -88,10 +92,10 @@ if [ "${1:-}" = long ]; then
 fi
 if [ "${1:-}" = humanoid ]; then  # the humanoid set alone on the GPU (about 20 minutes), then C3PO on it
   humanoid_set
-  exec bash benchmarks/gpu_arms.sh start "${2:-500}" "u_chronogem:humanoid:$HUMANOID_GOALS:$OPTS --steps 30000000"
+  exec bash benchmarks/gpu_arms.sh start "${2:-500}" "$HUMANOID_ARM"
 fi
 if [ "${1:-}" = long2 ]; then
-  exec bash benchmarks/gpu_arms.sh start "${2:-500}" "u_chronogem:humanoid:$HUMANOID_GOALS:$OPTS --steps 30000000" \
+  exec bash benchmarks/gpu_arms.sh start "${2:-500}" "$HUMANOID_ARM" \
       "a_eps2000:ant:$R/explore_scale_ant_gpu_tempered_goals.npz:$OPTS --steps 30000000 --initial-eps 2000"
 fi
 if [ "${1:-}" = walker2d ]; then  # walker2d on RND's and SMM's committed sets: the 4 x 4 cross-validation's last two
