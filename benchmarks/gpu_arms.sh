@@ -22,7 +22,7 @@
 # for it, so that one call can start the sets and the arms that train on them. A pack writes $OUT/arms.tgz.partNN (15 MB parts: the device tool
 # brings back at most 8 files of 16 MiB): metrics.csv, config.json, training.png and the log of every arm,
 # every policy.pt under 2 MB (the CPU widths; every 4 x 1024 one with `stop`), and every set's goal file,
-# summary.json, table.md and log. Reassemble with `cat arms.tgz.part* | tar xz -C DEST`.
+# summary.json, log.jsonl, its PNGs, table.md and log. Reassemble with `cat arms.tgz.part* | tar xz -C DEST`.
 #
 # The arms live only while the machine is held: it goes back about 30 s after a call returns, and the arms
 # with it. Have the next call (watch, or stop) written before the current one returns and send it at once.
@@ -50,7 +50,7 @@ pack() {  # pack [policies]: the arms' files so far into $OUT/arms.tgz.partNN
             if [ -f "$d$f" ] && { [ "${1:-}" = policies ] || [ "$(stat -c %s "$d$f")" -lt 2000000 ]; }
             then files+=("${d#$D/}$f"); fi
         done
-        for f in "$d"goals/*.npz "$d"goals/*.json "$d"goals/*.md "$d"summary.json "$d"table.md; do [ -f "$f" ] && files+=("${f#$D/}"); done
+        for f in "$d"goals/*.npz "$d"goals/*.json "$d"goals/*.jsonl "$d"goals/*.png "$d"goals/*.md "$d"summary.json "$d"table.md; do [ -f "$f" ] && files+=("${f#$D/}"); done
     done
     for f in "$D"/*.log; do [ -f "$f" ] && files+=("$(basename "$f")"); done
     nvidia-smi --query-gpu=name --format=csv,noheader > "$D/device.txt" 2>&1 && files+=(device.txt)
