@@ -20,6 +20,7 @@ from chronogem.agents import (
     RunningNorm,
     SACConfig,
     EagerUpdates,
+    FourierFeatures,
     GraphedUpdates,
     PolicyNet,
     make_updates,
@@ -294,6 +295,37 @@ def test_the_policy_artefact_acts_as_its_learner_and_round_trips_through_its_par
     assert again.meta == {"env": "test"} and again(obs[0]).shape == (ACTION_DIM,)
     with pytest.raises(ValueError, match="corrupt policy .RuntimeError"):
         PolicyNet.from_parts(OBS_DIM + 1, ACTION_DIM, parts)
+
+
+def test_fourier_features_closed_form_and_through_the_learner_and_its_policy_file() -> None:
+    """[x, sin(2 pi x B), cos(2 pi x B)] with one B for every instance (the actor's and the critics' agree);
+    a learner with them updates, and its policy comes back from its parts with the same features and
+    actions; parts without the key (files from before the features) build a policy without them."""
+    feats = FourierFeatures(OBS_DIM, 5, 2.0)
+    zero = feats(torch.zeros(4, OBS_DIM))
+    torch.testing.assert_close(zero, torch.cat([torch.zeros(4, OBS_DIM + 5), torch.ones(4, 5)], -1))
+    x = _batch(16)["obs"]
+    angle = 2 * math.pi * x.double() @ feats.B.double()
+    torch.testing.assert_close(feats(x).double(), torch.cat([x.double(), angle.sin(), angle.cos()], -1),
+                               rtol=0, atol=1e-3)
+    assert torch.equal(FourierFeatures(OBS_DIM, 5, 2.0).B, feats.B) and feats.out_dim == OBS_DIM + 10
+    assert 1.0 < float(FourierFeatures(4, 4096, 2.0).B.std()) < 3.0
+    config = dataclasses.replace(SMALL, fourier_features=8, fourier_scale=2.0)
+    sac = _sac(config)
+    assert sac.actor.net[0].in_features == OBS_DIM + 16
+    assert torch.equal(sac.actor.features.B, sac.critic.features.B)
+    losses = sac.update(_batch())
+    assert all(bool(torch.isfinite(v)) for v in losses.values())
+    parts = policy_parts(sac.actor, sac.obs_norm, True)
+    assert parts["fourier"] == (8, 2.0)
+    again = PolicyNet.from_parts(OBS_DIM, ACTION_DIM, parts)
+    torch.testing.assert_close(again(x), sac.act(x, deterministic=True), rtol=0, atol=0)
+    plain = policy_parts(_sac().actor, _sac().obs_norm, True)
+    del plain["fourier"]
+    assert isinstance(PolicyNet.from_parts(OBS_DIM, ACTION_DIM, plain).actor.features, torch.nn.Identity)
+    for bad in ({"fourier_features": -1}, {"fourier_scale": 0.0}, {"fourier_features": 2.5}):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            SACConfig(**bad)
 
 
 def test_compiled_update_matches_eager() -> None:

@@ -61,6 +61,14 @@ class SACConfig:
     obs_clip: float = 10.0
     """Standardised observations are clipped to [-obs_clip, obs_clip]."""
 
+    fourier_features: int = 0
+    """Random Fourier features of the (standardised) observation as the networks' extra inputs
+    (``networks.FourierFeatures``): this many frequencies, a sine and a cosine each; 0: the observation
+    alone (the usual SAC)."""
+
+    fourier_scale: float = 1.0
+    """Standard deviation of the Fourier features' frequencies, in cycles per standardised unit (> 0)."""
+
     updates_per_step: float = 1.0
     """Gradient updates per vectorised env step (one step of all ``num_envs`` envs). May be fractional
     (0.25: one update every four steps) or above one; the fraction is carried over between steps."""
@@ -90,7 +98,9 @@ class SACConfig:
 
     def __post_init__(self) -> None:
         validate.widths(self, "hidden")
-        validate.positive(self, "init_alpha", "obs_clip", "lr")  # a learning rate of 0 would train nothing
+        # a learning rate of 0 would train nothing
+        validate.positive(self, "init_alpha", "obs_clip", "lr", "fourier_scale")
+        validate.integer_at_least(self, 0, "fourier_features")
         validate.in_interval(self, "gamma", 0.0, 1.0, closed_high=False)
         validate.in_interval(self, "tau", 0.0, 1.0, closed_low=False)
         validate.integer_at_least(self, 1, "batch_size", "buffer_size")
@@ -104,6 +114,11 @@ class SACConfig:
             validate.finite(self, "target_entropy")
         validate.boolean(self, "learn_alpha", "normalize_obs", "autotune")
         validate.integer_at_least(self, 0, "seed")
+
+
+def fourier(config: SACConfig) -> tuple[int, float] | None:
+    """The networks' Fourier input (``networks.Fourier``) of ``config``: None without features."""
+    return (config.fourier_features, config.fourier_scale) if config.fourier_features else None
 
 
 def resolve_update_mode(mode: str, device: torch.device, data_parallel: bool = False) -> str:

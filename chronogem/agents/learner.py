@@ -24,7 +24,7 @@ import torch
 from torch import Tensor, nn
 
 from chronogem.agents import losses
-from chronogem.agents.config import SACConfig
+from chronogem.agents.config import SACConfig, fourier
 from chronogem.agents.networks import Actor, Critic, RunningNorm
 
 Batch = dict[str, Tensor]  # ReplayBuffer.FIELDS -> (batch, ...) tensors
@@ -63,8 +63,8 @@ class SAC:
         self.device = torch.device(device) if device is not None else torch.device("cpu")
         self.target_entropy = float(-action_dim if config.target_entropy is None else config.target_entropy)
         self.actor = Actor(obs_dim, action_dim, config.hidden, torch.as_tensor(action_low),
-                           torch.as_tensor(action_high)).to(self.device)
-        self.critic = Critic(obs_dim, action_dim, config.hidden).to(self.device)
+                           torch.as_tensor(action_high), fourier(config)).to(self.device)
+        self.critic = Critic(obs_dim, action_dim, config.hidden, fourier(config)).to(self.device)
         self.target_critic = copy.deepcopy(self.critic).requires_grad_(False)
         self.log_alpha = nn.Parameter(torch.tensor(math.log(config.init_alpha), device=self.device))
         self.obs_norm = RunningNorm(obs_dim, config.obs_clip, tie=obs_tie).to(self.device)

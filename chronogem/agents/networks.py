@@ -1,5 +1,5 @@
-"""The networks of SAC: the running observation normaliser, the tanh-squashed Gaussian actor and the twin
-critics evaluated as one stacked MLP."""
+"""The networks of SAC: the running observation normaliser, optional random Fourier features of the
+normalised observation, the tanh-squashed Gaussian actor and the twin critics evaluated as one stacked MLP."""
 
 from __future__ import annotations
 
@@ -89,6 +89,50 @@ class RunningNorm(nn.Module):
 # --------------------------------------------------------------------------------------------------------
 
 
+class FourierFeatures(nn.Module):
+    """x (..., dim) -> [x, sin(2 pi x B), cos(2 pi x B)] (..., dim + 2 num), B (dim, num) drawn once from
+    N(0, scale^2) (Tancik et al. 2020, "Fourier features let networks learn high frequency functions").
+
+    A ReLU network of its raw inputs is slow to learn functions that change sharply with them (its spectral
+    bias): in the maze, whether a move is refused changes within a unit of a wall's face, a hundredth of the
+    square. The features hand it frequencies up to about ``3 * scale`` cycles per (standardised) unit; ``x``
+    itself stays, for the smooth part. B is a saved buffer, drawn from a generator of fixed seed, so that the
+    actor and the critics of one learner see the same features.
+    """
+
+    SEED = 0x5EED
+
+    def __init__(self, dim: int, num: int, scale: float):
+        super().__init__()
+        if dim < 1 or num < 1 or not (math.isfinite(scale) and scale > 0):
+            raise ValueError(f"FourierFeatures: need dim >= 1, num >= 1 and a finite scale > 0, got {dim}, {num}, "
+                             f"{scale}")
+        self.dim, self.num, self.scale = dim, num, float(scale)
+        generator = torch.Generator().manual_seed(self.SEED)
+        self.register_buffer("B", torch.randn(dim, num, generator=generator) * self.scale)
+
+    @property
+    def out_dim(self) -> int:
+        return self.dim + 2 * self.num
+
+    def forward(self, x: Tensor) -> Tensor:
+        angle = (2.0 * math.pi) * (x @ self.B.to(x.dtype))
+        return torch.cat([x, torch.sin(angle), torch.cos(angle)], dim=-1)
+
+
+Fourier = tuple[int, float]
+"""(num, scale) of a ``FourierFeatures`` input layer."""
+
+
+def input_layer(obs_dim: int, fourier: Fourier | None) -> nn.Module:
+    """What the networks put before their first linear layer: Fourier features, or nothing."""
+    return FourierFeatures(obs_dim, *fourier) if fourier is not None else nn.Identity()
+
+
+def input_width(obs_dim: int, fourier: Fourier | None) -> int:
+    return obs_dim + 2 * fourier[0] if fourier is not None else obs_dim
+
+
 def mlp(in_dim: int, hidden: tuple[int, ...], out_dim: int) -> nn.Sequential:
     """A ReLU multilayer perceptron with the given hidden widths and a linear output."""
     layers: list[nn.Module] = []
@@ -110,17 +154,19 @@ class Actor(nn.Module):
     The network outputs a mean and a log standard deviation per action coordinate; the log standard
     deviation is squashed smoothly into [LOG_STD_MIN, LOG_STD_MAX] (a tanh rather than a hard clamp, so its
     gradient never vanishes at the bounds). Takes observations as the networks see them (already
-    normalised: ``SAC`` does that).
+    normalised: ``SAC`` does that), through ``fourier`` features if given.
     """
 
-    def __init__(self, obs_dim: int, action_dim: int, hidden: tuple[int, ...], low: Tensor, high: Tensor):
+    def __init__(self, obs_dim: int, action_dim: int, hidden: tuple[int, ...], low: Tensor, high: Tensor,
+                 fourier: Fourier | None = None):
         super().__init__()
         low = torch.as_tensor(low, dtype=torch.float32).reshape(action_dim)
         high = torch.as_tensor(high, dtype=torch.float32).reshape(action_dim)
         if not bool(torch.all(high > low)):
             raise ValueError(f"Actor: action bounds need high > low, got low={low.tolist()} high={high.tolist()}")
-        self.action_dim = action_dim
-        self.net = mlp(obs_dim, hidden, 2 * action_dim)
+        self.obs_dim, self.action_dim, self.fourier = obs_dim, action_dim, fourier
+        self.features = input_layer(obs_dim, fourier)
+        self.net = mlp(input_width(obs_dim, fourier), hidden, 2 * action_dim)
         self.register_buffer("low", low)
         self.register_buffer("high", high)
         self.register_buffer("scale", (high - low) / 2)
@@ -128,7 +174,7 @@ class Actor(nn.Module):
 
     def _mean_log_std(self, obs: Tensor) -> tuple[Tensor, Tensor]:
         # .float(): under bf16 autocast the products are bf16; the squashing and log-density stay float32.
-        mean, raw = self.net(obs).float().chunk(2, dim=-1)
+        mean, raw = self.net(self.features(obs)).float().chunk(2, dim=-1)
         log_std = LOG_STD_MIN + 0.5 * (LOG_STD_MAX - LOG_STD_MIN) * (torch.tanh(raw) + 1.0)
         return mean, log_std
 
@@ -169,12 +215,14 @@ class _StackedLinear(nn.Module):
 
 class Critic(nn.Module):
     """Twin Q networks Q1, Q2 over (observation, action). Both networks are evaluated together as one
-    stacked MLP (a batched matmul per layer instead of two kernels), with independent weights."""
+    stacked MLP (a batched matmul per layer instead of two kernels), with independent weights. The
+    observation goes through ``fourier`` features if given (the action does not)."""
 
-    def __init__(self, obs_dim: int, action_dim: int, hidden: tuple[int, ...]):
+    def __init__(self, obs_dim: int, action_dim: int, hidden: tuple[int, ...], fourier: Fourier | None = None):
         super().__init__()
+        self.features = input_layer(obs_dim, fourier)
         layers: list[nn.Module] = []
-        in_dim = obs_dim + action_dim
+        in_dim = input_width(obs_dim, fourier) + action_dim
         for width in hidden:
             layers += [_StackedLinear(2, in_dim, width), nn.ReLU()]
             in_dim = width
@@ -183,7 +231,7 @@ class Critic(nn.Module):
 
     def forward(self, obs: Tensor, action: Tensor) -> tuple[Tensor, Tensor]:
         """(batch,) Q1 and (batch,) Q2 of observations (batch, obs_dim) and actions (batch, action_dim)."""
-        x = torch.cat([obs, action], dim=-1)
+        x = torch.cat([self.features(obs), action], dim=-1)
         q = self.net(x.expand(2, *x.shape)).float().squeeze(-1)  # (2, batch), float32 under autocast too
         return q[0], q[1]
 

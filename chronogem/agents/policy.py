@@ -33,7 +33,8 @@ def policy_parts(actor: Actor, obs_norm: RunningNorm, normalize_obs: bool) -> di
             "action_low": actor.low.detach().cpu(), "action_high": actor.high.detach().cpu(),
             "actor": {k: v.detach().cpu() for k, v in actor.state_dict().items()},
             "obs_norm": {k: v.detach().cpu() for k, v in obs_norm.state_dict().items()},
-            "obs_clip": obs_norm.clip, "obs_tie": obs_norm.tie, "normalize_obs": bool(normalize_obs)}
+            "obs_clip": obs_norm.clip, "obs_tie": obs_norm.tie, "normalize_obs": bool(normalize_obs),
+            "fourier": actor.fourier}
 
 
 class PolicyNet(nn.Module):
@@ -53,7 +54,7 @@ class PolicyNet(nn.Module):
 
     @property
     def in_dim(self) -> int:
-        return self.actor.net[0].in_features
+        return self.actor.obs_dim
 
     @property
     def action_dim(self) -> int:
@@ -81,7 +82,9 @@ class PolicyNet(nn.Module):
         """The policy of ``policy_parts`` output (read back from a file); a part that does not fit is a
         ValueError that starts with ``what``."""
         try:
-            actor = Actor(in_dim, action_dim, tuple(parts["hidden"]), parts["action_low"], parts["action_high"])
+            fourier = parts.get("fourier")  # absent from files written before the features existed
+            actor = Actor(in_dim, action_dim, tuple(parts["hidden"]), parts["action_low"], parts["action_high"],
+                          (int(fourier[0]), float(fourier[1])) if fourier is not None else None)
             actor.load_state_dict(parts["actor"])
             tie = parts.get("obs_tie")
             norm = RunningNorm(in_dim, parts["obs_clip"], tie=tuple(tie) if tie is not None else None)
