@@ -124,13 +124,12 @@ Fourier = tuple[int, float]
 """(num, scale) of a ``FourierFeatures`` input layer."""
 
 
-def input_layer(obs_dim: int, fourier: Fourier | None) -> nn.Module:
-    """What the networks put before their first linear layer: Fourier features, or nothing."""
-    return FourierFeatures(obs_dim, *fourier) if fourier is not None else nn.Identity()
-
-
-def input_width(obs_dim: int, fourier: Fourier | None) -> int:
-    return obs_dim + 2 * fourier[0] if fourier is not None else obs_dim
+def input_layer(obs_dim: int, fourier: Fourier | None) -> tuple[nn.Module, int]:
+    """What the networks put before their first linear layer (Fourier features, or nothing) and its width."""
+    if fourier is None:
+        return nn.Identity(), obs_dim
+    features = FourierFeatures(obs_dim, *fourier)
+    return features, features.out_dim
 
 
 def mlp(in_dim: int, hidden: tuple[int, ...], out_dim: int) -> nn.Sequential:
@@ -165,8 +164,8 @@ class Actor(nn.Module):
         if not bool(torch.all(high > low)):
             raise ValueError(f"Actor: action bounds need high > low, got low={low.tolist()} high={high.tolist()}")
         self.obs_dim, self.action_dim, self.fourier = obs_dim, action_dim, fourier
-        self.features = input_layer(obs_dim, fourier)
-        self.net = mlp(input_width(obs_dim, fourier), hidden, 2 * action_dim)
+        self.features, width = input_layer(obs_dim, fourier)
+        self.net = mlp(width, hidden, 2 * action_dim)
         self.register_buffer("low", low)
         self.register_buffer("high", high)
         self.register_buffer("scale", (high - low) / 2)
@@ -220,9 +219,9 @@ class Critic(nn.Module):
 
     def __init__(self, obs_dim: int, action_dim: int, hidden: tuple[int, ...], fourier: Fourier | None = None):
         super().__init__()
-        self.features = input_layer(obs_dim, fourier)
+        self.features, width = input_layer(obs_dim, fourier)
         layers: list[nn.Module] = []
-        in_dim = input_width(obs_dim, fourier) + action_dim
+        in_dim = width + action_dim
         for width in hidden:
             layers += [_StackedLinear(2, in_dim, width), nn.ReLU()]
             in_dim = width
