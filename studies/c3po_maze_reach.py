@@ -7,8 +7,8 @@ points reached and the rooms.
 
 Writes OUT/reach.png, OUT/paths.png (seed 0's paths toward a few goals of each room), OUT/reach.json and
 OUT/reach.md. The goals are the run's own held-out split (its seed
-and sizes), the episode its training length, the actions deterministic, 3 env seeds (the maze's start
-noise).
+and sizes), the episode its training length, the actions deterministic (``--sample-actions``: drawn from
+the policy, as in training; torch seeded 0), 3 env seeds (the maze's start noise).
 """
 
 from __future__ import annotations
@@ -35,7 +35,8 @@ def run_config(run: str):
         return config_from_dict(json.load(f)["config"])
 
 
-def closest_points(run: str, goals_path: str, seeds: tuple[int, ...]) -> dict[str, np.ndarray]:
+def closest_points(run: str, goals_path: str, seeds: tuple[int, ...],
+                   sample: bool = False) -> dict[str, np.ndarray]:
     """(seeds, G, 2) closest points reached, (seeds, G) their squared distances, (G, 2) the goals; the
     progress along the walls (seeds, G): 1 - the shortest path length left at the best point / the start's
     (0: never nearer than the start, 1: at the goal); seed 0's paths (T + 1, G, 2)."""
@@ -53,6 +54,8 @@ def closest_points(run: str, goals_path: str, seeds: tuple[int, ...]) -> dict[st
     _, eval_goals, overrides = goal_split("maze", goals_path, config)
     env = envs.make("maze", **overrides)
     policy = load_policy(run)
+    policy.net.deterministic = not sample
+    torch.manual_seed(0)
     evaluator = make_evaluator(env, eval_goals.obs, config.episode_length, jax.random.key(0))
     act = flat_policy(policy, evaluator.task)
     task = evaluator.task
@@ -90,12 +93,14 @@ def main() -> None:
     p.add_argument("--run", required=True, help="a `c3po train` folder on the maze")
     p.add_argument("--goals", required=True, help="its goal file")
     p.add_argument("--out", required=True)
+    p.add_argument("--sample-actions", action="store_true", help="actions drawn from the policy, not its mean")
     args = p.parse_args()
     from chronogem.files import write_text as write_atomic, write_json
     from chronogem.report import device_name, markdown_table, provenance
 
     seeds = (0, 1, 2)
-    r = closest_points(args.run, args.goals, seeds)
+    r = closest_points(args.run, args.goals, seeds, sample=args.sample_actions)
+    actions = "sampled actions" if args.sample_actions else "deterministic actions"
     env, goals, dist, thresholds = r["env"], r["goals"], r["distance"], r["eps"]
     names = [n for n, _ in env.config.rooms] + ["corridor"]
     room = np.asarray(env.room_index(goals))  # (G,), -1: no room
@@ -114,12 +119,13 @@ def main() -> None:
     write_json(os.path.join(args.out, "reach.json"), {"device": device_name(), "run": args.run, "seeds": list(seeds),
                                                       "episode_length": r["steps"], "per_room": per_room,
                                                       "all": overall, "eps": list(thresholds),
+                                                      "actions": actions,
                                                       **provenance({"policy": args.run, "goals": args.goals})},
                sort_keys=True)
     header = ["room of the goal", "goals"] + [f"reached within eps {e:g}" for e in thresholds] + ["progress"]
     write_atomic(os.path.join(args.out, "reach.md"),
                  f"# C3PO on the maze: held-out goals reached, by room\n\n{device_name()}; run `{args.run}`; one "
-                 f"episode of {r['steps']} steps per goal and env seed ({len(seeds)} seeds), deterministic actions; "
+                 f"episode of {r['steps']} steps per goal and env seed ({len(seeds)} seeds), {actions}; "
                  f"success: the closest squared distance below eps (maze units^2); progress: 1 - the shortest path "
                  f"around the walls left at the episode's best point / the start's (0: never nearer than the start "
                  f"along the walls, 1: at the goal), mean over goals and seeds.\n\n" + markdown_table(header, rows))
