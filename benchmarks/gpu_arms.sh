@@ -16,6 +16,8 @@
 #
 # ARM is one word NAME:ENV:GOALS:OPTIONS, OPTIONS being `c3po train` options (quote the word), e.g.
 #   "walker_b:walker2d:benchmarks/results/walker2d_goals.npz:--lr 3e-4 --hidden 256,256 --observe-velocity"
+# NAME@OTHER starts the arm NAME once the arm OTHER has ended (its ARMS_DIR/OTHER.done, holding its exit
+# status): runs one after another have the GPU each to itself, so that the first reaches its length sooner.
 # Every arm also gets --no-progress --no-tensorboard --checkpoint-every 0 --no-checkpoint-replay and
 # ARMS_ARGS (default: --eval-every 500000 --log-every 250000). The arms run in ARMS_DIR (default
 # /tmp/c3po_arms, kept on the machine). An arm whose GOALS file does not exist yet (a set still running) waits
@@ -35,7 +37,8 @@ D=${ARMS_DIR:-/tmp/c3po_arms}
 mkdir -p "$OUT" "$D"
 # The patterns match from the start of a command line: a looser one also matches the shell of whoever runs
 # this script with those words in its own command (the device tool's), and `stop` would then kill it.
-WORKING='^python -m (c3po\.cli (train|expert)|chronogem\.cli (compare|explore)) '
+# A path before python (a pyenv shim execs the interpreter by its full path) still matches.
+WORKING='^([^ ]*/)?python[0-9.]* -m (c3po\.cli (train|expert)|chronogem\.cli (compare|explore)) '
 WAITING='^bash -c arm_waits='
 RUNNING="$WORKING|$WAITING"
 export PYTHONUNBUFFERED=1 XLA_PYTHON_CLIENT_PREALLOCATE=false TORCHINDUCTOR_COMPILE_THREADS=${TORCHINDUCTOR_COMPILE_THREADS:-1}
@@ -100,14 +103,18 @@ case "$cmd" in
     seconds=${1:?start needs SECONDS}; shift
     for arm in "$@"; do
         IFS=: read -r name env goals options <<< "$arm"
-        [ -n "$name" ] && [ -n "$env" ] && [ -n "$goals" ] || { echo "bad arm $arm (NAME:ENV:GOALS:OPTIONS)"; exit 2; }
-        # arm_waits names the waiting shell for watch's pgrep; the goal file is written by rename, whole
+        after=""; case "$name" in *@*) after=$D/${name#*@}.done; name=${name%@*} ;; esac
+        [ -n "$name" ] && [ -n "$env" ] && [ -n "$goals" ] || { echo "bad arm $arm (NAME[@OTHER]:ENV:GOALS:OPTIONS)"; exit 2; }
+        rm -f "$D/$name.done"
+        # arm_waits names the waiting shell for watch's pgrep (and stop's pkill, so that no waiting arm starts
+        # after a stop); the goal file is written by rename, whole; the shell stays to write NAME.done
         # shellcheck disable=SC2016
-        setsid nohup bash -c 'arm_waits=1; until [ -f "$1" ]; do sleep 5; done; shift; exec "$@"' arm "$goals" \
+        setsid nohup bash -c 'arm_waits=1; until [ -f "$1" ] && { [ -z "$2" ] || [ -f "$2" ]; }; do sleep 5; done
+            done_file=$3; shift 3; "$@"; echo $? > "$done_file"' arm "$goals" "$after" "$D/$name.done" \
             python -m c3po.cli train --env "$env" --goals "$goals" --out "$D/$name" --no-progress --no-tensorboard \
             ${ARMS_ARGS:---checkpoint-every 1000000 --no-checkpoint-replay --eval-every 500000 --log-every 250000} \
             $options > "$D/$name.log" 2>&1 < /dev/null &
-        echo "started $name: $env on $goals$([ -f "$goals" ] || echo " (waits for it)"), $options"
+        echo "started $name: $env on $goals$([ -f "$goals" ] || echo " (waits for it)")${after:+ after ${after##*/}}, $options"
     done
     watch "$seconds"; pack ;;
   sets)

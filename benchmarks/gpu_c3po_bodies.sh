@@ -25,6 +25,8 @@
 #   bash benchmarks/gpu_c3po_bodies.sh humanoid SECONDS  that humanoid set alone, and C3PO on it once it is written
 #   bash benchmarks/gpu_c3po_bodies.sh long2 SECONDS   C3PO on that humanoid set (waits for it) and ant from eps
 #                                                      2000 (../c3po_ant_initial_eps_cpu_2026-12-24/), 30M steps each
+#   bash benchmarks/gpu_c3po_bodies.sh long3 SECONDS   walker2d on ChronoGEM's walker2d set to 30M env steps, then
+#                                                      (alone on the GPU after it) C3PO on the committed humanoid set
 #   bash benchmarks/gpu_arms.sh watch SECONDS          the next calls, on the warm machine
 #   bash benchmarks/gpu_arms.sh stop                   SIGINT what still runs, pack with the policies
 #
@@ -35,7 +37,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 D=${ARMS_DIR:-/tmp/c3po_arms}
 R=benchmarks/results
-OPTS="--observe-velocity --precision bf16 --lr 3e-4 --hidden 256,256 --steps ${STEPS:-5000000}"
+OPTS="--observe-velocity --precision bf16 --lr 3e-4 --hidden 256,256 --steps ${STEPS:-5000000} ${ARM_OPTS_EXTRA:-}"
 CHEETAH_GOALS=$D/sets_halfcheetah_chronogem/goals/explore_scale_halfcheetah_gpu_tempered_goals.npz
 halfcheetah_set() {  # ChronoGEM's halfcheetah set, detached, with the settings of hopper's and ant's committed sets
   mkdir -p "$D/sets_halfcheetah_chronogem"
@@ -98,11 +100,16 @@ if [ "${1:-}" = long2 ]; then
   exec bash benchmarks/gpu_arms.sh start "${2:-500}" "$HUMANOID_ARM" \
       "a_eps2000:ant:$R/explore_scale_ant_gpu_tempered_goals.npz:$OPTS --steps 30000000 --initial-eps 2000"
 fi
+if [ "${1:-}" = long3 ]; then  # one arm at a time: walker2d reaches 30M in about 15 minutes alone (3.6e4 env steps/s)
+  exec bash benchmarks/gpu_arms.sh start "${2:-500}" \
+      "w_chronogem_long:walker2d:$R/explore_scale_walker2d_gpu_default_goals.npz:$OPTS --steps ${WALKER_STEPS:-30000000}" \
+      "u_chronogem_long@w_chronogem_long:humanoid:$R/explore_humanoid_gpu_h200_goals.npz:$OPTS --steps 30000000 ${HUMANOID_ARM_OPTS:-}"
+fi
 if [ "${1:-}" = walker2d ]; then  # walker2d on RND's and SMM's committed sets: the 4 x 4 cross-validation's last two
   exec bash benchmarks/gpu_arms.sh start "${2:-500}" "w_rnd:walker2d:$R/rnd_walker2d_goals.npz:$OPTS" \
       "w_smm:walker2d:$R/smm_walker2d_goals.npz:$OPTS"
 fi
-[ "${1:-}" = start ] || { echo "usage: $0 start|rest|strong|walker2d|long|humanoid|long2 SECONDS" >&2; exit 2; }
+[ "${1:-}" = start ] || { echo "usage: $0 start|rest|strong|walker2d|long|humanoid|long2|long3 SECONDS" >&2; exit 2; }
 bash benchmarks/gpu_arms.sh sets hopper:rnd hopper:smm walker2d:random walker2d:rnd walker2d:smm
 arms=("w_chronogem:walker2d:$R/explore_scale_walker2d_gpu_default_goals.npz:$OPTS"
       "h_chronogem:hopper:$R/explore_scale_hopper_gpu_tempered_goals.npz:$OPTS"
