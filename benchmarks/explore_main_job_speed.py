@@ -23,7 +23,9 @@ for each seed asked (variants take turns within a seed, so that the machine's dr
 - nflows_eager: the same, eager;
 - grid_N2048: a smoothed histogram of 128 x 128 cells, a kernel of one cell (``density.grid``), fitted in
   closed form each step, N = 2048;
-- grid: the same at N = 4096 (the maze's defaults).
+- grid: the same at N = 4096 (the maze's defaults);
+- grid_slide: the same under the "slide" collision rule (a blocked move keeps its part along the wall's
+  face; the sets C3PO's maze recipe trains on).
 ``--merge DIR...`` writes one report over earlier calls (more seeds in a later call).
 ``--before-root DIR`` runs ``before`` from another checkout (e.g. one made by ``git archive REV chronogem |
 tar -x -C DIR``), so that "before" is the code before a change to the flow itself; the others always run
@@ -70,6 +72,7 @@ VARIANTS = {  # every option spelled out, so that a change of the maze's default
     "nflows_eager": [*NFLOWS, "--fit-epochs", "4", "--lr", "1e-3"],
     "grid_N2048": [*GRID, "--num-states", "2048"],
     "grid": [*GRID, "--num-states", "4096"],
+    "grid_slide": [*GRID, "--num-states", "4096", "--env-overrides", "collision=slide"],
 }
 
 

@@ -35,7 +35,7 @@ CLI_CASES: list[tuple[str, str, tuple[str, ...]]] = [
     ("chronogem", "explore --density-hparams lr=1", ("density_hparams", "lr")),
     ("chronogem", "explore --env-overrides start_noise=-5", ("start_noise", ">= 0")),
     ("chronogem", "explore --env-overrides wals=[]", ("override", "wals")),
-    ("chronogem", "explore --env-overrides collision=slide", ("collision", "'stay'")),
+    ("chronogem", "explore --env-overrides collision=bounce", ("collision", "'stay'")),
     ("chronogem", "explore --env-overrides foo", ("--env-overrides", "name=value")),
     ("chronogem", "explore --score-chunk 0", ("score_chunk",)),
     ("chronogem", "explore --num-states 0", ("num_states", ">= 1")),

@@ -12,6 +12,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from chronogem import envs
+from chronogem.envs.core import State
 from chronogem.envs.maze import COLLISIONS, DEFAULT_ROOMS, DEFAULT_WALLS, Maze, MazeConfig
 
 MAZE = Maze()
@@ -57,7 +58,15 @@ def _check_move(x: float, y: float, dx: float, dy: float, collision: str) -> Non
     d = np.asarray([[dx, dy]], np.float32)
     q = np.asarray(_MOVES[collision](p, d))
     assert not bool(MAZE.in_wall(q)[0]), f"{p} + ({dx}, {dy}) landed in a wall at {q}"
-    assert not _segment_touches_wall(p[0].astype(np.float64), q[0].astype(np.float64))
+    p64, q64 = p[0].astype(np.float64), q[0].astype(np.float64)
+    if collision == "slide":  # the straight segment, or the two parts, x then y
+        corner = np.asarray([q64[0], p64[1]])
+        assert not _segment_touches_wall(p64, q64) or not (
+            _segment_touches_wall(p64, corner) or _segment_touches_wall(corner, q64)), (p, d, q)
+        assert np.allclose(q, p + d, atol=1e-6) or all(
+            np.isclose(q[0, i], p[0, i], atol=1e-6) or np.isclose(q[0, i], p[0, i] + d[0, i], atol=1e-6) for i in range(2))
+    else:
+        assert not _segment_touches_wall(p64, q64)
     assert np.all(np.abs(q - p) <= np.abs([dx, dy]) + 1e-5)  # never moves further than asked
     if collision == "stay":  # all or nothing: the whole move, or none of it
         assert np.array_equal(q, p) or np.allclose(q, p + d, atol=1e-6), (p, d, q)
@@ -170,6 +179,30 @@ def test_walls_block_a_straight_dash(collision: str) -> None:
         assert end[0] == pytest.approx(11.0, abs=1e-4) and abs(end[1]) < 1e-4
 
 
+def test_a_move_into_a_wall_slides_along_it_under_slide() -> None:
+    """Closed form: pushing down-left into the 20-unit wall's face keeps the downward part; a push into a
+    corner keeps nothing; a free move is the whole move, as under the other rules."""
+    p = np.asarray([[11.0, -80.0], [11.0, 0.0], [-99.5, -99.5], [50.0, 0.0]], np.float32)
+    d = np.asarray([[-1.0, -1.0], [-1.0, 0.5], [-1.0, -1.0], [0.3, -0.7]], np.float32)
+    q = np.asarray(_MOVES["slide"](p, d))
+    np.testing.assert_allclose(q, [[11.0, -81.0], [11.0, 0.5], [-99.5, -99.5], [50.3, -0.7]], atol=1e-5)
+    np.testing.assert_allclose(np.asarray(_MOVES["stay"](p, d))[:3], p[:3])  # "stay" takes none of them
+
+
+def test_one_push_down_left_reaches_the_second_room_under_slide() -> None:
+    """The same action (-1, -1) from the 20-unit wall's face, 150 times: under "slide" the point slides down
+    the face, into the corridor and through it into the second room; under "stay" it never moves."""
+    ends = {}
+    for rule in ("slide", "stay"):
+        s = State(physics={"pos": jnp.asarray([[11.0, -80.0]], jnp.float32)}, obs=jnp.zeros((1, 2)))
+        step = jax.jit(RULES[rule].step)
+        for _ in range(150):
+            s = step(s, jnp.asarray([[-1.0, -1.0]], jnp.float32))
+        ends[rule] = np.asarray(s.physics["pos"])
+    assert MAZE.config.rooms[int(MAZE.room_index(ends["slide"])[0])][0] == "second"
+    np.testing.assert_array_equal(ends["stay"], [[11.0, -80.0]])
+
+
 def test_random_walk_rarely_leaves_the_start_room() -> None:
     """1000 uniform random steps from the start: the walkers stay in the start room (the measured
     fraction is recorded by studies/maze_random_walk.py)."""
@@ -190,7 +223,7 @@ def test_user_layout_and_bad_layouts() -> None:
     with pytest.raises(ValueError, match="min < max"):
         Maze(MazeConfig(walls=((1.0, 0.0, 0.0, 1.0),)))
     with pytest.raises(ValueError, match="collision"):
-        Maze(MazeConfig(collision="slide"))
+        Maze(MazeConfig(collision="bounce"))
 
 
 def test_noisy_start_stays_free() -> None:

@@ -2,8 +2,9 @@
 
 Walls are axis-aligned rectangles (the outer border is four more walls). A move whose straight segment
 would enter a wall is not taken: the point stays where it is (``MazeConfig.collision="stay"``, the
-default); ``"stop"`` instead moves it along the segment to just short of the wall. Either way no move
-ever crosses a wall. The paper does not say which; the choice matters to ChronoGEM. Under "stop" every
+default); ``"stop"`` instead moves it along the segment to just short of the wall; ``"slide"`` takes it
+axis by axis, keeping the part along a wall's face (each part whole or not at all). No move ever crosses a
+wall. The paper does not say which; the choice matters to ChronoGEM. Under "stop" every
 blocked move lands on the same line just off the wall's face (on the point of a corner), so blocked
 candidates pile up there. A smooth density model cannot see such a concentration, so it does not
 down-weight it, and the population collapses onto walls and corners. Measured on the default layout at
@@ -66,7 +67,7 @@ COMPACT_LAYOUT = dict(
 )
 
 # What a blocked move does (MazeConfig.collision).
-COLLISIONS = ("stay", "stop")
+COLLISIONS = ("stay", "stop", "slide")
 
 # How far short of a wall a blocked move stops. Much larger than float32 rounding at |x| = 100
 # (about 8e-6), so the stopped point is strictly outside the wall.
@@ -94,9 +95,10 @@ class MazeConfig:
     ``start``)."""
 
     collision: str = "stay"
-    """What a move that would enter a wall does: "stay" (not taken: the point keeps its position) or
-    "stop" (go along it and stop just short of the wall; see the module docstring for why it is not the
-    default)."""
+    """What a move that would enter a wall does: "stay" (not taken: the point keeps its position), "stop"
+    (go along it and stop just short of the wall; see the module docstring for why it is not the default)
+    or "slide" (taken axis by axis, x then y, each part whole or not at all: the part along a wall's face
+    is kept, so that a move into a wall slides along it)."""
 
     def __post_init__(self) -> None:
         validate.require(self, "walls", lambda v: all(_is_rect(w) for w in v),
@@ -202,15 +204,30 @@ class Maze:
         fraction of an ulp outside) passes the segment test, but the rounded point lies on the closed
         wall, where every later move would count as entering it and the point would be stuck for good.
         Points that start free therefore stay free."""
+        if self.config.collision == "slide":
+            # A blocked move is taken axis by axis, x then y, each part whole or not at all: the part along a
+            # wall's face is kept, the part into it dropped. Each part keeps the point free, as under "stay".
+            whole, taken = self._move_or_stay(pos, delta)
+            along_x, _ = self._move_or_stay(pos, delta * jnp.asarray([1.0, 0.0], delta.dtype))
+            by_axes, _ = self._move_or_stay(along_x, delta * jnp.asarray([0.0, 1.0], delta.dtype))
+            return jnp.where(taken[:, None], whole, by_axes)
+        if self.config.collision == "stay":
+            return self._move_or_stay(pos, delta)[0]
         walls = jnp.asarray(self.walls)
         t_hit = jnp.min(_segment_entry(pos, delta, walls[:, :2], walls[:, 2:]), axis=-1)
-        if self.config.collision == "stay":
-            t = jnp.where(jnp.isinf(t_hit), 1.0, 0.0)
-        else:
-            backoff = _BACKOFF / jnp.maximum(jnp.linalg.norm(delta, axis=-1), 1e-12)
-            t = jnp.where(jnp.isinf(t_hit), 1.0, jnp.clip(t_hit - backoff, 0.0, 1.0))
+        backoff = _BACKOFF / jnp.maximum(jnp.linalg.norm(delta, axis=-1), 1e-12)
+        t = jnp.where(jnp.isinf(t_hit), 1.0, jnp.clip(t_hit - backoff, 0.0, 1.0))
         end = pos + t[:, None] * delta
         return jnp.where(self.in_wall(end)[:, None], pos, end)
+
+    def _move_or_stay(self, pos: jax.Array, delta: jax.Array) -> tuple[jax.Array, jax.Array]:
+        """The "stay" rule: (num, 2) ``pos + delta`` where the straight segment enters no wall and its
+        float32 end is free, else ``pos``; and (num,) whether the move was taken."""
+        walls = jnp.asarray(self.walls)
+        t_hit = jnp.min(_segment_entry(pos, delta, walls[:, :2], walls[:, 2:]), axis=-1)
+        end = pos + delta
+        taken = jnp.isinf(t_hit) & ~self.in_wall(end)
+        return jnp.where(taken[:, None], end, pos), taken
 
     def step(self, state: State, action: jax.Array) -> State:
         action = clip_actions(self, action)
