@@ -37,9 +37,10 @@ D=${ARMS_DIR:-/tmp/c3po_arms}
 mkdir -p "$OUT" "$D"
 # The patterns match from the start of a command line: a looser one also matches the shell of whoever runs
 # this script with those words in its own command (the device tool's), and `stop` would then kill it.
-# A path before python (a pyenv shim execs the interpreter by its full path) still matches.
-WORKING='^([^ ]*/)?python[0-9.]* -m (c3po\.cli (train|expert)|chronogem\.cli (compare|explore)) '
-WAITING='^bash -c arm_waits='
+# A path before python (a pyenv shim execs the interpreter by its full path) still matches; only commands
+# that write under ARMS_DIR are this script's (another run of c3po on the machine is left alone).
+WORKING="^([^ ]*/)?python[0-9.]* -m (c3po\\.cli (train|expert)|chronogem\\.cli (compare|explore)) .*$D/"
+WAITING="^bash -c arm_waits=.*$D/"
 RUNNING="$WORKING|$WAITING"
 export PYTHONUNBUFFERED=1 XLA_PYTHON_CLIENT_PREALLOCATE=false TORCHINDUCTOR_COMPILE_THREADS=${TORCHINDUCTOR_COMPILE_THREADS:-1}
 
@@ -88,13 +89,14 @@ EOF
     done
 }
 
-watch() {  # watch SECONDS: report every minute, stop watching early if no arm is left running
-    local end=$(( $(date +%s) + $1 ))
+watch() {  # watch SECONDS: report every minute, stop watching within 5 s once no arm is left running
+    local end=$(( $(date +%s) + $1 )) next=$(( $(date +%s) + 60 ))
     while [ "$(date +%s)" -lt "$end" ]; do
-        sleep $(( end - $(date +%s) < 60 ? (end - $(date +%s) > 0 ? end - $(date +%s) : 0) : 60 ))
-        echo "[$(date +%T)]"; status
-        pgrep -f "$RUNNING" > /dev/null || { echo "no arm is running"; break; }
+        sleep $(( end - $(date +%s) < 5 ? (end - $(date +%s) > 0 ? end - $(date +%s) : 0) : 5 ))
+        pgrep -f "$RUNNING" > /dev/null || { echo "[$(date +%T)]"; status; echo "no arm is running"; return; }
+        [ "$(date +%s)" -lt "$next" ] || { echo "[$(date +%T)]"; status; next=$(( next + 60 )); }
     done
+    echo "[$(date +%T)]"; status
 }
 
 cmd=${1:?usage: $0 start SECONDS ARM... | sets ENV:METHOD... | watch SECONDS | stop}; shift

@@ -27,6 +27,8 @@
 #                                                      2000 (../c3po_ant_initial_eps_cpu_2026-12-24/), 30M steps each
 #   bash benchmarks/gpu_c3po_bodies.sh long3 SECONDS   walker2d on ChronoGEM's walker2d set to 30M env steps, then
 #                                                      (alone on the GPU after it) C3PO on the committed humanoid set
+#   bash benchmarks/gpu_c3po_bodies.sh cheetah SECONDS ChronoGEM's halfcheetah set at gymnasium's strength
+#                                                      (action_scale=1.0, detached) and C3PO on it to 30M env steps
 #   bash benchmarks/gpu_arms.sh watch SECONDS          the next calls, on the warm machine
 #   bash benchmarks/gpu_arms.sh stop                   SIGINT what still runs, pack with the policies
 #
@@ -38,13 +40,15 @@ cd "$(dirname "$0")/.."
 D=${ARMS_DIR:-/tmp/c3po_arms}
 R=benchmarks/results
 OPTS="--observe-velocity --precision bf16 --lr 3e-4 --hidden 256,256 --steps ${STEPS:-5000000} ${ARM_OPTS_EXTRA:-}"
-CHEETAH_GOALS=$D/sets_halfcheetah_chronogem/goals/explore_scale_halfcheetah_gpu_tempered_goals.npz
-halfcheetah_set() {  # ChronoGEM's halfcheetah set, detached, with the settings of hopper's and ant's committed sets
-  mkdir -p "$D/sets_halfcheetah_chronogem"
+CHEETAH_GOALS=$D/sets_halfcheetah_gpu_tempered/goals/explore_scale_halfcheetah_gpu_tempered_goals.npz
+halfcheetah_set() {  # halfcheetah_set [TAG [ENV OVERRIDES]]: ChronoGEM's halfcheetah set, detached, with the
+  # settings of hopper's and ant's committed sets; CHEETAH_SET_OPTS (explore_scale options) appended
+  local tag=${1:-gpu_tempered}
+  mkdir -p "$D/sets_halfcheetah_$tag"
   setsid nohup python benchmarks/explore_scale.py --env halfcheetah --num-states 16384 --raw-steps 0 --save-goals \
-      --tag gpu_tempered --out "$D/sets_halfcheetah_chronogem/goals" \
-      --set 'precision="fp32"' min_ess_fraction=0.5 'resampling="multinomial"' \
-      > "$D/sets_halfcheetah_chronogem.log" 2>&1 < /dev/null &
+      --tag "$tag" --out "$D/sets_halfcheetah_$tag/goals" ${2:+--env-overrides "$2"} \
+      --set 'precision="fp32"' min_ess_fraction=0.5 'resampling="multinomial"' ${CHEETAH_SET_OPTS:-} \
+      > "$D/sets_halfcheetah_$tag.log" 2>&1 < /dev/null &
 }
 if [ "${1:-}" = rest ]; then
   halfcheetah_set
@@ -105,11 +109,16 @@ if [ "${1:-}" = long3 ]; then  # one arm at a time: walker2d reaches 30M in abou
       "w_chronogem_long:walker2d:$R/explore_scale_walker2d_gpu_default_goals.npz:$OPTS --steps ${WALKER_STEPS:-30000000}" \
       "u_chronogem_long@w_chronogem_long:humanoid:$R/explore_humanoid_gpu_h200_goals.npz:$OPTS --steps 30000000 ${HUMANOID_ARM_OPTS:-}"
 fi
+if [ "${1:-}" = cheetah ]; then  # halfcheetah at gymnasium's strength: a set that leaves the start, then 30M on it
+  halfcheetah_set gpu_strong action_scale=1.0
+  exec bash benchmarks/gpu_arms.sh start "${2:-500}" \
+      "c_strong_long:halfcheetah:$D/sets_halfcheetah_gpu_strong/goals/explore_scale_halfcheetah_gpu_strong_goals.npz:$OPTS --steps 30000000 ${CHEETAH_ARM_OPTS:-}"
+fi
 if [ "${1:-}" = walker2d ]; then  # walker2d on RND's and SMM's committed sets: the 4 x 4 cross-validation's last two
   exec bash benchmarks/gpu_arms.sh start "${2:-500}" "w_rnd:walker2d:$R/rnd_walker2d_goals.npz:$OPTS" \
       "w_smm:walker2d:$R/smm_walker2d_goals.npz:$OPTS"
 fi
-[ "${1:-}" = start ] || { echo "usage: $0 start|rest|strong|walker2d|long|humanoid|long2|long3 SECONDS" >&2; exit 2; }
+[ "${1:-}" = start ] || { echo "usage: $0 start|rest|strong|walker2d|long|humanoid|long2|long3|cheetah SECONDS" >&2; exit 2; }
 bash benchmarks/gpu_arms.sh sets hopper:rnd hopper:smm walker2d:random walker2d:rnd walker2d:smm
 arms=("w_chronogem:walker2d:$R/explore_scale_walker2d_gpu_default_goals.npz:$OPTS"
       "h_chronogem:hopper:$R/explore_scale_hopper_gpu_tempered_goals.npz:$OPTS"

@@ -1,7 +1,8 @@
 """benchmarks/gpu_batch.sh's c3po_long stage, chained on the CPU as it is on a GPU machine: each call trains
 under a time limit (SIGINT, then a checkpoint with the replay), the next call resumes from the checkpoint
-kept on the machine, and only metrics, curves, config and policy come back in the packed parts; and
-benchmarks/gpu_carry.sh, which keeps the tree that travels to the machine small."""
+kept on the machine, and only metrics, curves, config and policy come back in the packed parts;
+benchmarks/gpu_arms.sh's arms one after another and its stop; and benchmarks/gpu_carry.sh, which keeps the
+tree that travels to the machine small."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ import io
 import os
 import subprocess
 import tarfile
+import time
 
 import numpy as np
 import pytest
@@ -43,10 +45,7 @@ def _steps(files: dict[str, bytes]) -> list[int]:
 @pytest.mark.slow
 @pytest.mark.skipif(os.name != "posix", reason="the stage is a bash script")
 def test_long_run_resumes_across_calls_and_brings_back_only_small_files(tmp_path) -> None:
-    goals = str(tmp_path / "goals.npz")
-    obs = np.random.default_rng(0).uniform(40, 60, size=(160, 2)).astype(np.float32)
-    dataset.save_goals(goals, env="maze", obs=obs, physics={"pos": obs}, method="test", config={}, seed=0,
-                       interactions=0)
+    goals = _maze_goals(str(tmp_path / "goals.npz"))
     first = _call(tmp_path, 1, goals, 25)
     assert {"long_maze/metrics.csv", "long_maze/policy.pt", "long_maze/config.json"} <= set(first)
     assert not any(name.endswith("checkpoint.pt") for name in first)  # it stays on the machine
@@ -54,6 +53,43 @@ def test_long_run_resumes_across_calls_and_brings_back_only_small_files(tmp_path
     second = _call(tmp_path, 2, goals, 25)
     a, b = _steps(first), _steps(second)
     assert a and b[: len(a)] == a and b[-1] > a[-1]  # the second call continued the first's run
+
+
+def _maze_goals(path: str) -> str:
+    obs = np.random.default_rng(0).uniform(40, 60, size=(160, 2)).astype(np.float32)
+    dataset.save_goals(path, env="maze", obs=obs, physics={"pos": obs}, method="test", config={}, seed=0,
+                       interactions=0)
+    return path
+
+
+def _arms(tmp_path, *args: str, timeout: int = 240) -> str:
+    env = {**os.environ, "OUT": str(tmp_path / "out"), "ARMS_DIR": str(tmp_path / "arms"), "OMP_NUM_THREADS": "1",
+           "ARMS_ARGS": SMALL + " --eval-every 0 --log-every 64 --checkpoint-every 0"}
+    proc = subprocess.run(["bash", "benchmarks/gpu_arms.sh", *args], cwd=ROOT, env=env, capture_output=True,
+                          text=True, timeout=timeout)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    return proc.stdout
+
+
+@pytest.mark.skipif(os.name != "posix", reason="the arms are a bash script")
+def test_arms_run_one_after_another_and_stop_ends_every_one(tmp_path) -> None:
+    """`b@a` starts once `a` has ended (its exit status in a.done); `stop` interrupts a running arm (its
+    checkpoint written) and the arm waiting for it never starts; no arm process is left."""
+    goals = _maze_goals(str(tmp_path / "goals.npz"))
+    arms = tmp_path / "arms"
+    _arms(tmp_path, "start", "200", f"a:maze:{goals}:--steps 256", f"b@a:maze:{goals}:--steps 256")
+    assert (arms / "a.done").read_text().strip() == "0" and (arms / "b.done").read_text().strip() == "0"
+    assert os.path.getmtime(arms / "b" / "config.json") >= os.path.getmtime(arms / "a.done")  # b began after a
+    _arms(tmp_path, "start", "5", f"c:maze:{goals}:--steps 100000000", f"d@c:maze:{goals}:--steps 256")
+    metrics = arms / "c" / "metrics.csv"
+    for _ in range(240):  # c is training once it has logged a row
+        if metrics.exists() and len(metrics.read_text().splitlines()) > 1:
+            break
+        time.sleep(0.5)
+    _arms(tmp_path, "stop")
+    assert (arms / "c" / "checkpoint.pt").exists() and not (arms / "d").exists() and not (arms / "c.done").exists()
+    left = subprocess.run(["pgrep", "-f", str(arms)], capture_output=True, text=True).stdout
+    assert not left.strip(), left
 
 
 def test_gpu_carry_sets_results_aside_and_back(tmp_path) -> None:

@@ -124,15 +124,17 @@ SPECS: dict[str, EnvSpec] = {
         explorer=(("num_states", 4096), ("branching", 4), ("horizon", 1000), ("resampling", "systematic"),
                   ("max_log_weight_ratio", 3.0), ("min_ess_fraction", None), ("density", "grid"),
                   ("density_hparams", (("cells", 128), ("bandwidth", 1.0))), ("compile_density", False)),
-        # C3PO in the maze's units (docs/c3po.md, "The maze"): the reward -d^2 scaled by 1e-3 (-10 a step
-        # 100 units away, where scale 1 gave a critic loss of 7e6), tolerances of 20, 10 and 5 units
-        # (squared), episodes long enough to cross two rooms (about 350 units at up to 1.4 a step), a longer
-        # discount for it, more episodes per env step (128 envs) and a shorter success window, an eps that
-        # anneals once half the episodes succeed (a goal behind a wall is far harder than one in the start
-        # room), and an entropy weight starting at 0.1 (at 1 the entropy bonus drowns rewards of -0.4 a step
-        # near the goal); 3840 + 128 goals leave room for the copies that resampling leaves in the 4096
-        # states of the default run.
-        c3po=(("num_envs", 128), ("episode_length", 500), ("reward_scale", 1e-3), ("gamma", 0.99),
+        # C3PO in the maze's units (docs/c3po.md, "The maze"): the reward minus the length of the shortest
+        # path around the walls (c3po.geodesic; the straight -d^2 leads every goal behind a wall to the
+        # wall's near face), scaled by 0.1 with a discount of 0.9 (the most progress behind the walls of the
+        # scales and discounts measured), tolerances of 20, 10 and 5 units (squared), episodes long enough
+        # to cross two rooms (about 350 units at up to 1.4 a step), more episodes per env step (128 envs)
+        # and a shorter success window, an eps that anneals once half the episodes succeed (a goal behind a
+        # wall is far harder than one in the start room), and an entropy weight starting at 0.1 (at 1 the
+        # entropy bonus drowns the rewards near the goal); 3840 + 128 goals leave room for the copies that
+        # resampling leaves in the 4096 states of the default run.
+        c3po=(("num_envs", 128), ("episode_length", 500), ("reward_distance", "path"), ("reward_scale", 0.1),
+              ("gamma", 0.9),
               ("initial_eps", 400.0), ("eps_threshold", 0.5), ("eps_multiplier", 0.95), ("success_window", 256.0),
               ("eval_eps", (400.0, 100.0, 25.0)), ("num_train_goals", 3840), ("num_eval_goals", 128),
               ("init_alpha", 0.1))),
