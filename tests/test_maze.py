@@ -63,8 +63,9 @@ def _check_move(x: float, y: float, dx: float, dy: float, collision: str) -> Non
         corner = np.asarray([q64[0], p64[1]])
         assert not _segment_touches_wall(p64, q64) or not (
             _segment_touches_wall(p64, corner) or _segment_touches_wall(corner, q64)), (p, d, q)
-        assert np.allclose(q, p + d, atol=1e-6) or all(
-            np.isclose(q[0, i], p[0, i], atol=1e-6) or np.isclose(q[0, i], p[0, i] + d[0, i], atol=1e-6) for i in range(2))
+        each_part_whole_or_none = all(np.isclose(q[0, i], p[0, i], atol=1e-6)
+                                      or np.isclose(q[0, i], p[0, i] + d[0, i], atol=1e-6) for i in range(2))
+        assert np.allclose(q, p + d, atol=1e-6) or each_part_whole_or_none, (p, d, q)
     else:
         assert not _segment_touches_wall(p64, q64)
     assert np.all(np.abs(q - p) <= np.abs([dx, dy]) + 1e-5)  # never moves further than asked
