@@ -39,7 +39,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 D=${ARMS_DIR:-/tmp/c3po_arms}
 R=benchmarks/results
-OPTS="--observe-velocity --precision bf16 --lr 3e-4 --hidden 256,256 --steps ${STEPS:-5000000} ${ARM_OPTS_EXTRA:-}"
+OPTS="--observe-velocity --precision bf16 --lr 3e-4 --hidden 256,256 --steps ${STEPS:-5000000}"
 CHEETAH_GOALS=$D/sets_halfcheetah_gpu_tempered/goals/explore_scale_halfcheetah_gpu_tempered_goals.npz
 halfcheetah_set() {  # halfcheetah_set [TAG [ENV OVERRIDES]]: ChronoGEM's halfcheetah set, detached, with the
   # settings of hopper's and ant's committed sets; CHEETAH_SET_OPTS (explore_scale options) appended
