@@ -134,7 +134,7 @@ SPECS: dict[str, EnvSpec] = {
         # entropy bonus drowns the rewards near the goal); 3840 + 128 goals leave room for the copies that
         # resampling leaves in the 4096 states of the default run. Three layers of 128 and 2 updates a
         # vectorised step: learning here is limited by env steps more than by updates (8 updates a step
-        # learn no more per env step than 4), so a 20-minute budget on one core goes further in cheaper
+        # are level with 4 by 2.5M env steps), so a 20-minute budget on one core goes further in cheaper
         # updates (7M env steps against 2.5M for 2 x 256 at 4: goals reached in all three rooms).
         c3po=(("num_envs", 128), ("episode_length", 500), ("reward_distance", "path"), ("reward_scale", 0.1),
               ("gamma", 0.9), ("hidden", (128, 128, 128)), ("updates_per_step", 2.0),
