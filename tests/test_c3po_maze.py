@@ -59,9 +59,8 @@ def test_c3po_learns_to_reach_maze_goals(tmp_path, device: str) -> None:
 def test_the_mazes_own_recipe_learns_to_reach_goals_in_its_units(tmp_path) -> None:
     """The maze's C3PO settings (``envs.spec("maze").c3po`` over the CPU's: the path reward, its scale and
     discount, 3 x 128 at 2 updates a step, tolerances of 20 / 10 / 5 units, curriculum) with only the sizes
-    made small: 16 envs, episodes of 60 steps, goals uniform within 20 units of the start, 24,000 env steps
-    (the path reward learns this open small maze more slowly than the straight one did in 12,000). A uniform
-    random policy reaches few of the held-out goals within 5 units; the trained one most of them."""
+    made small: 16 envs, episodes of 60 steps, goals uniform within 20 units of the start, 24,000 env steps.
+    A uniform random policy reaches few of the held-out goals within 5 units; the trained one most of them."""
     obs = _disc_goals(160, radius=20.0)
     goals = os.path.join(tmp_path, "goals.npz")
     dataset.save_goals(goals, env="maze", obs=obs, physics={"pos": obs}, method="test", config={}, seed=0,
