@@ -4,12 +4,13 @@ the whole iteration, for several settings side by side in one run, with the devi
     python benchmarks/c3po_cpu_speed.py --out benchmarks/results/c3po_cpu_speed       # the default variants
     python benchmarks/c3po_cpu_speed.py --variants "envs=512,jax=2,torch=1,ups=4" --iters 10 --out /tmp/s
 
-A variant is a comma-separated list of settings (the rest from ``BASE``): ``env`` (hopper, walker2d, ant),
+A variant is a comma-separated list of settings (the rest from ``BASE``): ``env`` (hopper, walker2d, ant, maze:
+the maze with its own C3PO settings, ``envs.spec("maze").c3po``, under the variant's),
 ``engine`` (the bodies' engine: auto, mjx, mujoco), ``engine_threads`` (MuJoCo C's threads; 0: one per
 CPU), ``envs`` (num_envs), ``hidden``
 (widths, ``256x256``), ``batch``, ``ups`` (updates per vectorised step), ``jax`` (JAX CPU devices the envs
 are sharded over: ``XLA_FLAGS=--xla_force_host_platform_device_count``, so each variant runs in a fresh
-process), ``emitters`` (XLA's CPU fusion emitters: ``off``, the package's default, or ``on``, XLA's own
+process), ``precision`` (the updates' arithmetic: tf32, float32 on a CPU, or bf16 autocast), ``emitters`` (XLA's CPU fusion emitters: ``off``, the package's default, or ``on``, XLA's own
 default) and ``torch`` (torch's CPU threads; ``default`` leaves torch's own). Each process, after its own
 warm-up (compilation never counts), synchronising with ``jax.block_until_ready``, times:
 
@@ -40,9 +41,9 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 # A goal set per body (what the goals are does not change the speed): hopper's random walk, ChronoGEM's others.
 GOALS = {name: os.path.join(ROOT, "benchmarks", "results", file) for name, file in (
     ("hopper", "random_walk_hopper_goals.npz"), ("walker2d", "explore_scale_walker2d_gpu_default_goals.npz"),
-    ("ant", "explore_scale_ant_gpu_tempered_goals.npz"))}
+    ("ant", "explore_scale_ant_gpu_tempered_goals.npz"), ("maze", "c3po_cpu/maze_explore/goals.npz"))}
 BASE = {"env": "hopper", "envs": "128", "hidden": "256x256", "batch": "256", "ups": "1", "jax": "1",
-        "emitters": "off", "torch": "default", "engine": "auto", "engine_threads": "0"}
+        "emitters": "off", "torch": "default", "engine": "auto", "engine_threads": "0", "precision": "tf32"}
 DEFAULT_VARIANTS = [
     "envs=128,ups=1,jax=1,torch=default",  # `c3po train` at these sizes with torch's and JAX's own threads
     "envs=128,ups=1,jax=1,torch=1",
@@ -93,16 +94,18 @@ def worker(v: dict[str, str], iters: int) -> dict[str, Any]:
     import c3po  # noqa: F401  (chronogem first: JAX's settings)
     from chronogem.report import device_name
     from c3po.config import c3po_config
+    from chronogem import envs
     from c3po.train import Trainer
 
     if v["torch"] != "default":
         torch.set_num_threads(int(v["torch"]))
     envs_, ups = int(v["envs"]), float(v["ups"])
     hidden = tuple(int(w) for w in v["hidden"].split("x"))
-    config = c3po_config(num_envs=envs_, batch_size=int(v["batch"]), hidden=hidden, lr=3e-4, updates_per_step=ups,
-                         learning_starts=4 * envs_, buffer_size=2**17, num_train_goals=1024, num_eval_goals=128,
-                         total_env_steps=2**62, eval_every=0, log_every=2**62, checkpoint_every=0,
-                         checkpoint_replay=False, tensorboard=False)
+    given = dict(precision=v["precision"], num_envs=envs_, batch_size=int(v["batch"]), hidden=hidden, lr=3e-4,
+                 updates_per_step=ups, learning_starts=4 * envs_, buffer_size=2**17, num_train_goals=1024,
+                 num_eval_goals=128, total_env_steps=2**62, eval_every=0, log_every=2**62, checkpoint_every=0,
+                 checkpoint_replay=False, tensorboard=False)
+    config = c3po_config(**{**dict(envs.spec(v["env"]).c3po), **given})
     overrides = ({} if v["engine"] == "auto" else {"engine": v["engine"]}) | (
         {"engine_threads": int(v["engine_threads"])} if int(v["engine_threads"]) else {})
     trainer = Trainer(v["env"], GOALS[v["env"]], tempfile.mkdtemp(prefix="c3po_cpu_speed_"), config,
@@ -172,10 +175,10 @@ def _report(rows: list[dict[str, Any]], out: str, load: tuple[tuple[float, ...],
     devices = sorted({r["device"] for r in rows if r.get("device")})
     write_json(os.path.join(out, "c3po_cpu_speed.json"), {"devices": devices, "rows": rows,
                                                           "load_before": load[0], "load_after": load[1]}, sort_keys=True)
-    keys = ["env", "engine", "envs", "hidden", "batch", "ups", "emitters", "sharded", "torch_threads", "env_steps_per_s", "updates_per_s",
+    keys = ["env", "engine", "envs", "hidden", "batch", "ups", "precision", "emitters", "sharded", "torch_threads", "env_steps_per_s", "updates_per_s",
             "iteration_ms", "env_step_ms", "collect_ms", "updates_ms", "ms_per_update", "rest_ms",
             "env_only_steps_per_s", "error"]
-    header = ["env", "engine", "envs", "hidden", "batch", "updates / step", "fusion emitters", "JAX devices", "torch threads", "iteration: env steps/s",
+    header = ["env", "engine", "envs", "hidden", "batch", "updates / step", "precision", "fusion emitters", "JAX devices", "torch threads", "iteration: env steps/s",
               "iteration: updates/s", "ms / iteration", "env step ms", "collect ms", "updates ms", "ms / update",
               "rest ms", "env step alone: env steps/s", "error"]
     md = [f"# C3PO training iteration on the CPU: {', '.join(devices) or 'no device'}, {time.strftime('%Y-%m-%d')}\n",

@@ -16,7 +16,8 @@ from typing import Iterator
 import torch
 
 # Full float32, TF32 tensor cores, or bf16 autocast (float32 weights and optimiser state, bf16 products;
-# the learner's autocast, ``SAC._autocast``). On a CPU every precision computes in float32.
+# the learner's autocast, ``SAC._autocast``). On a CPU fp32 and tf32 compute in float32; bf16 is the
+# learner's autocast there too.
 PRECISIONS = ("fp32", "tf32", "bf16")
 
 # torch's name of the float32 matmul setting each precision runs under (bf16's products are bf16

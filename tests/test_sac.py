@@ -203,6 +203,33 @@ def test_update_moves_every_parameter_and_targets_by_polyak() -> None:
     assert not any(p.requires_grad for p in sac.target_critic.parameters())
 
 
+def test_bf16_runs_the_updates_products_in_bf16_on_a_cpu_and_keeps_float32_state() -> None:
+    """precision "bf16" autocasts the update on a CPU as on a GPU: the layers' products come out in bf16,
+    the weights, optimiser moments and losses stay float32, and one step lands close to float32's (bf16
+    keeps 8 bits of mantissa: a relative error of about 2^-8 per product)."""
+    full, half = _sac(), _sac(dataclasses.replace(SMALL, precision="bf16"))
+    seen: dict[str, set[torch.dtype]] = {"critic": set(), "actor": set()}
+    for name, net in (("critic", half.critic.net[0]), ("actor", half.actor.net[0])):
+        net.register_forward_hook(lambda _m, _i, out, name=name: seen[name].add(out.dtype))
+    batch = _batch()
+    torch.manual_seed(5)
+    out_full = full.update(batch)
+    torch.manual_seed(5)
+    out_half = half.update(batch)
+    assert seen == {"critic": {torch.bfloat16}, "actor": {torch.bfloat16}}
+    assert all(v.dtype == torch.float32 for v in out_half.values())
+    assert all(p.dtype == torch.float32 for p in [*half.actor.parameters(), *half.critic.parameters()])
+    moments = [t for state in half.critic_optimizer.state.values() for t in state.values() if t.ndim]
+    assert moments and all(t.dtype == torch.float32 for t in moments)
+    for k in ("critic_loss", "q", "entropy"):
+        torch.testing.assert_close(out_half[k], out_full[k], rtol=0.05, atol=0.05, msg=k)
+    for p, q in zip(full.critic.parameters(), half.critic.parameters()):
+        torch.testing.assert_close(q, p, rtol=0.0, atol=1e-3)  # Adam's first step moves each weight by lr
+    with torch.no_grad():
+        torch.testing.assert_close(half.act(batch["obs"], deterministic=True),
+                                   full.act(batch["obs"], deterministic=True), rtol=0.0, atol=0.05)
+
+
 def test_critic_target_bootstraps_through_truncation_but_not_termination() -> None:
     """The critic loss of ``update`` against the closed-form target, recomputed with the same noise."""
     cfg = dataclasses.replace(SMALL, gamma=0.9, init_alpha=0.3)

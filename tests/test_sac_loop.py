@@ -109,11 +109,13 @@ EPISODE = 30
 LEARN = dataclasses.replace(SMALL, gamma=0.9, lr=1e-3, init_alpha=0.1, learning_starts=500, updates_per_step=4.0)
 
 
-def test_sac_learns_to_reach_a_point_in_the_maze() -> None:
+@pytest.mark.parametrize("precision", ["tf32", "bf16"])
+def test_sac_learns_to_reach_a_point_in_the_maze(precision: str) -> None:
     """Dense reward -||pos - target|| to a point 10 away in the start room. Measured on this CPU: a uniform
     random policy scores about -305 per 30-step episode, the best possible about -30; trained for 6000
-    transitions (16 envs, 1500 updates, about 15 s) SAC scored -45 with seed 0 and -53 to -62 with seeds 1-3."""
-    loop = _learns_to_reach_a_point("cpu")
+    transitions (16 envs, 1500 updates, about 15 s) SAC scored -45 with seed 0 and -53 to -62 with seeds 1-3.
+    Under bf16 autocast (the CPU's too) it must learn as well."""
+    loop = _learns_to_reach_a_point("cpu", precision)
     assert loop.mode == "eager" and isinstance(loop.run_updates, EagerUpdates)  # a CPU runs eager
 
 

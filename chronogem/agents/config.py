@@ -89,9 +89,10 @@ class SACConfig:
     minutes (inductor caches its choices on the machine). Measured in docs/performance.md."""
 
     precision: str = "tf32"
-    """Matrix-product arithmetic on a GPU (``chronogem.precision.PRECISIONS``): fp32, tf32 (TF32 tensor
-    cores) or bf16 (autocast; float32 weights). The training loop holds it for its run
-    (``chronogem.precision.matmul_precision``); a constructor never sets it."""
+    """Matrix-product arithmetic of the updates (``chronogem.precision.PRECISIONS``): fp32, tf32 (TF32
+    tensor cores on a GPU; float32 on a CPU) or bf16 (autocast, on a GPU and on a CPU; float32 weights and
+    optimiser state). The training loop holds it for its run (``chronogem.precision.matmul_precision``); a
+    constructor never sets it."""
 
     seed: int = 0
     """Seed of torch (initialisation, exploration noise, minibatches) and of the collector's JAX key (>= 0)."""

@@ -44,8 +44,8 @@ class SAC:
     Observations are given raw; ``act`` and ``update`` normalise them with ``obs_norm``, whose statistics
     the training loop (not ``update``) advances from the collected observations. On a GPU the optimisers
     are fused and capturable (one kernel per step, step counters on the device), and ``config.precision``
-    "bf16" runs the update under bf16 autocast; torch's process-wide float32 matmul setting is left to
-    the training loop that runs it (``chronogem.precision.matmul_precision``).
+    "bf16" runs the update under bf16 autocast, on a GPU and on a CPU; torch's process-wide float32 matmul
+    setting is left to the training loop that runs it (``chronogem.precision.matmul_precision``).
     """
 
     def __init__(self, obs_dim: int, action_dim: int, action_low: np.ndarray | Tensor,
@@ -91,9 +91,10 @@ class SAC:
         return self.actor.deterministic(z) if deterministic else self.actor(z)[0]
 
     def _autocast(self) -> contextlib.AbstractContextManager:
-        if self.config.precision == "bf16" and self.device.type == "cuda":
-            # No weight-cast cache: a cached cast would be a stale copy inside a replayed CUDA graph.
-            return torch.autocast("cuda", dtype=torch.bfloat16, cache_enabled=False)
+        if self.config.precision == "bf16" and self.device.type in ("cuda", "cpu"):
+            # No weight-cast cache: a cached cast would be a stale copy inside a replayed CUDA graph. A CPU
+            # runs bf16 products fast only with AVX512-BF16 or AMX (docs/performance.md, the CPU's update).
+            return torch.autocast(self.device.type, dtype=torch.bfloat16, cache_enabled=False)
         return contextlib.nullcontext()
 
     def update(self, batch: Batch) -> Losses:
