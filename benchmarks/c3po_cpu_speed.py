@@ -10,8 +10,8 @@ the maze with its own C3PO settings, ``envs.spec("maze").c3po``, under the varia
 CPU), ``envs`` (num_envs), ``hidden``
 (widths, ``256x256``), ``batch``, ``ups`` (updates per vectorised step), ``jax`` (JAX CPU devices the envs
 are sharded over: ``XLA_FLAGS=--xla_force_host_platform_device_count``, so each variant runs in a fresh
-process), ``precision`` (the updates' arithmetic: tf32, float32 on a CPU, or bf16 autocast), ``emitters`` (XLA's CPU fusion emitters: ``off``, the package's default, or ``on``, XLA's own
-default) and ``torch`` (torch's CPU threads; ``default`` leaves torch's own). Each process, after its own
+process), ``precision`` (the updates' arithmetic: tf32, float32 on a CPU, or bf16 autocast), ``emitters``
+(XLA's CPU fusion emitters: ``off``, the package's default, or ``on``, XLA's own default) and ``torch`` (torch's CPU threads; ``default`` leaves torch's own). Each process, after its own
 warm-up (compilation never counts), synchronising with ``jax.block_until_ready``, times:
 
 1. env step: the collector's jitted task step alone (physics, observation, finiteness) on fixed actions;
@@ -22,7 +22,10 @@ warm-up (compilation never counts), synchronising with ``jax.block_until_ready``
    normaliser, replay). ``rest`` is the iteration minus collect and updates: negative where the env step
    and the updates overlap (JAX steps on its own threads while torch updates).
 
-Writes OUT/c3po_cpu_speed.json, .md and .png (env steps per second of every variant's iteration).
+With ``--repeats R`` the variants run R times, interleaved (A, B, A, B, ...), so that a noisy machine's
+slow spells fall on every variant alike; the report adds each variant's median over its repeats and its
+ratio to the first variant's. Writes OUT/c3po_cpu_speed.json, .md and .png (env steps per second of every
+variant's iteration, the medians where repeated).
 """
 
 from __future__ import annotations
@@ -141,9 +144,9 @@ def worker(v: dict[str, str], iters: int) -> dict[str, Any]:
     return out
 
 
-def _run(text: str, args: argparse.Namespace) -> dict[str, Any]:
+def _run(text: str, args: argparse.Namespace, repeat: int = 0) -> dict[str, Any]:
     v = parse_variant(text)
-    path = os.path.join(args.out, "parts", text.replace(",", "_").replace("=", "") + ".json")
+    path = os.path.join(args.out, "parts", text.replace(",", "_").replace("=", "") + f"_r{repeat}.json")
     if v["emitters"] not in ("on", "off"):
         raise SystemExit(f"emitters must be on or off, got {v['emitters']!r}")
     ours = ("host_platform_device_count", "xla_cpu_use_fusion_emitters")
@@ -156,15 +159,33 @@ def _run(text: str, args: argparse.Namespace) -> dict[str, Any]:
     try:
         proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=args.variant_timeout)
     except subprocess.TimeoutExpired:  # a row that says so (MJX's sharded ant compiled for over 300 s here)
-        return {**v, "variant": text, "error": f"no result within {args.variant_timeout:.0f} s"}
+        return {**v, "variant": text, "repeat": repeat, "error": f"no result within {args.variant_timeout:.0f} s"}
     if proc.returncode or not os.path.exists(path):
         tail = (proc.stdout + proc.stderr).strip().splitlines()
-        return {**v, "variant": text, "error": (tail[-1] if tail else "")[:500]}
-    result = {**json.load(open(path)), "variant": text, "process_s": time.perf_counter() - t0}
+        return {**v, "variant": text, "repeat": repeat, "error": (tail[-1] if tail else "")[:500]}
+    result = {**json.load(open(path)), "variant": text, "repeat": repeat, "process_s": time.perf_counter() - t0}
     print(f"{text}: {result['env_steps_per_s']:.0f} env steps/s, {result['updates_per_s']:.1f} updates/s "
           f"(env step {result['env_step_ms']:.0f} ms, collect {result['collect_ms']:.0f}, updates "
           f"{result['updates_ms']:.0f}, iteration {result['iteration_ms']:.0f})", flush=True)
     return result
+
+
+def medians(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Per variant (in first-seen order): its repeats that ran, the median env steps/s and ms per update over
+    them, and the median's ratio to the first variant's (None where a variant has no run)."""
+    import statistics
+
+    order = list(dict.fromkeys(r["variant"] for r in rows))
+    out = []
+    for text in order:
+        done = [r for r in rows if r["variant"] == text and r.get("env_steps_per_s")]
+        out.append({"variant": text, "runs": len(done),
+                    "env_steps_per_s": statistics.median(r["env_steps_per_s"] for r in done) if done else None,
+                    "ms_per_update": statistics.median(r["ms_per_update"] for r in done) if done else None})
+    base = out[0]["env_steps_per_s"] if out else None
+    for m in out:
+        m["ratio"] = m["env_steps_per_s"] / base if base and m["env_steps_per_s"] else None
+    return out
 
 
 def _report(rows: list[dict[str, Any]], out: str, load: tuple[tuple[float, ...], tuple[float, ...]]) -> None:
@@ -173,24 +194,34 @@ def _report(rows: list[dict[str, Any]], out: str, load: tuple[tuple[float, ...],
     from chronogem.plots import bar_chart
 
     devices = sorted({r["device"] for r in rows if r.get("device")})
-    write_json(os.path.join(out, "c3po_cpu_speed.json"), {"devices": devices, "rows": rows,
-                                                          "load_before": load[0], "load_after": load[1]}, sort_keys=True)
-    keys = ["env", "engine", "envs", "hidden", "batch", "ups", "precision", "emitters", "sharded", "torch_threads", "env_steps_per_s", "updates_per_s",
-            "iteration_ms", "env_step_ms", "collect_ms", "updates_ms", "ms_per_update", "rest_ms",
-            "env_only_steps_per_s", "error"]
-    header = ["env", "engine", "envs", "hidden", "batch", "updates / step", "precision", "fusion emitters", "JAX devices", "torch threads", "iteration: env steps/s",
-              "iteration: updates/s", "ms / iteration", "env step ms", "collect ms", "updates ms", "ms / update",
-              "rest ms", "env step alone: env steps/s", "error"]
+    summary = medians(rows)
+    repeated = any(m["runs"] > 1 for m in summary)
+    write_json(os.path.join(out, "c3po_cpu_speed.json"), {"devices": devices, "rows": rows, "medians": summary,
+                                                          "load_before": load[0], "load_after": load[1]},
+               sort_keys=True)
+    keys = ["env", "engine", "envs", "hidden", "batch", "ups", "precision", "emitters", "sharded", "torch_threads",
+            "repeat", "env_steps_per_s", "updates_per_s", "iteration_ms", "env_step_ms", "collect_ms", "updates_ms",
+            "ms_per_update", "rest_ms", "env_only_steps_per_s", "error"]
+    header = ["env", "engine", "envs", "hidden", "batch", "updates / step", "precision", "fusion emitters",
+              "JAX devices", "torch threads", "repeat", "iteration: env steps/s", "iteration: updates/s",
+              "ms / iteration", "env step ms", "collect ms", "updates ms", "ms / update", "rest ms",
+              "env step alone: env steps/s", "error"]
     md = [f"# C3PO training iteration on the CPU: {', '.join(devices) or 'no device'}, {time.strftime('%Y-%m-%d')}\n",
           f"One process per row; `rest` is the iteration minus collect and updates (negative where "
           f"the env step and the updates overlap). Load average (1, 5, 15 min) before {load[0]}, after "
           f"{load[1]}.\n",
           markdown_table(header, [[r.get(k, "") if r.get(k) is not None else "" for k in keys] for r in rows])]
+    if repeated:
+        md += ["\n## Medians over the repeats (interleaved), and their ratio to the first variant's\n",
+               markdown_table(["variant", "runs", "env steps/s (median)", "ms / update (median)", "ratio"],
+                              [[m["variant"], m["runs"], m["env_steps_per_s"], m["ms_per_update"], m["ratio"]]
+                               for m in summary])]
     write_atomic(os.path.join(out, "c3po_cpu_speed.md"), "\n".join(md))
-    done = [r for r in rows if r.get("env_steps_per_s")]
+    done = [m for m in summary if m["env_steps_per_s"]]
     if done:
-        bar_chart(os.path.join(out, "c3po_cpu_speed.png"), [r["variant"].replace(",", "\n") for r in done],
-                  [r["env_steps_per_s"] for r in done], ylabel="env steps / s (full iteration)",
+        bar_chart(os.path.join(out, "c3po_cpu_speed.png"), [m["variant"].replace(",", "\n") for m in done],
+                  [m["env_steps_per_s"] for m in done],
+                  ylabel="env steps / s (full iteration" + (", median)" if repeated else ")"),
                   title=f"C3PO iteration, {', '.join(devices)}")
 
 
@@ -199,6 +230,7 @@ def main() -> None:
     p.add_argument("--variants", nargs="+", default=DEFAULT_VARIANTS, help="variants (module docstring)")
     p.add_argument("--out", default="benchmarks/results/c3po_cpu_speed", help="results folder")
     p.add_argument("--iters", type=int, default=20, help="timed iterations per measurement")
+    p.add_argument("--repeats", type=int, default=1, help="runs of every variant, interleaved (>= 1)")
     p.add_argument("--variant-timeout", type=float, default=1800.0, help="seconds a variant's process may take")
     p.add_argument("--worker", default=None, help=argparse.SUPPRESS)
     p.add_argument("--json", default=None, help=argparse.SUPPRESS)
@@ -208,15 +240,18 @@ def main() -> None:
 
         write_json(args.json, worker(parse_variant(args.worker), args.iters), sort_keys=True)
         return
+    if args.repeats < 1:
+        raise SystemExit(f"--repeats must be >= 1, got {args.repeats}")
     for text in args.variants:
         parse_variant(text)  # a bad variant fails before the first one runs
     os.makedirs(os.path.join(args.out, "parts"), exist_ok=True)
     before, rows = os.getloadavg(), []
-    for text in args.variants:
-        rows.append(_run(text, args))
-        if "error" in rows[-1]:
-            print(f"{text}: FAILED {rows[-1]['error']}", flush=True)
-        _report(rows, args.out, (before, os.getloadavg()))  # after every variant: a cut run keeps its rows
+    for repeat in range(args.repeats):
+        for text in args.variants:
+            rows.append(_run(text, args, repeat))
+            if "error" in rows[-1]:
+                print(f"{text}: FAILED {rows[-1]['error']}", flush=True)
+            _report(rows, args.out, (before, os.getloadavg()))  # after every run: a cut benchmark keeps its rows
     print(open(os.path.join(args.out, "c3po_cpu_speed.md")).read())
 
 

@@ -58,7 +58,7 @@ def test_c3po_learns_to_reach_maze_goals(tmp_path, device: str) -> None:
 
 def test_the_mazes_own_recipe_learns_to_reach_goals_in_its_units(tmp_path) -> None:
     """The maze's C3PO settings (``envs.spec("maze").c3po`` over the CPU's: the path reward, its scale and
-    discount, 3 x 128 at 2 updates a step, tolerances of 20 / 10 / 5 units, curriculum) with only the sizes
+    discount, 3 x 128 at 2 updates a step in bf16, tolerances of 20 / 10 / 5 units, curriculum) with only the sizes
     made small: 16 envs, episodes of 60 steps, goals uniform within 20 units of the start, 24,000 env steps.
     A uniform random policy reaches few of the held-out goals within 5 units; the trained one most of them."""
     obs = _disc_goals(160, radius=20.0)
@@ -67,7 +67,7 @@ def test_the_mazes_own_recipe_learns_to_reach_goals_in_its_units(tmp_path) -> No
                        interactions=0)
     recipe = c3po.device_config("cpu", "maze")
     assert (recipe.reward_distance, recipe.reward_scale, recipe.sac.gamma) == ("path", 0.1, 0.9)
-    assert (recipe.sac.hidden, recipe.sac.updates_per_step) == ((128, 128, 128), 2.0)
+    assert (recipe.sac.hidden, recipe.sac.updates_per_step, recipe.sac.precision) == ((128, 128, 128), 2.0, "bf16")
     assert recipe.eval_eps == (400.0, 100.0, 25.0)
     small = with_settings(recipe, total_env_steps=24000, num_envs=16, episode_length=60, num_train_goals=128,
                           num_eval_goals=32, success_window=64.0, learning_starts=1000, buffer_size=50_000,

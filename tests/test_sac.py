@@ -7,6 +7,7 @@ import copy
 import dataclasses
 import math
 import os
+import warnings
 
 import numpy as np
 import pytest
@@ -228,6 +229,20 @@ def test_bf16_runs_the_updates_products_in_bf16_on_a_cpu_and_keeps_float32_state
     with torch.no_grad():
         torch.testing.assert_close(half.act(batch["obs"], deterministic=True),
                                    full.act(batch["obs"], deterministic=True), rtol=0.0, atol=0.05)
+
+
+def test_bf16_on_a_cpu_without_native_bf16_products_warns(monkeypatch) -> None:
+    from chronogem.agents import learner
+
+    bf16 = dataclasses.replace(SMALL, precision="bf16")
+    monkeypatch.setattr(learner, "cpu_has_bf16", lambda: False)
+    with pytest.warns(UserWarning, match="without AVX512-BF16 or AMX.*precision tf32"):
+        _sac(bf16)
+    monkeypatch.setattr(learner, "cpu_has_bf16", lambda: True)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        _sac(bf16)
+        _sac(dataclasses.replace(SMALL, precision="tf32"))
 
 
 def test_critic_target_bootstraps_through_truncation_but_not_termination() -> None:

@@ -17,6 +17,7 @@ import contextlib
 import copy
 import dataclasses
 import math
+import warnings
 from typing import Any, Callable
 
 import numpy as np
@@ -29,6 +30,11 @@ from chronogem.agents.networks import Actor, Critic, RunningNorm
 
 Batch = dict[str, Tensor]  # ReplayBuffer.FIELDS -> (batch, ...) tensors
 Losses = dict[str, Tensor]  # name -> () tensor
+
+
+def cpu_has_bf16() -> bool:
+    """Whether this CPU multiplies bf16 matrices natively (AVX512-BF16 or AMX tiles), as torch detects it."""
+    return bool(torch.cpu._is_avx512_bf16_supported() or torch.cpu._is_amx_tile_supported())
 
 
 def polyak_update(target: nn.Module, online: nn.Module, tau: float) -> None:
@@ -69,6 +75,9 @@ class SAC:
         self.log_alpha = nn.Parameter(torch.tensor(math.log(config.init_alpha), device=self.device))
         self.obs_norm = RunningNorm(obs_dim, config.obs_clip, tie=obs_tie).to(self.device)
         on_gpu = self.device.type == "cuda"
+        if config.precision == "bf16" and self.device.type == "cpu" and not cpu_has_bf16():
+            warnings.warn("precision bf16 on a CPU without AVX512-BF16 or AMX: its bf16 products are emulated and "
+                          "slower than float32's; precision tf32 (float32 on a CPU) is faster here", stacklevel=2)
         opt = dict(lr=config.lr, capturable=on_gpu, fused=True if on_gpu else None)
         self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), **opt)
         self.critic_optimizer = torch.optim.Adam(self.critic.parameters(), **opt)
