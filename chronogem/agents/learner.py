@@ -102,7 +102,7 @@ class SAC:
     def _autocast(self) -> contextlib.AbstractContextManager:
         if self.config.precision == "bf16" and self.device.type in ("cuda", "cpu"):
             # No weight-cast cache: a cached cast would be a stale copy inside a replayed CUDA graph. A CPU
-            # runs bf16 products fast only with AVX512-BF16 or AMX (docs/performance.md, the CPU's update).
+            # runs bf16 products fast only with AVX512-BF16 or AMX (docs/c3po.md, "bf16 updates on the CPU").
             return torch.autocast(self.device.type, dtype=torch.bfloat16, cache_enabled=False)
         return contextlib.nullcontext()
 
