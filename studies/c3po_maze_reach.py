@@ -36,10 +36,11 @@ def run_config(run: str):
 
 
 def closest_points(run: str, goals_path: str, seeds: tuple[int, ...],
-                   sample: bool = False) -> dict[str, np.ndarray]:
+                   sample: bool = False, episode_length: int | None = None) -> dict[str, np.ndarray]:
     """(seeds, G, 2) closest points reached, (seeds, G) their squared distances, (G, 2) the goals; the
     progress along the walls (seeds, G): 1 - the shortest path length left at the best point / the start's
-    (0: never nearer than the start, 1: at the goal); seed 0's paths (T + 1, G, 2)."""
+    (0: never nearer than the start, 1: at the goal); seed 0's paths (T + 1, G, 2). ``episode_length``: T
+    (default: the run's training length)."""
     import jax
     import torch
 
@@ -56,7 +57,8 @@ def closest_points(run: str, goals_path: str, seeds: tuple[int, ...],
     policy = load_policy(run)
     policy.net.deterministic = not sample
     torch.manual_seed(0)
-    evaluator = make_evaluator(env, eval_goals.obs, config.episode_length, jax.random.key(0))
+    steps = config.episode_length if episode_length is None else episode_length
+    evaluator = make_evaluator(env, eval_goals.obs, steps, jax.random.key(0))
     act = flat_policy(policy, evaluator.task)
     task = evaluator.task
     path = Geodesic(env.walls)
@@ -85,7 +87,7 @@ def closest_points(run: str, goals_path: str, seeds: tuple[int, ...],
         paths.append(torch.stack(trace).numpy())
     return {"points": np.stack(points), "distance": np.stack(distances), "goals": goals.numpy(),
             "progress": np.stack(progress), "paths": paths[0],
-            "env": env, "steps": config.episode_length, "eps": tuple(sorted({*EPS, *config.eval_eps}))}
+            "env": env, "steps": steps, "eps": tuple(sorted({*EPS, *config.eval_eps}))}
 
 
 def main() -> None:
@@ -94,12 +96,16 @@ def main() -> None:
     p.add_argument("--goals", required=True, help="its goal file")
     p.add_argument("--out", required=True)
     p.add_argument("--sample-actions", action="store_true", help="actions drawn from the policy, not its mean")
+    p.add_argument("--episode-length", type=int, default=None, help="steps an episode (default: the run's training "
+                   "length)")
     args = p.parse_args()
+    if args.episode_length is not None and args.episode_length < 1:
+        raise SystemExit(f"--episode-length must be >= 1, got {args.episode_length}")
     from chronogem.files import write_text as write_atomic, write_json
     from chronogem.report import device_name, markdown_table, provenance
 
     seeds = (0, 1, 2)
-    r = closest_points(args.run, args.goals, seeds, sample=args.sample_actions)
+    r = closest_points(args.run, args.goals, seeds, sample=args.sample_actions, episode_length=args.episode_length)
     actions = "sampled actions" if args.sample_actions else "deterministic actions"
     env, goals, dist, thresholds = r["env"], r["goals"], r["distance"], r["eps"]
     names = [n for n, _ in env.config.rooms] + ["corridor"]
