@@ -136,7 +136,7 @@ SPECS: dict[str, EnvSpec] = {
         # vectorised step: learning here is limited by env steps more than by updates (8 updates a step
         # are level with 4 by 2.5M env steps), so a 20-minute budget on one core goes further in cheaper
         # updates (7M env steps against 2.5M for 2 x 256 at 4: goals reached in all three rooms), and bf16
-        # products (1.15x the iteration on a CPU with AVX512-BF16: docs/c3po.md, "bf16 updates on the CPU").
+        # products (1.09-1.15x the iteration on a CPU with AVX512-BF16: docs/c3po.md, "bf16 updates on the CPU").
         c3po=(("num_envs", 128), ("episode_length", 500), ("reward_distance", "path"), ("reward_scale", 0.1),
               ("gamma", 0.9), ("hidden", (128, 128, 128)), ("updates_per_step", 2.0), ("precision", "bf16"),
               ("initial_eps", 400.0), ("eps_threshold", 0.5), ("eps_multiplier", 0.95), ("success_window", 256.0),
