@@ -11,8 +11,9 @@ CPU), ``envs`` (num_envs), ``hidden``
 (widths, ``256x256``), ``batch``, ``ups`` (updates per vectorised step), ``jax`` (JAX CPU devices the envs
 are sharded over: ``XLA_FLAGS=--xla_force_host_platform_device_count``, so each variant runs in a fresh
 process), ``precision`` (the updates' arithmetic: tf32, float32 on a CPU, or bf16 autocast), ``emitters``
-(XLA's CPU fusion emitters: ``off``, the package's default, or ``on``, XLA's own default) and ``torch`` (torch's CPU threads; ``default`` leaves torch's own). Each process, after its own
-warm-up (compilation never counts), synchronising with ``jax.block_until_ready``, times:
+(XLA's CPU fusion emitters: ``off``, the package's default, or ``on``, XLA's own default) and ``torch``
+(torch's CPU threads; ``default`` leaves torch's own). Each process, after its own warm-up (compilation
+never counts), synchronising with ``jax.block_until_ready``, times:
 
 1. env step: the collector's jitted task step alone (physics, observation, finiteness) on fixed actions;
 2. collect: ``Collector.collect`` with the learner's policy acting (env step, the policy's forward pass,
